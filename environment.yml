@@ -1,0 +1,23 @@
+# Conda environment for manipforce-lite; mirrors pyproject.toml (tests/test_packaging.py checks).
+#   conda env create -f environment.yml && conda activate manipforce-lite && pip install -e . --no-deps
+name: manipforce-lite
+channels:
+  - conda-forge
+dependencies:
+  - python=3.11
+  - pip
+  - pip:
+      - torch==2.13.0
+      - mujoco==4.0.1
+      - opencv-python-headless>=5.1,<5.2
+      - numpy>=2.0
+      - scipy>=1.13
+      - matplotlib>=3.9
+      - pandas>=2.2
+      - pyyaml>=6.0
+      - papermill>=2.6
+      - ipykernel>=6.29
+      - nbformat>=5.10
+      - pytest>=8.0
+      - hypothesis>=6.100
+      - jupyterlab>=4.2

@@ -1,0 +1,29 @@
+# ArUco markers on the handheld device, as the kit models it (paper: DICT_6X6_100, 5-face cube
+# of 58 mm with 48 mm markers, ids 0-4; jaw markers 6 and 7).
+#
+# Read by manipforce_lite.markers, which both textures the simulated device and (later) detects
+# it, so printing, simulation and tracking agree on every id and size.
+#
+# Face frames: origin at the face centre; z = outward normal; x and y along the marker's
+# right and up edges (OpenCV's corner order: top-left, top-right, bottom-right, bottom-left).
+# `normal` and `up` name cube-frame axes. The -z face (toward the handle) carries the mount
+# and no marker.
+schema_version: 1
+dictionary: DICT_6X6_100
+
+cube:
+  frame: cube                        # in hardware/frames.yaml
+  edge_m: 0.058
+  marker_m: 0.048                    # black outer edge of the marker, border bit included
+  faces:
+    - {id: 0, normal: +y, up: +z}
+    - {id: 1, normal: +x, up: +y}
+    - {id: 2, normal: -x, up: +y}
+    - {id: 3, normal: +z, up: +y}
+    - {id: 4, normal: -y, up: +z}
+
+jaws:
+  marker_m: 0.020
+  plate_m: 0.026                     # white plate the marker is printed on
+  left:  {id: 6}                     # jaw on the -x side of the ft frame
+  right: {id: 7}                     # jaw on the +x side

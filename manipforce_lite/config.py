@@ -1,0 +1,88 @@
+"""Run profiles and the kit's paths.
+
+A profile sets every size that decides how long a chapter runs, so the same notebook proves
+its code paths in seconds (``smoke``, used by ``make test``), shows real trends in minutes
+(``quick``, used by ``make reproduce``) or runs at paper scale (``full``). Each chapter owns
+one small dataclass of sizes; a :class:`Profile` bundles them with a seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+__all__ = ["GravitySizes", "Profile", "PROFILES", "get_profile", "repo_root", "hardware_dir",
+           "data_dir", "runs_dir"]
+
+
+@dataclass(frozen=True)
+class GravitySizes:
+    """Sizes of chapter 01 (gravity compensation).
+
+    Attributes:
+        n_calibration_poses: static poses used to identify the tool (>= 3 non-collinear ones).
+        hold_s: how long the device rests in each pose, seconds.
+        move_s: how long each move between poses takes, seconds.
+    """
+
+    n_calibration_poses: int
+    hold_s: float
+    move_s: float
+
+    def __post_init__(self) -> None:
+        if self.n_calibration_poses < 3:
+            raise ValueError(f"n_calibration_poses must be >= 3, got {self.n_calibration_poses}")
+        if self.hold_s <= 0 or self.move_s <= 0:
+            raise ValueError(f"hold_s and move_s must be positive, got {self.hold_s}, {self.move_s}")
+
+
+@dataclass(frozen=True)
+class Profile:
+    """A named set of sizes with the seed every random draw of a run derives from."""
+
+    name: str
+    seed: int
+    gravity: GravitySizes
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+PROFILES: dict[str, Profile] = {
+    "smoke": Profile("smoke", seed=0, gravity=GravitySizes(n_calibration_poses=4, hold_s=0.4, move_s=0.5)),
+    "quick": Profile("quick", seed=0, gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5)),
+    "full": Profile("full", seed=0, gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0)),
+}
+
+
+def get_profile(name: str, seed: int | None = None) -> Profile:
+    """The profile called ``name`` ('smoke', 'quick' or 'full'), with ``seed`` if given."""
+    try:
+        profile = PROFILES[name]
+    except KeyError:
+        raise ValueError(f"unknown profile {name!r}; choose one of {sorted(PROFILES)}") from None
+    return profile if seed is None else dataclasses.replace(profile, seed=int(seed))
+
+
+def repo_root() -> Path:
+    """The kit's checkout (the folder holding notebooks/, hardware/, data/)."""
+    return Path(__file__).resolve().parents[1]
+
+
+def hardware_dir() -> Path:
+    """hardware/ of the checkout, or $MANIPFORCE_HARDWARE_DIR for a rig of your own."""
+    return Path(os.environ.get("MANIPFORCE_HARDWARE_DIR", repo_root() / "hardware"))
+
+
+def data_dir() -> Path:
+    """data/: small sample data shipped with the kit."""
+    return repo_root() / "data"
+
+
+def runs_dir(profile: str | Profile) -> Path:
+    """runs/<profile>/, where executed notebooks, figures and results go ($MANIPFORCE_RUNS_DIR
+    replaces runs/)."""
+    name = profile.name if isinstance(profile, Profile) else str(profile)
+    return Path(os.environ.get("MANIPFORCE_RUNS_DIR", repo_root() / "runs")) / name

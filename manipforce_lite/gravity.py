@@ -1,0 +1,293 @@
+"""Tool gravity compensation of wrist F/T readings, and identification of the tool it needs.
+
+Model (paper, Sec. III-A). Everything distal of the sensor (mass m, centre of mass r_com in the
+sensor frame) loads the sensor with its weight. With g_ft the gravity vector (pointing down,
+about 9.81 m/s^2) in the sensor frame, obtained from the IMU as g_ft = R^ft_imu g_imu, a tool
+at rest reads
+
+    F_measure = m g_ft + b_F,            tau_measure = r_com x (m g_ft) + b_tau,
+
+b being the sensor's offsets. Compensation subtracts the gravitational wrench and the offsets:
+
+    F_comp = F_measure - F_g - b_F,      tau_comp = tau_measure - tau_g - b_tau,
+    F_g = m g_ft,                        tau_g = r_com x F_g.
+
+The official release hard-codes m and r_com; :func:`identify_tool` recovers m, r_com, b_F and
+b_tau by linear least squares from a few static poses, because both equations are linear in
+(m, b_F) and in (c = m r_com, b_tau): tau = c x g = -[g]_x c.
+
+Arrays: gravity (N, 3) in m/s^2 in the sensor frame; wrenches (N, 6) = [F (N), tau (Nm)].
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["STANDARD_GRAVITY_MPS2", "ToolParams", "identify_tool", "gravity_wrench", "compensate",
+           "gravity_from_accelerometer", "to_sensor_frame", "estimate_gravity",
+           "find_static_intervals", "mean_in_intervals"]
+
+# MuJoCo's default |g|; use your site's value on a real rig.
+STANDARD_GRAVITY_MPS2 = 9.81
+
+
+def _rows(name: str, array, width: int) -> np.ndarray:
+    """Validate an (N, width) finite float array; errors name the argument and the row."""
+    array = np.asarray(array, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != width:
+        raise ValueError(f"{name} must have shape (N, {width}), got {array.shape}")
+    finite = np.isfinite(array).all(axis=1)
+    if not finite.all():
+        row = int(np.argmin(finite))
+        raise ValueError(f"{name} has a NaN or infinite value at row {row}: {array[row]}")
+    return array
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """(N, 3) -> (N, 3, 3) with skew(v) @ c == cross(v, c)."""
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+@dataclass(frozen=True)
+class ToolParams:
+    """Identified tool, in the sensor frame.
+
+    Attributes:
+        mass_kg: mass distal of the sensor.
+        com_m: (3,) centre of mass, metres.
+        force_bias_n, torque_bias_nm: (3,) sensor offsets.
+        force_residual_rms_n, torque_residual_rms_nm: RMS of the fit's residuals over the
+            poses it was identified from (nan when built by hand).
+        n_poses: how many static poses the fit used (0 when built by hand).
+    """
+
+    mass_kg: float
+    com_m: np.ndarray
+    force_bias_n: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    torque_bias_nm: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    force_residual_rms_n: float = float("nan")
+    torque_residual_rms_nm: float = float("nan")
+    n_poses: int = 0
+
+    def to_dict(self) -> dict:
+        return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "ToolParams":
+        arrays = {"com_m", "force_bias_n", "torque_bias_nm"}
+        return cls(**{k: (np.asarray(v, dtype=np.float64) if k in arrays else v) for k, v in values.items()})
+
+    def save(self, path: str | Path) -> None:
+        """Write JSON atomically (a crash never leaves a half-written file)."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            json.dump(self.to_dict(), f, indent=2)
+        os.replace(tmp, path)
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ToolParams":
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def identify_tool(gravity_sensor: np.ndarray, wrench: np.ndarray, *, min_spread: float = 0.1) -> ToolParams:
+    """Mass, centre of mass and sensor offsets by linear least squares over static poses.
+
+    Args:
+        gravity_sensor: (N, 3) gravity vector in the sensor frame at each pose, m/s^2
+            (for instance ``to_sensor_frame(gravity_from_accelerometer(mean accel), R_ft_imu)``).
+        wrench: (N, 6) raw readings at the same poses (averaged over each rest).
+        min_spread: the smaller of the two largest spreads of the gravity directions (RMS,
+            in units of |g|, about radians for small spreads) must reach this; otherwise some
+            axis of the sensor is not excited and the centre of mass is not observable.
+
+    Returns:
+        :class:`ToolParams` with the fit's residuals.
+
+    Raises:
+        ValueError: on wrong shapes, NaN, mismatched N, fewer than 3 poses, gravity not in m/s^2,
+            poses that do not excite the sensor, or a non-positive mass (reversed sign convention).
+    """
+    G = _rows("gravity_sensor", gravity_sensor, 3)
+    W = _rows("wrench", wrench, 6)
+    n = len(G)
+    if len(W) != n:
+        raise ValueError(f"gravity_sensor and wrench must have the same number of poses, got {n} and {len(W)}")
+    if n < 3:
+        raise ValueError(f"need at least 3 static poses to identify the tool, got {n}")
+    norms = np.linalg.norm(G, axis=1)
+    off = np.abs(norms / STANDARD_GRAVITY_MPS2 - 1) > 0.2
+    if off.any():
+        row = int(np.argmax(off))
+        raise ValueError(f"gravity_sensor row {row} has norm {norms[row]:.3f}; expected about "
+                         f"{STANDARD_GRAVITY_MPS2} m/s^2 (pass gravity in m/s^2, measured at rest)")
+    spreads = np.linalg.svd((G - G.mean(axis=0)) / norms.mean(), compute_uv=False) / np.sqrt(n)
+    if spreads[1] < min_spread:
+        raise ValueError(f"the {n} poses do not excite all axes: gravity directions spread "
+                         f"{spreads[0]:.3f} and {spreads[1]:.3f} (need both >= {min_spread}); "
+                         f"tilt the tool about two different axes")
+
+    # Force: F_i = m g_i + b_F  ->  [g_i  I] [m, b_F]
+    A_force = np.concatenate([G[:, :, None], np.broadcast_to(np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 4)
+    x_force, *_ = np.linalg.lstsq(A_force, W[:, :3].reshape(-1), rcond=None)
+    # Torque: tau_i = c x g_i + b_tau = -[g_i]_x c + b_tau  ->  [-[g_i]_x  I] [c, b_tau]
+    A_torque = np.concatenate([-_skew(G), np.broadcast_to(np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 6)
+    x_torque, *_ = np.linalg.lstsq(A_torque, W[:, 3:].reshape(-1), rcond=None)
+
+    mass = float(x_force[0])
+    if mass <= 0:
+        raise ValueError(f"identified mass is {mass:.4f} kg <= 0: a tool at rest should read +m g_ft; "
+                         f"is the wrench sign convention reversed?")
+    res_force = A_force @ x_force - W[:, :3].reshape(-1)
+    res_torque = A_torque @ x_torque - W[:, 3:].reshape(-1)
+    return ToolParams(mass_kg=mass, com_m=x_torque[:3] / mass, force_bias_n=x_force[1:],
+                      torque_bias_nm=x_torque[3:],
+                      force_residual_rms_n=float(np.sqrt(np.mean(res_force ** 2))),
+                      torque_residual_rms_nm=float(np.sqrt(np.mean(res_torque ** 2))), n_poses=n)
+
+
+def gravity_wrench(gravity_sensor: np.ndarray, tool: ToolParams) -> np.ndarray:
+    """(N, 3) gravity in the sensor frame -> (N, 6) [F_g = m g_ft, tau_g = r_com x F_g]."""
+    G = _rows("gravity_sensor", gravity_sensor, 3)
+    force = tool.mass_kg * G
+    return np.concatenate([force, np.cross(tool.com_m, force)], axis=1)
+
+
+def compensate(wrench: np.ndarray, gravity_sensor: np.ndarray, tool: ToolParams) -> np.ndarray:
+    """Contact wrench: raw (N, 6) minus the tool's gravitational wrench and the sensor offsets.
+
+    A tool at rest in any pose then reads about zero; what remains is interaction (plus the
+    tool's inertial forces while it accelerates, which gravity compensation does not model).
+    """
+    W = _rows("wrench", wrench, 6)
+    G = _rows("gravity_sensor", gravity_sensor, 3)
+    if len(W) != len(G):
+        raise ValueError(f"wrench and gravity_sensor must have the same length, got {len(W)} and {len(G)}")
+    bias = np.concatenate([tool.force_bias_n, tool.torque_bias_nm])
+    return W - gravity_wrench(G, tool) - bias
+
+
+def gravity_from_accelerometer(specific_force: np.ndarray) -> np.ndarray:
+    """Gravity vector (N, 3) from accelerometer readings (N, 3) of a device at rest: g = -a.
+
+    An accelerometer measures specific force a - g (it reads +9.81 m/s^2 "up" at rest), so this
+    is exact only at rest; during motion use :func:`estimate_gravity`.
+    """
+    return -_rows("specific_force", specific_force, 3)
+
+
+def to_sensor_frame(vectors_imu: np.ndarray, R_ft_imu: np.ndarray) -> np.ndarray:
+    """g_ft = R^ft_imu g_imu for (N, 3) vectors; R_ft_imu (3, 3) from hardware (frames.yaml)."""
+    V = _rows("vectors_imu", vectors_imu, 3)
+    R = np.asarray(R_ft_imu, dtype=np.float64)
+    if R.shape != (3, 3):
+        raise ValueError(f"R_ft_imu must be (3, 3), got {R.shape}")
+    return V @ R.T
+
+
+def estimate_gravity(times_s: np.ndarray, specific_force: np.ndarray, angular_velocity: np.ndarray, *,
+                     time_constant_s: float = 0.5, accel_gate_mps2: float = 1.5,
+                     gravity_mps2: float = STANDARD_GRAVITY_MPS2) -> np.ndarray:
+    """Gravity (N, 3) in the IMU frame during motion: a complementary filter of gyro and accelerometer.
+
+    The gyro propagates the gravity direction (a world-fixed vector seen from a rotating frame
+    changes as dg/dt = -omega x g); the accelerometer, which reads -g plus the linear
+    acceleration, pulls the estimate back with time constant ``time_constant_s``, except when
+    its norm is off |g| by more than ``accel_gate_mps2`` (a shake), when the gyro runs alone.
+
+    Args:
+        times_s: (N,) strictly increasing IMU timestamps.
+        specific_force: (N, 3) accelerometer, m/s^2; angular_velocity: (N, 3) gyro, rad/s.
+
+    Returns:
+        (N, 3) estimates with norm ``gravity_mps2``; the first is taken from the accelerometer.
+    """
+    t = np.asarray(times_s, dtype=np.float64)
+    A = _rows("specific_force", specific_force, 3)
+    W = _rows("angular_velocity", angular_velocity, 3)
+    if t.shape != (len(A),) or len(W) != len(A):
+        raise ValueError(f"times_s {t.shape}, specific_force {A.shape}, angular_velocity {W.shape} must match")
+    if len(t) == 0:
+        return np.zeros((0, 3))
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0))
+        raise ValueError(f"times_s must be strictly increasing; times_s[{i + 1}] <= times_s[{i}]")
+    if time_constant_s <= 0:
+        raise ValueError(f"time_constant_s must be positive, got {time_constant_s}")
+    out = np.empty_like(A)
+    g = -A[0] / np.linalg.norm(A[0])
+    out[0] = g * gravity_mps2
+    for k in range(1, len(t)):
+        dt = steps[k - 1]
+        # Rotate g by -omega dt (Rodrigues), omega averaged over the interval.
+        w = -0.5 * (W[k - 1] + W[k]) * dt
+        angle = np.linalg.norm(w)
+        if angle > 1e-12:
+            axis = w / angle
+            g = (g * np.cos(angle) + np.cross(axis, g) * np.sin(angle)
+                 + axis * (axis @ g) * (1 - np.cos(angle)))
+        measured = -A[k]
+        if abs(np.linalg.norm(measured) - gravity_mps2) < accel_gate_mps2:
+            gain = dt / (time_constant_s + dt)
+            g = g + gain * (measured / gravity_mps2 - g)
+        g = g / np.linalg.norm(g)
+        out[k] = g * gravity_mps2
+    return out
+
+
+def find_static_intervals(times_s: np.ndarray, specific_force: np.ndarray, angular_velocity: np.ndarray,
+                          *, max_rate_rad_s: float = 0.02, max_accel_dev_mps2: float = 0.1,
+                          min_duration_s: float = 0.3, window_s: float = 0.05,
+                          gravity_mps2: float = STANDARD_GRAVITY_MPS2) -> list[tuple[float, float]]:
+    """(start_s, end_s) of every interval the IMU says the device rests for at least ``min_duration_s``.
+
+    At rest the gyro reads about zero and the accelerometer about |g|; both are smoothed with a
+    ``window_s`` moving average first so sensor noise does not split a rest.
+    """
+    t = np.asarray(times_s, dtype=np.float64)
+    A = _rows("specific_force", specific_force, 3)
+    W = _rows("angular_velocity", angular_velocity, 3)
+    if t.shape != (len(A),) or len(W) != len(A):
+        raise ValueError(f"times_s {t.shape}, specific_force {A.shape}, angular_velocity {W.shape} must match")
+    if len(t) < 2:
+        return []
+    width = max(1, int(round(window_s / np.median(np.diff(t)))))
+    kernel = np.ones(width) / width
+    smooth = lambda x: np.convolve(x, kernel, mode="same")  # noqa: E731
+    rate = np.sqrt(sum(smooth(W[:, k]) ** 2 for k in range(3)))
+    accel_dev = np.abs(np.sqrt(sum(smooth(A[:, k]) ** 2 for k in range(3))) - gravity_mps2)
+    static = (rate < max_rate_rad_s) & (accel_dev < max_accel_dev_mps2)
+    edges = np.diff(np.concatenate([[0], static.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    return [(float(t[a]), float(t[b])) for a, b in zip(starts, stops) if t[b] - t[a] >= min_duration_s]
+
+
+def mean_in_intervals(times_s: np.ndarray, values: np.ndarray,
+                      intervals: list[tuple[float, float]]) -> np.ndarray:
+    """(K, D) mean of the (N, D) ``values`` stamped inside each of the K (start_s, end_s) intervals.
+
+    Works across clocks: the intervals may come from the IMU and the values from the F/T sensor.
+    """
+    t = np.asarray(times_s, dtype=np.float64)
+    V = np.asarray(values, dtype=np.float64)
+    if V.ndim != 2 or len(V) != len(t):
+        raise ValueError(f"values must be (N, D) with N = len(times_s) = {len(t)}, got {V.shape}")
+    out = []
+    for i, (start, end) in enumerate(intervals):
+        inside = (t >= start) & (t <= end)
+        if not inside.any():
+            raise ValueError(f"interval {i} ({start:.3f}-{end:.3f} s) holds no sample")
+        out.append(V[inside].mean(axis=0))
+    return np.array(out).reshape(len(intervals), V.shape[1])

@@ -1,0 +1,162 @@
+"""The handheld device's frames, mass properties and cameras, read from hardware/frames.yaml.
+
+One typed object, :class:`DeviceHardware`, serves the simulator (which builds the device from
+it), gravity compensation (the IMU-to-sensor rotation) and tracking (cube-to-TCP transform), so
+none of them hard-codes a number of the rig.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .config import hardware_dir
+from .geometry import invert_transform, make_transform, matrix_from_rpy_deg
+
+__all__ = ["CameraSpec", "GripperSpec", "ToolInertia", "DeviceHardware", "load_hardware"]
+
+SCHEMA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class ToolInertia:
+    """Mass (kg) and centre of mass (3,) in metres of a rigid part, in the ft frame."""
+
+    mass_kg: float
+    com_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class GripperSpec:
+    """Parallel-jaw gripper: opening range (m), and each jaw's mass (kg) and COM at zero opening
+    (right jaw, ft frame; the left jaw is its mirror image in x)."""
+
+    max_width_m: float
+    jaw_mass_kg: float
+    jaw_com_m: np.ndarray
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """A wrist camera: its optical frame (OpenCV convention), fields of view and native size."""
+
+    name: str
+    frame: str
+    model: str
+    fovx_deg: float
+    fovy_deg: float
+    width_px: int
+    height_px: int
+    rate_hz: float
+
+
+@dataclass(frozen=True)
+class DeviceHardware:
+    """Everything the kit knows about the rig. Transforms are (4, 4) in metres.
+
+    Attributes:
+        frame_parents: frame name -> parent frame name (None for the root, ``ft``).
+        frame_poses: frame name -> T_parent_frame.
+        tool: the part distal of the F/T sensor (what gravity compensation removes).
+        handle_mass_kg: the proximal part (handle, cameras, cube, brackets).
+        gripper, cameras: see their classes.
+        source: the file it was read from.
+    """
+
+    frame_parents: dict[str, str | None]
+    frame_poses: dict[str, np.ndarray]
+    tool: ToolInertia
+    handle_mass_kg: float
+    gripper: GripperSpec
+    cameras: dict[str, CameraSpec]
+    source: Path
+
+    def transform(self, target: str, source: str) -> np.ndarray:
+        """T_target_source: maps coordinates in frame ``source`` to frame ``target``."""
+        return invert_transform(self._to_root(target)) @ self._to_root(source)
+
+    def rotation(self, target: str, source: str) -> np.ndarray:
+        """R_target_source (3, 3), e.g. ``rotation('ft', 'imu')`` is the paper's R^ft_imu."""
+        return self.transform(target, source)[:3, :3]
+
+    def _to_root(self, name: str) -> np.ndarray:
+        if name not in self.frame_parents:
+            raise KeyError(f"unknown frame {name!r} in {self.source}; known: {sorted(self.frame_parents)}")
+        T = np.eye(4)
+        while name is not None:
+            T = self.frame_poses[name] @ T
+            name = self.frame_parents[name]
+        return T
+
+
+def _vector(value, n: int, where: str) -> np.ndarray:
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (n,) or not np.all(np.isfinite(array)):
+        raise ValueError(f"{where} must be {n} finite numbers, got {value!r}")
+    return array
+
+
+def load_hardware(path: str | Path | None = None) -> DeviceHardware:
+    """Read frames.yaml (default: hardware/frames.yaml of the kit) into a :class:`DeviceHardware`.
+
+    Raises ValueError naming the file and key when a value is missing or malformed, or when the
+    frames do not form one tree rooted at ``ft``.
+    """
+    path = Path(path) if path is not None else hardware_dir() / "frames.yaml"
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"device description not found: {path}") from None
+    try:
+        if raw.get("schema_version") != SCHEMA_VERSION:
+            raise ValueError(f"schema_version must be {SCHEMA_VERSION}, got {raw.get('schema_version')!r}")
+        parents: dict[str, str | None] = {}
+        poses: dict[str, np.ndarray] = {}
+        for name, entry in raw["frames"].items():
+            parents[name] = entry.get("parent")
+            if parents[name] is None:
+                poses[name] = np.eye(4)
+            else:
+                pos = _vector(entry["pos"], 3, f"frames.{name}.pos")
+                rpy = _vector(entry["rpy_deg"], 3, f"frames.{name}.rpy_deg")
+                poses[name] = make_transform(matrix_from_rpy_deg(rpy), pos)
+        roots = [n for n, p in parents.items() if p is None]
+        if roots != ["ft"]:
+            raise ValueError(f"frames must have exactly one root, 'ft'; roots found: {roots}")
+        for name in parents:
+            seen = {name}
+            parent = parents[name]
+            while parent is not None:
+                if parent not in parents:
+                    raise ValueError(f"frames.{name}: unknown parent {parent!r}")
+                if parent in seen:
+                    raise ValueError(f"frames.{name}: cycle through {parent!r}")
+                seen.add(parent)
+                parent = parents[parent]
+        tool = ToolInertia(float(raw["tool"]["mass_kg"]), _vector(raw["tool"]["com_m"], 3, "tool.com_m"))
+        g = raw["gripper"]
+        gripper = GripperSpec(float(g["max_width_m"]), float(g["jaw_mass_kg"]),
+                              _vector(g["jaw_com_m"], 3, "gripper.jaw_com_m"))
+        cameras = {}
+        for name, c in raw["cameras"].items():
+            if c["frame"] not in parents:
+                raise ValueError(f"cameras.{name}.frame: unknown frame {c['frame']!r}")
+            cameras[name] = CameraSpec(name=name, frame=c["frame"], model=str(c["model"]),
+                                       fovx_deg=float(c["fovx_deg"]), fovy_deg=float(c["fovy_deg"]),
+                                       width_px=int(c["width_px"]), height_px=int(c["height_px"]),
+                                       rate_hz=float(c["rate_hz"]))
+        handle_mass = float(raw["handle"]["mass_kg"])
+    except KeyError as e:
+        raise ValueError(f"{path}: missing key {e}") from None
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{path}: {e}") from None
+    jaws_mass = 2 * gripper.jaw_mass_kg
+    if not tool.mass_kg > jaws_mass:
+        raise ValueError(f"{path}: tool.mass_kg ({tool.mass_kg}) must exceed the two jaws ({jaws_mass})")
+    for needed in ("tcp", "cube", "imu"):
+        if needed not in parents:
+            raise ValueError(f"{path}: frames must define {needed!r}")
+    return DeviceHardware(parents, poses, tool, handle_mass, gripper, cameras, path)

@@ -1,0 +1,379 @@
+"""The simulated ManipForce handheld device, built from hardware/frames.yaml and markers.yaml.
+
+Body tree (names carry a prefix, ``device/`` by default)::
+
+    handle   free joint; pistol grip, proximal half of the F/T sensor, both wrist cameras with
+             the IMU, the ArUco cube on its bracket. Held by a soft weld to a mocap ``target``.
+    └─ tool  welded to the handle at the sensor's measuring frame (``ft`` site): gripper
+             housing, linear guide, everything the F/T sensor carries.
+       ├─ jaw_left   slide joint along -x, fingertip pad, marker 6
+       └─ jaw_right  slide joint along +x, fingertip pad, marker 7 (jaws coupled, one actuator)
+
+MuJoCo's force and torque sensors at the ``ft`` site report the interaction between ``tool``
+and ``handle`` and so include the weight of every body distal of the site, exactly like the
+real sensor. :class:`Device` converts them to the kit's convention: the wrench the tool exerts
+on the sensor, in the ft frame, so that a resting tool reads ``m g_ft`` with ``g_ft`` the gravity
+vector (pointing down) in the sensor frame, as the paper writes it.
+
+The weld is the compliant mount: a scene poses or moves the device by moving the mocap target
+(a hand in demonstrations, a compliance controller on a robot).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ..geometry import make_transform, matrix_from_quat_wxyz, quat_wxyz_from_matrix
+from ..hardware import DeviceHardware, ToolInertia, load_hardware
+from ..markers import MarkerLayout, load_marker_layout, marker_image
+
+__all__ = ["MountSpec", "add_device", "build_device_scene", "Device"]
+
+# Texture resolution of the printed markers: 6000 px/m puts a whole number of pixels in every
+# marker cell (48 mm / 8 cells and 20 mm / 8 cells), so edges stay crisp in renderings.
+_TEXTURE_PX_PER_M = 6000.0
+# MuJoCo cameras look along -z with y up; OpenCV optical frames look along +z with y down.
+_R_OPTICAL_TO_MUJOCO_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+_WHITE = [0.93, 0.93, 0.93, 1.0]
+_DARK = [0.18, 0.19, 0.21, 1.0]
+_ALU = [0.62, 0.64, 0.67, 1.0]
+_BLUE = [0.20, 0.35, 0.65, 1.0]
+
+
+@dataclass(frozen=True)
+class MountSpec:
+    """The soft weld between the mocap target and the handle (MuJoCo's solref semantics).
+
+    Attributes:
+        time_constant_s: how fast the device converges to its target; 0.02-0.05 s is stable at
+            dt = 1 ms, stiffer welds spike in contact.
+        damping_ratio: 1 is critically damped.
+    """
+
+    time_constant_s: float = 0.03
+    damping_ratio: float = 1.0
+
+
+def _quat(R: np.ndarray) -> list[float]:
+    return list(quat_wxyz_from_matrix(R))
+
+
+def _add_box(body, name: str, center, half_size, rgba, *, collide: bool = False, material: str = "",
+             R: np.ndarray | None = None):
+    geom = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(center),
+                         size=list(half_size), rgba=list(rgba))
+    if R is not None:
+        geom.quat = _quat(R)
+    if material:
+        geom.material = material
+    geom.contype = geom.conaffinity = 1 if collide else 0
+    geom.group = 0 if collide else 1
+    geom.mass = 0.0
+    return geom
+
+
+def _add_marker_texture(spec: mujoco.MjSpec, layout: MarkerLayout, marker_id: int,
+                        marker_m: float, plate_m: float, name: str) -> str:
+    marker_px = int(round(marker_m * _TEXTURE_PX_PER_M))
+    plate_px = int(round(plate_m * _TEXTURE_PX_PER_M))
+    gray = marker_image(layout, marker_id, marker_px, plate_px)
+    # MuJoCo maps texture row 0 to the face's +y side, which is the marker's top edge.
+    rgb = np.ascontiguousarray(np.repeat(gray[:, :, None], 3, axis=2))
+    tex = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=plate_px,
+                           height=plate_px, nchannel=3)
+    tex.data = rgb.tobytes()
+    mat = spec.add_material(name=name)
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
+    return name
+
+
+def _set_inertial(body, mass_kg: float, com: np.ndarray, half_size: np.ndarray) -> None:
+    """Explicit inertia of a solid box of ``half_size`` centred on ``com``."""
+    a, b, c = 2 * np.asarray(half_size)
+    body.explicitinertial = True
+    body.mass = float(mass_kg)
+    body.ipos = list(com)
+    body.inertia = [mass_kg * (b * b + c * c) / 12, mass_kg * (a * a + c * c) / 12,
+                    mass_kg * (a * a + b * b) / 12]
+
+
+def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "device/",
+               hardware: DeviceHardware | None = None, markers: MarkerLayout | None = None,
+               mount: MountSpec = MountSpec(), jaw_kp_n_per_m: float = 400.0) -> None:
+    """Add the device (bodies, textures, sensors, gripper actuator, mocap mount) to ``spec``.
+
+    Args:
+        spec: the scene to add to; its worldbody receives ``{prefix}handle`` and ``{prefix}target``.
+        T_world_ft: (4, 4) initial pose of the F/T sensor frame in the world, metres.
+        prefix: prepended to every name, so one scene can hold several devices.
+        hardware, markers: device description (default: the kit's hardware/ files).
+        mount: the compliant mount to the mocap target.
+        jaw_kp_n_per_m: stiffness of the gripper position servo.
+    """
+    hw = hardware or load_hardware()
+    layout = markers or load_marker_layout()
+    T_world_ft = np.asarray(T_world_ft, dtype=np.float64)
+    p = prefix
+
+    # --- mocap target (the hand or the robot's compliance set-point) ---
+    target = spec.worldbody.add_body(name=f"{p}target", mocap=True, pos=list(T_world_ft[:3, 3]),
+                                     quat=_quat(T_world_ft[:3, :3]))
+    target.add_site(name=f"{p}target_site", size=[0.004], rgba=[0.9, 0.3, 0.2, 0.4], group=4)
+
+    # --- handle: proximal of the sensor ---
+    handle = spec.worldbody.add_body(name=f"{p}handle", pos=list(T_world_ft[:3, 3]),
+                                     quat=_quat(T_world_ft[:3, :3]))
+    handle.add_freejoint(name=f"{p}free")
+    _set_inertial(handle, hw.handle_mass_kg, np.array([0.0, -0.02, -0.04]), np.array([0.04, 0.06, 0.04]))
+    sensor = handle.add_geom(name=f"{p}sensor_body", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                             pos=[0, 0, -0.009], size=[0.035, 0.009], rgba=_ALU)
+    grip = handle.add_geom(name=f"{p}grip", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                           fromto=[0, -0.02, -0.03, 0, -0.12, -0.07], size=[0.017], rgba=_DARK)
+    T_ft_cube = hw.transform("ft", layout.cube_frame)
+    # Bracket: up behind the wide camera, then forward into the cube's unmarked back face.
+    cube_back = T_ft_cube[:3, 3] - T_ft_cube[:3, 2] * layout.cube_edge_m / 2
+    riser = handle.add_geom(name=f"{p}cube_riser", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                            fromto=[0, 0.03, -0.035, 0, cube_back[1], -0.035], size=[0.006], rgba=_DARK)
+    post = handle.add_geom(name=f"{p}cube_arm", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                           fromto=[0, cube_back[1], -0.035, *cube_back], size=[0.006], rgba=_DARK)
+    for geom in (sensor, grip, riser, post):
+        geom.contype = geom.conaffinity = 0
+        geom.group = 1
+        geom.mass = 0.0
+
+    # Cube: a white core with one textured plate per marker face.
+    half = layout.cube_edge_m / 2
+    _add_box(handle, f"{p}cube", T_ft_cube[:3, 3], [half * 0.999] * 3, _WHITE, R=T_ft_cube[:3, :3])
+    plate_half_thickness = 0.0004
+    for face in layout.faces:
+        material = _add_marker_texture(spec, layout, face.marker_id, layout.cube_marker_m,
+                                       layout.cube_edge_m, f"{p}aruco_{face.marker_id}")
+        T = T_ft_cube @ face.T_cube_face
+        center = T[:3, 3] - T[:3, 2] * plate_half_thickness
+        _add_box(handle, f"{p}cube_face_{face.marker_id}", center, [half, half, plate_half_thickness],
+                 _WHITE, material=material, R=T[:3, :3])
+
+    # Wrist cameras (OpenCV optical frames in frames.yaml) with their housings, and the IMU.
+    for cam in hw.cameras.values():
+        T = hw.transform("ft", cam.frame)
+        handle.add_camera(name=f"{p}{cam.name}", pos=list(T[:3, 3]),
+                          quat=_quat(T[:3, :3] @ _R_OPTICAL_TO_MUJOCO_CAMERA), fovy=cam.fovy_deg)
+        housing = [0.045, 0.012, 0.011] if cam.name == "wide" else [0.021, 0.021, 0.011]
+        _add_box(handle, f"{p}{cam.name}_housing", T[:3, 3] - T[:3, 2] * 0.012, housing, _DARK, R=T[:3, :3])
+    T_ft_imu = hw.transform("ft", "imu")
+    handle.add_site(name=f"{p}imu", pos=list(T_ft_imu[:3, 3]), quat=_quat(T_ft_imu[:3, :3]),
+                    size=[0.003], group=4)
+
+    # --- tool: distal of the sensor; its mass and COM (jaws included) come from frames.yaml ---
+    tool = handle.add_body(name=f"{p}tool")
+    jaw_mass = hw.gripper.jaw_mass_kg
+    jaw_com_right = hw.gripper.jaw_com_m
+    jaw_com_left = jaw_com_right * [-1, 1, 1]
+    housing_mass = hw.tool.mass_kg - 2 * jaw_mass
+    housing_com = (hw.tool.mass_kg * hw.tool.com_m - jaw_mass * (jaw_com_left + jaw_com_right)) / housing_mass
+    _set_inertial(tool, housing_mass, housing_com, np.array([0.045, 0.025, 0.045]))
+    tool.add_site(name=f"{p}ft", size=[0.004], group=4)
+    T_ft_tcp = hw.transform("ft", "tcp")
+    tool.add_site(name=f"{p}tcp", pos=list(T_ft_tcp[:3, 3]), quat=_quat(T_ft_tcp[:3, :3]),
+                  size=[0.004], rgba=[0.1, 0.8, 0.2, 1], group=4)
+    flange = tool.add_geom(name=f"{p}flange", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[0, 0, 0.004],
+                           size=[0.035, 0.004], rgba=_ALU)
+    flange.contype = flange.conaffinity = 0
+    flange.group = 1
+    flange.mass = 0.0
+    _add_box(tool, f"{p}housing", [0, 0, 0.04], [0.05, 0.015, 0.032], _BLUE, collide=True)
+    _add_box(tool, f"{p}guide", [0, -0.006, 0.08], [0.062, 0.006, 0.008], _ALU)
+
+    # --- jaws: coupled slide joints, width = 2 q ---
+    max_half = hw.gripper.max_width_m / 2
+    for side, sign in (("left", -1.0), ("right", 1.0)):
+        jaw = tool.add_body(name=f"{p}jaw_{side}")
+        jaw.add_joint(name=f"{p}jaw_{side}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[sign, 0, 0],
+                      range=[0.0, max_half], damping=2.0, armature=0.01)
+        _set_inertial(jaw, jaw_mass, jaw_com_right * [sign, 1, 1], np.array([0.01, 0.012, 0.05]))
+        _add_box(jaw, f"{p}jaw_{side}_carriage", [sign * 0.013, 0.0, 0.115], [0.013, 0.013, 0.016], _DARK)
+        # The finger's inner face lies on the jaw's x = 0 plane, so the opening is exactly 2 q.
+        finger = _add_box(jaw, f"{p}jaw_{side}_finger", [sign * 0.004, 0.0, 0.173],
+                          [0.004, 0.012, 0.042], _DARK, collide=True)
+        finger.solref = [0.01, 1.0]  # compliant fingertip (the rig's pin-ray pads)
+        finger.friction = [1.2, 0.01, 0.001]
+        marker_id = layout.jaw_ids[side]
+        material = _add_marker_texture(spec, layout, marker_id, layout.jaw_marker_m, layout.jaw_plate_m,
+                                       f"{p}aruco_{marker_id}")
+        # On the carriage's +y face, marker up along +z (toward the fingertips).
+        R_face = np.array([[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]])
+        _add_box(jaw, f"{p}jaw_{side}_marker", [sign * 0.013, 0.013 + plate_half_thickness, 0.115],
+                 [layout.jaw_plate_m / 2, layout.jaw_plate_m / 2, plate_half_thickness], _WHITE,
+                 material=material, R=R_face)
+    spec.add_exclude(bodyname1=f"{p}jaw_left", bodyname2=f"{p}jaw_right")
+    coupling = spec.add_equality(name=f"{p}jaw_coupling", type=mujoco.mjtEq.mjEQ_JOINT,
+                                 name1=f"{p}jaw_left", name2=f"{p}jaw_right")
+    coupling.data[:5] = [0, 1, 0, 0, 0]  # q_left = q_right
+    gripper = spec.add_actuator(name=f"{p}gripper", target=f"{p}jaw_right",
+                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    gripper.set_to_position(kp=jaw_kp_n_per_m, kv=20.0)
+    gripper.gear[0] = 2.0  # actuator length = 2 q = jaw opening, so ctrl is the opening in metres
+    gripper.ctrlrange = [0.0, hw.gripper.max_width_m]
+    gripper.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+
+    # --- the compliant mount ---
+    weld = spec.add_equality(name=f"{p}mount", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                             name1=f"{p}handle", name2=f"{p}target",
+                             solref=[mount.time_constant_s, mount.damping_ratio])
+    # anchor 0, relative pose identity (the handle sits on its target), full torque coupling.
+    weld.data[:12] = [0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 1]
+
+    # --- sensors ---
+    for kind, name in ((mujoco.mjtSensor.mjSENS_FORCE, "ft_force"), (mujoco.mjtSensor.mjSENS_TORQUE, "ft_torque")):
+        spec.add_sensor(name=f"{p}{name}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{p}ft")
+    for kind, name in ((mujoco.mjtSensor.mjSENS_ACCELEROMETER, "imu_accel"), (mujoco.mjtSensor.mjSENS_GYRO, "imu_gyro")):
+        spec.add_sensor(name=f"{p}{name}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{p}imu")
+
+
+def build_device_scene(T_world_ft: np.ndarray | None = None, *, timestep_s: float = 0.001,
+                       with_floor: bool = True, **device_kwargs) -> mujoco.MjSpec:
+    """A minimal scene: floor, lights, an overview camera and one device (see :func:`add_device`).
+
+    The default pose holds the gripper pointing down 0.45 m above the floor. Shadows are off and
+    the offscreen buffer is 1280 x 800: CPU rendering with shadows is 10-100x slower.
+    """
+    if T_world_ft is None:
+        T_world_ft = make_transform(np.diag([-1.0, 1.0, -1.0]), np.array([0.0, 0.0, 0.45]))
+    spec = mujoco.MjSpec()
+    spec.modelname = "manipforce_device"
+    spec.option.timestep = timestep_s
+    spec.visual.quality.shadowsize = 0
+    spec.visual.global_.offwidth = 1280
+    spec.visual.global_.offheight = 800
+    sky = spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
+                           builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=256, height=256,
+                           rgb1=[0.85, 0.88, 0.92], rgb2=[0.55, 0.6, 0.68])
+    sky.name = "sky"
+    spec.worldbody.add_light(name="key", pos=[0.6, -0.6, 1.6], dir=[-0.4, 0.4, -1.0], diffuse=[0.7] * 3)
+    spec.worldbody.add_light(name="fill", pos=[-0.6, 0.6, 1.4], dir=[0.4, -0.4, -1.0], diffuse=[0.4] * 3)
+    if with_floor:
+        floor = spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.05],
+                                        rgba=[0.82, 0.8, 0.76, 1])
+        floor.mass = 0.0
+    eye = np.asarray(T_world_ft)[:3, 3] + [0.32, -0.32, 0.18]
+    spec.worldbody.add_camera(name="overview", pos=list(eye),
+                              quat=_quat(_look_at(eye, np.asarray(T_world_ft)[:3, 3] + [0, 0, -0.06])), fovy=45)
+    add_device(spec, T_world_ft, **device_kwargs)
+    return spec
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Rotation of a MuJoCo camera at ``eye`` looking at ``target`` (camera -z toward target)."""
+    back = eye - target
+    back = back / np.linalg.norm(back)
+    right = np.cross(up, back)
+    right /= np.linalg.norm(right)
+    return np.stack([right, np.cross(back, right), back], axis=1)
+
+
+class Device:
+    """Named access to one device in a compiled model.
+
+    Args:
+        model, data: the compiled scene holding the device.
+        prefix: the prefix given to :func:`add_device`.
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, prefix: str = "device/"):
+        self.model, self.data, self.prefix = model, data, prefix
+
+        def find(kind, name):
+            index = mujoco.mj_name2id(model, kind, prefix + name)
+            if index < 0:
+                raise KeyError(f"model has no {kind.name[6:].lower()} named {prefix + name!r}")
+            return index
+
+        self._handle = find(mujoco.mjtObj.mjOBJ_BODY, "handle")
+        self._tool = find(mujoco.mjtObj.mjOBJ_BODY, "tool")
+        self._mocap = int(model.body_mocapid[find(mujoco.mjtObj.mjOBJ_BODY, "target")])
+        self._ft_site = find(mujoco.mjtObj.mjOBJ_SITE, "ft")
+        self._tcp_site = find(mujoco.mjtObj.mjOBJ_SITE, "tcp")
+        self._imu_site = find(mujoco.mjtObj.mjOBJ_SITE, "imu")
+        self._gripper = find(mujoco.mjtObj.mjOBJ_ACTUATOR, "gripper")
+        self._jaw_qpos = model.jnt_qposadr[find(mujoco.mjtObj.mjOBJ_JOINT, "jaw_right")]
+        self._sensor = {name: (model.sensor_adr[i], model.sensor_dim[i])
+                        for name in ("ft_force", "ft_torque", "imu_accel", "imu_gyro")
+                        for i in [find(mujoco.mjtObj.mjOBJ_SENSOR, name)]}
+
+    def _read(self, name: str) -> np.ndarray:
+        adr, dim = self._sensor[name]
+        return self.data.sensordata[adr:adr + dim].copy()
+
+    # --- poses (world frame, (4, 4), metres) ---
+    def set_target(self, T_world_ft: np.ndarray) -> None:
+        """Move the mocap target the handle is welded to (the compliant mount's set-point)."""
+        T_world_ft = np.asarray(T_world_ft, dtype=np.float64)
+        self.data.mocap_pos[self._mocap] = T_world_ft[:3, 3]
+        # mju_mat2Quat rather than geometry's validated conversion: this runs every physics step.
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T_world_ft[:3, :3]).reshape(9))
+        self.data.mocap_quat[self._mocap] = quat
+
+    def target_pose(self) -> np.ndarray:
+        return make_transform(matrix_from_quat_wxyz(self.data.mocap_quat[self._mocap]),
+                              self.data.mocap_pos[self._mocap])
+
+    def _site_pose(self, site: int) -> np.ndarray:
+        return make_transform(self.data.site_xmat[site].reshape(3, 3), self.data.site_xpos[site])
+
+    def ft_pose(self) -> np.ndarray:
+        """T_world_ft of the F/T sensor's measuring frame."""
+        return self._site_pose(self._ft_site)
+
+    def tcp_pose(self) -> np.ndarray:
+        """T_world_tcp (ground truth)."""
+        return self._site_pose(self._tcp_site)
+
+    def imu_pose(self) -> np.ndarray:
+        return self._site_pose(self._imu_site)
+
+    # --- sensors (noise-free physics values; see sim.sensors for the sensor models) ---
+    def wrench(self) -> np.ndarray:
+        """(6,) [force N, torque Nm] the tool exerts on the sensor, in the ft frame.
+
+        MuJoCo reports the force and torque that the parent (handle) applies to the child (tool);
+        the sensor feels the opposite, the load the tool puts on it, so a resting tool reads
+        m g_ft + (r_com x m g_ft) as the paper's model says.
+        """
+        return -np.concatenate([self._read("ft_force"), self._read("ft_torque")])
+
+    def specific_force(self) -> np.ndarray:
+        """(3,) accelerometer reading in m/s^2 in the IMU frame: a - g, so +9.81 "up" at rest."""
+        return self._read("imu_accel")
+
+    def angular_velocity(self) -> np.ndarray:
+        """(3,) gyro reading in rad/s in the IMU frame."""
+        return self._read("imu_gyro")
+
+    def gravity_in_ft(self) -> np.ndarray:
+        """(3,) true gravity vector (m/s^2, pointing down) in the ft frame, for evaluation."""
+        return self.data.site_xmat[self._ft_site].reshape(3, 3).T @ self.model.opt.gravity
+
+    # --- gripper ---
+    def set_gripper_width(self, width_m: float) -> None:
+        lo, hi = self.model.actuator_ctrlrange[self._gripper]
+        if not lo <= width_m <= hi:
+            raise ValueError(f"gripper width {width_m} m outside [{lo}, {hi}]")
+        self.data.ctrl[self._gripper] = width_m
+
+    def gripper_width(self) -> float:
+        """Current opening between the fingertip pads, metres (ground truth)."""
+        return 2.0 * float(self.data.qpos[self._jaw_qpos])
+
+    # --- ground truth of the tool ---
+    def tool_inertia(self) -> ToolInertia:
+        """Mass and COM (ft frame) of everything distal of the sensor, from the compiled model
+        at the current jaw opening: the truth that tool identification should recover."""
+        T = self.ft_pose()
+        com_world = self.data.subtree_com[self._tool]
+        com_ft = T[:3, :3].T @ (com_world - T[:3, 3])
+        return ToolInertia(float(self.model.body_subtreemass[self._tool]), com_ft)
