@@ -22,12 +22,12 @@ Arrays: gravity (N, 3) in m/s^2 in the sensor frame; wrenches (N, 6) = [F (N), t
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from .files import write_json_atomic
 
 __all__ = ["STANDARD_GRAVITY_MPS2", "ToolParams", "identify_tool", "gravity_wrench", "compensate",
            "gravity_from_accelerometer", "to_sensor_frame", "estimate_gravity",
@@ -89,12 +89,7 @@ class ToolParams:
 
     def save(self, path: str | Path) -> None:
         """Write JSON atomically (a crash never leaves a half-written file)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            json.dump(self.to_dict(), f, indent=2)
-        os.replace(tmp, path)
+        write_json_atomic(path, self.to_dict())
 
     @classmethod
     def load(cls, path: str | Path) -> "ToolParams":
@@ -135,8 +130,8 @@ def identify_tool(gravity_sensor: np.ndarray, wrench: np.ndarray, *, min_spread:
     spreads = np.linalg.svd((G - G.mean(axis=0)) / norms.mean(), compute_uv=False) / np.sqrt(n)
     if spreads[1] < min_spread:
         raise ValueError(f"the {n} poses do not excite all axes: gravity directions spread "
-                         f"{spreads[0]:.3f} and {spreads[1]:.3f} (need both >= {min_spread}); "
-                         f"tilt the tool about two different axes")
+                         f"{spreads[0]:.3f} and {spreads[1]:.3f} (need both >= {min_spread}), so "
+                         f"they nearly lie on one line; add poses tilted about another axis")
 
     # Force: F_i = m g_i + b_F  ->  [g_i  I] [m, b_F]
     A_force = np.concatenate([G[:, :, None], np.broadcast_to(np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 4)

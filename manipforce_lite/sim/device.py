@@ -308,6 +308,11 @@ class Device:
         adr, dim = self._sensor[name]
         return self.data.sensordata[adr:adr + dim].copy()
 
+    def settle(self, duration_s: float = 0.5) -> None:
+        """Step physics for ``duration_s`` with the current target, letting the mount come to rest."""
+        for _ in range(int(round(duration_s / self.model.opt.timestep))):
+            mujoco.mj_step(self.model, self.data)
+
     # --- poses (world frame, (4, 4), metres) ---
     def set_target(self, T_world_ft: np.ndarray) -> None:
         """Move the mocap target the handle is welded to (the compliant mount's set-point)."""

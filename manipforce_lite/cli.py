@@ -1,0 +1,33 @@
+"""``manipforce-lite`` command line: run the notebooks (``reproduce``) without opening Jupyter."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .config import PROFILES, runs_dir
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="manipforce-lite", description=__doc__)
+    commands = parser.add_subparsers(dest="command", required=True)
+    reproduce = commands.add_parser("reproduce", help="run every notebook in order with papermill")
+    reproduce.add_argument("--profile", default="quick", choices=sorted(PROFILES))
+    reproduce.add_argument("--seed", type=int, default=None, help="override the profile's seed")
+    reproduce.add_argument("--only", default=None, help="run only notebooks whose name contains this")
+    reproduce.add_argument("--output-dir", default=None, help="default: runs/<profile>/")
+    args = parser.parse_args(argv)
+
+    if args.command == "reproduce":
+        from .runner import run_all
+
+        results = run_all(args.profile, args.output_dir, seed=args.seed, only=args.only)
+        total = sum(seconds for _, seconds in results)
+        out = args.output_dir or runs_dir(args.profile)
+        print(f"\n{len(results)} notebook(s) in {total:.0f} s; executed notebooks, figures and "
+              f"results are in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""Figures for the notebooks: camera renderings and F/T plots (matplotlib, no global style)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import matplotlib.pyplot as plt
+import mujoco
+import numpy as np
+
+__all__ = ["render_cameras", "show_images", "plot_compensation"]
+
+_AXIS_COLORS = ("tab:red", "tab:green", "tab:blue")
+
+
+def render_cameras(model: mujoco.MjModel, data: mujoco.MjData, cameras: Sequence[str], *,
+                   width_px: int = 320, height_px: int = 240) -> list[np.ndarray]:
+    """RGB images (height_px, width_px, 3) uint8 of the named cameras, in order.
+
+    The renderer is closed before returning, since GL contexts are a scarce resource on CPU
+    back ends (EGL/OSMesa).
+    """
+    renderer = mujoco.Renderer(model, height_px, width_px)
+    try:
+        images = []
+        for name in cameras:
+            if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name) < 0:
+                raise KeyError(f"model has no camera named {name!r}")
+            renderer.update_scene(data, camera=name)
+            images.append(renderer.render().copy())
+        return images
+    finally:
+        renderer.close()
+
+
+def show_images(images: Sequence[np.ndarray], titles: Sequence[str], *, width_in: float = 12.0):
+    """A row of images with titles; returns the figure."""
+    fig, axes = plt.subplots(1, len(images), figsize=(width_in, width_in / len(images) * 0.8))
+    for ax, image, title in zip(np.atleast_1d(axes), images, titles):
+        ax.imshow(image)
+        ax.set_title(title)
+        ax.axis("off")
+    fig.tight_layout()
+    return fig
+
+
+def plot_compensation(times_s: np.ndarray, raw: np.ndarray, compensated: np.ndarray, *,
+                      force_band_n: float | None = None, torque_band_nm: float | None = None,
+                      shaded: Sequence[tuple[float, float]] = (), title: str = ""):
+    """The paper's Fig. 4 layout: force (top) and torque (bottom), raw (left) vs compensated (right).
+
+    Args:
+        times_s: (N,); raw, compensated: (N, 6) wrenches [N, Nm].
+        force_band_n, torque_band_nm: draw +-band lines (the paper's +-1 N / +-0.15 Nm).
+        shaded: (start_s, end_s) intervals to shade, e.g. the rests.
+    """
+    fig, axes = plt.subplots(2, 2, figsize=(12, 5.5), sharex=True, sharey="row")
+    for col, (wrench, name) in enumerate(((raw, "raw"), (compensated, "compensated"))):
+        for row, (offset, unit, band) in enumerate(((0, "N", force_band_n), (3, "Nm", torque_band_nm))):
+            ax = axes[row, col]
+            for k, color in enumerate(_AXIS_COLORS):
+                label = ("F" if offset == 0 else "τ") + "xyz"[k]
+                ax.plot(times_s, wrench[:, offset + k], color=color, lw=0.8, label=label)
+            if band is not None:
+                for sign in (-1, 1):
+                    ax.axhline(sign * band, color="k", ls="--", lw=0.8)
+            for start, end in shaded:
+                ax.axvspan(start, end, color="0.9", zorder=0)
+            ax.set_ylabel(f"{'force' if offset == 0 else 'torque'} [{unit}]")
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_title(name)
+            if col == 1:
+                ax.legend(loc="upper right", fontsize=8, ncol=3)
+    for ax in axes[1]:
+        ax.set_xlabel("time [s]")
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return fig
