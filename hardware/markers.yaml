@@ -6,8 +6,8 @@
 #
 # Face frames: origin at the face centre; z = outward normal; x and y along the marker's
 # right and up edges (OpenCV's corner order: top-left, top-right, bottom-right, bottom-left).
-# `normal` and `up` name cube-frame axes. The -z face (toward the handle) carries the mount
-# and no marker.
+# `normal` and `up` name cube-frame axes. The -y face (toward the gripper) carries the mount
+# and no marker: the gripper housing below would hide it from the tracker anyway.
 schema_version: 1
 dictionary: DICT_6X6_100
 
@@ -20,7 +20,7 @@ cube:
     - {id: 1, normal: +x, up: +y}
     - {id: 2, normal: -x, up: +y}
     - {id: 3, normal: +z, up: +y}
-    - {id: 4, normal: -y, up: +z}
+    - {id: 4, normal: -z, up: +y}
 
 jaws:
   marker_m: 0.020

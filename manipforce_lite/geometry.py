@@ -19,6 +19,8 @@ actions whether the tracker sits left or right of the table.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -131,8 +133,12 @@ def matrix_from_rpy_deg(rpy_deg: np.ndarray) -> np.ndarray:
 def rpy_deg_from_matrix(R: np.ndarray) -> np.ndarray:
     """Inverse of :func:`matrix_from_rpy_deg`."""
     R = as_rotation_matrix(R)
-    return Rotation.from_matrix(R.reshape(-1, 3, 3)).as_euler("xyz", degrees=True).reshape(
-        R.shape[:-2] + (3,))
+    with warnings.catch_warnings():
+        # At gimbal lock scipy warns that the angles are not unique; the ones it returns still
+        # reproduce R, which is all frames.yaml needs.
+        warnings.simplefilter("ignore", UserWarning)
+        rpy = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_euler("xyz", degrees=True)
+    return rpy.reshape(R.shape[:-2] + (3,))
 
 
 def rotation_about_axis(axis: np.ndarray, angle_rad: float | np.ndarray) -> np.ndarray:

@@ -259,14 +259,20 @@ def find_static_intervals(times_s: np.ndarray, specific_force: np.ndarray, angul
     if len(t) < 2:
         return []
     width = max(1, int(round(window_s / np.median(np.diff(t)))))
-    kernel = np.ones(width) / width
-    smooth = lambda x: np.convolve(x, kernel, mode="same")  # noqa: E731
-    rate = np.sqrt(sum(smooth(W[:, k]) ** 2 for k in range(3)))
-    accel_dev = np.abs(np.sqrt(sum(smooth(A[:, k]) ** 2 for k in range(3))) - gravity_mps2)
+    rate = np.linalg.norm(_moving_average(W, width), axis=1)
+    accel_dev = np.abs(np.linalg.norm(_moving_average(A, width), axis=1) - gravity_mps2)
     static = (rate < max_rate_rad_s) & (accel_dev < max_accel_dev_mps2)
     edges = np.diff(np.concatenate([[0], static.astype(np.int8), [0]]))
     starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
     return [(float(t[a]), float(t[b])) for a, b in zip(starts, stops) if t[b] - t[a] >= min_duration_s]
+
+
+def _moving_average(values: np.ndarray, width: int) -> np.ndarray:
+    """Centred moving average of (N, D) values over ``width`` samples, edges padded by repetition."""
+    before, after = (width - 1) // 2, width // 2
+    padded = np.pad(values, ((before, after), (0, 0)), mode="edge")
+    cumulative = np.cumsum(np.vstack([np.zeros((1, values.shape[1])), padded]), axis=0)
+    return (cumulative[width:] - cumulative[:-width]) / width
 
 
 def mean_in_intervals(times_s: np.ndarray, values: np.ndarray,

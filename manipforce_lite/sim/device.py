@@ -134,13 +134,16 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
     grip = handle.add_geom(name=f"{p}grip", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
                            fromto=[0, -0.02, -0.03, 0, -0.12, -0.07], size=[0.017], rgba=_DARK)
     T_ft_cube = hw.transform("ft", layout.cube_frame)
-    # Bracket: up behind the wide camera, then forward into the cube's unmarked back face.
-    cube_back = T_ft_cube[:3, 3] - T_ft_cube[:3, 2] * layout.cube_edge_m / 2
-    riser = handle.add_geom(name=f"{p}cube_riser", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                            fromto=[0, 0.03, -0.035, 0, cube_back[1], -0.035], size=[0.006], rgba=_DARK)
-    post = handle.add_geom(name=f"{p}cube_arm", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
-                           fromto=[0, cube_back[1], -0.035, *cube_back], size=[0.006], rgba=_DARK)
-    for geom in (sensor, grip, riser, post):
+    # Bracket: up behind the wide camera, forward above it (outside its field of view), then up
+    # into the back half of the cube's unmarked bottom face.
+    cube_bottom = T_ft_cube[:3, 3] - T_ft_cube[:3, 1] * layout.cube_edge_m / 2
+    arm_y, arm_z = cube_bottom[1] - 0.015, cube_bottom[2] - 0.02
+    bracket = [handle.add_geom(name=f"{p}cube_bracket_{i}", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                               fromto=list(a) + list(b), size=[0.005], rgba=_DARK)
+               for i, (a, b) in enumerate((((0, 0.03, -0.035), (0, arm_y, -0.035)),
+                                           ((0, arm_y, -0.035), (0, arm_y, arm_z)),
+                                           ((0, arm_y, arm_z), (0, cube_bottom[1], arm_z))))]
+    for geom in (sensor, grip, *bracket):
         geom.contype = geom.conaffinity = 0
         geom.group = 1
         geom.mass = 0.0

@@ -1,0 +1,35 @@
+# manipforce-lite: `make reproduce` and `make test` do all set-up on a fresh machine.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-stamp
+PROFILE ?= quick
+# Offscreen MuJoCo rendering without a display (EGL; use MUJOCO_GL=osmesa where EGL is missing).
+export MUJOCO_GL ?= egl
+export PYTHONHASHSEED := 0
+
+.PHONY: venv reproduce test lab clean
+
+venv: $(STAMP)
+
+# torch first, pinned: pip then finds the CPU wheel and never pulls a CUDA build.
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet torch==2.13.0
+	$(PY) -m pip install --quiet -e ".[test]"
+	touch $(STAMP)
+
+reproduce: $(STAMP)
+	$(PY) -m manipforce_lite.cli reproduce --profile $(PROFILE)
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+lab: $(STAMP)
+	$(PY) -m pip install --quiet -e ".[lab]"
+	$(VENV)/bin/jupyter lab notebooks/
+
+clean:
+	rm -rf runs/ .pytest_cache .hypothesis

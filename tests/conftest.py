@@ -1,0 +1,23 @@
+import manipforce_lite  # noqa: F401  (first: selects the offscreen GL back end before mujoco loads)
+import mujoco
+import numpy as np
+import pytest
+from hypothesis import strategies as st
+
+from manipforce_lite.geometry import matrix_from_quat_wxyz
+from manipforce_lite.sim.device import Device, build_device_scene
+
+
+@pytest.fixture
+def device() -> Device:
+    """A freshly built device scene, settled at its default pose (gripper pointing down)."""
+    model = build_device_scene().compile()
+    dev = Device(model, mujoco.MjData(model))
+    dev.settle(0.3)
+    return dev
+
+
+_quat = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(
+    lambda q: np.linalg.norm(q) > 0.1)
+rotations = _quat.map(lambda q: matrix_from_quat_wxyz(np.array(q)))
+vectors = st.lists(st.floats(-2, 2, allow_nan=False), min_size=3, max_size=3).map(np.array)
