@@ -21,3 +21,9 @@ _quat = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filt
     lambda q: np.linalg.norm(q) > 0.1)
 rotations = _quat.map(lambda q: matrix_from_quat_wxyz(np.array(q)))
 vectors = st.lists(st.floats(-2, 2, allow_nan=False), min_size=3, max_size=3).map(np.array)
+
+# Property tests run on a shared 2-core CI machine: judge them by their assertions, not by time.
+from hypothesis import settings as _settings  # noqa: E402
+
+_settings.register_profile("kit", deadline=None)
+_settings.load_profile("kit")

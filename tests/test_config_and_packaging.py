@@ -1,0 +1,50 @@
+import re
+import tomllib
+
+import pytest
+import yaml
+
+from manipforce_lite.config import PROFILES, get_profile, repo_root, runs_dir
+
+
+def test_profiles_grow_from_smoke_to_full():
+    assert list(PROFILES) == ["smoke", "quick", "full"]
+    sizes = [PROFILES[name].gravity for name in PROFILES]
+    assert sizes[0].n_calibration_poses <= sizes[1].n_calibration_poses <= sizes[2].n_calibration_poses
+    assert sizes[0].hold_s <= sizes[1].hold_s <= sizes[2].hold_s
+
+
+def test_get_profile_and_seed_override():
+    assert get_profile("quick", seed=5).seed == 5
+    assert get_profile("quick").seed == PROFILES["quick"].seed
+    with pytest.raises(ValueError, match="unknown profile 'fast'"):
+        get_profile("fast")
+
+
+def test_runs_dir_can_be_redirected(monkeypatch, tmp_path):
+    assert runs_dir("smoke") == repo_root() / "runs" / "smoke"
+    monkeypatch.setenv("MANIPFORCE_RUNS_DIR", str(tmp_path))
+    assert runs_dir(PROFILES["full"]) == tmp_path / "full"
+
+
+def _name(requirement: str) -> str:
+    return re.split(r"[<>=!~\[ ;]", requirement, maxsplit=1)[0].lower()
+
+
+def test_environment_yml_mirrors_pyproject():
+    project = tomllib.loads((repo_root() / "pyproject.toml").read_text())["project"]
+    wanted = list(project["dependencies"])
+    for extra in project["optional-dependencies"].values():
+        wanted += extra
+    env = yaml.safe_load((repo_root() / "environment.yml").read_text())
+    pip_list = next(d["pip"] for d in env["dependencies"] if isinstance(d, dict))
+    assert sorted(pip_list) == sorted(wanted)
+
+
+def test_pins_and_forbidden_packages():
+    deps = tomllib.loads((repo_root() / "pyproject.toml").read_text())["project"]["dependencies"]
+    assert "torch==2.13.0" in deps and "mujoco==4.0.1" in deps
+    assert any(d.startswith("opencv-python-headless>=5.1,<5.2") for d in deps)
+    assert not {"timm", "torchvision"} & {_name(d) for d in deps}
+    makefile = (repo_root() / "Makefile").read_text()
+    assert makefile.index("torch==2.13.0") < makefile.index('-e ".[test]"')  # torch first

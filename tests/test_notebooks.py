@@ -1,0 +1,42 @@
+"""Notebook hygiene, and every notebook run top to bottom by papermill in the smoke profile."""
+
+import json
+
+import nbformat
+import pytest
+
+from manipforce_lite.runner import notebook_paths, run_notebook
+
+NOTEBOOKS = notebook_paths()
+
+
+def test_there_are_notebooks():
+    assert [p.name for p in NOTEBOOKS][:1] == ["01_gravity_compensation.ipynb"]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def test_notebook_hygiene(path):
+    nb = nbformat.read(path, as_version=4)
+    code = [c for c in nb.cells if c.cell_type == "code"]
+    assert not any(c.outputs or c.execution_count for c in code), "commit notebooks without outputs"
+    tagged = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
+    assert len(tagged) == 1, "exactly one cell tagged 'parameters'"
+    assert "profile =" in tagged[0].source
+    first = nb.cells[0]
+    assert first.cell_type == "markdown" and "learning goals" in first.source.lower()
+    assert "what to try" in nb.cells[-1].source.lower()
+
+
+@pytest.mark.notebook
+def test_01_gravity_compensation_smoke(tmp_path):
+    run_notebook(NOTEBOOKS[0], "smoke", tmp_path)
+    results = json.loads((tmp_path / "01_gravity_compensation.json").read_text())
+    assert results["profile"] == "smoke" and results["seed"] == 0
+    # Identification from the smoke profile's few short rests still meets the issue's targets.
+    assert results["mass_error_pct"] < 2.0
+    assert results["com_error_mm"] < 2.0
+    # The tilt test reaches the paper's raw magnitudes and compensation removes them.
+    assert 6.5 < results["raw_peak_force_n"] < 9.0
+    assert results["compensated_peak_force_n"] < 0.3 * results["raw_peak_force_n"]
+    for name in ("01_device.png", "01_fig4_compensation.png", "01_tool.json", "01_gravity_compensation.ipynb"):
+        assert (tmp_path / name).stat().st_size > 0
