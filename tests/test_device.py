@@ -135,3 +135,24 @@ def test_wrist_cameras_see_the_fingertips(device):
     # The fingers (dark) are in the middle column of both views.
     for image in images:
         assert image[20:80, 40:56].min() < 60
+
+
+def test_device_attaches_to_any_scene_under_its_own_prefix():
+    spec = mujoco.MjSpec()
+    spec.option.timestep = 0.001
+    spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1, 1, 0.1])
+    from manipforce_lite.sim.device import add_device
+    down = np.diag([-1.0, 1.0, -1.0])
+    add_device(spec, make_transform(down, np.array([0.3, 0.0, 0.5])), prefix="left/")
+    add_device(spec, make_transform(np.eye(3), np.array([-0.3, 0.0, 0.5])), prefix="right/")
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    left, right = Device(model, data, "left/"), Device(model, data, "right/")
+    left.settle(0.5)
+    assert np.allclose(left.ft_pose()[:3, 3], [0.3, 0, 0.5], atol=2e-3)
+    assert np.allclose(right.ft_pose()[:3, 3], [-0.3, 0, 0.5], atol=2e-3)
+    # Each sensor feels only its own tool: pointing down, gravity lies along +z of the ft frame.
+    assert np.allclose(left.wrench()[:3], [0, 0, 0.7 * 9.81], atol=0.05)
+    assert np.allclose(right.wrench()[:3], [0, 0, -0.7 * 9.81], atol=0.05)
+    with pytest.raises(KeyError, match="no body named 'middle/handle'"):
+        Device(model, data, "middle/")

@@ -86,3 +86,11 @@ def test_duplicate_marker_ids_are_rejected(tmp_path):
     path.write_text(yaml.safe_dump(raw))
     with pytest.raises(ValueError, match="unique"):
         load_marker_layout(path)
+
+
+def test_camera_fields_of_view_agree_with_their_aspect_ratio():
+    # A pinhole camera's horizontal and vertical fields of view are tied by the image's aspect.
+    for cam in load_hardware().cameras.values():
+        aspect = cam.width_px / cam.height_px
+        fovx = 2 * np.degrees(np.arctan(aspect * np.tan(np.deg2rad(cam.fovy_deg) / 2)))
+        assert abs(fovx - cam.fovx_deg) < 3.0, cam.name

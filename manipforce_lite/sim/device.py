@@ -62,6 +62,14 @@ def _quat(R: np.ndarray) -> list[float]:
     return list(quat_wxyz_from_matrix(R))
 
 
+def _set_collision(geom, collide: bool):
+    """Visual-only geoms (group 1) neither collide nor add mass: inertia is set explicitly."""
+    geom.contype = geom.conaffinity = 1 if collide else 0
+    geom.group = 0 if collide else 1
+    geom.mass = 0.0
+    return geom
+
+
 def _add_box(body, name: str, center, half_size, rgba, *, collide: bool = False, material: str = "",
              R: np.ndarray | None = None):
     geom = body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=list(center),
@@ -70,10 +78,7 @@ def _add_box(body, name: str, center, half_size, rgba, *, collide: bool = False,
         geom.quat = _quat(R)
     if material:
         geom.material = material
-    geom.contype = geom.conaffinity = 1 if collide else 0
-    geom.group = 0 if collide else 1
-    geom.mass = 0.0
-    return geom
+    return _set_collision(geom, collide)
 
 
 def _add_marker_texture(spec: mujoco.MjSpec, layout: MarkerLayout, marker_id: int,
@@ -144,9 +149,7 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
                                            ((0, arm_y, -0.035), (0, arm_y, arm_z)),
                                            ((0, arm_y, arm_z), (0, cube_bottom[1], arm_z))))]
     for geom in (sensor, grip, *bracket):
-        geom.contype = geom.conaffinity = 0
-        geom.group = 1
-        geom.mass = 0.0
+        _set_collision(geom, False)
 
     # Cube: a white core with one textured plate per marker face.
     half = layout.cube_edge_m / 2
@@ -185,9 +188,7 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
                   size=[0.004], rgba=[0.1, 0.8, 0.2, 1], group=4)
     flange = tool.add_geom(name=f"{p}flange", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[0, 0, 0.004],
                            size=[0.035, 0.004], rgba=_ALU)
-    flange.contype = flange.conaffinity = 0
-    flange.group = 1
-    flange.mass = 0.0
+    _set_collision(flange, False)
     _add_box(tool, f"{p}housing", [0, 0, 0.04], [0.05, 0.015, 0.032], _BLUE, collide=True)
     _add_box(tool, f"{p}guide", [0, -0.006, 0.08], [0.062, 0.006, 0.008], _ALU)
 
