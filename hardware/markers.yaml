@@ -25,5 +25,18 @@ cube:
 jaws:
   marker_m: 0.020
   plate_m: 0.026                     # white plate the marker is printed on
+  # Centre of the right jaw's marker with the jaws closed, in the ft frame (the left jaw's is
+  # mirrored in x). Each marker moves with its fingertip pad, so the opening is the markers'
+  # separation along x minus twice this x.
+  center_closed_m: [0.013, 0.0134, 0.115]
   left:  {id: 6}                     # jaw on the -x side of the ft frame
   right: {id: 7}                     # jaw on the +x side
+
+# ChArUco board for calibrating the tracker camera's intrinsics. Its own dictionary, so board
+# markers are never mistaken for the device's.
+charuco:
+  dictionary: DICT_5X5_100
+  squares_x: 7
+  squares_y: 5
+  square_m: 0.040
+  marker_m: 0.030

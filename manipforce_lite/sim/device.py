@@ -29,14 +29,19 @@ import numpy as np
 from ..geometry import make_transform, matrix_from_quat_wxyz, quat_wxyz_from_matrix
 from ..hardware import DeviceHardware, ToolInertia, load_hardware
 from ..markers import MarkerLayout, load_marker_layout, marker_image
+from .cameras import R_OPTICAL_TO_MUJOCO
+from .scene import look_at, new_scene
 
 __all__ = ["MountSpec", "add_device", "build_device_scene", "Device"]
 
-# Texture resolution of the printed markers: 6000 px/m puts a whole number of pixels in every
-# marker cell (48 mm / 8 cells and 20 mm / 8 cells), so edges stay crisp in renderings.
-_TEXTURE_PX_PER_M = 6000.0
-# MuJoCo cameras look along -z with y up; OpenCV optical frames look along +z with y down.
-_R_OPTICAL_TO_MUJOCO_CAMERA = np.diag([1.0, -1.0, -1.0])
+# Marker textures are power-of-two squares whose white margin is 1/16 of the texture, so the
+# marker's outer edges fall on texel boundaries of the first four mipmap levels. Otherwise the
+# box-filtered mipmaps a GPU samples at tracking distances move those edges inward by a tenth
+# of a pixel: a 0.3 % scale error, millimetres of depth. The plate is sized from the texture so
+# the black square is exactly markers.yaml's marker size (the plate margin comes out a little
+# narrower than on the printed sheets, which nothing measures).
+_CUBE_TEXTURE_PX = 512
+_JAW_TEXTURE_PX = 256
 
 _WHITE = [0.93, 0.93, 0.93, 1.0]
 _DARK = [0.18, 0.19, 0.21, 1.0]
@@ -81,19 +86,22 @@ def _add_box(body, name: str, center, half_size, rgba, *, collide: bool = False,
     return _set_collision(geom, collide)
 
 
-def _add_marker_texture(spec: mujoco.MjSpec, layout: MarkerLayout, marker_id: int,
-                        marker_m: float, plate_m: float, name: str) -> str:
-    marker_px = int(round(marker_m * _TEXTURE_PX_PER_M))
-    plate_px = int(round(plate_m * _TEXTURE_PX_PER_M))
-    gray = marker_image(layout, marker_id, marker_px, plate_px)
+def _add_marker_texture(spec: mujoco.MjSpec, layout: MarkerLayout, marker_id: int, marker_m: float,
+                        plate_m: float, texture_px: int, name: str) -> float:
+    """Add texture + material ``name`` for one marker; returns the plate edge (m) to draw it on."""
+    cells = layout.dictionary.markerSize + 2
+    marker_px = texture_px - 2 * (texture_px // 16)
+    if marker_px % cells or marker_m * texture_px / marker_px > plate_m:
+        raise ValueError(f"marker texture of {texture_px} px does not fit marker {marker_id} on its plate")
+    gray = marker_image(layout, marker_id, marker_px, texture_px)
     # MuJoCo maps texture row 0 to the face's +y side, which is the marker's top edge.
     rgb = np.ascontiguousarray(np.repeat(gray[:, :, None], 3, axis=2))
-    tex = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=plate_px,
-                           height=plate_px, nchannel=3)
+    tex = spec.add_texture(name=name, type=mujoco.mjtTexture.mjTEXTURE_2D, width=texture_px,
+                           height=texture_px, nchannel=3)
     tex.data = rgb.tobytes()
     mat = spec.add_material(name=name)
     mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = name
-    return name
+    return marker_m * texture_px / marker_px
 
 
 def _set_inertial(body, mass_kg: float, com: np.ndarray, half_size: np.ndarray) -> None:
@@ -156,18 +164,19 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
     _add_box(handle, f"{p}cube", T_ft_cube[:3, 3], [half * 0.999] * 3, _WHITE, R=T_ft_cube[:3, :3])
     plate_half_thickness = 0.0004
     for face in layout.faces:
-        material = _add_marker_texture(spec, layout, face.marker_id, layout.cube_marker_m,
-                                       layout.cube_edge_m, f"{p}aruco_{face.marker_id}")
+        material = f"{p}aruco_{face.marker_id}"
+        plate_m = _add_marker_texture(spec, layout, face.marker_id, layout.cube_marker_m,
+                                      layout.cube_edge_m, _CUBE_TEXTURE_PX, material)
         T = T_ft_cube @ face.T_cube_face
         center = T[:3, 3] - T[:3, 2] * plate_half_thickness
-        _add_box(handle, f"{p}cube_face_{face.marker_id}", center, [half, half, plate_half_thickness],
+        _add_box(handle, f"{p}cube_face_{face.marker_id}", center, [plate_m / 2, plate_m / 2, plate_half_thickness],
                  _WHITE, material=material, R=T[:3, :3])
 
     # Wrist cameras (OpenCV optical frames in frames.yaml) with their housings, and the IMU.
     for cam in hw.cameras.values():
         T = hw.transform("ft", cam.frame)
         handle.add_camera(name=f"{p}{cam.name}", pos=list(T[:3, 3]),
-                          quat=_quat(T[:3, :3] @ _R_OPTICAL_TO_MUJOCO_CAMERA), fovy=cam.fovy_deg)
+                          quat=_quat(T[:3, :3] @ R_OPTICAL_TO_MUJOCO), fovy=cam.fovy_deg)
         housing = [0.045, 0.012, 0.011] if cam.name == "wide" else [0.021, 0.021, 0.011]
         _add_box(handle, f"{p}{cam.name}_housing", T[:3, 3] - T[:3, 2] * 0.012, housing, _DARK, R=T[:3, :3])
     T_ft_imu = hw.transform("ft", "imu")
@@ -206,12 +215,14 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
         finger.solref = [0.01, 1.0]  # compliant fingertip (the rig's pin-ray pads)
         finger.friction = [1.2, 0.01, 0.001]
         marker_id = layout.jaw_ids[side]
-        material = _add_marker_texture(spec, layout, marker_id, layout.jaw_marker_m, layout.jaw_plate_m,
-                                       f"{p}aruco_{marker_id}")
+        material = f"{p}aruco_{marker_id}"
+        plate_m = _add_marker_texture(spec, layout, marker_id, layout.jaw_marker_m, layout.jaw_plate_m,
+                                      _JAW_TEXTURE_PX, material)
         # On the carriage's +y face, marker up along +z (toward the fingertips).
         R_face = np.array([[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]])
-        _add_box(jaw, f"{p}jaw_{side}_marker", [sign * 0.013, 0.013 + plate_half_thickness, 0.115],
-                 [layout.jaw_plate_m / 2, layout.jaw_plate_m / 2, plate_half_thickness], _WHITE,
+        center = layout.jaw_center_closed_m * [sign, 1, 1]
+        _add_box(jaw, f"{p}jaw_{side}_marker", center - [0, plate_half_thickness, 0],
+                 [plate_m / 2, plate_m / 2, plate_half_thickness], _WHITE,
                  material=material, R=R_face)
     spec.add_exclude(bodyname1=f"{p}jaw_left", bodyname2=f"{p}jaw_right")
     coupling = spec.add_equality(name=f"{p}jaw_coupling", type=mujoco.mjtEq.mjEQ_JOINT,
@@ -240,43 +251,18 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
 
 def build_device_scene(T_world_ft: np.ndarray | None = None, *, timestep_s: float = 0.001,
                        with_floor: bool = True, **device_kwargs) -> mujoco.MjSpec:
-    """A minimal scene: floor, lights, an overview camera and one device (see :func:`add_device`).
+    """A minimal scene: table top, lights, an overview camera and one device (see :func:`add_device`).
 
-    The default pose holds the gripper pointing down 0.45 m above the floor. Shadows are off and
-    the offscreen buffer is 1280 x 800: CPU rendering with shadows is 10-100x slower.
+    The default pose holds the gripper pointing down with its F/T sensor 0.45 m above the table.
     """
     if T_world_ft is None:
         T_world_ft = make_transform(np.diag([-1.0, 1.0, -1.0]), np.array([0.0, 0.0, 0.45]))
-    spec = mujoco.MjSpec()
-    spec.modelname = "manipforce_device"
-    spec.option.timestep = timestep_s
-    spec.visual.quality.shadowsize = 0
-    spec.visual.global_.offwidth = 1280
-    spec.visual.global_.offheight = 800
-    sky = spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
-                           builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=256, height=256,
-                           rgb1=[0.85, 0.88, 0.92], rgb2=[0.55, 0.6, 0.68])
-    sky.name = "sky"
-    spec.worldbody.add_light(name="key", pos=[0.6, -0.6, 1.6], dir=[-0.4, 0.4, -1.0], diffuse=[0.7] * 3)
-    spec.worldbody.add_light(name="fill", pos=[-0.6, 0.6, 1.4], dir=[0.4, -0.4, -1.0], diffuse=[0.4] * 3)
-    if with_floor:
-        floor = spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 0.05],
-                                        rgba=[0.82, 0.8, 0.76, 1])
-        floor.mass = 0.0
+    spec = new_scene(timestep_s=timestep_s, table=with_floor, name="manipforce_device")
     eye = np.asarray(T_world_ft)[:3, 3] + [0.32, -0.32, 0.18]
     spec.worldbody.add_camera(name="overview", pos=list(eye),
-                              quat=_quat(_look_at(eye, np.asarray(T_world_ft)[:3, 3] + [0, 0, -0.06])), fovy=45)
+                              quat=_quat(look_at(eye, np.asarray(T_world_ft)[:3, 3] + [0, 0, -0.06])), fovy=45)
     add_device(spec, T_world_ft, **device_kwargs)
     return spec
-
-
-def _look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """Rotation of a MuJoCo camera at ``eye`` looking at ``target`` (camera -z toward target)."""
-    back = eye - target
-    back = back / np.linalg.norm(back)
-    right = np.cross(up, back)
-    right /= np.linalg.norm(right)
-    return np.stack([right, np.cross(back, right), back], axis=1)
 
 
 class Device:
@@ -304,6 +290,9 @@ class Device:
         self._imu_site = find(mujoco.mjtObj.mjOBJ_SITE, "imu")
         self._gripper = find(mujoco.mjtObj.mjOBJ_ACTUATOR, "gripper")
         self._jaw_qpos = model.jnt_qposadr[find(mujoco.mjtObj.mjOBJ_JOINT, "jaw_right")]
+        self._jaw_left_qpos = model.jnt_qposadr[find(mujoco.mjtObj.mjOBJ_JOINT, "jaw_left")]
+        free = find(mujoco.mjtObj.mjOBJ_JOINT, "free")
+        self._free_qpos, self._free_qvel = model.jnt_qposadr[free], model.jnt_dofadr[free]
         self._sensor = {name: (model.sensor_adr[i], model.sensor_dim[i])
                         for name in ("ft_force", "ft_torque", "imu_accel", "imu_gyro")
                         for i in [find(mujoco.mjtObj.mjOBJ_SENSOR, name)]}
@@ -316,6 +305,20 @@ class Device:
         """Step physics for ``duration_s`` with the current target, letting the mount come to rest."""
         for _ in range(int(round(duration_s / self.model.opt.timestep))):
             mujoco.mj_step(self.model, self.data)
+
+    def place(self, T_world_ft: np.ndarray, gripper_width_m: float | None = None) -> None:
+        """Put the device at rest at ``T_world_ft`` (and the jaws at ``gripper_width_m``) without
+        simulating: sets the free joint, the mount's target and the jaws, then runs mj_forward.
+        For rendering and tracking studies where the path, not the dynamics, matters."""
+        T_world_ft = np.asarray(T_world_ft, dtype=np.float64)
+        self.set_target(T_world_ft)
+        self.data.qpos[self._free_qpos:self._free_qpos + 3] = T_world_ft[:3, 3]
+        self.data.qpos[self._free_qpos + 3:self._free_qpos + 7] = self.data.mocap_quat[self._mocap]
+        self.data.qvel[self._free_qvel:self._free_qvel + 6] = 0.0
+        if gripper_width_m is not None:
+            self.set_gripper_width(gripper_width_m)
+            self.data.qpos[self._jaw_qpos] = self.data.qpos[self._jaw_left_qpos] = gripper_width_m / 2
+        mujoco.mj_forward(self.model, self.data)
 
     # --- poses (world frame, (4, 4), metres) ---
     def set_target(self, T_world_ft: np.ndarray) -> None:
