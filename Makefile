@@ -9,7 +9,7 @@ PROFILE ?= quick
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED := 0
 
-.PHONY: venv reproduce test lab clean
+.PHONY: venv reproduce test lab markers clean
 
 venv: $(STAMP)
 
@@ -26,6 +26,9 @@ reproduce: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest
+
+markers: $(STAMP)
+	$(PY) -m manipforce_lite.cli markers
 
 lab: $(STAMP)
 	$(PY) -m pip install --quiet -e ".[lab]"

@@ -23,12 +23,14 @@ cube:
     - {id: 4, normal: -z, up: +y}
 
 jaws:
-  marker_m: 0.020
-  plate_m: 0.026                     # white plate the marker is printed on
+  # Larger than strictly needed on the hand: at 0.8 m a 1280 x 720 tracker resolves 28 mm
+  # markers with about 3 pixels per cell, the least ArUco decodes reliably.
+  marker_m: 0.028
+  plate_m: 0.032                     # white plate the marker is printed on
   # Centre of the right jaw's marker with the jaws closed, in the ft frame (the left jaw's is
   # mirrored in x). Each marker moves with its fingertip pad, so the opening is the markers'
   # separation along x minus twice this x.
-  center_closed_m: [0.013, 0.0134, 0.115]
+  center_closed_m: [0.016, 0.0134, 0.185]
   left:  {id: 6}                     # jaw on the -x side of the ft frame
   right: {id: 7}                     # jaw on the +x side
 

@@ -1,11 +1,12 @@
-"""``manipforce-lite`` command line: run the notebooks (``reproduce``) without opening Jupyter."""
+"""``manipforce-lite`` command line: run the notebooks (``reproduce``) without opening Jupyter, and
+print the device's marker sheets (``markers``)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from .config import PROFILES, runs_dir
+from .config import PROFILES, hardware_dir, runs_dir
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -16,6 +17,9 @@ def main(argv: list[str] | None = None) -> int:
     reproduce.add_argument("--seed", type=int, default=None, help="override the profile's seed")
     reproduce.add_argument("--only", default=None, help="run only notebooks whose name contains this")
     reproduce.add_argument("--output-dir", default=None, help="default: runs/<profile>/")
+    markers = commands.add_parser("markers", help="write printable marker and ChArUco sheets (PDF + PNG)")
+    markers.add_argument("--out", default=None, help="default: hardware/print/")
+    markers.add_argument("--dpi", type=int, default=300)
     args = parser.parse_args(argv)
 
     if args.command == "reproduce":
@@ -26,6 +30,12 @@ def main(argv: list[str] | None = None) -> int:
         out = args.output_dir or runs_dir(args.profile)
         print(f"\n{len(results)} notebook(s) in {total:.0f} s; executed notebooks, figures and "
               f"results are in {out}")
+    elif args.command == "markers":
+        from .markers import write_print_sheets
+
+        for path in write_print_sheets(args.out or hardware_dir() / "print", dpi=args.dpi):
+            print(path)
+        print("print at 100 % (no fit-to-page) and check the 50 mm bar")
     return 0
 
 

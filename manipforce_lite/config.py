@@ -13,7 +13,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["GravitySizes", "Profile", "PROFILES", "get_profile", "repo_root", "hardware_dir",
+__all__ = ["GravitySizes", "TrackingSizes", "Profile", "PROFILES", "get_profile", "repo_root", "hardware_dir",
            "data_dir", "runs_dir"]
 
 
@@ -39,21 +39,49 @@ class GravitySizes:
 
 
 @dataclass(frozen=True)
+class TrackingSizes:
+    """Sizes of chapter 02 (ArUco calibration and tracking).
+
+    Attributes:
+        n_calibration_views: ChArUco images for the tracker's intrinsics (>= 5).
+        duration_s: length of the tracked path at 30 Hz, seconds.
+        n_waypoints: poses the path visits.
+    """
+
+    n_calibration_views: int
+    duration_s: float
+    n_waypoints: int
+
+    def __post_init__(self) -> None:
+        if self.n_calibration_views < 5:
+            raise ValueError(f"n_calibration_views must be >= 5, got {self.n_calibration_views}")
+        if self.duration_s <= 0 or self.n_waypoints < 2:
+            raise ValueError(f"need duration_s > 0 and n_waypoints >= 2, got {self.duration_s}, {self.n_waypoints}")
+
+
+@dataclass(frozen=True)
 class Profile:
     """A named set of sizes with the seed every random draw of a run derives from."""
 
     name: str
     seed: int
     gravity: GravitySizes
+    tracking: TrackingSizes
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
 
 PROFILES: dict[str, Profile] = {
-    "smoke": Profile("smoke", seed=0, gravity=GravitySizes(n_calibration_poses=4, hold_s=0.4, move_s=0.5)),
-    "quick": Profile("quick", seed=0, gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5)),
-    "full": Profile("full", seed=0, gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0)),
+    "smoke": Profile("smoke", seed=0,
+                     gravity=GravitySizes(n_calibration_poses=4, hold_s=0.4, move_s=0.5),
+                     tracking=TrackingSizes(n_calibration_views=8, duration_s=2.0, n_waypoints=3)),
+    "quick": Profile("quick", seed=0,
+                     gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
+                     tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8)),
+    "full": Profile("full", seed=0,
+                    gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),
+                    tracking=TrackingSizes(n_calibration_views=60, duration_s=40.0, n_waypoints=24)),
 }
 
 

@@ -20,7 +20,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .geometry import as_rotation_matrix, interpolate_poses, invert_transform, make_transform
+from scipy.spatial.transform import Rotation
+
+from .geometry import as_rotation_matrix, interpolate_poses, invert_transform, make_transform, rotation_angle
 from .hardware import DeviceHardware
 from .markers import CameraCalibration, MarkerLayout, as_gray_image, marker_corners
 
@@ -383,8 +385,9 @@ def refine_trajectory(times_s: np.ndarray, observations, hardware: DeviceHardwar
     Steps, each with its parameter:
 
     1. **Outliers** (``max_jump_m`` = 10 mm, ``max_jump_deg`` = 5 deg, ``outlier_window`` = 5
-       frames): a pose farther than that from the median of its valid neighbours is rejected.
-       A hand moves well under 10 mm between 30 Hz frames in contact-rich work.
+       frames each side): a pose farther than that from a constant-velocity fit of its measured
+       neighbours is rejected. Hands accelerate little over 1/3 s, so a real pose stays within
+       a millimetre or two of the fit while a flipped or misdetected cube lands centimetres off.
     2. **Gaps** (``max_gap_s`` = 0.2 s): missing or rejected frames between two valid ones no
        farther apart are filled by linear position and slerp rotation interpolation; longer
        gaps stay invalid (NaN): inventing 0.2 s of motion would invent actions.
@@ -415,17 +418,22 @@ def refine_trajectory(times_s: np.ndarray, observations, hardware: DeviceHardwar
             T = tcp_pose(obs.T_cam_cube, hardware)
             P[k], R[k], measured[k] = T[:3, 3], T[:3, :3], True
 
-    # 1. outliers against the median of the neighbours
+    # 1. outliers: each pose against a straight-line (constant velocity) fit of its neighbours,
+    #    positions directly, rotations as rotation vectors about the neighbours' mean rotation.
     rejected = np.zeros(n, bool)
-    half = outlier_window
     for k in np.flatnonzero(measured):
-        nb = [j for j in range(max(0, k - half), min(n, k + half + 1)) if j != k and measured[j]]
-        if len(nb) < 2:
+        nb = [j for j in range(max(0, k - outlier_window), min(n, k + outlier_window + 1)) if j != k and measured[j]]
+        if len(nb) < 3:
             continue
-        jump = np.linalg.norm(P[k] - np.median(P[nb], axis=0))
-        R_med = _average_poses([make_transform(R[j], P[j]) for j in nb])[:3, :3]
-        angle = np.degrees(np.arccos(np.clip((np.trace(R_med.T @ R[k]) - 1) / 2, -1, 1)))
-        rejected[k] = jump > max_jump_m or angle > max_jump_deg
+        dt = t[nb] - t[k]
+        A = np.stack([np.ones_like(dt), dt], axis=1)
+        p_fit = np.linalg.lstsq(A, P[nb], rcond=None)[0][0]
+        R_ref = _average_poses([make_transform(R[j], P[j]) for j in nb])[:3, :3]
+        r_nb = Rotation.from_matrix(np.einsum("ji,njk->nik", R_ref, R[nb])).as_rotvec()
+        r_fit = np.linalg.lstsq(A, r_nb, rcond=None)[0][0]
+        R_fit = R_ref @ Rotation.from_rotvec(r_fit).as_matrix()
+        angle = np.degrees(rotation_angle(R_fit.T @ R[k]))
+        rejected[k] = np.linalg.norm(P[k] - p_fit) > max_jump_m or angle > max_jump_deg
     good = measured & ~rejected
     P[~good], R[~good] = np.nan, np.nan
 

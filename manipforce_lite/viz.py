@@ -8,7 +8,7 @@ import matplotlib.pyplot as plt
 import mujoco
 import numpy as np
 
-__all__ = ["render_cameras", "show_images", "plot_compensation"]
+__all__ = ["render_cameras", "show_images", "plot_compensation", "draw_tracking", "frames_html"]
 
 _AXIS_COLORS = ("tab:red", "tab:green", "tab:blue")
 
@@ -78,3 +78,57 @@ def plot_compensation(times_s: np.ndarray, raw: np.ndarray, compensated: np.ndar
         fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def draw_tracking(image: np.ndarray, detections: dict, K: np.ndarray, dist: np.ndarray,
+                  poses: Sequence[np.ndarray] = (), axis_m: float = 0.04) -> np.ndarray:
+    """Copy of an RGB image with detected marker corners (green, first corner red) and the
+    axes of each (4, 4) pose T_cam_frame in ``poses`` (x red, y green, z blue)."""
+    import cv2
+
+    out = np.ascontiguousarray(image.copy())
+    for marker_id, corners in detections.items():
+        pts = np.round(corners).astype(int)
+        cv2.polylines(out, [pts.reshape(-1, 1, 2)], True, (0, 200, 0), 1, cv2.LINE_AA)
+        cv2.circle(out, tuple(pts[0]), 3, (220, 0, 0), -1)
+        cv2.putText(out, str(marker_id), tuple(pts[0] + [4, -4]), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 120, 0), 1)
+    for T in poses:
+        rvec = cv2.Rodrigues(np.asarray(T)[:3, :3])[0]
+        # OpenCV draws axes in BGR order; the image is RGB, so swap x and z colours back.
+        bgr = cv2.cvtColor(out, cv2.COLOR_RGB2BGR)
+        cv2.drawFrameAxes(bgr, K, dist, rvec, np.asarray(T)[:3, 3], axis_m, 2)
+        out = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    return out
+
+
+def frames_html(frames: dict[str, np.ndarray], *, scale_m: float = 0.05, boxes: dict | None = None) -> str:
+    """A self-contained HTML page (meshcat) showing coordinate frames as RGB triads.
+
+    Args:
+        frames: name -> (4, 4) pose in a common frame, metres.
+        boxes: optional name -> ((4, 4) pose, (3,) size in metres, 0xRRGGBB colour) boxes.
+
+    The page needs no server or network to view; the meshcat server started to build it is
+    shut down before returning.
+    """
+    import contextlib
+    import io
+
+    import meshcat
+    import meshcat.geometry as g
+
+    with contextlib.redirect_stdout(io.StringIO()):  # it prints the URL of a server we shut down
+        vis = meshcat.Visualizer()
+    try:
+        for name, T in frames.items():
+            vis[f"frames/{name}"].set_object(g.triad(scale_m))
+            vis[f"frames/{name}"].set_transform(np.asarray(T, dtype=np.float64))
+        for name, (T, size, colour) in (boxes or {}).items():
+            vis[f"boxes/{name}"].set_object(g.Box(list(size)), g.MeshLambertMaterial(color=colour, opacity=0.6))
+            vis[f"boxes/{name}"].set_transform(np.asarray(T, dtype=np.float64))
+        return vis.static_html()
+    finally:
+        server = getattr(vis.window, "server_proc", None)
+        if server is not None:
+            server.kill()
+            server.wait()

@@ -94,3 +94,60 @@ def test_camera_fields_of_view_agree_with_their_aspect_ratio():
         aspect = cam.width_px / cam.height_px
         fovx = 2 * np.degrees(np.arctan(aspect * np.tan(np.deg2rad(cam.fovy_deg) / 2)))
         assert abs(fovx - cam.fovx_deg) < 3.0, cam.name
+
+
+def test_print_sheets_are_at_true_scale(tmp_path):
+    from PIL import Image
+
+    from manipforce_lite.markers import write_print_sheets
+
+    layout = load_marker_layout()
+    paths = write_print_sheets(tmp_path, layout, dpi=200)
+    assert sorted(p.name for p in paths) == ["charuco_board.pdf", "charuco_board.png", "device_markers.pdf",
+                                            "device_markers.png"]
+    px_per_mm = 200 / 25.4
+    sheet = Image.open(tmp_path / "device_markers.png")
+    assert np.allclose(sheet.info["dpi"], 200, atol=0.01)
+    assert np.allclose(sheet.size, np.array([210, 297]) * px_per_mm, atol=1)  # A4 portrait
+    corners, ids, _ = cv2.aruco.ArucoDetector(layout.dictionary).detectMarkers(np.asarray(sheet))
+    sides = {int(i): np.linalg.norm(np.diff(np.asarray(c).reshape(4, 2), axis=0), axis=1).mean()
+             for i, c in zip(ids.reshape(-1), corners)}
+    assert sorted(sides) == [0, 1, 2, 3, 4, 6, 7]
+    for marker_id, side_px in sides.items():
+        expected_mm = 1000 * (layout.jaw_marker_m if marker_id in (6, 7) else layout.cube_marker_m)
+        assert abs(side_px / px_per_mm - expected_mm) < 0.25, marker_id  # within a quarter millimetre
+    board = np.asarray(Image.open(tmp_path / "charuco_board.png"))
+    charuco, charuco_ids, _, _ = cv2.aruco.CharucoDetector(layout.charuco.board()).detectBoard(board)
+    assert len(charuco_ids) == (layout.charuco.squares_x - 1) * (layout.charuco.squares_y - 1)
+    square_px = np.linalg.norm(charuco[1, 0] - charuco[0, 0])
+    assert abs(square_px / px_per_mm - 1000 * layout.charuco.square_m) < 0.25
+    pdf = (tmp_path / "device_markers.pdf").read_bytes()
+    assert b"/MediaBox [ 0 0 595.2 841.92 ]" in pdf  # A4 in points: the PDF prints at the same scale
+
+
+def test_opencv_camera_matches_rendering():
+    """A small sphere rendered by MuJoCo lands where the OpenCV model projects it."""
+    import mujoco
+
+    from manipforce_lite.sim.cameras import fovy_deg_from_intrinsics, opencv_camera
+    from manipforce_lite.sim.scene import TrackerSpec, add_tracker_camera, new_scene
+    from manipforce_lite.viz import render_cameras
+
+    spec = new_scene(table=False)
+    add_tracker_camera(spec, TrackerSpec())
+    targets = [(0.05, 0.0, 0.2), (-0.15, 0.1, 0.05), (0.2, -0.1, 0.25)]
+    glow = spec.add_material(name="glow", emission=1.0, specular=0.0, rgba=[1, 0, 0, 1])  # evenly lit
+    for k, p in enumerate(targets):
+        spec.worldbody.add_geom(name=f"dot{k}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.004], pos=list(p),
+                                material=glow.name)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    camera = opencv_camera(model, data, "tracker", 1280, 720)
+    image = render_cameras(model, data, ["tracker"], width_px=1280, height_px=720)[0].astype(float)
+    red = (image[:, :, 0] - image[:, :, 1:].mean(axis=2)) > 80
+    for p in targets:
+        u, v = camera.project(np.array([p]))[0]
+        ys, xs = np.nonzero(red[int(v) - 12:int(v) + 13, int(u) - 12:int(u) + 13])
+        assert abs(xs.mean() + int(u) - 12 - u) < 0.25 and abs(ys.mean() + int(v) - 12 - v) < 0.25
+    assert np.isclose(fovy_deg_from_intrinsics(camera.K[1, 1], 720), TrackerSpec().fovy_deg)

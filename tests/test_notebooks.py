@@ -11,7 +11,7 @@ NOTEBOOKS = notebook_paths()
 
 
 def test_there_are_notebooks():
-    assert [p.name for p in NOTEBOOKS][:1] == ["01_gravity_compensation.ipynb"]
+    assert [p.name for p in NOTEBOOKS][:2] == ["01_gravity_compensation.ipynb", "02_aruco_calibration.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -39,4 +39,18 @@ def test_01_gravity_compensation_smoke(tmp_path):
     assert 6.5 < results["raw_peak_force_n"] < 9.0
     assert results["compensated_peak_force_n"] < 0.3 * results["raw_peak_force_n"]
     for name in ("01_device.png", "01_fig4_compensation.png", "01_tool.json", "01_gravity_compensation.ipynb"):
+        assert (tmp_path / name).stat().st_size > 0
+
+
+@pytest.mark.notebook
+def test_02_aruco_calibration_smoke(tmp_path):
+    run_notebook(NOTEBOOKS[1], "smoke", tmp_path)
+    results = json.loads((tmp_path / "02_aruco_calibration.json").read_text())
+    assert results["profile"] == "smoke" and results["frames"] > 30
+    # Even eight calibration views and a short path meet the targets.
+    assert results["intrinsics"]["fx_error_pct"] < 0.5 and results["intrinsics"]["rms_px"] < 0.5
+    assert results["cube_joint"]["detection rate"] > 0.7
+    assert results["cube_joint"]["median [mm]"] < 1.5
+    assert results["cube_joint"]["median [deg]"] < 0.3
+    for name in ("02_tracking_error.png", "02_frames.html", "print/device_markers.pdf", "print/charuco_board.png"):
         assert (tmp_path / name).stat().st_size > 0

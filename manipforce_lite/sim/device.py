@@ -32,7 +32,7 @@ from ..markers import MarkerLayout, load_marker_layout, marker_image
 from .cameras import R_OPTICAL_TO_MUJOCO
 from .scene import look_at, new_scene
 
-__all__ = ["MountSpec", "add_device", "build_device_scene", "Device"]
+__all__ = ["FINGERTIP_END_M", "MountSpec", "add_device", "build_device_scene", "Device"]
 
 # Marker textures are power-of-two squares whose white margin is 1/16 of the texture, so the
 # marker's outer edges fall on texel boundaries of the first four mipmap levels. Otherwise the
@@ -40,6 +40,8 @@ __all__ = ["MountSpec", "add_device", "build_device_scene", "Device"]
 # of a pixel: a 0.3 % scale error, millimetres of depth. The plate is sized from the texture so
 # the black square is exactly markers.yaml's marker size (the plate margin comes out a little
 # narrower than on the printed sheets, which nothing measures).
+# Where the fingertip pads end along the tool axis (ft z), for scenes that approach surfaces.
+FINGERTIP_END_M = 0.215
 _CUBE_TEXTURE_PX = 512
 _JAW_TEXTURE_PX = 256
 
@@ -208,9 +210,13 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
         jaw.add_joint(name=f"{p}jaw_{side}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[sign, 0, 0],
                       range=[0.0, max_half], damping=2.0, armature=0.01)
         _set_inertial(jaw, jaw_mass, jaw_com_right * [sign, 1, 1], np.array([0.01, 0.012, 0.05]))
+        # Carriage on the guide, and the flag carrying the jaw marker toward the fingertips,
+        # below the cube as the tracker sees the device.
         _add_box(jaw, f"{p}jaw_{side}_carriage", [sign * 0.013, 0.0, 0.115], [0.013, 0.013, 0.016], _DARK)
+        flag = layout.jaw_center_closed_m * [sign, 1, 1]
+        _add_box(jaw, f"{p}jaw_{side}_flag", [flag[0], 0.006, flag[2]], [0.016, 0.0068, 0.016], _DARK)
         # The finger's inner face lies on the jaw's x = 0 plane, so the opening is exactly 2 q.
-        finger = _add_box(jaw, f"{p}jaw_{side}_finger", [sign * 0.004, 0.0, 0.173],
+        finger = _add_box(jaw, f"{p}jaw_{side}_finger", [sign * 0.004, 0.0, FINGERTIP_END_M - 0.042],
                           [0.004, 0.012, 0.042], _DARK, collide=True)
         finger.solref = [0.01, 1.0]  # compliant fingertip (the rig's pin-ray pads)
         finger.friction = [1.2, 0.01, 0.001]
@@ -218,7 +224,7 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
         material = f"{p}aruco_{marker_id}"
         plate_m = _add_marker_texture(spec, layout, marker_id, layout.jaw_marker_m, layout.jaw_plate_m,
                                       _JAW_TEXTURE_PX, material)
-        # On the carriage's +y face, marker up along +z (toward the fingertips).
+        # On the flag's +y face, marker up along +z (toward the fingertips).
         R_face = np.array([[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]])
         center = layout.jaw_center_closed_m * [sign, 1, 1]
         _add_box(jaw, f"{p}jaw_{side}_marker", center - [0, plate_half_thickness, 0],
