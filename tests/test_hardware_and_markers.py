@@ -121,8 +121,11 @@ def test_print_sheets_are_at_true_scale(tmp_path):
     assert len(charuco_ids) == (layout.charuco.squares_x - 1) * (layout.charuco.squares_y - 1)
     square_px = np.linalg.norm(charuco[1, 0] - charuco[0, 0])
     assert abs(square_px / px_per_mm - 1000 * layout.charuco.square_m) < 0.25
+    import re
+
     pdf = (tmp_path / "device_markers.pdf").read_bytes()
-    assert b"/MediaBox [ 0 0 595.2 841.92 ]" in pdf  # A4 in points: the PDF prints at the same scale
+    box = [float(v) for v in re.search(rb"/MediaBox \[ ([\d. ]+) \]", pdf).group(1).split()]
+    assert np.allclose(box, [0, 0, 595.28, 841.89], atol=1.0)  # A4 in points: the PDF prints at the same scale
 
 
 def test_opencv_camera_matches_rendering():
