@@ -18,6 +18,8 @@ dependencies:
       - papermill>=2.6
       - ipykernel>=6.29
       - nbformat>=5.10
+      - pillow>=10.0
+      - meshcat>=0.3.2
       - pytest>=8.0
       - hypothesis>=6.100
       - jupyterlab>=4.2

@@ -1,4 +1,3 @@
-import cv2
 import mujoco
 import numpy as np
 import pytest
@@ -6,7 +5,9 @@ import pytest
 from manipforce_lite.geometry import make_transform, rotation_about_axis
 from manipforce_lite.hardware import load_hardware
 from manipforce_lite.markers import load_marker_layout, marker_corners
+from manipforce_lite.sim.cameras import opencv_camera
 from manipforce_lite.sim.device import Device, build_device_scene
+from manipforce_lite.tracking import MarkerDetector
 from manipforce_lite.viz import render_cameras
 
 
@@ -93,6 +94,8 @@ def _quat(R):
 
 
 def test_marker_textures_are_real_arucos_at_the_modelled_corners():
+    """Each marker, seen head-on, decodes to its id with its corners where markers.yaml and
+    frames.yaml put them (to a quarter of a pixel, with the kit's edge-refined corners)."""
     model, data, layout = _face_camera_scene()
     device = Device(model, data)
     device.set_gripper_width(0.06)
@@ -100,14 +103,13 @@ def test_marker_textures_are_real_arucos_at_the_modelled_corners():
     width, height = 640, 480
     ids = sorted([f.marker_id for f in layout.faces] + list(layout.jaw_ids.values()))
     images = render_cameras(model, data, [f"face_{i}" for i in ids], width_px=width, height_px=height)
-    detector = cv2.aruco.ArucoDetector(layout.dictionary)
+    detector = MarkerDetector(layout.dictionary)
     hw = load_hardware()
     T_world_cube = device.ft_pose() @ hw.transform("ft", layout.cube_frame)
     for marker_id, image in zip(ids, images):
-        corners, found, _ = detector.detectMarkers(cv2.cvtColor(image, cv2.COLOR_RGB2GRAY))
-        found = [int(i) for i in np.asarray(found).reshape(-1)]
-        assert marker_id in found, f"marker {marker_id} not detected (found {found})"
-        detected = np.asarray(corners[found.index(marker_id)]).reshape(4, 2)
+        found = detector.detect(image)
+        assert marker_id in found, f"marker {marker_id} not detected (found {sorted(found)})"
+        detected = found[marker_id]
         # Where the model says the corners are, projected by the camera's pinhole model.
         if marker_id in layout.jaw_ids.values():
             side = next(s for s, i in layout.jaw_ids.items() if i == marker_id)
@@ -119,12 +121,8 @@ def test_marker_textures_are_real_arucos_at_the_modelled_corners():
             T_face = T_world_cube @ layout.face(marker_id).T_cube_face
             size = layout.cube_marker_m
         points = marker_corners(size) @ T_face[:3, :3].T + T_face[:3, 3]
-        cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, f"face_{marker_id}")
-        R_cv = data.cam_xmat[cam].reshape(3, 3) @ np.diag([1.0, -1.0, -1.0])
-        local = (points - data.cam_xpos[cam]) @ R_cv
-        f = (height / 2) / np.tan(np.deg2rad(model.cam_fovy[cam]) / 2)
-        projected = f * local[:, :2] / local[:, 2:] + [width / 2 - 0.5, height / 2 - 0.5]
-        assert np.abs(detected - projected).max() < 1.5, (marker_id, detected, projected)
+        projected = opencv_camera(model, data, f"face_{marker_id}", width, height).project(points)
+        assert np.abs(detected - projected).max() < 0.25, (marker_id, detected, projected)
 
 
 def test_wrist_cameras_see_the_fingertips(device):
