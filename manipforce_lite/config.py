@@ -74,7 +74,7 @@ class Profile:
 
 PROFILES: dict[str, Profile] = {
     "smoke": Profile("smoke", seed=0,
-                     gravity=GravitySizes(n_calibration_poses=4, hold_s=0.4, move_s=0.5),
+                     gravity=GravitySizes(n_calibration_poses=4, hold_s=0.6, move_s=0.8),
                      tracking=TrackingSizes(n_calibration_views=8, duration_s=2.0, n_waypoints=3)),
     "quick": Profile("quick", seed=0,
                      gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),

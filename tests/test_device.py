@@ -42,7 +42,7 @@ def test_static_wrench_follows_the_papers_model(device, axis, angle_deg):
     assert np.allclose(device.angular_velocity(), 0.0, atol=1e-3)
 
 
-def test_mount_follows_its_target(device):
+def test_compliance_controller_follows_its_target(device):
     T = device.target_pose()
     T[:3, 3] += [0.05, -0.02, 0.03]
     device.set_target(T)
@@ -138,6 +138,7 @@ def test_wrist_cameras_see_the_fingertips(device):
 def test_device_attaches_to_any_scene_under_its_own_prefix():
     spec = mujoco.MjSpec()
     spec.option.timestep = 0.001
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST  # the controller's damping, implicitly
     spec.worldbody.add_geom(type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1, 1, 0.1])
     from manipforce_lite.sim.device import add_device
     down = np.diag([-1.0, 1.0, -1.0])
@@ -146,7 +147,10 @@ def test_device_attaches_to_any_scene_under_its_own_prefix():
     model = spec.compile()
     data = mujoco.MjData(model)
     left, right = Device(model, data, "left/"), Device(model, data, "right/")
-    left.settle(0.5)
+    for _ in range(500):
+        left.carry_weight()
+        right.carry_weight()
+        mujoco.mj_step(model, data)
     assert np.allclose(left.ft_pose()[:3, 3], [0.3, 0, 0.5], atol=2e-3)
     assert np.allclose(right.ft_pose()[:3, 3], [-0.3, 0, 0.5], atol=2e-3)
     # Each sensor feels only its own tool: pointing down, gravity lies along +z of the ft frame.

@@ -2,12 +2,14 @@
 
 Body tree (names carry a prefix, ``device/`` by default)::
 
-    handle   free joint; pistol grip, proximal half of the F/T sensor, both wrist cameras with
-             the IMU, the ArUco cube on its bracket. Held by a soft weld to a mocap ``target``.
-    └─ tool  welded to the handle at the sensor's measuring frame (``ft`` site): gripper
-             housing, linear guide, everything the F/T sensor carries.
-       ├─ jaw_left   slide joint along -x, fingertip pad, marker 6
-       └─ jaw_right  slide joint along +x, fingertip pad, marker 7 (jaws coupled, one actuator)
+    target   mocap body showing the compliance controller's set-point (it exerts no force)
+    handle   slide x/y/z + ball joint at the TCP with stiffness and damping (the compliance
+             controller, sim/controller.py); pistol grip, proximal half of the F/T sensor, both
+             wrist cameras with the IMU, the ArUco cube on its bracket.
+       └─ tool  rigidly on the handle at the sensor's measuring frame (``ft`` site): gripper
+                housing, linear guide, everything the F/T sensor carries.
+          ├─ jaw_left   slide joint along -x, fingertip pad, marker 6
+          └─ jaw_right  slide joint along +x, fingertip pad, marker 7 (coupled, one actuator)
 
 MuJoCo's force and torque sensors at the ``ft`` site report the interaction between ``tool``
 and ``handle`` and so include the weight of every body distal of the site, exactly like the
@@ -15,13 +17,13 @@ real sensor. :class:`Device` converts them to the kit's convention: the wrench t
 on the sensor, in the ft frame, so that a resting tool reads ``m g_ft`` with ``g_ft`` the gravity
 vector (pointing down) in the sensor frame, as the paper writes it.
 
-The weld is the compliant mount: a scene poses or moves the device by moving the mocap target
-(a hand in demonstrations, a compliance controller on a robot).
+A scene moves the device by moving its target; step the physics through :meth:`Device.step`,
+which also feeds forward the device's weight as the hand or robot carries it. Scenes holding a
+device must use MuJoCo's ``implicitfast`` integrator (:func:`~manipforce_lite.sim.scene.new_scene`
+does), so the controller's damping is integrated implicitly.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -30,9 +32,10 @@ from ..geometry import make_transform, matrix_from_quat_wxyz, quat_wxyz_from_mat
 from ..hardware import DeviceHardware, ToolInertia, load_hardware
 from ..markers import MarkerLayout, load_marker_layout, marker_image
 from .cameras import R_OPTICAL_TO_MUJOCO
+from .controller import ImpedanceSpec, add_compliant_mount, apply_gravity_feedforward, mount_reference
 from .scene import look_at, new_scene
 
-__all__ = ["FINGERTIP_END_M", "MountSpec", "add_device", "build_device_scene", "Device"]
+__all__ = ["FINGERTIP_END_M", "add_device", "build_device_scene", "Device"]
 
 # Marker textures are power-of-two squares whose white margin is 1/16 of the texture, so the
 # marker's outer edges fall on texel boundaries of the first four mipmap levels. Otherwise the
@@ -49,20 +52,6 @@ _WHITE = [0.93, 0.93, 0.93, 1.0]
 _DARK = [0.18, 0.19, 0.21, 1.0]
 _ALU = [0.62, 0.64, 0.67, 1.0]
 _BLUE = [0.20, 0.35, 0.65, 1.0]
-
-
-@dataclass(frozen=True)
-class MountSpec:
-    """The soft weld between the mocap target and the handle (MuJoCo's solref semantics).
-
-    Attributes:
-        time_constant_s: how fast the device converges to its target; 0.02-0.05 s is stable at
-            dt = 1 ms, stiffer welds spike in contact.
-        damping_ratio: 1 is critically damped.
-    """
-
-    time_constant_s: float = 0.03
-    damping_ratio: float = 1.0
 
 
 def _quat(R: np.ndarray) -> list[float]:
@@ -118,15 +107,15 @@ def _set_inertial(body, mass_kg: float, com: np.ndarray, half_size: np.ndarray) 
 
 def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "device/",
                hardware: DeviceHardware | None = None, markers: MarkerLayout | None = None,
-               mount: MountSpec = MountSpec(), jaw_kp_n_per_m: float = 400.0) -> None:
-    """Add the device (bodies, textures, sensors, gripper actuator, mocap mount) to ``spec``.
+               impedance: ImpedanceSpec = ImpedanceSpec(), jaw_kp_n_per_m: float = 400.0) -> None:
+    """Add the device (bodies, textures, sensors, gripper actuator, target marker) to ``spec``.
 
     Args:
         spec: the scene to add to; its worldbody receives ``{prefix}handle`` and ``{prefix}target``.
         T_world_ft: (4, 4) initial pose of the F/T sensor frame in the world, metres.
         prefix: prepended to every name, so one scene can hold several devices.
         hardware, markers: device description (default: the kit's hardware/ files).
-        mount: the compliant mount to the mocap target.
+        impedance: gains of the compliance controller that holds the device at its target.
         jaw_kp_n_per_m: stiffness of the gripper position servo.
     """
     hw = hardware or load_hardware()
@@ -134,16 +123,17 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
     T_world_ft = np.asarray(T_world_ft, dtype=np.float64)
     p = prefix
 
-    # --- mocap target (the hand or the robot's compliance set-point) ---
+    # --- the compliance controller's target, and the handle hanging from it by the spring ---
     target = spec.worldbody.add_body(name=f"{p}target", mocap=True, pos=list(T_world_ft[:3, 3]),
                                      quat=_quat(T_world_ft[:3, :3]))
     target.add_site(name=f"{p}target_site", size=[0.004], rgba=[0.9, 0.3, 0.2, 0.4], group=4)
-
-    # --- handle: proximal of the sensor ---
-    handle = spec.worldbody.add_body(name=f"{p}handle", pos=list(T_world_ft[:3, 3]),
-                                     quat=_quat(T_world_ft[:3, :3]))
-    handle.add_freejoint(name=f"{p}free")
-    _set_inertial(handle, hw.handle_mass_kg, np.array([0.0, -0.02, -0.04]), np.array([0.04, 0.06, 0.04]))
+    handle = spec.worldbody.add_body(name=f"{p}handle")  # at the origin: its joints place it
+    handle_com = np.array([0.0, -0.02, -0.04])
+    _set_inertial(handle, hw.handle_mass_kg, handle_com, np.array([0.04, 0.06, 0.04]))
+    tcp = hw.transform("ft", "tcp")[:3, 3]
+    mass = hw.handle_mass_kg + hw.tool.mass_kg
+    inertia_tcp = hw.handle_mass_kg * np.sum((handle_com - tcp) ** 2) + hw.tool.mass_kg * np.sum((hw.tool.com_m - tcp) ** 2)
+    add_compliant_mount(handle, p, impedance, tcp, mass, inertia_tcp)
     sensor = handle.add_geom(name=f"{p}sensor_body", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                              pos=[0, 0, -0.009], size=[0.035, 0.009], rgba=_ALU)
     grip = handle.add_geom(name=f"{p}grip", type=mujoco.mjtGeom.mjGEOM_CAPSULE,
@@ -241,13 +231,6 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
     gripper.ctrlrange = [0.0, hw.gripper.max_width_m]
     gripper.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
 
-    # --- the compliant mount ---
-    weld = spec.add_equality(name=f"{p}mount", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
-                             name1=f"{p}handle", name2=f"{p}target",
-                             solref=[mount.time_constant_s, mount.damping_ratio])
-    # anchor 0, relative pose identity (the handle sits on its target), full torque coupling.
-    weld.data[:12] = [0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 1]
-
     # --- sensors ---
     for kind, name in ((mujoco.mjtSensor.mjSENS_FORCE, "ft_force"), (mujoco.mjtSensor.mjSENS_TORQUE, "ft_torque")):
         spec.add_sensor(name=f"{p}{name}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{p}ft")
@@ -297,30 +280,53 @@ class Device:
         self._gripper = find(mujoco.mjtObj.mjOBJ_ACTUATOR, "gripper")
         self._jaw_qpos = model.jnt_qposadr[find(mujoco.mjtObj.mjOBJ_JOINT, "jaw_right")]
         self._jaw_left_qpos = model.jnt_qposadr[find(mujoco.mjtObj.mjOBJ_JOINT, "jaw_left")]
-        free = find(mujoco.mjtObj.mjOBJ_JOINT, "free")
-        self._free_qpos, self._free_qvel = model.jnt_qposadr[free], model.jnt_dofadr[free]
+        if model.opt.integrator != mujoco.mjtIntegrator.mjINT_IMPLICITFAST:
+            raise ValueError("a scene holding the device needs the implicitfast integrator (see sim/controller.py)")
+        mount = [find(mujoco.mjtObj.mjOBJ_JOINT, f"mount_{axis}") for axis in ("x", "y", "z", "rot")]
+        self._mount_qpos = np.concatenate([np.arange(model.jnt_qposadr[j], model.jnt_qposadr[j] + (4 if k == 3 else 1))
+                                           for k, j in enumerate(mount)])
+        self._dofs = np.flatnonzero(np.isin(model.dof_bodyid, [b for b in range(model.nbody)
+                                                               if self._descends_from_handle(b)]))
+        self._tcp_in_handle = model.jnt_pos[mount[3]].copy()  # the ball joint sits on the TCP
+        if data.time == 0.0:  # a new simulation: start the device on its target
+            self.place(self.target_pose())
         self._sensor = {name: (model.sensor_adr[i], model.sensor_dim[i])
                         for name in ("ft_force", "ft_torque", "imu_accel", "imu_gyro")
                         for i in [find(mujoco.mjtObj.mjOBJ_SENSOR, name)]}
+
+    def _descends_from_handle(self, body: int) -> bool:
+        while body > 0:
+            if body == self._handle:
+                return True
+            body = int(self.model.body_parentid[body])
+        return False
 
     def _read(self, name: str) -> np.ndarray:
         adr, dim = self._sensor[name]
         return self.data.sensordata[adr:adr + dim].copy()
 
-    def settle(self, duration_s: float = 0.5) -> None:
-        """Step physics for ``duration_s`` with the current target, letting the mount come to rest."""
-        for _ in range(int(round(duration_s / self.model.opt.timestep))):
+    def carry_weight(self) -> None:
+        """Set this device's feed-forward of its weight (call before each mj_step)."""
+        apply_gravity_feedforward(self.model, self.data, self._handle, self._dofs)
+
+    def step(self, n_steps: int = 1) -> None:
+        """Advance physics by ``n_steps``, carrying the device's weight before each step. With
+        several devices in one scene, call :meth:`carry_weight` of each, then ``mj_step``."""
+        for _ in range(n_steps):
+            self.carry_weight()
             mujoco.mj_step(self.model, self.data)
+
+    def settle(self, duration_s: float = 0.5) -> None:
+        """Step physics for ``duration_s`` with the current target, letting the device come to rest."""
+        self.step(int(round(duration_s / self.model.opt.timestep)))
 
     def place(self, T_world_ft: np.ndarray, gripper_width_m: float | None = None) -> None:
         """Put the device at rest at ``T_world_ft`` (and the jaws at ``gripper_width_m``) without
-        simulating: sets the free joint, the mount's target and the jaws, then runs mj_forward.
+        simulating: sets the free joint, the controller's target and the jaws, then mj_forward.
         For rendering and tracking studies where the path, not the dynamics, matters."""
-        T_world_ft = np.asarray(T_world_ft, dtype=np.float64)
         self.set_target(T_world_ft)
-        self.data.qpos[self._free_qpos:self._free_qpos + 3] = T_world_ft[:3, 3]
-        self.data.qpos[self._free_qpos + 3:self._free_qpos + 7] = self.data.mocap_quat[self._mocap]
-        self.data.qvel[self._free_qvel:self._free_qvel + 6] = 0.0
+        self.data.qpos[self._mount_qpos] = self.model.qpos_spring[self._mount_qpos]  # springs at rest
+        self.data.qvel[self._dofs] = 0.0
         if gripper_width_m is not None:
             self.set_gripper_width(gripper_width_m)
             self.data.qpos[self._jaw_qpos] = self.data.qpos[self._jaw_left_qpos] = gripper_width_m / 2
@@ -328,8 +334,9 @@ class Device:
 
     # --- poses (world frame, (4, 4), metres) ---
     def set_target(self, T_world_ft: np.ndarray) -> None:
-        """Move the mocap target the handle is welded to (the compliant mount's set-point)."""
+        """Move the compliance controller's target (and the mocap body that shows it)."""
         T_world_ft = np.asarray(T_world_ft, dtype=np.float64)
+        self.model.qpos_spring[self._mount_qpos] = mount_reference(T_world_ft, self._tcp_in_handle)
         self.data.mocap_pos[self._mocap] = T_world_ft[:3, 3]
         # mju_mat2Quat rather than geometry's validated conversion: this runs every physics step.
         quat = np.empty(4)

@@ -53,6 +53,9 @@ def new_scene(*, timestep_s: float = 0.001, table: bool = True, name: str = "man
     spec = mujoco.MjSpec()
     spec.modelname = name
     spec.option.timestep = timestep_s
+    # The device's compliance controller is a set of damped joint springs: integrate the damping
+    # implicitly (see sim/controller.py).
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.visual.quality.shadowsize = 0
     spec.visual.global_.offwidth = 1280
     spec.visual.global_.offheight = 800

@@ -12,7 +12,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import mujoco
 import numpy as np
 
 from .device import Device
@@ -111,11 +110,11 @@ def sample_times(duration_s: float, rate_hz: float, timestep_s: float) -> np.nda
 def record(device: Device, target: Callable[[float], np.ndarray], duration_s: float, *,
            ft: FTSensorSpec = FTSensorSpec(), imu: IMUSpec = IMUSpec(), seed: int = 0,
            gripper_width_m: Callable[[float], float] | None = None) -> SensorLog:
-    """Drive the device's mount along ``target(t) -> T_world_ft`` and record F/T and IMU.
+    """Drive the device's compliance controller along ``target(t) -> T_world_ft`` and record F/T and IMU.
 
     Args:
         device: the device in a compiled scene; its model's timestep is the physics rate.
-        target: set-point of the compliant mount at time t (seconds from the start).
+        target: set-point of the compliance controller at time t (seconds from the start).
         duration_s: how long to simulate.
         ft, imu: the sensor models.
         seed: seeds the noise and drift; the same seed gives the same log.
@@ -136,7 +135,7 @@ def record(device: Device, target: Callable[[float], np.ndarray], duration_s: fl
         device.set_target(target(t))
         if gripper_width_m is not None:
             device.set_gripper_width(gripper_width_m(t))
-        mujoco.mj_step(model, data)
+        device.step()
         if step in ft_steps:
             ft_t.append(t)
             wrench_true.append(device.wrench())
