@@ -1,0 +1,63 @@
+"""Simulated versions of the paper's contact-rich tasks, one module each.
+
+Every task follows the same small interface (:class:`Task`): it adds its objects to a scene
+from a seed, says whether an episode succeeded, and provides a scripted, force-reactive expert
+that plays the human demonstrator. :func:`get_task` looks a task up by name.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import mujoco
+import numpy as np
+
+__all__ = ["Task", "Expert", "get_task", "TASKS"]
+
+
+class Expert(Protocol):
+    """A demonstrator: called at the control rate with the time and the contact wrench it feels
+    (compensated, ft frame), it returns the compliance target T_world_ft and the gripper opening."""
+
+    done: bool
+
+    def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]: ...
+
+
+class Task(Protocol):
+    name: str
+    max_duration_s: float
+
+    def build(self, spec: mujoco.MjSpec, seed: int) -> np.ndarray:
+        """Add the task's objects (randomized from ``seed``) to ``spec``; returns the device's
+        start pose T_world_ft."""
+
+    def bind(self, model: mujoco.MjModel, data: mujoco.MjData, device) -> None:
+        """Attach to the compiled scene (set up grasps, find ids)."""
+
+    def expert(self, seed: int) -> Expert: ...
+
+    def success(self) -> bool: ...
+
+    def object_pose(self) -> np.ndarray:
+        """(4, 4) ground-truth pose of the task's manipulated object, for evaluation."""
+
+    def payload_kg(self) -> float:
+        """Mass currently held by the gripper (the demonstrator feels its weight as part of the tool)."""
+
+
+def get_task(name: str) -> Task:
+    """A new task object by name (``"gear_assembly"``)."""
+    try:
+        return TASKS[name]()
+    except KeyError:
+        raise ValueError(f"unknown task {name!r}; available: {sorted(TASKS)}") from None
+
+
+def _tasks() -> dict:
+    from .gear_assembly import GearAssembly
+
+    return {"gear_assembly": GearAssembly}
+
+
+TASKS = _tasks()

@@ -1,0 +1,390 @@
+"""Gear assembly: slide a gear with a keyed bore onto a keyed shaft.
+
+The shaft (6 mm radius) stands on a base; its key (3 mm wide) stops 10 mm below the shaft's
+chamfered top. The gear's bore leaves 0.5 mm of total clearance and its keyway 0.5 mm on the
+key. So the gear first slides onto the round top of the shaft, then sits on the key until it is
+turned to the key's angle, drops, and slides down to the base. The shaft's position (+-2 cm)
+and yaw (+-20 deg) are random; the demonstrator sees roughly where the shaft is but must find
+the key by feel. What decides success, sub-millimetre alignment and the moment the gear drops
+over the key, shows in F/T as a force plateau and a sudden unloading, and barely in a 96 px
+wrist image.
+
+Collision geometry: the bore is a ring of boxes (MuJoCo collides convex shapes), the keyway two
+wall boxes and a floor; chamfers are convex meshes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from ...geometry import make_transform, matrix_from_quat_wxyz, rotation_about_axis
+from ..device import FINGERTIP_END_M
+
+__all__ = ["GearAssemblyConfig", "GearAssembly", "GearExpert"]
+
+_Z = np.array([0.0, 0.0, 1.0])
+_DOWN = np.diag([1.0, -1.0, -1.0])  # tool axis pointing down, cube toward the tracker (-y)
+
+
+@dataclass(frozen=True)
+class GearAssemblyConfig:
+    """Geometry (metres, kilograms) and randomization of the task."""
+
+    shaft_radius_m: float = 0.006
+    clearance_m: float = 0.0005          # total, on the diameter and on the key
+    shaft_height_m: float = 0.032        # above the base
+    base_radius_m: float = 0.014        # inside the open fingertips, which pass beside it
+    base_height_m: float = 0.008
+    key_width_m: float = 0.003
+    key_protrusion_m: float = 0.0022
+    key_below_top_m: float = 0.010       # round part of the shaft above the key
+    chamfer_m: float = 0.0015
+    gear_radius_m: float = 0.020
+    gear_thickness_m: float = 0.010
+    gear_mass_kg: float = 0.03
+    shaft_xy_range_m: float = 0.02
+    shaft_yaw_range_deg: float = 20.0
+    nominal_xy_m: tuple[float, float] = (0.0, 0.02)
+    contact_solref: tuple[float, float] = (0.004, 1.0)
+    friction: float = 0.3
+
+    @property
+    def shaft_top_z_m(self) -> float:
+        return self.base_height_m + self.shaft_height_m
+
+    @property
+    def key_top_z_m(self) -> float:
+        return self.shaft_top_z_m - self.key_below_top_m
+
+    @property
+    def seated_z_m(self) -> float:
+        """Gear centre height when seated on the base."""
+        return self.base_height_m + self.gear_thickness_m / 2
+
+
+def _frustum_mesh(spec, name: str, r_bottom: float, r_top: float, height: float, n: int = 24):
+    angles = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = lambda r, z: np.stack([r * np.cos(angles), r * np.sin(angles), np.full(n, z)], axis=1)  # noqa: E731
+    mesh = spec.add_mesh(name=name)
+    mesh.uservert = np.concatenate([ring(r_bottom, 0.0), ring(r_top, height)]).reshape(-1).tolist()
+    return mesh
+
+
+def _wedge_mesh(spec, name: str, width: float, depth: float, height: float):
+    """A roof over a (depth along x) x (width along y) rectangle, ridge along x at +height."""
+    w, d = width / 2, depth
+    verts = [(0, -w, 0), (d, -w, 0), (0, w, 0), (d, w, 0), (0, 0, height), (d, 0, height)]
+    mesh = spec.add_mesh(name=name)
+    mesh.uservert = np.array(verts, dtype=np.float64).reshape(-1).tolist()
+    return mesh
+
+
+class GearAssembly:
+    """The task (see the module docstring). One object serves one episode at a time."""
+
+    name = "gear_assembly"
+    max_duration_s = 20.0
+
+    def __init__(self, config: GearAssemblyConfig = GearAssemblyConfig()):
+        self.config = config
+
+    # --- scene ---
+    def build(self, spec: mujoco.MjSpec, seed: int) -> np.ndarray:
+        c = self.config
+        rng = np.random.default_rng(seed)
+        self.shaft_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.shaft_xy_range_m, c.shaft_xy_range_m, 2)
+        self.shaft_yaw = np.deg2rad(rng.uniform(-c.shaft_yaw_range_deg, c.shaft_yaw_range_deg))
+        self.gear_yaw_in_hand = np.deg2rad(rng.uniform(-180, 180))
+        solref = list(c.contact_solref)
+        solimp = [0.95, 0.99, 0.0005, 0.5, 2.0]
+
+        def collide(geom):
+            geom.solref, geom.solimp = solref, solimp
+            geom.friction = [c.friction, 0.005, 0.0001]
+            return geom
+
+        # Shaft on its base, key along the shaft's +x.
+        shaft = spec.worldbody.add_body(name="shaft", pos=[*self.shaft_xy, 0.0],
+                                        quat=[np.cos(self.shaft_yaw / 2), 0, 0, np.sin(self.shaft_yaw / 2)])
+        steel, brass = [0.55, 0.57, 0.6, 1], [0.78, 0.62, 0.25, 1]
+        collide(shaft.add_geom(name="shaft_base", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                               pos=[0, 0, c.base_height_m / 2], size=[c.base_radius_m, c.base_height_m / 2], rgba=steel))
+        top = c.shaft_top_z_m - c.chamfer_m
+        collide(shaft.add_geom(name="shaft", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                               pos=[0, 0, (c.base_height_m + top) / 2],
+                               size=[c.shaft_radius_m, (top - c.base_height_m) / 2], rgba=steel))
+        _frustum_mesh(spec, "shaft_chamfer", c.shaft_radius_m, c.shaft_radius_m - c.chamfer_m, c.chamfer_m)
+        collide(shaft.add_geom(name="shaft_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="shaft_chamfer",
+                               pos=[0, 0, top], rgba=steel))
+        key_top = c.key_top_z_m - c.chamfer_m
+        key_inner = c.shaft_radius_m - 0.001
+        key_outer = c.shaft_radius_m + c.key_protrusion_m
+        collide(shaft.add_geom(name="key", type=mujoco.mjtGeom.mjGEOM_BOX,
+                               pos=[(key_inner + key_outer) / 2, 0, (c.base_height_m + key_top) / 2],
+                               size=[(key_outer - key_inner) / 2, c.key_width_m / 2, (key_top - c.base_height_m) / 2],
+                               rgba=steel))
+        _wedge_mesh(spec, "key_roof", c.key_width_m, key_outer - key_inner, c.chamfer_m)
+        collide(shaft.add_geom(name="key_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="key_roof",
+                               pos=[key_inner, 0, key_top], rgba=steel))
+
+        # Gear: a free body; bore = ring of boxes, keyway along the gear's +x.
+        gear = spec.worldbody.add_body(name="gear")
+        gear.add_freejoint(name="gear_free")
+        gear.explicitinertial = True
+        gear.mass = c.gear_mass_kg
+        gear.inertia = [c.gear_mass_kg * (3 * c.gear_radius_m ** 2 + c.gear_thickness_m ** 2) / 12] * 2 + \
+            [c.gear_mass_kg * c.gear_radius_m ** 2 / 2]
+        bore = c.shaft_radius_m + c.clearance_m / 2
+        wall = 0.006
+        half_t = c.gear_thickness_m / 2
+        slot = (c.key_width_m + c.clearance_m) / 2
+        n_ring = 24
+        for k in range(n_ring):
+            angle = 2 * np.pi * k / n_ring
+            if abs(np.angle(np.exp(1j * angle))) < np.deg2rad(20):
+                continue  # the keyway
+            r = bore + wall / 2
+            collide(gear.add_geom(name=f"gear_ring_{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                  pos=[r * np.cos(angle), r * np.sin(angle), 0], size=[wall / 2, 0.00155, half_t],
+                                  quat=[np.cos(angle / 2), 0, 0, np.sin(angle / 2)], rgba=brass))
+        keyway_floor = c.shaft_radius_m + c.key_protrusion_m + c.clearance_m
+        outer = bore + wall
+        for sign in (-1, 1):
+            collide(gear.add_geom(name=f"gear_keyway_wall_{'lr'[sign > 0]}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                  pos=[(bore * 0.96 + outer) / 2, sign * (slot + 0.0015), 0],
+                                  size=[(outer - bore * 0.96) / 2, 0.0015, half_t], rgba=brass))
+        collide(gear.add_geom(name="gear_keyway_floor", type=mujoco.mjtGeom.mjGEOM_BOX,
+                              pos=[(keyway_floor + outer) / 2, 0, 0], size=[(outer - keyway_floor) / 2, slot, half_t],
+                              rgba=brass))
+        # Visual body and teeth (held by the fingertips, no collision).
+        disk = gear.add_geom(name="gear_disk", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[c.gear_radius_m - 0.002, half_t * 0.98],
+                             rgba=brass)
+        disk.contype = disk.conaffinity = 0
+        disk.group = 1
+        for k in range(20):
+            angle = 2 * np.pi * (k + 0.5) / 20
+            tooth = gear.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.002, 0.0018, half_t * 0.98],
+                                  pos=[(c.gear_radius_m - 0.001) * np.cos(angle), (c.gear_radius_m - 0.001) * np.sin(angle), 0],
+                                  quat=[np.cos(angle / 2), 0, 0, np.sin(angle / 2)], rgba=brass)
+            tooth.contype = tooth.conaffinity = 0
+            tooth.group = 1
+        # Grasp: the fingertips hold the gear's rim; a soft weld stands in for friction.
+        grasp = spec.add_equality(name="grasp", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                                  name1="device/tool", name2="gear", solref=[0.01, 1.0])
+        tcp = np.array([0.0, 0.0, 0.205])
+        R_tool_gear = _DOWN @ rotation_about_axis(_Z, self.gear_yaw_in_hand)
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, R_tool_gear.reshape(9))
+        # relpose = pose of the gear in the tool frame (anchor at the gear's origin).
+        grasp.data[:12] = [0, 0, 0, *tcp, *q, 1.0, 1.0]
+        self._tcp_in_tool = tcp
+        # Start: gear 6-9 cm above the shaft top, 1-3 cm off to the side.
+        offset = rng.uniform(0.01, 0.03) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])
+        start_tcp = np.array([*(self.shaft_xy + offset), c.shaft_top_z_m + c.gear_thickness_m / 2 + rng.uniform(0.06, 0.09)])
+        R = rotation_about_axis(_Z, np.deg2rad(rng.uniform(-15, 15))) @ _DOWN
+        return make_transform(R, start_tcp - R @ tcp)
+
+    def bind(self, model: mujoco.MjModel, data: mujoco.MjData, device) -> None:
+        self.model, self.data, self.device = model, data, device
+        self._gear = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "gear")
+        self._gear_qpos = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "gear_free")]
+        self._grasp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, "grasp")
+        T_gear = device.ft_pose() @ make_transform(_DOWN @ rotation_about_axis(_Z, self.gear_yaw_in_hand),
+                                                   self._tcp_in_tool)
+        self.data.qpos[self._gear_qpos:self._gear_qpos + 3] = T_gear[:3, 3]
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, T_gear[:3, :3].reshape(9))
+        self.data.qpos[self._gear_qpos + 3:self._gear_qpos + 7] = q
+        self.data.eq_active[self._grasp] = 1
+        # Jaws straight to the rim (not closing through the gear from zero).
+        device.place(device.target_pose(), gripper_width_m=2 * self.config.gear_radius_m)
+
+    # --- state ---
+    @property
+    def grasped(self) -> bool:
+        return bool(self.data.eq_active[self._grasp])
+
+    def release(self) -> None:
+        self.data.eq_active[self._grasp] = 0
+
+    def payload_kg(self) -> float:
+        return self.config.gear_mass_kg if self.grasped else 0.0
+
+    def object_pose(self) -> np.ndarray:
+        return make_transform(self.data.xmat[self._gear].reshape(3, 3), self.data.xpos[self._gear].copy())
+
+    def shaft_pose(self) -> np.ndarray:
+        return make_transform(rotation_about_axis(_Z, self.shaft_yaw), np.array([*self.shaft_xy, 0.0]))
+
+    def success(self) -> bool:
+        """Released, seated on the base (within 2 mm) and upright (within 5 deg)."""
+        T = self.object_pose()
+        seated = T[2, 3] < self.config.seated_z_m + 0.002
+        centred = np.linalg.norm(T[:2, 3] - self.shaft_xy) < 0.002
+        upright = T[2, 2] > np.cos(np.deg2rad(5))
+        return bool(not self.grasped and seated and centred and upright)
+
+    def expert(self, seed: int) -> "GearExpert":
+        return GearExpert(self, seed)
+
+
+class GearExpert:
+    """A force-reactive demonstrator for :class:`GearAssembly`.
+
+    Phases (the decisions use the contact force it feels, as a person's hand would):
+
+    approach   min-jerk move over the shaft as seen (position off by up to 1 mm, gear yaw off
+               by up to 15 deg from the key), with a curved path and a possible pause;
+    descend    down at 10-20 mm/s until the axial load exceeds ``contact_n`` (contact);
+    seek       press with about 3 N and spiral in x-y until the gear drops onto the shaft
+               (TCP 2 mm below the contact height): the chamfer has caught the bore;
+    align      still pressing, turn about the tool axis, sweeping +-35 deg, until the gear
+               unloads (load under ``drop_n``) or drops 2 mm: the keyway met the key;
+    insert     down at 15 mm/s until the load exceeds ``seated_n`` (the base) or the gear is
+               deep enough, then pause;
+    release    open the weld ("the fingers") and the jaws; retreat 6 cm up.
+
+    Variation between demonstrations comes from the seed: speeds, path, pauses, press force,
+    search directions, and a small hand tremor (0.1-0.2 mm, 8-12 Hz) on the target.
+    """
+
+    contact_n = 1.5
+    drop_n = 0.6
+    seated_n = 6.0
+
+    def __init__(self, task: GearAssembly, seed: int):
+        self.task = task
+        self.rng = np.random.default_rng(seed + 10_000)
+        c = task.config
+        rng = self.rng
+        self.speed = rng.uniform(0.7, 1.3)
+        self.press_n = rng.uniform(2.5, 4.0)
+        self.spin = rng.choice([-1.0, 1.0])
+        self.tremor_amp_m = rng.uniform(0.0001, 0.0002)
+        self.tremor_hz = rng.uniform(8, 12, size=3)
+        self.tremor_phase = rng.uniform(0, 2 * np.pi, size=3)
+        self.pause_s = rng.uniform(0.0, 0.3)
+        self.seen_xy = task.shaft_xy + rng.uniform(-0.001, 0.001, 2)
+        self.seen_yaw_error = np.deg2rad(rng.uniform(-15, 15))
+        self.T_tcp_ft = np.linalg.inv(make_transform(np.eye(3), task._tcp_in_tool))
+        self.phase = "approach"
+        self.done = False
+        self._phase_t = 0.0
+        self._start = None
+        self._c = c
+
+    # --- helpers ---
+    def _tcp(self) -> np.ndarray:
+        return self.task.device.tcp_pose()
+
+    def _to_ft(self, T_tcp: np.ndarray) -> np.ndarray:
+        return T_tcp @ self.T_tcp_ft
+
+    def _enter(self, phase: str, t: float) -> None:
+        self.phase, self._phase_t = phase, t
+
+    def _tremor(self, t: float, scale: float) -> np.ndarray:
+        return scale * self.tremor_amp_m * np.sin(2 * np.pi * self.tremor_hz * t + self.tremor_phase)
+
+    def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
+        c = self._c
+        load = -felt_wrench[2]  # axial: pressing the gear along the tool axis
+        if self._start is None:
+            self._start = self._tcp()
+            self._goal_yaw = self.task.shaft_yaw + self.seen_yaw_error - self.task.gear_yaw_in_hand
+            above = np.array([*self.seen_xy, c.shaft_top_z_m + c.gear_thickness_m / 2 + 0.006])
+            self._approach = (self._start, above, self.rng.uniform(0.01, 0.03))
+            self._approach_s = (1.2 + 0.8 * self.rng.random()) / self.speed
+            self._target = self._start.copy()
+        elapsed = t - self._phase_t
+        width = 2 * c.gear_radius_m
+        if self.phase == "approach":
+            start, goal, bulge = self._approach
+            u = min(elapsed / self._approach_s, 1.0)
+            s = u * u * u * (10 + u * (-15 + 6 * u))
+            p = (1 - s) * start[:3, 3] + s * goal + np.array([0, 0, bulge * 4 * s * (1 - s)])
+            yaw0 = np.arctan2(start[1, 0], start[0, 0])
+            R = rotation_about_axis(_Z, (1 - s) * yaw0 + s * (yaw0 + _wrap(self._goal_yaw - yaw0))) @ _DOWN
+            self._target = make_transform(R, p + self._tremor(t, 1.0))
+            if u >= 1.0 and elapsed > self._approach_s + self.pause_s:
+                self._enter("descend", t)
+        elif self.phase == "descend":
+            self._target = self._target.copy()
+            self._target[2, 3] -= 0.015 * self.speed / 200
+            if load > self.contact_n:
+                self._contact_z = self._tcp()[2, 3]
+                self._press_from = self._target[:3, 3].copy()
+                self._enter("seek", t)
+        elif self.phase == "seek":
+            # Spiral: radius grows 0.4 mm per turn, 1.5 turns/s, pressing press_n.
+            turns = 1.5 * elapsed
+            radius = 0.0004 * turns
+            xy = self._press_from[:2] + radius * np.array([np.cos(2 * np.pi * turns), np.sin(2 * np.pi * turns)])
+            z = self._tcp()[2, 3] - self.press_n / 1500.0
+            self._target = self._target.copy()
+            self._target[:3, 3] = [*xy, z]
+            if self._tcp()[2, 3] < self._contact_z - 0.002:
+                self._engaged_z = self._tcp()[2, 3]
+                self._enter("slide", t)
+            elif elapsed > 6.0:
+                self._enter("give_up", t)
+        elif self.phase == "slide":
+            # Down the round part of the shaft until the key stops the gear.
+            self._target = self._target.copy()
+            self._target[2, 3] = self._tcp()[2, 3] - self.press_n / 1500.0
+            self._target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - self._target[:2, 3])  # let the shaft centre it
+            if load > self.contact_n and elapsed > 0.15:
+                self._blocked_z = self._tcp()[2, 3]
+                self._yaw0 = np.arctan2(self._target[1, 0], self._target[0, 0])
+                self._enter("align", t)
+            elif self._tcp()[2, 3] < c.key_top_z_m + c.gear_thickness_m / 2 - 0.004:
+                self._enter("insert", t)  # the keyway happened to be aligned already
+        elif self.phase == "align":
+            sweep = np.deg2rad(35) * np.sin(2 * np.pi * 0.15 * self.speed * elapsed) * self.spin
+            R = rotation_about_axis(_Z, self._yaw0 + sweep) @ _DOWN
+            p = self._target[:3, 3].copy()
+            p[2] = self._tcp()[2, 3] - self.press_n / 1500.0
+            p[:2] += 0.2 * (self._tcp()[:2, 3] - p[:2])
+            self._target = make_transform(R, p)
+            if self._tcp()[2, 3] < self._blocked_z - 0.002 or (load < self.drop_n and elapsed > 0.2):
+                self._enter("insert", t)
+            elif elapsed > 8.0:
+                self._enter("give_up", t)
+        elif self.phase == "insert":
+            self._target = self._target.copy()
+            self._target[2, 3] = min(self._target[2, 3], self._tcp()[2, 3]) - 0.015 * self.speed / 200
+            self._target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - self._target[:2, 3])
+            if load > self.seated_n or self._tcp()[2, 3] < c.seated_z_m + 0.0005:
+                self._hold_z = self._tcp()[2, 3]
+                self._enter("pause", t)
+        elif self.phase == "pause":
+            self._target = self._target.copy()
+            self._target[2, 3] = self._hold_z - 0.001  # keep a light press
+            if elapsed > 0.2 + self.pause_s:
+                self.task.release()
+                self._enter("release", t)
+        elif self.phase == "release":
+            width = 0.07
+            if elapsed > 0.3:
+                self._retreat_from = self._target.copy()
+                self._enter("retreat", t)
+        elif self.phase == "retreat":
+            width = 0.07
+            u = min(elapsed / (0.8 / self.speed), 1.0)
+            s = u * u * u * (10 + u * (-15 + 6 * u))
+            self._target = self._retreat_from.copy()
+            self._target[2, 3] += 0.06 * s
+            if u >= 1.0:
+                self.done = True
+        elif self.phase == "give_up":
+            self.done = True
+        if self.phase in ("release", "retreat"):
+            width = 0.07
+        return self._to_ft(self._target), width
+
+
+def _wrap(angle: float) -> float:
+    return float(np.angle(np.exp(1j * angle)))
