@@ -42,6 +42,8 @@ __all__ = [
     "encode_pose_delta",
     "decode_pose_delta",
     "interpolate_poses",
+    "pose7_from_transform",
+    "transform_from_pose7",
 ]
 
 
@@ -279,3 +281,24 @@ def interpolate_poses(times: np.ndarray, positions: np.ndarray, rotations: np.nd
     p = np.stack([np.interp(query_times, times, positions[:, k]) for k in range(3)], axis=-1)
     R = Slerp(times, Rotation.from_matrix(rotations))(query_times).as_matrix()
     return p, R
+
+
+# --- compact storage --------------------------------------------------------------------------
+
+def pose7_from_transform(T: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) -> (..., 7) [x, y, z, qw, qx, qy, qz], the form poses are stored in."""
+    T = _check_last_dims("T", T, (4, 4))
+    return np.concatenate([T[..., :3, 3], quat_wxyz_from_matrix(T[..., :3, :3])], axis=-1)
+
+
+def transform_from_pose7(pose: np.ndarray) -> np.ndarray:
+    """(..., 7) [x, y, z, qw, qx, qy, qz] -> (..., 4, 4). Rows holding NaN give NaN matrices."""
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape[-1:] != (7,):
+        raise ValueError(f"pose must have shape (..., 7), got {pose.shape}")
+    flat = pose.reshape(-1, 7)
+    out = np.full((len(flat), 4, 4), np.nan)
+    ok = np.isfinite(flat).all(axis=1)
+    if ok.any():
+        out[ok] = make_transform(matrix_from_quat_wxyz(flat[ok, 3:]), flat[ok, :3])
+    return out.reshape(pose.shape[:-1] + (4, 4))

@@ -48,8 +48,13 @@ def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarr
     return np.stack([right, np.cross(back, right), back], axis=1)
 
 
-def new_scene(*, timestep_s: float = 0.001, table: bool = True, name: str = "manipforce_scene") -> mujoco.MjSpec:
-    """An empty workspace: lights, sky and (optionally) a table top at z = 0."""
+def new_scene(*, timestep_s: float = 0.001, table: bool = True, name: str = "manipforce_scene",
+              offscreen_px: tuple[int, int] = (1280, 800)) -> mujoco.MjSpec:
+    """An empty workspace: lights, sky and (optionally) a table top at z = 0.
+
+    ``offscreen_px`` (width, height) bounds what can be rendered; keep it no larger than needed:
+    reading pixels back costs time in proportion to the whole (multisampled) buffer.
+    """
     spec = mujoco.MjSpec()
     spec.modelname = name
     spec.option.timestep = timestep_s
@@ -57,8 +62,7 @@ def new_scene(*, timestep_s: float = 0.001, table: bool = True, name: str = "man
     # implicitly (see sim/controller.py).
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.visual.quality.shadowsize = 0
-    spec.visual.global_.offwidth = 1280
-    spec.visual.global_.offheight = 800
+    spec.visual.global_.offwidth, spec.visual.global_.offheight = offscreen_px
     spec.add_texture(name="sky", type=mujoco.mjtTexture.mjTEXTURE_SKYBOX,
                      builtin=mujoco.mjtBuiltin.mjBUILTIN_GRADIENT, width=256, height=256,
                      rgb1=[0.85, 0.88, 0.92], rgb2=[0.55, 0.6, 0.68])
@@ -66,7 +70,7 @@ def new_scene(*, timestep_s: float = 0.001, table: bool = True, name: str = "man
     spec.worldbody.add_light(name="fill", pos=[-0.6, 0.6, 1.4], dir=[0.4, -0.4, -1.0], diffuse=[0.4] * 3)
     if table:
         top = spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[1.0, 1.0, 0.05],
-                                      rgba=[0.78, 0.74, 0.68, 1])
+                                      rgba=[0.52, 0.48, 0.43, 1])
         top.mass = 0.0
     return spec
 

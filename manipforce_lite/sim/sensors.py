@@ -51,6 +51,16 @@ class FTSensorSpec:
             raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
         _triple(self.force_bias_n), _triple(self.torque_bias_nm)
 
+    def measure(self, wrench: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """What the sensor reports for true (N, 6) wrenches sampled at ``rate_hz``: adds the
+        offsets, their random-walk drift and white noise. Returns (readings, offsets per sample)."""
+        wrench = np.asarray(wrench, dtype=np.float64)
+        drift_std = np.array([self.force_drift_n_per_sqrt_s] * 3 + [self.torque_drift_nm_per_sqrt_s] * 3)
+        drift = np.cumsum(rng.normal(size=wrench.shape) * drift_std * np.sqrt(1.0 / self.rate_hz), axis=0)
+        bias = np.concatenate([self.force_bias_n, self.torque_bias_nm]) + drift
+        noise_std = np.array([self.force_noise_std_n] * 3 + [self.torque_noise_std_nm] * 3)
+        return wrench + bias + rng.normal(size=wrench.shape) * noise_std, bias
+
 
 @dataclass(frozen=True)
 class IMUSpec:
@@ -72,6 +82,13 @@ class IMUSpec:
         if not self.rate_hz > 0:
             raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
         _triple(self.accel_bias_mps2), _triple(self.gyro_bias_rad_s)
+
+    def measure(self, accel: np.ndarray, gyro: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Readings for true (N, 3) specific forces and angular velocities: offsets + white noise."""
+        accel = np.asarray(accel, dtype=np.float64)
+        gyro = np.asarray(gyro, dtype=np.float64)
+        return (accel + np.asarray(self.accel_bias_mps2) + rng.normal(size=accel.shape) * self.accel_noise_std_mps2,
+                gyro + np.asarray(self.gyro_bias_rad_s) + rng.normal(size=gyro.shape) * self.gyro_noise_std_rad_s)
 
 
 @dataclass
@@ -123,8 +140,7 @@ def record(device: Device, target: Callable[[float], np.ndarray], duration_s: fl
     Readings at a step are those MuJoCo computes for the state at the step's start, so their
     timestamps are that state's time.
     """
-    model, data = device.model, device.data
-    dt = float(model.opt.timestep)
+    dt = float(device.model.opt.timestep)
     n_steps = int(round(duration_s / dt))
     rng = np.random.default_rng(seed)
     ft_steps = set(sample_times(duration_s, ft.rate_hz, dt).tolist())
@@ -146,14 +162,8 @@ def record(device: Device, target: Callable[[float], np.ndarray], duration_s: fl
             accel.append(device.specific_force())
             gyro.append(device.angular_velocity())
     wrench_true = np.array(wrench_true)
-    n_ft = len(wrench_true)
-    drift_std = np.array([ft.force_drift_n_per_sqrt_s] * 3 + [ft.torque_drift_nm_per_sqrt_s] * 3)
-    drift = np.cumsum(rng.normal(size=(n_ft, 6)) * drift_std * np.sqrt(1.0 / ft.rate_hz), axis=0)
-    bias = np.concatenate([ft.force_bias_n, ft.torque_bias_nm]) + drift
-    noise_std = np.array([ft.force_noise_std_n] * 3 + [ft.torque_noise_std_nm] * 3)
-    wrench_raw = wrench_true + bias + rng.normal(size=(n_ft, 6)) * noise_std
-    accel = np.array(accel) + np.asarray(imu.accel_bias_mps2) + rng.normal(size=(len(accel), 3)) * imu.accel_noise_std_mps2
-    gyro = np.array(gyro) + np.asarray(imu.gyro_bias_rad_s) + rng.normal(size=(len(gyro), 3)) * imu.gyro_noise_std_rad_s
+    wrench_raw, bias = ft.measure(wrench_true, rng)
+    accel, gyro = imu.measure(np.array(accel), np.array(gyro), rng)
     truth = {"wrench": wrench_true, "gravity_ft": np.array(g_ft), "T_world_ft": np.array(poses),
              "force_bias_n": bias[:, :3], "torque_bias_nm": bias[:, 3:]}
     return SensorLog(np.array(ft_t), wrench_raw, np.array(imu_t), accel, gyro, truth)

@@ -1,8 +1,8 @@
 """Simulated versions of the paper's contact-rich tasks, one module each.
 
 Every task follows the same small interface (:class:`Task`): it adds its objects to a scene
-from a seed, says whether an episode succeeded, and provides a scripted, force-reactive expert
-that plays the human demonstrator. :func:`get_task` looks a task up by name.
+once, randomizes them per episode from a seed (without recompiling), says whether an episode
+succeeded, and provides a scripted, force-reactive expert that plays the human demonstrator. :func:`get_task` looks a task up by name.
 """
 
 from __future__ import annotations
@@ -28,12 +28,14 @@ class Task(Protocol):
     name: str
     max_duration_s: float
 
-    def build(self, spec: mujoco.MjSpec, seed: int) -> np.ndarray:
-        """Add the task's objects (randomized from ``seed``) to ``spec``; returns the device's
-        start pose T_world_ft."""
+    def build(self, spec: mujoco.MjSpec) -> None:
+        """Add the task's objects to a scene that holds the device (prefix ``device/``)."""
 
     def bind(self, model: mujoco.MjModel, data: mujoco.MjData, device) -> None:
-        """Attach to the compiled scene (set up grasps, find ids)."""
+        """Attach to the compiled scene (find ids)."""
+
+    def reset(self, seed: int) -> None:
+        """Start an episode: randomize the objects from ``seed`` and place the device."""
 
     def expert(self, seed: int) -> Expert: ...
 

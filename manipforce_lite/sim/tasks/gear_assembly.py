@@ -20,8 +20,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from ...geometry import make_transform, matrix_from_quat_wxyz, rotation_about_axis
-from ..device import FINGERTIP_END_M
+from ...geometry import make_transform, rotation_about_axis
 
 __all__ = ["GearAssemblyConfig", "GearAssembly", "GearExpert"]
 
@@ -73,6 +72,38 @@ def _frustum_mesh(spec, name: str, r_bottom: float, r_top: float, height: float,
     return mesh
 
 
+def _gear_mesh(spec, name: str, bore_m: float, radius_m: float, half_thickness_m: float, slot_half_m: float,
+               keyway_depth_m: float, n_teeth: int = 20):
+    """A visual gear: outline with ``n_teeth`` teeth, a bore with its keyway, extruded."""
+    outer = []
+    for k in range(n_teeth * 4):
+        angle = 2 * np.pi * k / (n_teeth * 4)
+        r = radius_m if (k % 4) in (1, 2) else radius_m - 0.0025
+        outer.append((r * np.cos(angle), r * np.sin(angle)))
+    inner = []
+    n = len(outer)
+    for k in range(n):
+        angle = 2 * np.pi * k / n
+        y = bore_m * np.sin(angle)
+        r = keyway_depth_m if abs(y) < slot_half_m and np.cos(angle) > 0 else bore_m
+        inner.append((r * np.cos(angle), r * np.sin(angle)))
+    verts, faces = [], []
+    for z in (-half_thickness_m, half_thickness_m):
+        verts += [(x, y, z) for x, y in outer] + [(x, y, z) for x, y in inner]
+    bottom_o, bottom_i, top_o, top_i = 0, n, 2 * n, 3 * n
+    for k in range(n):
+        j = (k + 1) % n
+        faces += [(top_o + k, top_o + j, top_i + j), (top_o + k, top_i + j, top_i + k)]          # top ring
+        faces += [(bottom_o + k, bottom_i + j, bottom_o + j), (bottom_o + k, bottom_i + k, bottom_i + j)]  # bottom
+        faces += [(bottom_o + k, bottom_o + j, top_o + j), (bottom_o + k, top_o + j, top_o + k)]  # outside
+        faces += [(bottom_i + k, top_i + j, bottom_i + j), (bottom_i + k, top_i + k, top_i + j)]  # bore
+    mesh = spec.add_mesh(name=name)
+    mesh.uservert = np.array(verts, dtype=np.float64).reshape(-1).tolist()
+    mesh.userface = np.array(faces, dtype=np.int32).reshape(-1).tolist()
+    mesh.inertia = mujoco.mjtMeshInertia.mjMESH_INERTIA_SHELL
+    return mesh
+
+
 def _wedge_mesh(spec, name: str, width: float, depth: float, height: float):
     """A roof over a (depth along x) x (width along y) rectangle, ridge along x at +height."""
     w, d = width / 2, depth
@@ -92,23 +123,21 @@ class GearAssembly:
         self.config = config
 
     # --- scene ---
-    def build(self, spec: mujoco.MjSpec, seed: int) -> np.ndarray:
+    def build(self, spec: mujoco.MjSpec) -> None:
         c = self.config
-        rng = np.random.default_rng(seed)
-        self.shaft_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.shaft_xy_range_m, c.shaft_xy_range_m, 2)
-        self.shaft_yaw = np.deg2rad(rng.uniform(-c.shaft_yaw_range_deg, c.shaft_yaw_range_deg))
-        self.gear_yaw_in_hand = np.deg2rad(rng.uniform(-180, 180))
         solref = list(c.contact_solref)
         solimp = [0.95, 0.99, 0.0005, 0.5, 2.0]
 
-        def collide(geom):
+        def collide(geom, hidden: bool = False):
             geom.solref, geom.solimp = solref, solimp
             geom.friction = [c.friction, 0.005, 0.0001]
+            if hidden:
+                geom.group = 3  # collision only: the visual gear mesh shows the shape
             return geom
 
         # Shaft on its base, key along the shaft's +x.
-        shaft = spec.worldbody.add_body(name="shaft", pos=[*self.shaft_xy, 0.0],
-                                        quat=[np.cos(self.shaft_yaw / 2), 0, 0, np.sin(self.shaft_yaw / 2)])
+        # A mocap body, so each episode can move it without recompiling the scene.
+        shaft = spec.worldbody.add_body(name="shaft", mocap=True, pos=[*c.nominal_xy_m, 0.0])
         steel, brass = [0.55, 0.57, 0.6, 1], [0.78, 0.62, 0.25, 1]
         collide(shaft.add_geom(name="shaft_base", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                                pos=[0, 0, c.base_height_m / 2], size=[c.base_radius_m, c.base_height_m / 2], rgba=steel))
@@ -149,58 +178,63 @@ class GearAssembly:
             r = bore + wall / 2
             collide(gear.add_geom(name=f"gear_ring_{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                   pos=[r * np.cos(angle), r * np.sin(angle), 0], size=[wall / 2, 0.00155, half_t],
-                                  quat=[np.cos(angle / 2), 0, 0, np.sin(angle / 2)], rgba=brass))
+                                  quat=[np.cos(angle / 2), 0, 0, np.sin(angle / 2)], rgba=brass), hidden=True)
         keyway_floor = c.shaft_radius_m + c.key_protrusion_m + c.clearance_m
         outer = bore + wall
         for sign in (-1, 1):
             collide(gear.add_geom(name=f"gear_keyway_wall_{'lr'[sign > 0]}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                   pos=[(bore * 0.96 + outer) / 2, sign * (slot + 0.0015), 0],
-                                  size=[(outer - bore * 0.96) / 2, 0.0015, half_t], rgba=brass))
+                                  size=[(outer - bore * 0.96) / 2, 0.0015, half_t], rgba=brass), hidden=True)
         collide(gear.add_geom(name="gear_keyway_floor", type=mujoco.mjtGeom.mjGEOM_BOX,
                               pos=[(keyway_floor + outer) / 2, 0, 0], size=[(outer - keyway_floor) / 2, slot, half_t],
-                              rgba=brass))
-        # Visual body and teeth (held by the fingertips, no collision).
-        disk = gear.add_geom(name="gear_disk", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[c.gear_radius_m - 0.002, half_t * 0.98],
-                             rgba=brass)
-        disk.contype = disk.conaffinity = 0
-        disk.group = 1
-        for k in range(20):
-            angle = 2 * np.pi * (k + 0.5) / 20
-            tooth = gear.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.002, 0.0018, half_t * 0.98],
-                                  pos=[(c.gear_radius_m - 0.001) * np.cos(angle), (c.gear_radius_m - 0.001) * np.sin(angle), 0],
-                                  quat=[np.cos(angle / 2), 0, 0, np.sin(angle / 2)], rgba=brass)
-            tooth.contype = tooth.conaffinity = 0
-            tooth.group = 1
-        # Grasp: the fingertips hold the gear's rim; a soft weld stands in for friction.
-        grasp = spec.add_equality(name="grasp", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
-                                  name1="device/tool", name2="gear", solref=[0.01, 1.0])
-        tcp = np.array([0.0, 0.0, 0.205])
-        R_tool_gear = _DOWN @ rotation_about_axis(_Z, self.gear_yaw_in_hand)
-        q = np.empty(4)
-        mujoco.mju_mat2Quat(q, R_tool_gear.reshape(9))
-        # relpose = pose of the gear in the tool frame (anchor at the gear's origin).
-        grasp.data[:12] = [0, 0, 0, *tcp, *q, 1.0, 1.0]
-        self._tcp_in_tool = tcp
-        # Start: gear 6-9 cm above the shaft top, 1-3 cm off to the side.
-        offset = rng.uniform(0.01, 0.03) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])
-        start_tcp = np.array([*(self.shaft_xy + offset), c.shaft_top_z_m + c.gear_thickness_m / 2 + rng.uniform(0.06, 0.09)])
-        R = rotation_about_axis(_Z, np.deg2rad(rng.uniform(-15, 15))) @ _DOWN
-        return make_transform(R, start_tcp - R @ tcp)
+                              rgba=brass), hidden=True)
+        # What the cameras see: one mesh, a toothed ring with the keyed bore (no collision).
+        _gear_mesh(spec, "gear_visual", bore, c.gear_radius_m, half_t, slot, keyway_floor)
+        visual = gear.add_geom(name="gear_visual", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="gear_visual", rgba=brass)
+        visual.contype = visual.conaffinity = 0
+        visual.group = 1
+        # Grasp: the fingertips hold the gear's rim; a soft weld stands in for friction. Its
+        # relative pose (the gear's yaw in the hand) is set per episode in reset().
+        spec.add_equality(name="grasp", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                          name1="device/tool", name2="gear", solref=[0.01, 1.0])
 
     def bind(self, model: mujoco.MjModel, data: mujoco.MjData, device) -> None:
         self.model, self.data, self.device = model, data, device
-        self._gear = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "gear")
-        self._gear_qpos = model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "gear_free")]
-        self._grasp = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_EQUALITY, "grasp")
-        T_gear = device.ft_pose() @ make_transform(_DOWN @ rotation_about_axis(_Z, self.gear_yaw_in_hand),
-                                                   self._tcp_in_tool)
-        self.data.qpos[self._gear_qpos:self._gear_qpos + 3] = T_gear[:3, 3]
+        ids = lambda kind, name: mujoco.mj_name2id(model, kind, name)  # noqa: E731
+        self._gear = ids(mujoco.mjtObj.mjOBJ_BODY, "gear")
+        self._gear_qpos = model.jnt_qposadr[ids(mujoco.mjtObj.mjOBJ_JOINT, "gear_free")]
+        self._grasp = ids(mujoco.mjtObj.mjOBJ_EQUALITY, "grasp")
+        self._shaft = model.body_mocapid[ids(mujoco.mjtObj.mjOBJ_BODY, "shaft")]
+        self._tcp_in_tool = (np.linalg.inv(device.ft_pose()) @ device.tcp_pose())[:3, 3]
+
+    def reset(self, seed: int) -> None:
+        """Randomize from ``seed``: shaft pose, the gear's yaw in the hand, the device's start
+        (gear 6-9 cm above the shaft top, 1-3 cm off to the side); the gear starts grasped."""
+        c, m, d = self.config, self.model, self.data
+        rng = np.random.default_rng(seed)
+        self.shaft_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.shaft_xy_range_m, c.shaft_xy_range_m, 2)
+        self.shaft_yaw = np.deg2rad(rng.uniform(-c.shaft_yaw_range_deg, c.shaft_yaw_range_deg))
+        self.gear_yaw_in_hand = np.deg2rad(rng.uniform(-180, 180))
+        mujoco.mj_resetData(m, d)
+        d.mocap_pos[self._shaft] = [*self.shaft_xy, 0.0]
+        d.mocap_quat[self._shaft] = [np.cos(self.shaft_yaw / 2), 0, 0, np.sin(self.shaft_yaw / 2)]
+        R_tool_gear = _DOWN @ rotation_about_axis(_Z, self.gear_yaw_in_hand)
         q = np.empty(4)
-        mujoco.mju_mat2Quat(q, T_gear[:3, :3].reshape(9))
-        self.data.qpos[self._gear_qpos + 3:self._gear_qpos + 7] = q
-        self.data.eq_active[self._grasp] = 1
+        mujoco.mju_mat2Quat(q, R_tool_gear.reshape(9))
+        # relpose = the gear's pose in the tool frame (anchor at the gear's origin).
+        m.eq_data[self._grasp, :12] = [0, 0, 0, *self._tcp_in_tool, *q, 1.0, 1.0]
+        offset = rng.uniform(0.01, 0.03) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])
+        start_tcp = np.array([*(self.shaft_xy + offset), c.shaft_top_z_m + c.gear_thickness_m / 2 + rng.uniform(0.06, 0.09)])
+        R = rotation_about_axis(_Z, np.deg2rad(rng.uniform(-15, 15))) @ _DOWN
+        start = make_transform(R, start_tcp - R @ self._tcp_in_tool)
         # Jaws straight to the rim (not closing through the gear from zero).
-        device.place(device.target_pose(), gripper_width_m=2 * self.config.gear_radius_m)
+        self.device.place(start, gripper_width_m=2 * c.gear_radius_m)
+        T_gear = start @ make_transform(R_tool_gear, self._tcp_in_tool)
+        d.qpos[self._gear_qpos:self._gear_qpos + 3] = T_gear[:3, 3]
+        mujoco.mju_mat2Quat(q, T_gear[:3, :3].reshape(9))
+        d.qpos[self._gear_qpos + 3:self._gear_qpos + 7] = q
+        d.eq_active[self._grasp] = 1
+        mujoco.mj_forward(m, d)
 
     # --- state ---
     @property

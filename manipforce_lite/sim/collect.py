@@ -1,0 +1,275 @@
+"""Recording simulated demonstrations the way the handheld rig records real ones.
+
+Physics runs at 1 kHz; the expert (the demonstrator) acts at 200 Hz; every sensor samples on
+its own clock, with a random phase, and each camera with a small jitter and an occasional
+dropped frame:
+
+    cam_wide, cam_close   30 Hz RGB at the policy's resolution (e.g. 96 x 96)
+    ft_raw                200 Hz, tool gravity + offsets + noise (FTSensorSpec)
+    imu                   200 Hz (IMUSpec)
+    tracker, jaw_width    30 Hz, cube pose and jaw opening from the external tracker: from
+                          rendered 1280 x 720 frames (``tracker="rendered"``) or, for speed,
+                          from the ground truth plus noise of the measured size (``"truth"``)
+    target_pose           100 Hz, the demonstrator's commanded target (its intent)
+    truth_*               100 Hz, ground truth for evaluation only
+
+A sample at a physics step is the state at the start of that step, stamped with its time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from ..geometry import make_transform, rotation_about_axis
+from ..gravity import ToolParams, gravity_wrench
+from ..hardware import load_hardware
+from ..markers import CameraCalibration, load_marker_layout
+from ..recording import RAW_SCHEMA, Episode, Stream
+from ..tracking import MarkerDetector, estimate_cube_pose, jaw_width
+from .cameras import opencv_camera
+from .device import Device, add_device, build_device_scene
+from .motions import WaypointMotion, calibration_poses
+from .scene import TrackerSpec, add_tracker_camera, new_scene
+from .sensors import FTSensorSpec, IMUSpec, record
+from .tasks import Task
+
+__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "run_episode", "record_calibration"]
+
+
+@dataclass(frozen=True)
+class RecorderSpec:
+    """How the rig records.
+
+    Attributes:
+        wrist_px: wrist images are wrist_px x wrist_px (the lite model uses 96, the paper 256).
+        camera_rate_hz, camera_jitter_s, camera_drop_prob: wrist camera clocks.
+        tracker: "truth" (ground truth + noise) or "rendered" (rendered frames, real detection).
+        tracker_noise_m, tracker_noise_deg, jaw_noise_m: noise of the "truth" tracker (the size
+            notebook 02 measures for the rendered one).
+        truth_rate_hz: rate of target_pose and truth_* streams.
+        ft, imu: sensor models.
+        control_rate_hz: how often the expert acts.
+    """
+
+    wrist_px: int = 96
+    camera_rate_hz: float = 30.0
+    camera_jitter_s: float = 0.002
+    camera_drop_prob: float = 0.01
+    tracker: str = "truth"
+    tracker_rate_hz: float = 30.0
+    tracker_noise_m: float = 0.0004
+    tracker_noise_deg: float = 0.08
+    jaw_noise_m: float = 0.0004
+    truth_rate_hz: float = 100.0
+    ft: FTSensorSpec = FTSensorSpec()
+    imu: IMUSpec = IMUSpec()
+    control_rate_hz: float = 200.0
+
+    def __post_init__(self) -> None:
+        if self.tracker not in ("truth", "rendered"):
+            raise ValueError(f"tracker must be 'truth' or 'rendered', got {self.tracker!r}")
+
+
+@dataclass
+class EpisodeResult:
+    """One recorded episode, with how it went."""
+
+    episode: Episode
+    success: bool
+    duration_s: float
+    phases: list[tuple[str, float]] = field(default_factory=list)
+
+
+def _clock(duration_s: float, rate_hz: float, rng: np.random.Generator, jitter_s: float = 0.0,
+           drop_prob: float = 0.0, dt: float = 0.001) -> np.ndarray:
+    """Physics steps at which a stream samples: random phase, jitter, dropped samples."""
+    period = 1.0 / rate_hz
+    t = rng.uniform(0, period) + np.arange(int(duration_s * rate_hz) + 1) * period
+    t = t + rng.normal(size=len(t)) * jitter_s
+    keep = rng.random(len(t)) >= drop_prob
+    steps = np.unique(np.round(t[keep & (t >= 0) & (t < duration_s)] / dt).astype(np.int64))
+    return steps
+
+
+class Collector:
+    """One compiled scene (task + device + tracker) and its renderers, reused across episodes.
+
+    Args:
+        task: the task (built into the scene once, randomized per episode).
+        recorder: how to record; None runs episodes without recording (success statistics).
+        tracker: the external tracker camera.
+
+    Use as a context manager (or call :meth:`close`) so the GL contexts are released.
+    """
+
+    def __init__(self, task: Task, recorder: RecorderSpec | None = RecorderSpec(), *,
+                 tracker: TrackerSpec = TrackerSpec()):
+        self.task, self.recorder, self.tracker = task, recorder, tracker
+        rendered = recorder is not None and recorder.tracker == "rendered"
+        offscreen = (tracker.width_px, tracker.height_px) if rendered else (recorder.wrist_px,) * 2 if recorder else (64, 64)
+        spec = new_scene(name=f"manipforce_{task.name}", offscreen_px=offscreen)
+        # Multisampling halves the cost of small wrist images; marker detection needs it.
+        spec.visual.quality.offsamples = 4 if rendered else 0
+        add_tracker_camera(spec, tracker)
+        task.build(spec)
+        add_device(spec, make_transform(np.eye(3), np.array([0.0, 0.0, 0.3])))
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.device = Device(self.model, self.data)
+        task.bind(self.model, self.data, self.device)
+        self.hardware = load_hardware()
+        mujoco.mj_forward(self.model, self.data)
+        self.camera = opencv_camera(self.model, self.data, "tracker", tracker.width_px, tracker.height_px)
+        self._wrist = self._tracker_renderer = None
+        if recorder is not None:
+            self._wrist = mujoco.Renderer(self.model, recorder.wrist_px, recorder.wrist_px)
+            if rendered:
+                self._tracker_renderer = mujoco.Renderer(self.model, tracker.height_px, tracker.width_px)
+                self.layout = load_marker_layout()
+                self._detector = MarkerDetector(self.layout.dictionary)
+                self._calibration = CameraCalibration.ideal(self.camera.K, tracker.width_px, tracker.height_px)
+
+    def close(self) -> None:
+        for renderer in (self._wrist, self._tracker_renderer):
+            if renderer is not None:
+                renderer.close()
+
+    def __enter__(self) -> "Collector":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def run(self, seed: int) -> EpisodeResult:
+        """Run the task's expert from ``seed`` (and record it). The episode ends when the expert
+        is done or at ``task.max_duration_s``."""
+        task, device, recorder = self.task, self.device, self.recorder
+        task.reset(seed)
+        expert = task.expert(seed)
+        dt = float(self.model.opt.timestep)
+        horizon = task.max_duration_s
+        rng = np.random.default_rng(seed + 20_000)
+        tool = device.tool_inertia()
+        tool_params = ToolParams(tool.mass_kg, tool.com_m)
+        tcp_in_ft = (np.linalg.inv(device.ft_pose()) @ device.tcp_pose())[:3, 3]
+        control_every = int(round(1.0 / (recorder.control_rate_hz if recorder else 200.0) / dt))
+        record = recorder is not None
+        if record:
+            cam_steps = [set(_clock(horizon, recorder.camera_rate_hz, rng, recorder.camera_jitter_s,
+                                    recorder.camera_drop_prob).tolist()) for _ in range(2)]
+            ticks = {"ft": _clock(horizon, recorder.ft.rate_hz, rng), "imu": _clock(horizon, recorder.imu.rate_hz, rng),
+                     "tracker": _clock(horizon, recorder.tracker_rate_hz, rng, 0.001),
+                     "truth": _clock(horizon, recorder.truth_rate_hz, rng)}
+            ticks = {name: set(steps.tolist()) for name, steps in ticks.items()}
+            buffers: dict[str, tuple[list, list]] = {name: ([], []) for name in RAW_SCHEMA}
+            T_cube_in_ft = self.hardware.transform("ft", "cube")
+            T_cam_world = np.linalg.inv(self.camera.T_world_cam)
+        phases = []
+        step = 0
+        while step * dt < horizon and not expert.done:
+            t = step * dt
+            if step % control_every == 0:
+                g = device.gravity_in_ft()
+                felt = device.wrench() - gravity_wrench(g[None], tool_params)[0]
+                payload = task.payload_kg()
+                if payload:
+                    felt -= gravity_wrench(g[None], ToolParams(payload, tcp_in_ft))[0]
+                target, width = expert(t, felt)
+                device.set_target(target)
+                device.set_gripper_width(width)
+                if not phases or phases[-1][0] != getattr(expert, "phase", ""):
+                    phases.append((getattr(expert, "phase", ""), round(t, 3)))
+            device.step()
+            if record:
+                self._sample(step, t, ticks, cam_steps, buffers, rng, T_cam_world, T_cube_in_ft)
+            step += 1
+        duration = step * dt
+        meta = {"kind": "demonstration", "task": task.name, "seed": int(seed), "success": task.success(),
+                "duration_s": duration, "phases": phases}
+        if not record:
+            return EpisodeResult(Episode({}, meta), task.success(), duration, phases)
+        streams = {}
+        for name, (times, values) in buffers.items():
+            if not times:
+                continue
+            values = np.array(values)
+            if name == "ft_raw":
+                values = recorder.ft.measure(values, rng)[0]
+            elif name == "imu":
+                values = np.concatenate(recorder.imu.measure(values[:, :3], values[:, 3:], rng), axis=1)
+            streams[name] = Stream(np.array(times), values.astype(np.uint8 if name.startswith("cam") else np.float64))
+        meta["recorder"] = {"wrist_px": recorder.wrist_px, "tracker": recorder.tracker,
+                            "T_world_tracker": self.camera.T_world_cam.tolist()}
+        return EpisodeResult(Episode(streams, meta), task.success(), duration, phases)
+
+    def _sample(self, step, t, ticks, cam_steps, buffers, rng, T_cam_world, T_cube_in_ft) -> None:
+        """Read every stream whose clock ticks at this physics step."""
+        device, recorder = self.device, self.recorder
+        if step in ticks["ft"]:
+            _push(buffers["ft_raw"], t, device.wrench())
+        if step in ticks["imu"]:
+            _push(buffers["imu"], t, np.concatenate([device.specific_force(), device.angular_velocity()]))
+        for name, steps in zip(("cam_wide", "cam_close"), cam_steps):
+            if step in steps:
+                self._wrist.update_scene(self.data, camera=f"device/{name[4:]}")
+                self._wrist.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False  # they look at the table
+                _push(buffers[name], t, self._wrist.render().copy())
+        if step in ticks["tracker"]:
+            if self._tracker_renderer is not None:
+                self._tracker_renderer.update_scene(self.data, camera="tracker")
+                detections = self._detector.detect(self._tracker_renderer.render())
+                obs = estimate_cube_pose(detections, self._calibration, self.layout)
+                pose = np.concatenate([_pose7(obs.T_cam_cube), [obs.reprojection_rms_px]]) if obs else np.full(8, np.nan)
+                width = jaw_width(detections, self._calibration, self.layout, self.hardware,
+                                  obs.T_cam_cube if obs else None)
+            else:
+                T_cam_cube = T_cam_world @ device.ft_pose() @ T_cube_in_ft
+                T_noisy = T_cam_cube @ make_transform(
+                    rotation_about_axis(rng.normal(size=3), np.deg2rad(recorder.tracker_noise_deg) * abs(rng.normal())),
+                    rng.normal(size=3) * recorder.tracker_noise_m / np.sqrt(3))
+                pose = np.concatenate([_pose7(T_noisy), [0.1]])
+                width = device.gripper_width() + rng.normal() * recorder.jaw_noise_m
+            _push(buffers["tracker"], t, pose)
+            _push(buffers["jaw_width"], t, np.nan if width is None else width)
+        if step in ticks["truth"]:
+            _push(buffers["target_pose"], t, _pose7(device.target_pose()))
+            _push(buffers["truth_tcp_pose"], t, _pose7(device.tcp_pose()))
+            _push(buffers["truth_object_pose"], t, _pose7(self.task.object_pose()))
+            _push(buffers["truth_gripper_width"], t, device.gripper_width())
+
+
+def run_episode(task: Task, seed: int, recorder: RecorderSpec | None = RecorderSpec(), *,
+                tracker: TrackerSpec = TrackerSpec()) -> EpisodeResult:
+    """One episode in a scene of its own (see :class:`Collector` to run many)."""
+    with Collector(task, recorder, tracker=tracker) as collector:
+        return collector.run(seed)
+
+
+def _pose7(T: np.ndarray) -> np.ndarray:
+    """geometry.pose7_from_transform without its validation: this runs at 100 Hz per stream."""
+    quat = np.empty(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(T[:3, :3]).reshape(9))
+    return np.concatenate([T[:3, 3], quat])
+
+
+def _push(buffer, t: float, value) -> None:
+    buffer[0].append(t)
+    buffer[1].append(value)
+
+
+def record_calibration(seed: int, *, n_poses: int = 8, hold_s: float = 1.0, move_s: float = 1.5,
+                       recorder: RecorderSpec = RecorderSpec()) -> Episode:
+    """A gravity-calibration episode (F/T + IMU only): the same device, rested in ``n_poses``
+    orientations, as a person does before a session (notebook 01's procedure)."""
+    model = build_device_scene().compile()
+    device = Device(model, mujoco.MjData(model))
+    device.settle(0.5)
+    motion = WaypointMotion(tuple(calibration_poses(device.target_pose(), n_poses, seed)), hold_s, move_s)
+    log = record(device, motion, motion.duration_s, ft=recorder.ft, imu=recorder.imu, seed=seed + 30_000)
+    streams = {"ft_raw": Stream(log.ft_times_s, log.wrench_raw),
+               "imu": Stream(log.imu_times_s, np.concatenate([log.accel_mps2, log.gyro_rad_s], axis=1))}
+    return Episode(streams, {"kind": "calibration", "seed": int(seed), "n_poses": n_poses,
+                             "duration_s": motion.duration_s})
