@@ -208,13 +208,15 @@ class GearAssembly:
         self._tcp_in_tool = (np.linalg.inv(device.ft_pose()) @ device.tcp_pose())[:3, 3]
 
     def reset(self, seed: int) -> None:
-        """Randomize from ``seed``: shaft pose, the gear's yaw in the hand, the device's start
-        (gear 6-9 cm above the shaft top, 1-3 cm off to the side); the gear starts grasped."""
+        """Randomize from ``seed``: shaft pose, the gear's yaw in the hand (within 40 deg of the
+        key), the device's start (gear 6-9 cm above the shaft top, 1-3 cm off to the side); the
+        gear starts grasped."""
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
         self.shaft_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.shaft_xy_range_m, c.shaft_xy_range_m, 2)
         self.shaft_yaw = np.deg2rad(rng.uniform(-c.shaft_yaw_range_deg, c.shaft_yaw_range_deg))
-        self.gear_yaw_in_hand = np.deg2rad(rng.uniform(-180, 180))
+        # The person picked the gear up roughly aligned with the shaft they are about to use.
+        self.gear_yaw_in_hand = self.shaft_yaw + np.deg2rad(rng.uniform(-40, 40))
         mujoco.mj_resetData(m, d)
         d.mocap_pos[self._shaft] = [*self.shaft_xy, 0.0]
         d.mocap_quat[self._shaft] = [np.cos(self.shaft_yaw / 2), 0, 0, np.sin(self.shaft_yaw / 2)]
@@ -273,10 +275,11 @@ class GearExpert:
     approach   min-jerk move over the shaft as seen (position off by up to 1 mm, gear yaw off
                by up to 15 deg from the key), with a curved path and a possible pause;
     descend    down at 10-20 mm/s until the axial load exceeds ``contact_n`` (contact);
-    seek       press with about 3 N and spiral in x-y until the gear drops onto the shaft
-               (TCP 2 mm below the contact height): the chamfer has caught the bore;
-    align      still pressing, turn about the tool axis, sweeping +-35 deg, until the gear
-               unloads (load under ``drop_n``) or drops 2 mm: the keyway met the key;
+    seek       (contact on the shaft's top) press with about 3 N and spiral in x-y until the
+               gear drops 2 mm: the chamfer has caught the bore; it then slides down the round
+               part until the key stops it;
+    align      (contact on the key) still pressing, turn about the tool axis, sweeping +-35 deg,
+               until the gear unloads (load under ``drop_n``) or drops 2 mm: keyway met key;
     insert     down at 15 mm/s until the load exceeds ``seated_n`` (the base) or the gear is
                deep enough, then pause;
     release    open the weld ("the fingers") and the jaws; retreat 6 cm up.
@@ -320,6 +323,16 @@ class GearExpert:
     def _enter(self, phase: str, t: float) -> None:
         self.phase, self._phase_t = phase, t
 
+    def _depth(self) -> float:
+        """How far the gear's bottom is below the shaft's top, m (negative: above it)."""
+        c = self._c
+        return c.shaft_top_z_m + c.gear_thickness_m / 2 - self._tcp()[2, 3]
+
+    def _start_align(self, t: float) -> None:
+        self._blocked_z = self._tcp()[2, 3]
+        self._yaw0 = np.arctan2(self._target[1, 0], self._target[0, 0])
+        self._enter("align", t)
+
     def _tremor(self, t: float, scale: float) -> np.ndarray:
         return scale * self.tremor_amp_m * np.sin(2 * np.pi * self.tremor_hz * t + self.tremor_phase)
 
@@ -349,9 +362,18 @@ class GearExpert:
             self._target = self._target.copy()
             self._target[2, 3] -= 0.015 * self.speed / 200
             if load > self.contact_n:
+                # Where did it touch? The demonstrator sees the shaft's top (to a millimetre) and
+                # feels how far the gear went: on the top (seek the bore), on the key (align), or
+                # already past the key by luck (insert).
                 self._contact_z = self._tcp()[2, 3]
                 self._press_from = self._target[:3, 3].copy()
-                self._enter("seek", t)
+                depth = self._depth()
+                if depth > c.key_below_top_m + 0.0005:
+                    self._enter("insert", t)
+                elif depth > 0.002:
+                    self._start_align(t)
+                else:
+                    self._enter("seek", t)
         elif self.phase == "seek":
             # Spiral: radius grows 0.4 mm per turn, 1.5 turns/s, pressing press_n.
             turns = 1.5 * elapsed
@@ -360,8 +382,9 @@ class GearExpert:
             z = self._tcp()[2, 3] - self.press_n / 1500.0
             self._target = self._target.copy()
             self._target[:3, 3] = [*xy, z]
-            if self._tcp()[2, 3] < self._contact_z - 0.002:
-                self._engaged_z = self._tcp()[2, 3]
+            if self._depth() > c.key_below_top_m + 0.0005:
+                self._enter("insert", t)
+            elif self._tcp()[2, 3] < self._contact_z - 0.002:
                 self._enter("slide", t)
             elif elapsed > 6.0:
                 self._enter("give_up", t)
@@ -371,9 +394,7 @@ class GearExpert:
             self._target[2, 3] = self._tcp()[2, 3] - self.press_n / 1500.0
             self._target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - self._target[:2, 3])  # let the shaft centre it
             if load > self.contact_n and elapsed > 0.15:
-                self._blocked_z = self._tcp()[2, 3]
-                self._yaw0 = np.arctan2(self._target[1, 0], self._target[0, 0])
-                self._enter("align", t)
+                self._start_align(t)
             elif self._tcp()[2, 3] < c.key_top_z_m + c.gear_thickness_m / 2 - 0.004:
                 self._enter("insert", t)  # the keyway happened to be aligned already
         elif self.phase == "align":

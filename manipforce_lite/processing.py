@@ -1,0 +1,195 @@
+"""Raw recordings to training episodes.
+
+For each demonstration:
+
+1. **F/T**: the IMU's gravity (gyro + accelerometer filter, its own clock) is taken into the
+   sensor frame, interpolated to the F/T timestamps and removed with the tool identified from a
+   calibration episode (notebook 01): contact wrench, N and Nm, ft frame, 200 Hz.
+2. **TCP**: the tracked cube poses are cleaned (``tracking.refine_trajectory``) and taken to the
+   TCP through the CAD transform (notebook 02), then interpolated to the wide camera's frame
+   times, the episode's image clock. Frames the tracker cannot cover are trimmed from the ends.
+3. **Actions** at the image rate, as in the paper: a_t = [R_t^T (p_t+1 - p_t),
+   rotation_6d(R_t^T R_t+1), w_t+1], TCP-frame pose deltas between consecutive frames and the
+   next gripper opening (m). ``target_action`` is the same from the demonstrator's commanded
+   target, the alternative definition the kit compares later: tracked-TCP deltas vanish while
+   the hand presses on a surface, commanded ones keep the press.
+4. **Images**: the close camera runs on its own clock; each wide frame gets the close camera's
+   latest frame at or before it, never one from the future.
+
+Poses of the training episode are in the tracker camera's frame (the world a real rig has).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import (encode_pose_delta, interpolate_poses, invert_transform, pose_deltas, pose7_from_transform,
+                       transform_from_pose7)
+from .gravity import (STANDARD_GRAVITY_MPS2, ToolParams, compensate, estimate_gravity, find_static_intervals,
+                      gravity_from_accelerometer, identify_tool, mean_in_intervals, to_sensor_frame)
+from .hardware import DeviceHardware
+from .recording import Episode, RecordingStore, Stream, StreamSpec
+from .tracking import CubeObservation, NoCubePose, refine_trajectory
+
+__all__ = ["TRAINING_SCHEMA", "ProcessingSpec", "identify_tool_from_episode", "process_episode", "process_store"]
+
+TRAINING_SCHEMA: dict[str, StreamSpec] = {
+    "cam_wide": StreamSpec("uint8", None, doc="wide wrist camera, the image clock"),
+    "cam_close": StreamSpec("uint8", None, doc="close wrist camera, latest frame at or before each wide frame"),
+    "tcp_pose": StreamSpec("float64", (7,), doc="tracked TCP pose at the image times, tracker frame"),
+    "gripper_width": StreamSpec("float64", (), doc="gripper opening at the image times, m"),
+    "action": StreamSpec("float64", (10,), doc="[dp (3) m, rotation_6d(dR) (6), next width m], TCP frame"),
+    "target_action": StreamSpec("float64", (10,), doc="the same from the commanded target"),
+    "ft": StreamSpec("float64", (6,), doc="gravity-compensated contact wrench [N, Nm], ft frame"),
+    "truth_tcp_pose": StreamSpec("float64", (7,), doc="ground truth TCP at the image times, tracker frame"),
+}
+
+
+@dataclass(frozen=True)
+class ProcessingSpec:
+    """Parameters of processing (see the module docstring).
+
+    Attributes:
+        max_gap_s, smoothing_window: passed to ``tracking.refine_trajectory``.
+        gravity_time_constant_s: the IMU filter's accelerometer time constant.
+    """
+
+    max_gap_s: float = 0.2
+    smoothing_window: int = 3
+    gravity_time_constant_s: float = 0.5
+
+
+def identify_tool_from_episode(calibration: Episode, hardware: DeviceHardware, *, settle_s: float = 0.05,
+                               min_rest_s: float = 0.5) -> ToolParams:
+    """The tool from a calibration episode: find the rests with the IMU, average F/T and gravity
+    over each (skipping the first ``settle_s``), identify by least squares (notebook 01)."""
+    imu, ft = calibration["imu"], calibration["ft_raw"]
+    rests = find_static_intervals(imu.time_s, imu.data[:, :3], imu.data[:, 3:], min_duration_s=min_rest_s)
+    rests = [(start + settle_s, end) for start, end in rests]
+    gravity = to_sensor_frame(gravity_from_accelerometer(mean_in_intervals(imu.time_s, imu.data[:, :3], rests)),
+                              hardware.rotation("ft", "imu"))
+    return identify_tool(gravity, mean_in_intervals(ft.time_s, ft.data, rests))
+
+
+def _gravity_at(times_s: np.ndarray, imu: Stream, R_ft_imu: np.ndarray, time_constant_s: float) -> np.ndarray:
+    """Filtered gravity in the ft frame, interpolated from the IMU clock to ``times_s``."""
+    g_imu = estimate_gravity(imu.time_s, imu.data[:, :3], imu.data[:, 3:], time_constant_s=time_constant_s)
+    g = np.stack([np.interp(times_s, imu.time_s, g_imu[:, k]) for k in range(3)], axis=1) @ R_ft_imu.T
+    return g / np.linalg.norm(g, axis=1, keepdims=True) * STANDARD_GRAVITY_MPS2
+
+
+def _actions(positions: np.ndarray, rotations: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    dp, dR = pose_deltas(positions, rotations)
+    return np.concatenate([encode_pose_delta(dp, dR), widths[1:, None]], axis=1)
+
+
+def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
+                    spec: ProcessingSpec = ProcessingSpec()) -> Episode:
+    """One raw demonstration -> one training episode (streams of TRAINING_SCHEMA).
+
+    Raises ValueError naming the episode's problem when it cannot be processed (too few tracked
+    frames, a stream missing).
+    """
+    for name in ("cam_wide", "cam_close", "ft_raw", "imu", "tracker", "jaw_width", "target_pose"):
+        if name not in raw.streams:
+            raise ValueError(f"episode {raw.meta.get('seed', '?')}: stream {name!r} missing, cannot process")
+    T_world_tracker = np.asarray(raw.meta["recorder"]["T_world_tracker"])
+    T_tracker_world = invert_transform(T_world_tracker)
+    T_ft_tcp = hardware.transform("ft", "tcp")
+
+    # 1. F/T
+    ft, imu = raw["ft_raw"], raw["imu"]
+    g_ft = _gravity_at(ft.time_s, imu, hardware.rotation("ft", "imu"), spec.gravity_time_constant_s)
+    contact = compensate(ft.data, g_ft, tool)
+
+    # 2. TCP from the tracker, on the tracker clock
+    tracker = raw["tracker"]
+    observations = [CubeObservation(transform_from_pose7(row[:7]), float(row[7]), ()) if np.isfinite(row).all()
+                    else NoCubePose("not tracked") for row in tracker.data]
+    trajectory = refine_trajectory(tracker.time_s, observations, hardware, max_gap_s=spec.max_gap_s,
+                                   smoothing_window=spec.smoothing_window)
+    # Image frames covered by the trajectory: between two valid samples at most max_gap_s apart.
+    valid_t = trajectory.times_s[trajectory.valid]
+    if len(valid_t) < 2:
+        raise ValueError(f"episode {raw.meta.get('seed', '?')}: fewer than 2 tracked frames")
+    wide, close = raw["cam_wide"], raw["cam_close"]
+    after = np.searchsorted(valid_t, wide.time_s)
+    inside = (after > 0) & (after < len(valid_t))
+    inside[inside] &= (valid_t[after[inside]] - valid_t[after[inside] - 1]) <= spec.max_gap_s + 1e-9
+    inside |= np.isin(wide.time_s, valid_t)
+    latest_close = np.searchsorted(close.time_s, wide.time_s, side="right") - 1
+    inside &= latest_close >= 0
+    keep = _longest_run(inside)
+    if keep.sum() < 2:
+        raise ValueError(f"episode {raw.meta.get('seed', '?')}: fewer than 2 image frames covered by the tracker")
+    if keep.sum() < inside.sum():
+        warnings.warn(f"episode {raw.meta.get('seed', '?')}: tracking gap mid-episode; kept the longest covered "
+                      f"run, {keep.sum()} of {len(keep)} frames", stacklevel=2)
+    t_img = wide.time_s[keep]
+    positions, rotations = interpolate_poses(valid_t, trajectory.positions_m[trajectory.valid],
+                                             trajectory.rotations[trajectory.valid], t_img)
+    jaw = raw["jaw_width"]
+    seen = np.isfinite(jaw.data)
+    widths = np.interp(t_img, jaw.time_s[seen], jaw.data[seen])
+
+    # 3. actions, tracked and commanded
+    target = raw["target_pose"]
+    target_tcp = T_tracker_world @ transform_from_pose7(target.data) @ T_ft_tcp
+    t_pos, t_rot = interpolate_poses(target.time_s, target_tcp[:, :3, 3], target_tcp[:, :3, :3],
+                                     np.clip(t_img, target.time_s[0], target.time_s[-1]))
+    T_tcp = np.repeat(np.eye(4)[None], len(t_img), axis=0)
+    T_tcp[:, :3, :3], T_tcp[:, :3, 3] = rotations, positions
+    streams = {
+        "cam_wide": Stream(t_img, wide.data[keep]),
+        "cam_close": Stream(t_img, close.data[latest_close[keep]]),
+        "tcp_pose": Stream(t_img, pose7_from_transform(T_tcp)),
+        "gripper_width": Stream(t_img, widths),
+        "action": Stream(t_img[:-1], _actions(positions, rotations, widths)),
+        "target_action": Stream(t_img[:-1], _actions(t_pos, t_rot, widths)),
+        "ft": Stream(ft.time_s, contact),
+    }
+    if "truth_tcp_pose" in raw.streams:
+        truth = raw["truth_tcp_pose"]
+        T_true = T_tracker_world @ transform_from_pose7(truth.data)
+        p_true, R_true = interpolate_poses(truth.time_s, T_true[:, :3, 3], T_true[:, :3, :3],
+                                           np.clip(t_img, truth.time_s[0], truth.time_s[-1]))
+        T_true = np.repeat(np.eye(4)[None], len(t_img), axis=0)
+        T_true[:, :3, :3], T_true[:, :3, 3] = R_true, p_true
+        streams["truth_tcp_pose"] = Stream(t_img, pose7_from_transform(T_true))
+    meta = {k: raw.meta[k] for k in ("task", "seed", "success", "duration_s") if k in raw.meta}
+    meta.update({"frames": int(keep.sum()), "frames_dropped": int(len(keep) - keep.sum()),
+                 "tracker_filled": int(trajectory.filled.sum()), "tracker_rejected": int(trajectory.rejected.sum()),
+                 "tool": tool.to_dict()})
+    return Episode(streams, meta)
+
+
+def _longest_run(mask: np.ndarray) -> np.ndarray:
+    """The longest run of True in ``mask``, as a mask."""
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    out = np.zeros_like(mask)
+    if len(starts):
+        k = int(np.argmax(stops - starts))
+        out[starts[k]:stops[k]] = True
+    return out
+
+
+def process_store(raw: RecordingStore, out_path, hardware: DeviceHardware, *, tool: ToolParams | None = None,
+                  spec: ProcessingSpec = ProcessingSpec(), successful_only: bool = True) -> RecordingStore:
+    """Process every demonstration of ``raw`` into a training store at ``out_path`` (created, or
+    appended to). The tool comes from the store's first calibration episode unless given."""
+    if tool is None:
+        calibrations = [i for i in range(len(raw)) if raw.meta(i).get("kind") == "calibration"]
+        if not calibrations:
+            raise ValueError(f"{raw.path}: no calibration episode to identify the tool from; pass tool=")
+        tool = identify_tool_from_episode(raw.episode(calibrations[0]), hardware)
+    out = RecordingStore.create(out_path, TRAINING_SCHEMA, name="training", exist_ok=True)
+    for i in range(len(raw)):
+        meta = raw.meta(i)
+        if meta.get("kind") != "demonstration" or (successful_only and not meta.get("success")):
+            continue
+        out.append(process_episode(raw.episode(i), tool, hardware, spec))
+    return out
