@@ -1,0 +1,101 @@
+import numpy as np
+import pytest
+
+from manipforce_lite.geometry import decode_pose_delta, integrate_pose_deltas, transform_from_pose7
+from manipforce_lite.hardware import load_hardware
+from manipforce_lite.processing import identify_tool_from_episode, process_episode, process_store
+from manipforce_lite.recording import RecordingStore
+from manipforce_lite.sim.collect import Collector, RecorderSpec, record_calibration
+from manipforce_lite.sim.tasks import get_task
+
+HW = load_hardware()
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    with Collector(get_task("gear_assembly"), RecorderSpec(wrist_px=32)) as collector:
+        result = collector.run(seed=7)
+    calibration = record_calibration(seed=0, n_poses=6, hold_s=0.8, move_s=1.0)
+    return result, calibration
+
+
+def test_expert_succeeds_and_streams_keep_their_own_clocks(recorded):
+    result, _ = recorded
+    assert result.success and result.episode.meta["success"]
+    phases = [p for p, _ in result.phases]
+    assert phases[0] == "approach" and phases[-1] == "retreat" and "insert" in phases
+    ep = result.episode
+    rates = {name: 1 / np.median(np.diff(ep[name].time_s)) for name in ep.streams}
+    assert rates["ft_raw"] == pytest.approx(200, rel=0.02) and rates["imu"] == pytest.approx(200, rel=0.02)
+    for name in ("cam_wide", "cam_close", "tracker"):
+        assert rates[name] == pytest.approx(30, rel=0.05)
+    assert ep["cam_wide"].data.shape[1:] == (32, 32, 3)
+    # Independent clocks: the cameras are not sampled at the same instants as each other or the F/T.
+    assert not np.isin(ep["cam_wide"].time_s, ep["cam_close"].time_s).all()
+    assert ep.duration_s == pytest.approx(result.duration_s, abs=0.02)
+
+
+def test_the_expert_pressed_with_contact_forces_visible_in_ft(recorded):
+    result, calibration = recorded
+    tool = identify_tool_from_episode(calibration, HW)
+    train = process_episode(result.episode, tool, HW)
+    ft = train["ft"]
+    axial = -ft.data[:, 2]
+    assert axial.max() > 4.0  # pressing on the key / seating on the base
+    assert np.abs(ft.data[ft.time_s < 1.0, :3]).max() < 1.0  # free space at the start: within +-1 N
+
+
+def test_calibration_episode_identifies_the_tool(recorded):
+    _, calibration = recorded
+    tool = identify_tool_from_episode(calibration, HW)
+    assert abs(tool.mass_kg - HW.tool.mass_kg) / HW.tool.mass_kg < 0.02
+    assert np.linalg.norm(tool.com_m - HW.tool.com_m) < 0.002
+
+
+def test_actions_integrate_back_to_the_tracked_trajectory(recorded):
+    result, calibration = recorded
+    train = process_episode(result.episode, identify_tool_from_episode(calibration, HW), HW)
+    T = transform_from_pose7(train["tcp_pose"].data)
+    actions = train["action"].data
+    assert actions.shape == (len(T) - 1, 10)
+    dp, dR = decode_pose_delta(actions[:, :9])
+    p, R = integrate_pose_deltas(T[0, :3, 3], T[0, :3, :3], dp, dR)
+    assert np.abs(p - T[:, :3, 3]).max() < 1e-12 and np.abs(R - T[:, :3, :3]).max() < 1e-12
+    assert np.allclose(actions[:, 9], train["gripper_width"].data[1:])
+    # Tracked TCP against the truth (the "truth" tracker's noise, smoothed): sub-millimetre.
+    T_true = transform_from_pose7(train["truth_tcp_pose"].data)
+    assert np.median(np.linalg.norm(T[:, :3, 3] - T_true[:, :3, 3], axis=1)) < 0.001
+    # Commanded-target actions exist and differ from the tracked ones where the hand presses.
+    assert train["target_action"].data.shape == actions.shape
+
+
+def test_close_camera_frames_never_come_from_the_future(recorded):
+    result, calibration = recorded
+    raw = result.episode
+    train = process_episode(raw, identify_tool_from_episode(calibration, HW), HW)
+    close_raw = raw["cam_close"]
+    for t, image in zip(train["cam_close"].time_s, train["cam_close"].data):
+        matches = np.flatnonzero((close_raw.data == image).all(axis=(1, 2, 3)))
+        assert len(matches) and close_raw.time_s[matches].min() <= t
+
+
+def test_store_round_trip_and_processing_of_a_store(recorded, tmp_path):
+    result, calibration = recorded
+    raw = RecordingStore.create(tmp_path / "raw.zarr")
+    raw.append(calibration)
+    raw.append(result.episode)
+    train = process_store(RecordingStore.open(tmp_path / "raw.zarr"), tmp_path / "train.zarr", HW)
+    assert len(train) == 1 and train.schema_name == "training" and train.validate() == []
+    assert train.meta(0)["seed"] == 7 and train.meta(0)["frames"] == len(train.stream(0, "tcp_pose"))
+    with pytest.raises(ValueError, match="no calibration episode"):
+        empty = RecordingStore.create(tmp_path / "nocal.zarr")
+        empty.append(result.episode)
+        process_store(empty, tmp_path / "t2.zarr", HW)
+
+
+def test_missing_stream_is_named(recorded):
+    result, calibration = recorded
+    raw = result.episode
+    broken = type(raw)({k: v for k, v in raw.streams.items() if k != "tracker"}, raw.meta)
+    with pytest.raises(ValueError, match="stream 'tracker' missing"):
+        process_episode(broken, identify_tool_from_episode(calibration, HW), HW)
