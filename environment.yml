@@ -20,6 +20,8 @@ dependencies:
       - nbformat>=5.10
       - pillow>=10.0
       - meshcat>=0.3.2
+      - zarr>=3.0,<4
+      - tqdm>=4.60
       - pytest>=8.0
       - hypothesis>=6.100
       - jupyterlab>=4.2

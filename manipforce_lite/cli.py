@@ -1,5 +1,5 @@
-"""``manipforce-lite`` command line: run the notebooks (``reproduce``) without opening Jupyter, and
-print the device's marker sheets (``markers``)."""
+"""``manipforce-lite`` command line: run the notebooks (``reproduce``) without opening Jupyter,
+record demonstrations (``collect``), print the device's marker sheets (``markers``)."""
 
 from __future__ import annotations
 
@@ -20,6 +20,14 @@ def main(argv: list[str] | None = None) -> int:
     markers = commands.add_parser("markers", help="write printable marker and ChArUco sheets (PDF + PNG)")
     markers.add_argument("--out", default=None, help="default: hardware/print/")
     markers.add_argument("--dpi", type=int, default=300)
+    collect = commands.add_parser("collect", help="record simulated demonstrations into a zarr store")
+    collect.add_argument("--task", default="gear_assembly")
+    collect.add_argument("--episodes", type=int, required=True)
+    collect.add_argument("--out", required=True, help="store path (created or appended to)")
+    collect.add_argument("--first-seed", type=int, default=0)
+    collect.add_argument("--tracker", choices=["truth", "rendered"], default="truth",
+                         help="tracker from ground truth + noise (fast) or from rendered 1280x720 frames")
+    collect.add_argument("--wrist-px", type=int, default=96)
     args = parser.parse_args(argv)
 
     if args.command == "reproduce":
@@ -30,6 +38,14 @@ def main(argv: list[str] | None = None) -> int:
         out = args.output_dir or runs_dir(args.profile)
         print(f"\n{len(results)} notebook(s) in {total:.0f} s; executed notebooks, figures and "
               f"results are in {out}")
+    elif args.command == "collect":
+        from .sim.collect import RecorderSpec, collect_demonstrations
+
+        store = collect_demonstrations(args.task, args.episodes, args.out, first_seed=args.first_seed,
+                                       recorder=RecorderSpec(wrist_px=args.wrist_px, tracker=args.tracker))
+        demos = [store.meta(i) for i in range(len(store)) if store.meta(i).get("kind") == "demonstration"]
+        print(f"{store.path}: {len(demos)} demonstrations ({sum(d['success'] for d in demos)} successful), "
+              f"{store.nbytes_stored() / 1e6:.1f} MB")
     elif args.command == "markers":
         from .markers import write_print_sheets
 

@@ -13,7 +13,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["GravitySizes", "TrackingSizes", "Profile", "PROFILES", "get_profile", "repo_root", "hardware_dir",
+__all__ = ["GravitySizes", "TrackingSizes", "DemoSizes", "Profile", "PROFILES", "get_profile", "repo_root", "hardware_dir",
            "data_dir", "runs_dir"]
 
 
@@ -60,6 +60,25 @@ class TrackingSizes:
 
 
 @dataclass(frozen=True)
+class DemoSizes:
+    """Sizes of chapter 03 (demonstrations).
+
+    Attributes:
+        n_demos: demonstrations recorded per task (the paper: about 100).
+        n_success_seeds: seeds the expert runs on, unrecorded, for its success rate.
+        wrist_px: wrist image size (the lite model: 96; the paper's: 256).
+    """
+
+    n_demos: int
+    n_success_seeds: int
+    wrist_px: int
+
+    def __post_init__(self) -> None:
+        if self.n_demos < 1 or self.n_success_seeds < 1 or self.wrist_px < 16:
+            raise ValueError(f"invalid demonstration sizes: {self}")
+
+
+@dataclass(frozen=True)
 class Profile:
     """A named set of sizes with the seed every random draw of a run derives from."""
 
@@ -67,6 +86,7 @@ class Profile:
     seed: int
     gravity: GravitySizes
     tracking: TrackingSizes
+    demos: DemoSizes
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -75,13 +95,16 @@ class Profile:
 PROFILES: dict[str, Profile] = {
     "smoke": Profile("smoke", seed=0,
                      gravity=GravitySizes(n_calibration_poses=4, hold_s=0.6, move_s=0.8),
-                     tracking=TrackingSizes(n_calibration_views=8, duration_s=2.0, n_waypoints=3)),
+                     tracking=TrackingSizes(n_calibration_views=8, duration_s=2.0, n_waypoints=3),
+                     demos=DemoSizes(n_demos=2, n_success_seeds=4, wrist_px=64)),
     "quick": Profile("quick", seed=0,
                      gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
-                     tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8)),
+                     tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
+                     demos=DemoSizes(n_demos=10, n_success_seeds=50, wrist_px=96)),
     "full": Profile("full", seed=0,
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),
-                    tracking=TrackingSizes(n_calibration_views=60, duration_s=40.0, n_waypoints=24)),
+                    tracking=TrackingSizes(n_calibration_views=60, duration_s=40.0, n_waypoints=24),
+                    demos=DemoSizes(n_demos=100, n_success_seeds=200, wrist_px=96)),
 }
 
 
@@ -114,3 +137,9 @@ def runs_dir(profile: str | Profile) -> Path:
     replaces runs/)."""
     name = profile.name if isinstance(profile, Profile) else str(profile)
     return Path(os.environ.get("MANIPFORCE_RUNS_DIR", repo_root() / "runs")) / name
+
+
+# Seed ranges, disjoint by purpose so no evaluation ever replays a training scene.
+DEMO_SEED_START = 0
+EXPERT_CHECK_SEED_START = 50_000
+EVALUATION_SEED_START = 100_000

@@ -5,13 +5,15 @@ import json
 import nbformat
 import pytest
 
+from manipforce_lite.recording import RecordingStore
 from manipforce_lite.runner import notebook_paths, run_notebook
 
 NOTEBOOKS = notebook_paths()
 
 
 def test_there_are_notebooks():
-    assert [p.name for p in NOTEBOOKS][:2] == ["01_gravity_compensation.ipynb", "02_aruco_calibration.ipynb"]
+    assert [p.name for p in NOTEBOOKS][:3] == ["01_gravity_compensation.ipynb", "02_aruco_calibration.ipynb",
+                                              "03_demonstrations.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -54,3 +56,20 @@ def test_02_aruco_calibration_smoke(tmp_path):
     assert results["cube_joint"]["median [deg]"] < 0.3
     for name in ("02_tracking_error.png", "02_frames.html", "print/device_markers.pdf", "print/charuco_board.png"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+@pytest.mark.notebook
+def test_03_demonstrations_smoke(tmp_path):
+    run_notebook(NOTEBOOKS[2], "smoke", tmp_path)
+    results = json.loads((tmp_path / "03_demonstrations.json").read_text())
+    assert results["profile"] == "smoke" and results["demonstrations"] == 2
+    assert results["demonstrations_successful"] == 2 and results["expert_success"]["rate"] == 1.0
+    assert results["integration_error"] < 1e-9
+    assert results["free_space_ft_peak_n"] < 1.0
+    assert results["tcp_error_mm"]["truth_tracker_median"] < 1.0
+    assert results["tcp_error_mm"]["rendered_tracker_median"] < 1.5
+    assert abs(results["tool_mass_kg"] - 0.7) / 0.7 < 0.02
+    for name in ("03_streams.png", "03_demo.gif", "03_actions.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    store = RecordingStore.open(tmp_path / "03_gear_demos.zarr")
+    assert store.validate() == [] and [store.meta(i)["kind"] for i in range(len(store))][0] == "calibration"

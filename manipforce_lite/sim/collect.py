@@ -36,7 +36,7 @@ from .scene import TrackerSpec, add_tracker_camera, new_scene
 from .sensors import FTSensorSpec, IMUSpec, record
 from .tasks import Task
 
-__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "run_episode", "record_calibration"]
+__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "run_episode", "record_calibration", "collect_demonstrations"]
 
 
 @dataclass(frozen=True)
@@ -109,7 +109,8 @@ class Collector:
                  tracker: TrackerSpec = TrackerSpec()):
         self.task, self.recorder, self.tracker = task, recorder, tracker
         rendered = recorder is not None and recorder.tracker == "rendered"
-        offscreen = (tracker.width_px, tracker.height_px) if rendered else (recorder.wrist_px,) * 2 if recorder else (64, 64)
+        # A smaller buffer reads back faster; 640 x 400 still allows overview pictures.
+        offscreen = (tracker.width_px, tracker.height_px) if rendered else (640, 400)
         spec = new_scene(name=f"manipforce_{task.name}", offscreen_px=offscreen)
         # Multisampling halves the cost of small wrist images; marker detection needs it.
         spec.visual.quality.offsamples = 4 if rendered else 0
@@ -273,3 +274,27 @@ def record_calibration(seed: int, *, n_poses: int = 8, hold_s: float = 1.0, move
                "imu": Stream(log.imu_times_s, np.concatenate([log.accel_mps2, log.gyro_rad_s], axis=1))}
     return Episode(streams, {"kind": "calibration", "seed": int(seed), "n_poses": n_poses,
                              "duration_s": motion.duration_s})
+
+
+def collect_demonstrations(task_name: str, n_episodes: int, out_path, *, first_seed: int = 0,
+                           recorder: RecorderSpec = RecorderSpec(), calibration: bool = True,
+                           progress: bool = True) -> "RecordingStore":
+    """Record ``n_episodes`` demonstrations (seeds first_seed, first_seed + 1, ...) into the raw
+    store at ``out_path`` (created, or appended to), after one calibration episode if the store
+    has none. Each episode is committed as soon as it is recorded, so an interrupted run keeps
+    what it finished, and a rerun skips the seeds already in the store."""
+    from tqdm import tqdm
+
+    from ..recording import RecordingStore
+    from .tasks import get_task
+
+    store = RecordingStore.create(out_path, exist_ok=True)
+    kinds = [store.meta(i).get("kind") for i in range(len(store))]
+    if calibration and "calibration" not in kinds:
+        store.append(record_calibration(first_seed, recorder=recorder))
+    done = {store.meta(i).get("seed") for i in range(len(store)) if store.meta(i).get("kind") == "demonstration"}
+    seeds = [s for s in range(first_seed, first_seed + n_episodes) if s not in done]
+    with Collector(get_task(task_name), recorder) as collector:
+        for seed in tqdm(seeds, desc=f"{task_name} demonstrations", disable=not progress, unit="demo"):
+            store.append(collector.run(seed).episode)
+    return store
