@@ -330,10 +330,11 @@ def jaw_width(detections: dict[int, np.ndarray], calibration: CameraCalibration,
 
 
 def gripper_events(times_s: np.ndarray, widths_m: np.ndarray, *, speed_m_s: float = 0.03,
-                   min_change_m: float = 0.01) -> list[tuple[float, str]]:
+                   min_change_m: float = 0.01, median_window: int = 5) -> list[tuple[float, str]]:
     """Open/close events from a width track (NaN where unseen), as the paper reads them from the
-    jaw markers' velocity: a run of frames closing (opening) faster than ``speed_m_s`` whose
-    total change exceeds ``min_change_m`` is one "close" ("open") event, stamped at its start."""
+    jaw markers' velocity: after a running median over ``median_window`` seen frames (one bad
+    detection is not an event), a run of frames closing (opening) faster than ``speed_m_s``
+    whose total change exceeds ``min_change_m`` is one "close" ("open") event, stamped at its start."""
     t = np.asarray(times_s, dtype=np.float64)
     w = np.asarray(widths_m, dtype=np.float64)
     if t.shape != w.shape:
@@ -342,6 +343,8 @@ def gripper_events(times_s: np.ndarray, widths_m: np.ndarray, *, speed_m_s: floa
     t, w = t[seen], w[seen]
     if len(t) < 2:
         return []
+    half = median_window // 2
+    w = np.array([np.median(w[max(0, k - half):k + half + 1]) for k in range(len(w))])
     speed = np.diff(w) / np.diff(t)
     direction = np.where(speed > speed_m_s, 1, np.where(speed < -speed_m_s, -1, 0))
     events = []

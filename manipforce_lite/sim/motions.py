@@ -1,4 +1,4 @@
-"""Scripted motions of the device's mount: rest at waypoint poses, move smoothly between them.
+"""Scripted motions of the device's compliance target: rest at waypoint poses, move smoothly between them.
 
 Used for gravity calibration (static poses) and the paper's Fig. 4 tilt test. A move follows a
 minimum-jerk time law, s(u) = 10u^3 - 15u^4 + 6u^5, with positions interpolated linearly and
