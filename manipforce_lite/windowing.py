@@ -1,0 +1,351 @@
+"""Timestamp-based windows of asynchronous images and F/T, the batches FMT learns from.
+
+For an anchor image frame t (the "now" of a policy step):
+
+* **Images**: T_img frames t - ods (T_img - 1), ..., t - ods, t (ods: observation down-sampling).
+  Before the episode's first frame, the first frame is repeated.
+* **F/T**: T_ft = round(r S) + 1 samples at rate r, where S = ods (T_img - 1) / image_rate is the
+  nominal span of the observed frames: 30/60/120/200 Hz give 2/3/5/8 for S = 1/30 s, the
+  paper's numbers. Sample k stands for time tau_k = t_anchor - (T_ft - 1 - k) / r, so the window
+  ends exactly at the anchor frame's timestamp. It is read *by time* from the native stream:
+  plain decimation takes the latest native sample at or before tau_k; with anti-aliasing (the
+  default below the native rate) it takes the mean of the native samples in (tau_k - 1/r, tau_k],
+  a causal boxcar whose first null is at r. No sample stamped after the anchor is ever used.
+  Before the stream's first sample, the first sample is repeated (counted as padding).
+* **Actions**: the H (default 8) actions a_t, ..., a_t+H-1 after the anchor; past the episode's
+  last action, "hold" actions (no motion, last gripper width) with ``action_is_pad`` set.
+
+The official release quantized timestamps to 4 ms and read F/T from the future at episode
+starts; here everything is exact float64 seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .files import write_json_atomic
+from .recording import Episode, RecordingStore
+
+__all__ = ["WindowSpec", "EpisodeArrays", "ft_sample_times", "select_ft", "image_indices", "action_chunk",
+           "Normalizer", "split_episodes", "window_index", "WindowDataset", "HOLD_ACTION"]
+
+# rotation_6d of the identity (first two columns), the "no rotation" of a hold action.
+HOLD_ACTION = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, np.nan])
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """What one window holds.
+
+    Attributes:
+        n_obs_frames: T_img. obs_downsample: ods.
+        image_rate_hz: nominal camera rate (sets the nominal span S).
+        ft_rate_hz: r, the rate the model sees F/T at (30/60/120/200 in the paper's ablation).
+        ft_native_rate_hz: the sensor's rate; below it, ``antialias`` decides the filter.
+        antialias: boxcar low-pass before decimation (False: plain decimation, for the ablation).
+        horizon: H, actions per chunk.
+    """
+
+    n_obs_frames: int = 2
+    obs_downsample: int = 1
+    image_rate_hz: float = 30.0
+    ft_rate_hz: float = 200.0
+    ft_native_rate_hz: float = 200.0
+    antialias: bool = True
+    horizon: int = 8
+
+    def __post_init__(self) -> None:
+        if self.n_obs_frames < 1 or self.obs_downsample < 1 or self.horizon < 1:
+            raise ValueError(f"n_obs_frames, obs_downsample and horizon must be >= 1: {self}")
+        if not 0 < self.ft_rate_hz <= self.ft_native_rate_hz:
+            raise ValueError(f"ft_rate_hz must be in (0, ft_native_rate_hz = {self.ft_native_rate_hz}], "
+                             f"got {self.ft_rate_hz}")
+
+    @property
+    def span_s(self) -> float:
+        return self.obs_downsample * (self.n_obs_frames - 1) / self.image_rate_hz
+
+    @property
+    def n_ft(self) -> int:
+        """T_ft = round(r S) + 1 (at least 1)."""
+        return int(round(self.ft_rate_hz * self.span_s)) + 1
+
+
+@dataclass
+class EpisodeArrays:
+    """The arrays of one training episode that windowing reads (all in memory).
+
+    Attributes:
+        image_time_s: (N,) the image clock. images: name -> (N, H, W, 3) uint8 (may be empty).
+        ft_time_s: (M,); ft: (M, 6). action: (N - 1, 10), action k at image_time_s[k].
+    """
+
+    image_time_s: np.ndarray
+    images: dict[str, np.ndarray]
+    ft_time_s: np.ndarray
+    ft: np.ndarray
+    action: np.ndarray
+    name: str = "episode"
+
+    def __post_init__(self) -> None:
+        _check_clock(self.image_time_s, f"{self.name}: image_time_s")
+        _check_clock(self.ft_time_s, f"{self.name}: ft_time_s")
+        if len(self.ft) != len(self.ft_time_s):
+            raise ValueError(f"{self.name}: {len(self.ft_time_s)} F/T timestamps for {len(self.ft)} samples")
+        bad = ~np.isfinite(self.ft).all(axis=1)
+        if bad.any():
+            raise ValueError(f"{self.name}: F/T sample {int(np.argmax(bad))} is not finite")
+        if len(self.action) != max(len(self.image_time_s) - 1, 0):
+            raise ValueError(f"{self.name}: {len(self.action)} actions for {len(self.image_time_s)} frames "
+                             f"(expected one per frame but the last)")
+        bad = ~np.isfinite(self.action).all(axis=1)
+        if bad.any():
+            raise ValueError(f"{self.name}: action {int(np.argmax(bad))} is not finite")
+        for key, images in self.images.items():
+            if len(images) != len(self.image_time_s):
+                raise ValueError(f"{self.name}: {len(images)} {key} frames for {len(self.image_time_s)} timestamps")
+        # Prefix sums for the boxcar filter: mean over any time interval in O(log M).
+        self._cumsum = np.vstack([np.zeros((1, self.ft.shape[1])), np.cumsum(self.ft, axis=0)])
+
+    @classmethod
+    def from_episode(cls, episode: Episode, name: str = "episode", images: tuple[str, ...] = ("cam_wide", "cam_close")):
+        """From a training episode (processing.TRAINING_SCHEMA)."""
+        return cls(episode["tcp_pose"].time_s, {k: episode[k].data for k in images if k in episode.streams},
+                   episode["ft"].time_s, episode["ft"].data, episode["action"].data, name)
+
+    @classmethod
+    def from_store(cls, store: RecordingStore, index: int, images: tuple[str, ...] = ("cam_wide", "cam_close")):
+        streams = ["tcp_pose", "ft", "action", *[k for k in images if k in store.stream_names(index)]]
+        return cls.from_episode(store.episode(index, streams), f"{store.path} episode {index}", images)
+
+
+def _check_clock(t: np.ndarray, what: str) -> None:
+    t = np.asarray(t)
+    if t.ndim != 1 or not np.isfinite(t).all():
+        raise ValueError(f"{what} must be a 1-D array of finite seconds")
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        i = int(np.argmax(steps <= 0)) + 1
+        raise ValueError(f"{what} not increasing at index {i} ({t[i]:.6f} s after {t[i - 1]:.6f} s)")
+
+
+def ft_sample_times(anchor_time_s: np.ndarray, spec: WindowSpec) -> np.ndarray:
+    """(A, T_ft) times tau_k = t_anchor - (T_ft - 1 - k) / r for (A,) anchor times."""
+    offsets = (np.arange(spec.n_ft) - (spec.n_ft - 1)) / spec.ft_rate_hz
+    return np.asarray(anchor_time_s, dtype=np.float64)[:, None] + offsets[None, :]
+
+
+def select_ft(arrays: EpisodeArrays, anchor_time_s: np.ndarray, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
+    """F/T windows (A, T_ft, 6) for (A,) anchor times, and (A, T_ft) bool "padded" flags.
+
+    Raises ValueError if an anchor precedes the first F/T sample (an empty window).
+    """
+    t, x = arrays.ft_time_s, arrays.ft
+    anchors = np.asarray(anchor_time_s, dtype=np.float64)
+    if len(t) == 0 or np.any(anchors < t[0]):
+        first = t[0] if len(t) else float("nan")
+        raise ValueError(f"{arrays.name}: empty F/T window: anchor at {anchors.min():.4f} s, first F/T sample "
+                         f"at {first:.4f} s")
+    tau = ft_sample_times(anchors, spec)
+    latest = np.searchsorted(t, tau, side="right") - 1  # last sample at or before tau
+    padded = latest < 0
+    latest = np.maximum(latest, 0)
+    if spec.antialias and spec.ft_rate_hz < spec.ft_native_rate_hz:
+        earliest = np.searchsorted(t, tau - 1.0 / spec.ft_rate_hz, side="right")  # first sample after tau - 1/r
+        earliest = np.minimum(earliest, latest)
+        count = (latest - earliest + 1)[..., None]
+        window = (arrays._cumsum[latest + 1] - arrays._cumsum[earliest]) / count
+    else:
+        window = x[latest]
+    return window, padded
+
+
+def image_indices(anchor: np.ndarray, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(A, T_img) frame indices for (A,) anchor indices, and (A, T_img) "repeated first frame" flags."""
+    steps = (np.arange(spec.n_obs_frames) - (spec.n_obs_frames - 1)) * spec.obs_downsample
+    idx = np.asarray(anchor)[:, None] + steps[None, :]
+    return np.maximum(idx, 0), idx < 0
+
+
+def action_chunk(actions: np.ndarray, anchor: np.ndarray, spec: WindowSpec,
+                 last_width: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, H, 10) actions a_t..a_t+H-1 and (A, H) pad flags; padding holds still at ``last_width``."""
+    idx = np.asarray(anchor)[:, None] + np.arange(spec.horizon)[None, :]
+    pad = idx >= len(actions)
+    chunk = actions[np.minimum(idx, len(actions) - 1)].copy()
+    hold = HOLD_ACTION.copy()
+    hold[9] = last_width
+    chunk[pad] = hold
+    return chunk, pad
+
+
+@dataclass
+class Normalizer:
+    """Per-channel affine maps, fitted on the training split only, saved with a model.
+
+    Actions: position deltas and the gripper width to [-1, 1] by their min and max (diffusion
+    policies denoise in a bounded range); the rotation_6d part is already in [-1, 1] and stays.
+    F/T: zero mean, unit variance per channel. The official code feeds F/T raw: forces of
+    several newtons next to torques of a few hundredths of a newton-metre, so the torque channels,
+    where alignment shows, are nearly invisible to the network's first layer.
+    """
+
+    action_offset: np.ndarray
+    action_scale: np.ndarray
+    ft_mean: np.ndarray
+    ft_std: np.ndarray
+
+    @classmethod
+    def fit(cls, episodes: list[EpisodeArrays]) -> "Normalizer":
+        if not episodes:
+            raise ValueError("Normalizer.fit needs at least one training episode")
+        actions = np.concatenate([e.action for e in episodes])
+        ft = np.concatenate([e.ft for e in episodes])
+        lo, hi = actions.min(axis=0), actions.max(axis=0)
+        scale = np.where(hi - lo > 1e-9, (hi - lo) / 2, 1.0)
+        offset = (hi + lo) / 2
+        scale[3:9], offset[3:9] = 1.0, 0.0  # rotation_6d: already bounded
+        return cls(offset, scale, ft.mean(axis=0), np.maximum(ft.std(axis=0), 1e-6))
+
+    def normalize_action(self, a: np.ndarray) -> np.ndarray:
+        return (a - self.action_offset) / self.action_scale
+
+    def unnormalize_action(self, a: np.ndarray) -> np.ndarray:
+        return a * self.action_scale + self.action_offset
+
+    def normalize_ft(self, ft: np.ndarray) -> np.ndarray:
+        return (ft - self.ft_mean) / self.ft_std
+
+    def to_dict(self) -> dict:
+        return {k: np.asarray(v).tolist() for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "Normalizer":
+        return cls(**{k: np.asarray(v, dtype=np.float64) for k, v in values.items()})
+
+    def save(self, path: str | Path) -> None:
+        write_json_atomic(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | Path) -> "Normalizer":
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def split_episodes(n_episodes: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """Episode indices for training and validation: whole episodes, never windows of one episode
+    on both sides (neighbouring windows are near-duplicates, they would leak)."""
+    if n_episodes < 1 or not 0 <= val_fraction < 1:
+        raise ValueError(f"need n_episodes >= 1 and 0 <= val_fraction < 1, got {n_episodes}, {val_fraction}")
+    order = np.random.default_rng(seed).permutation(n_episodes)
+    n_val = int(round(val_fraction * n_episodes)) if n_episodes > 1 else 0
+    n_val = min(max(n_val, 1 if val_fraction > 0 and n_episodes > 1 else 0), n_episodes - 1)
+    return sorted(order[n_val:].tolist()), sorted(order[:n_val].tolist())
+
+
+def window_index(episodes: list[EpisodeArrays], spec: WindowSpec) -> np.ndarray:
+    """(W, 2) [episode, anchor frame] of every usable window: anchors with at least one action
+    after them and at least one F/T sample at or before them. Episodes without any usable anchor
+    are skipped with one warning saying how many."""
+    rows, skipped = [], 0
+    for e, arrays in enumerate(episodes):
+        n_actions = len(arrays.action)
+        if n_actions == 0 or len(arrays.ft_time_s) == 0:
+            skipped += 1
+            continue
+        first = np.searchsorted(arrays.image_time_s, arrays.ft_time_s[0], side="left")
+        anchors = np.arange(first, n_actions)
+        if len(anchors) == 0:
+            skipped += 1
+            continue
+        rows.append(np.stack([np.full(len(anchors), e), anchors], axis=1))
+    if skipped:
+        warnings.warn(f"skipped {skipped} of {len(episodes)} episodes without a usable window "
+                      f"(no action after any frame, or no F/T before it)", stacklevel=2)
+    return np.concatenate(rows) if rows else np.zeros((0, 2), np.int64)
+
+
+def _square_resize(images: np.ndarray, size_px: int) -> np.ndarray:
+    """Pad (N, H, W, 3) uint8 frames to square with black, then resize to size_px (the paper's
+    preprocessing, at 256 px for DINOv2)."""
+    import cv2
+
+    n, h, w, _ = images.shape
+    side = max(h, w)
+    if h != w:
+        padded = np.zeros((n, side, side, 3), np.uint8)
+        padded[:, (side - h) // 2:(side - h) // 2 + h, (side - w) // 2:(side - w) // 2 + w] = images
+        images = padded
+    if side == size_px:
+        return np.ascontiguousarray(images)
+    interpolation = cv2.INTER_AREA if side > size_px else cv2.INTER_LINEAR
+    return np.stack([cv2.resize(im, (size_px, size_px), interpolation=interpolation) for im in images])
+
+
+class WindowDataset:
+    """A torch-style Dataset of windows (``len``, ``__getitem__``; works with torch's DataLoader).
+
+    Args:
+        episodes: the episodes of one split.
+        spec: window contents. normalizer: fitted on the training split.
+        image_px: side of the square model input; images are padded and resized once, here.
+        train: random shifts (pad 4 px, crop) as augmentation, training only.
+        seed: seeds the augmentation.
+
+    An item is a dict of torch tensors: ``cam_wide``/``cam_close`` (T_img, 3, S, S) float in [0, 1],
+    ``ft`` (T_ft, 6) normalized, ``action`` (H, 10) normalized, ``action_is_pad`` (H,) bool,
+    ``ft_is_pad`` (T_ft,) bool, ``image_is_pad`` (T_img,) bool.
+    """
+
+    def __init__(self, episodes: list[EpisodeArrays], spec: WindowSpec, normalizer: Normalizer, *,
+                 image_px: int = 96, train: bool = True, seed: int = 0, shift_px: int = 4):
+        self.episodes, self.spec, self.normalizer = episodes, spec, normalizer
+        self.train, self.shift_px = train, shift_px
+        self.index = window_index(episodes, spec)
+        self.images = [{k: _square_resize(v, image_px) for k, v in e.images.items()} for e in episodes]
+        self._rng = np.random.default_rng(seed)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def window(self, i: int) -> dict[str, np.ndarray]:
+        """The window as numpy arrays (unnormalized F/T and actions), for inspection."""
+        e, anchor = self.index[i]
+        arrays = self.episodes[e]
+        t_anchor = arrays.image_time_s[anchor]
+        ft, ft_pad = select_ft(arrays, np.array([t_anchor]), self.spec)
+        frames, image_pad = image_indices(np.array([anchor]), self.spec)
+        width = arrays.action[-1, 9]
+        action, action_pad = action_chunk(arrays.action, np.array([anchor]), self.spec, width)
+        out = {"ft": ft[0], "ft_is_pad": ft_pad[0], "action": action[0], "action_is_pad": action_pad[0],
+               "image_is_pad": image_pad[0], "anchor_time_s": t_anchor, "frames": frames[0]}
+        for key, images in self.images[e].items():
+            out[key] = images[frames[0]]
+        return out
+
+    def __getitem__(self, i: int) -> dict:
+        import torch
+
+        w = self.window(i)
+        item = {"ft": torch.from_numpy(self.normalizer.normalize_ft(w["ft"]).astype(np.float32)),
+                "action": torch.from_numpy(self.normalizer.normalize_action(w["action"]).astype(np.float32)),
+                "action_is_pad": torch.from_numpy(w["action_is_pad"]), "ft_is_pad": torch.from_numpy(w["ft_is_pad"]),
+                "image_is_pad": torch.from_numpy(w["image_is_pad"])}
+        for key in self.images[self.index[i][0]]:
+            frames = w[key]
+            if self.train and self.shift_px:
+                frames = self._shift(frames)
+            item[key] = torch.from_numpy(np.ascontiguousarray(frames.transpose(0, 3, 1, 2))).float() / 255.0
+        return item
+
+    def _shift(self, frames: np.ndarray) -> np.ndarray:
+        """Random translation by up to shift_px (edge-padded), the same for all frames of a window."""
+        s = self.shift_px
+        dy, dx = self._rng.integers(0, 2 * s + 1, size=2)
+        padded = np.pad(frames, ((0, 0), (s, s), (s, s), (0, 0)), mode="edge")
+        h, w = frames.shape[1:3]
+        return padded[:, dy:dy + h, dx:dx + w]

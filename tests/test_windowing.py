@@ -1,0 +1,172 @@
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from manipforce_lite.processing import TRAINING_SCHEMA
+from manipforce_lite.recording import Episode, RecordingStore, Stream
+from manipforce_lite.windowing import (EpisodeArrays, Normalizer, WindowDataset, WindowSpec, action_chunk,
+                                       image_indices, select_ft, split_episodes, window_index)
+
+
+def _clock(rng, duration, rate, jitter, drop):
+    t = rng.uniform(0, 1 / rate) + np.arange(int(duration * rate)) / rate + rng.normal(size=int(duration * rate)) * jitter
+    t = np.sort(t[(rng.random(len(t)) >= drop) & (t > 0)])
+    return t[np.concatenate([[True], np.diff(t) > 1e-6])]
+
+
+def _episode(seed, duration=1.0, n_img_px=4):
+    rng = np.random.default_rng(seed)
+    t_img = _clock(rng, duration, 30.0, 0.002, 0.05)
+    t_ft = _clock(rng, duration, 200.0, 0.0002, 0.0)
+    ft = np.repeat(t_ft[:, None], 6, axis=1)  # each sample carries its own timestamp
+    action = rng.normal(size=(len(t_img) - 1, 10))
+    images = {"cam_wide": rng.integers(0, 255, (len(t_img), n_img_px, n_img_px, 3), dtype=np.uint8)}
+    return EpisodeArrays(t_img, images, t_ft, ft, action, f"synthetic {seed}")
+
+
+@pytest.mark.parametrize("rate, n_ft", [(30, 2), (60, 3), (120, 5), (200, 8)])
+def test_ft_window_sizes_match_the_paper(rate, n_ft):
+    assert WindowSpec(ft_rate_hz=rate).n_ft == n_ft
+
+
+@settings(max_examples=25)
+@given(st.integers(0, 10_000), st.sampled_from([30.0, 60.0, 120.0, 200.0]), st.booleans())
+def test_windows_never_use_future_samples(seed, rate, antialias):
+    arrays = _episode(seed)
+    spec = WindowSpec(ft_rate_hz=rate, antialias=antialias)
+    index = window_index([arrays], spec)
+    anchors = index[:, 1]
+    t_anchor = arrays.image_time_s[anchors]
+    window, padded = select_ft(arrays, t_anchor, spec)
+    assert window.shape == (len(anchors), spec.n_ft, 6)
+    # Values are timestamps: a sample (or a mean of samples) from the future would exceed the anchor.
+    assert np.all(window[..., 0] <= t_anchor[:, None] + 1e-12)
+    # Unpadded samples stand for their slot's time: at or before it, within one native period
+    # (decimation) or inside the boxcar (anti-aliasing).
+    tau = t_anchor[:, None] + (np.arange(spec.n_ft) - (spec.n_ft - 1)) / rate
+    ok = ~padded
+    assert np.all(window[..., 0][ok] <= tau[ok] + 1e-12)
+    assert np.all(window[..., 0][ok] > tau[ok] - 1 / rate - 0.006)
+    frames, repeated = image_indices(anchors, spec)
+    assert np.all(frames <= anchors[:, None]) and np.all(frames >= 0)
+    assert np.array_equal(repeated, (anchors[:, None] + [-1, 0]) < 0)
+
+
+def test_decimation_and_antialiasing_differ_only_below_the_native_rate():
+    arrays = _episode(1)
+    anchors = arrays.image_time_s[10:20]
+    native = [select_ft(arrays, anchors, WindowSpec(ft_rate_hz=200, antialias=a))[0] for a in (True, False)]
+    assert np.array_equal(*native)
+    low = [select_ft(arrays, anchors, WindowSpec(ft_rate_hz=30, antialias=a))[0] for a in (True, False)]
+    assert not np.array_equal(*low)
+    # Anti-aliased at 30 Hz: the mean of the samples in the last 1/30 s, about 1/60 s before tau.
+    tau = anchors[:, None] + np.array([-1 / 30, 0])
+    assert np.allclose(low[0][..., 0], tau - 1 / 60 + 0.0025, atol=0.004)
+
+
+def test_a_short_spike_survives_only_with_the_native_rate_or_the_filter():
+    t = np.arange(0, 1, 0.005)
+    ft = np.zeros((len(t), 6))
+    ft[(t > 0.500) & (t < 0.515), 2] = 10.0  # a 15 ms contact spike
+    t_img = np.arange(0.02, 1, 1 / 30)
+    arrays = EpisodeArrays(t_img, {}, t, ft, np.zeros((len(t_img) - 1, 10)))
+    anchors = t_img[(t_img > 0.45) & (t_img < 0.6)]
+    seen = {}
+    for rate, antialias in ((200, True), (30, False), (30, True)):
+        window, _ = select_ft(arrays, anchors, WindowSpec(ft_rate_hz=rate, antialias=antialias))
+        seen[rate, antialias] = window[..., 2].max()
+    assert seen[200, True] == 10.0
+    assert seen[30, False] < 1.0  # plain decimation at 30 Hz steps over it
+    assert 2.0 < seen[30, True] < 10.0  # the boxcar keeps its energy, smeared
+
+
+def test_action_chunks_pad_with_hold_actions():
+    actions = np.arange(50, dtype=float).reshape(5, 10)
+    chunk, pad = action_chunk(actions, np.array([0, 3]), WindowSpec(horizon=4), last_width=0.02)
+    assert np.array_equal(chunk[0], actions[:4]) and not pad[0].any()
+    assert np.array_equal(chunk[1, :2], actions[3:5]) and pad[1].tolist() == [False, False, True, True]
+    assert np.allclose(chunk[1, 2], [0, 0, 0, 1, 0, 0, 0, 1, 0, 0.02])
+
+
+def test_bad_episodes_give_clear_errors():
+    arrays = _episode(2)
+    t = arrays.ft_time_s.copy()
+    t[9] = t[8]
+    with pytest.raises(ValueError, match="ft_time_s not increasing at index 9"):
+        EpisodeArrays(arrays.image_time_s, {}, t, arrays.ft, arrays.action)
+    ft = arrays.ft.copy()
+    ft[4, 1] = np.nan
+    with pytest.raises(ValueError, match="F/T sample 4 is not finite"):
+        EpisodeArrays(arrays.image_time_s, {}, arrays.ft_time_s, ft, arrays.action)
+    with pytest.raises(ValueError, match="empty F/T window"):
+        select_ft(arrays, np.array([arrays.ft_time_s[0] - 0.01]), WindowSpec())
+    with pytest.raises(ValueError, match="actions for"):
+        EpisodeArrays(arrays.image_time_s, {}, arrays.ft_time_s, arrays.ft, arrays.action[:-2])
+    one_frame = EpisodeArrays(arrays.image_time_s[:1], {}, arrays.ft_time_s, arrays.ft, arrays.action[:0], "tiny")
+    with pytest.warns(UserWarning, match="skipped 1 of 2 episodes"):
+        index = window_index([arrays, one_frame], WindowSpec())
+    assert set(index[:, 0]) == {0}
+
+
+def test_normalizer_round_trip_and_split(tmp_path):
+    episodes = [_episode(s) for s in range(5)]
+    train, val = split_episodes(5, 0.2, seed=0)
+    assert len(val) == 1 and sorted(train + val) == list(range(5))
+    norm = Normalizer.fit([episodes[i] for i in train])
+    a = episodes[0].action
+    assert np.allclose(norm.unnormalize_action(norm.normalize_action(a)), a)
+    scaled = norm.normalize_action(np.concatenate([episodes[i].action for i in train]))
+    assert scaled[:, [0, 1, 2, 9]].min() >= -1 - 1e-9 and scaled[:, [0, 1, 2, 9]].max() <= 1 + 1e-9
+    norm.save(tmp_path / "norm.json")
+    loaded = Normalizer.load(tmp_path / "norm.json")
+    assert np.array_equal(loaded.ft_std, norm.ft_std) and np.array_equal(loaded.action_scale, norm.action_scale)
+
+
+def _to_training_episode(arrays: EpisodeArrays) -> Episode:
+    n = len(arrays.image_time_s)
+    pose = np.tile([0, 0, 0, 1.0, 0, 0, 0], (n, 1))
+    return Episode({"tcp_pose": Stream(arrays.image_time_s, pose),
+                    "action": Stream(arrays.image_time_s[:-1], arrays.action),
+                    "ft": Stream(arrays.ft_time_s, arrays.ft),
+                    "cam_wide": Stream(arrays.image_time_s, arrays.images["cam_wide"])}, {"seed": 0})
+
+
+def test_windows_are_the_same_from_memory_and_from_a_store(tmp_path):
+    episodes = [_episode(s) for s in range(4)]
+    store = RecordingStore.create(tmp_path / "train.zarr", TRAINING_SCHEMA, name="training")
+    for e in episodes:
+        store.append(_to_training_episode(e))
+    loaded = [EpisodeArrays.from_store(RecordingStore.open(tmp_path / "train.zarr"), i) for i in range(4)]
+    spec = WindowSpec(ft_rate_hz=60)
+    norm = Normalizer.fit(episodes)
+    direct = WindowDataset(episodes, spec, norm, image_px=4, train=False)
+    stored = WindowDataset(loaded, spec, norm, image_px=4, train=False)
+    alone = WindowDataset([episodes[2]], spec, norm, image_px=4, train=False)
+    assert len(direct) == len(stored)
+    for i in range(0, len(direct), 7):
+        a, b = direct[i], stored[i]
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+    offset = int(np.sum(direct.index[:, 0] < 2))
+    for i in range(len(alone)):
+        a, b = alone[i], direct[offset + i]
+        assert all(np.array_equal(a[k].numpy(), b[k].numpy()) for k in a)
+
+
+def test_dataset_items_and_augmentation():
+    import torch
+
+    episodes = [_episode(s, n_img_px=12) for s in range(2)]
+    norm = Normalizer.fit(episodes)
+    spec = WindowSpec()
+    train = WindowDataset(episodes, spec, norm, image_px=16, train=True, seed=0)
+    evaluation = WindowDataset(episodes, spec, norm, image_px=16, train=False)
+    item = evaluation[3]
+    assert item["cam_wide"].shape == (2, 3, 16, 16) and item["cam_wide"].dtype == torch.float32
+    assert item["ft"].shape == (8, 6) and item["action"].shape == (8, 10)
+    assert 0.0 <= item["cam_wide"].min() and item["cam_wide"].max() <= 1.0
+    assert torch.equal(evaluation[3]["cam_wide"], evaluation[3]["cam_wide"])  # no augmentation at evaluation
+    shifted = [not torch.equal(train[3]["cam_wide"], item["cam_wide"]) for _ in range(10)]
+    assert any(shifted)
+    batch = next(iter(torch.utils.data.DataLoader(evaluation, batch_size=4)))
+    assert batch["cam_wide"].shape == (4, 2, 3, 16, 16) and batch["action_is_pad"].shape == (4, 8)
