@@ -12,8 +12,8 @@ NOTEBOOKS = notebook_paths()
 
 
 def test_there_are_notebooks():
-    assert [p.name for p in NOTEBOOKS][:3] == ["01_gravity_compensation.ipynb", "02_aruco_calibration.ipynb",
-                                              "03_demonstrations.ipynb"]
+    assert [p.name for p in NOTEBOOKS][:4] == ["01_gravity_compensation.ipynb", "02_aruco_calibration.ipynb",
+                                              "03_demonstrations.ipynb", "04_dataset_windowing.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -73,3 +73,16 @@ def test_03_demonstrations_smoke(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
     store = RecordingStore.open(tmp_path / "03_gear_demos.zarr")
     assert store.validate() == [] and [store.meta(i)["kind"] for i in range(len(store))][0] == "calibration"
+
+
+@pytest.mark.notebook
+def test_04_dataset_windowing_smoke(tmp_path):
+    run_notebook(NOTEBOOKS[3], "smoke", tmp_path)  # standalone: records and processes its own demos
+    results = json.loads((tmp_path / "04_dataset_windowing.json").read_text())
+    assert results["t_ft_per_rate"] == {"30": 2, "60": 3, "120": 5, "200": 8}
+    assert results["train_episodes"] >= 1 and results["train_windows"] > 50
+    assert results["index_shortcut_future_fraction"] > 0  # the shortcut's bug is real on this data
+    spike = results["spike_seen_n"]
+    assert spike["200 Hz"] > 9 and spike["30 Hz anti-aliased"] > 2
+    assert results["batch_shapes"]["ft"] == [16, 8, 6] and results["batch_shapes"]["action"] == [16, 8, 10]
+    assert (tmp_path / "04_normalizer.json").stat().st_size > 0
