@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import (encode_pose_delta, interpolate_poses, invert_transform, pose_deltas, pose7_from_transform,
-                       transform_from_pose7)
+from .geometry import (encode_pose_delta, interpolate_poses, invert_transform, make_transform, pose_deltas,
+                       pose7_from_transform, transform_from_pose7)
 from .gravity import (STANDARD_GRAVITY_MPS2, ToolParams, compensate, estimate_gravity, find_static_intervals,
                       gravity_from_accelerometer, identify_tool, mean_in_intervals, to_sensor_frame)
 from .hardware import DeviceHardware
@@ -140,12 +140,10 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
     target_tcp = T_tracker_world @ transform_from_pose7(target.data) @ T_ft_tcp
     t_pos, t_rot = interpolate_poses(target.time_s, target_tcp[:, :3, 3], target_tcp[:, :3, :3],
                                      np.clip(t_img, target.time_s[0], target.time_s[-1]))
-    T_tcp = np.repeat(np.eye(4)[None], len(t_img), axis=0)
-    T_tcp[:, :3, :3], T_tcp[:, :3, 3] = rotations, positions
     streams = {
         "cam_wide": Stream(t_img, wide.data[keep]),
         "cam_close": Stream(t_img, close.data[latest_close[keep]]),
-        "tcp_pose": Stream(t_img, pose7_from_transform(T_tcp)),
+        "tcp_pose": Stream(t_img, pose7_from_transform(make_transform(rotations, positions))),
         "gripper_width": Stream(t_img, widths),
         "action": Stream(t_img[:-1], _actions(positions, rotations, widths)),
         "target_action": Stream(t_img[:-1], _actions(t_pos, t_rot, widths)),
@@ -156,9 +154,7 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
         T_true = T_tracker_world @ transform_from_pose7(truth.data)
         p_true, R_true = interpolate_poses(truth.time_s, T_true[:, :3, 3], T_true[:, :3, :3],
                                            np.clip(t_img, truth.time_s[0], truth.time_s[-1]))
-        T_true = np.repeat(np.eye(4)[None], len(t_img), axis=0)
-        T_true[:, :3, :3], T_true[:, :3, 3] = R_true, p_true
-        streams["truth_tcp_pose"] = Stream(t_img, pose7_from_transform(T_true))
+        streams["truth_tcp_pose"] = Stream(t_img, pose7_from_transform(make_transform(R_true, p_true)))
     meta = {k: raw.meta[k] for k in ("task", "seed", "success", "duration_s") if k in raw.meta}
     meta.update({"frames": int(keep.sum()), "frames_dropped": int(len(keep) - keep.sum()),
                  "tracker_filled": int(trajectory.filled.sum()), "tracker_rejected": int(trajectory.rejected.sum()),

@@ -27,7 +27,7 @@ from ..geometry import make_transform, rotation_about_axis
 from ..gravity import ToolParams, gravity_wrench
 from ..hardware import load_hardware
 from ..markers import CameraCalibration, load_marker_layout
-from ..recording import RAW_SCHEMA, Episode, Stream
+from ..recording import RAW_SCHEMA, Episode, RecordingStore, Stream
 from ..tracking import MarkerDetector, estimate_cube_pose, jaw_width
 from .cameras import opencv_camera
 from .device import Device, add_device, build_device_scene
@@ -278,14 +278,13 @@ def record_calibration(seed: int, *, n_poses: int = 8, hold_s: float = 1.0, move
 
 def collect_demonstrations(task_name: str, n_episodes: int, out_path, *, first_seed: int = 0,
                            recorder: RecorderSpec = RecorderSpec(), calibration: bool = True,
-                           progress: bool = True) -> "RecordingStore":
+                           progress: bool = True) -> RecordingStore:
     """Record ``n_episodes`` demonstrations (seeds first_seed, first_seed + 1, ...) into the raw
     store at ``out_path`` (created, or appended to), after one calibration episode if the store
     has none. Each episode is committed as soon as it is recorded, so an interrupted run keeps
     what it finished, and a rerun skips the seeds already in the store."""
     from tqdm import tqdm
 
-    from ..recording import RecordingStore
     from .tasks import get_task
 
     store = RecordingStore.create(out_path, exist_ok=True)
