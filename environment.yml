@@ -22,6 +22,8 @@ dependencies:
       - meshcat>=0.3.2
       - zarr>=3.0,<4
       - tqdm>=4.60
+      - transformers>=5.0
+      - diffusers>=0.30
       - pytest>=8.0
       - hypothesis>=6.100
       - jupyterlab>=4.2

@@ -1,0 +1,11 @@
+"""The Frequency-Aware Multimodal Transformer (FMT) and its diffusion policy.
+
+config.py (FMTConfig: presets and ablation switches), encoders.py (image and F/T tokenizers),
+fusion.py (embeddings and bi-directional cross-attention), head.py (transformer diffusion head),
+policy.py (FMTPolicy: compute_loss, predict_action).
+"""
+
+from .config import FMTConfig
+from .policy import FMTPolicy
+
+__all__ = ["FMTConfig", "FMTPolicy"]

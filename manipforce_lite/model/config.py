@@ -1,0 +1,110 @@
+"""The FMT configuration: one dataclass, two presets (``paper``, ``lite``), the ablations as switches."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+
+__all__ = ["FMTConfig"]
+
+
+@dataclass(frozen=True)
+class FMTConfig:
+    """Sizes and switches of the Frequency-Aware Multimodal Transformer and its diffusion head.
+
+    Attributes:
+        image_encoder: "lite" (a small CNN trained end to end) or "dinov2" (DINOv2-B, frozen).
+        image_px: square input size (the paper: 256; lite: 96).
+        lite_grid: the lite CNN's token grid side (6 at 96 px: L = 36).
+        patch_px: DINOv2 patch size (the paper resamples the 14-px patches to 16: L = 256 at 256 px).
+        dinov2_weights: a local folder or file with DINOv2 weights; None: random weights.
+        freeze_backbone: keep the image backbone's weights fixed (the paper freezes DINOv2).
+        n_cameras, n_obs_frames: cameras (wide, close) and T_img.
+        ft_rate_hz: F/T rate of the windows (30/60/120/200); T_ft = round(r / 30) + 1 for T_img = 2.
+        ft_channels: 6 (force, torque).
+        d_model: token width d. n_heads: attention heads of the fusion. cross_attention_blocks: depth.
+        decoder_layers, decoder_heads, dropout: the transformer diffusion head.
+        horizon, action_dim: H and 10.
+        num_train_timesteps, num_inference_steps: DDIM (100 / 16 in the paper).
+        use_ft: False is the RGB-only baseline (same backbone, image tokens only).
+        use_embeddings: False drops spatial, frequency-aware and modality embeddings.
+        use_cross_attention: False concatenates the tokens without cross-attention.
+        freq_align_corners: resample the frequency embedding to the frames with the endpoints
+            aligned to the frame times (True), or as the official code does (False).
+    """
+
+    image_encoder: str = "lite"
+    image_px: int = 96
+    lite_grid: int = 6
+    patch_px: int = 16
+    dinov2_weights: str | None = None
+    freeze_backbone: bool = False
+    n_cameras: int = 2
+    n_obs_frames: int = 2
+    image_rate_hz: float = 30.0
+    ft_rate_hz: float = 200.0
+    ft_channels: int = 6
+    d_model: int = 128
+    n_heads: int = 4
+    cross_attention_blocks: int = 1
+    decoder_layers: int = 4
+    decoder_heads: int = 4
+    dropout: float = 0.1
+    horizon: int = 8
+    action_dim: int = 10
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 16
+    use_ft: bool = True
+    use_embeddings: bool = True
+    use_cross_attention: bool = True
+    freq_align_corners: bool = True
+
+    def __post_init__(self) -> None:
+        if self.image_encoder not in ("lite", "dinov2"):
+            raise ValueError(f"image_encoder must be 'lite' or 'dinov2', got {self.image_encoder!r}")
+        if self.image_encoder == "dinov2" and self.image_px % self.patch_px:
+            raise ValueError(f"image_px ({self.image_px}) must be a multiple of patch_px ({self.patch_px})")
+        if self.d_model % self.n_heads or self.d_model % self.decoder_heads:
+            raise ValueError(f"d_model ({self.d_model}) must be divisible by the head counts")
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "FMTConfig":
+        """``paper``: the paper's sizes (DINOv2-B at 256 px, L = 256, d = 768, 7-layer decoder);
+        ``lite``: the same architecture small enough to train on a laptop CPU."""
+        presets = {
+            "lite": {},
+            "paper": dict(image_encoder="dinov2", image_px=256, patch_px=16, freeze_backbone=True, d_model=768,
+                          n_heads=8, cross_attention_blocks=1, decoder_layers=7, decoder_heads=8),
+        }
+        if name not in presets:
+            raise ValueError(f"unknown preset {name!r}; choose one of {sorted(presets)}")
+        return cls(**{**presets[name], **overrides})
+
+    @property
+    def n_ft(self) -> int:
+        """T_ft = round(r S) + 1 with S the span of the observed frames."""
+        return int(round(self.ft_rate_hz * (self.n_obs_frames - 1) / self.image_rate_hz)) + 1
+
+    @property
+    def n_image_tokens(self) -> int:
+        """L, tokens per image."""
+        side = self.lite_grid if self.image_encoder == "lite" else self.image_px // self.patch_px
+        return side * side
+
+    @property
+    def n_obs_tokens(self) -> int:
+        """(cameras L T_img + T_ft) x d observation tokens (2 L T_img + T_ft in the paper)."""
+        return self.n_cameras * self.n_image_tokens * self.n_obs_frames + (self.n_ft if self.use_ft else 0)
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2)
+
+    @classmethod
+    def from_json(cls, text: str) -> "FMTConfig":
+        values = json.loads(text)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(values) - known
+        if unknown:
+            raise ValueError(f"unknown FMTConfig fields {sorted(unknown)}")
+        return cls(**values)

@@ -1,0 +1,115 @@
+"""FMTPolicy: normalizer + encoders + fusion + diffusion head, in real units at the edges."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..windowing import Normalizer
+from .config import FMTConfig
+from .encoders import FTEncoder, build_image_encoder
+from .fusion import Fusion
+from .head import DiffusionHead
+
+__all__ = ["FMTPolicy", "CAMERAS"]
+
+CAMERAS = ("cam_wide", "cam_close")
+
+
+class FMTPolicy(nn.Module):
+    """The Frequency-Aware Multimodal Transformer with its diffusion policy head.
+
+    Observations are dicts of tensors: ``cam_wide``/``cam_close`` (B, T_img, 3, S, S) in [0, 1]
+    and ``ft`` (B, T_ft, 6). :meth:`compute_loss` takes a batch of :class:`~manipforce_lite.
+    windowing.WindowDataset` (F/T and actions normalized by the same normalizer);
+    :meth:`predict_action` takes F/T in newtons and newton-metres and returns (B, H, 10) actions
+    in real units. Building it never needs CUDA; ``.to(device)`` moves it anywhere.
+    """
+
+    def __init__(self, config: FMTConfig, normalizer: Normalizer):
+        super().__init__()
+        from diffusers import DDIMScheduler
+
+        self.config = config
+        self.image_encoder = build_image_encoder(config)
+        self.ft_encoder = FTEncoder(config) if config.use_ft else None
+        self.fusion = Fusion(config)
+        self.head = DiffusionHead(config)
+        for name in ("action_offset", "action_scale", "ft_mean", "ft_std"):
+            self.register_buffer(name, torch.as_tensor(np.asarray(getattr(normalizer, name)), dtype=torch.float32))
+        self.scheduler = DDIMScheduler(num_train_timesteps=config.num_train_timesteps, beta_schedule="squaredcos_cap_v2",
+                                       prediction_type="epsilon", clip_sample=True, set_alpha_to_one=True, steps_offset=0)
+
+    # --- observation -> tokens ---
+    def check_observation(self, obs: dict) -> None:
+        """ValueError naming the config's and the batch's sizes when they disagree."""
+        c = self.config
+        for camera in CAMERAS[:c.n_cameras]:
+            if camera not in obs:
+                raise ValueError(f"observation has no {camera!r} images")
+            shape = tuple(obs[camera].shape)
+            if len(shape) != 5 or shape[1:] != (c.n_obs_frames, 3, c.image_px, c.image_px):
+                raise ValueError(f"{camera}: batch images are {shape}, the config expects "
+                                 f"(B, {c.n_obs_frames}, 3, {c.image_px}, {c.image_px}) (image_px={c.image_px})")
+        if c.use_ft:
+            shape = tuple(obs["ft"].shape) if "ft" in obs else None
+            if shape is None or len(shape) != 3 or shape[1:] != (c.n_ft, c.ft_channels):
+                raise ValueError(f"ft: batch has shape {shape}, the config expects (B, {c.n_ft}, {c.ft_channels}) "
+                                 f"(T_ft = {c.n_ft} at ft_rate_hz={c.ft_rate_hz})")
+
+    def observation_tokens(self, obs: dict, *, return_attention: bool = False):
+        """(B, N_obs, d) observation tokens; F/T in ``obs`` must already be normalized."""
+        self.check_observation(obs)
+        c = self.config
+        images = torch.stack([obs[camera] for camera in CAMERAS[:c.n_cameras]], dim=1)  # B, cams, T, 3, S, S
+        B = images.shape[0]
+        # Every image of the batch through the backbone at once (both cameras, all frames).
+        tokens = self.image_encoder(images.flatten(0, 2)).reshape(B, c.n_cameras, c.n_obs_frames, c.n_image_tokens, -1)
+        ft_tokens = self.ft_encoder(obs["ft"]) if c.use_ft else None
+        return self.fusion(tokens, ft_tokens, return_attention=return_attention)
+
+    # --- training ---
+    def compute_loss(self, batch: dict) -> torch.Tensor:
+        """Denoising loss on a normalized batch: MSE between true and predicted noise, over the
+        action steps that are not padding."""
+        actions = batch["action"]
+        observation = self.observation_tokens(batch)
+        noise = torch.randn_like(actions)
+        t = torch.randint(0, self.config.num_train_timesteps, (actions.shape[0],), device=actions.device)
+        noisy = self.scheduler.add_noise(actions, noise, t)
+        error = (self.head(noisy, t, observation) - noise) ** 2
+        keep = (~batch["action_is_pad"]).float()[..., None] if "action_is_pad" in batch else torch.ones_like(error[..., :1])
+        return (error * keep).sum() / (keep.sum() * error.shape[-1]).clamp(min=1.0)
+
+    # --- inference ---
+    def normalize_ft(self, ft: torch.Tensor) -> torch.Tensor:
+        return (ft - self.ft_mean) / self.ft_std
+
+    @torch.no_grad()
+    def predict_action(self, obs: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        """(B, H, 10) actions in real units (metres, rotation_6d, gripper width) by DDIM sampling
+        with ``num_inference_steps`` steps. ``obs['ft']`` is in N and Nm."""
+        obs = dict(obs)
+        if self.config.use_ft:
+            obs["ft"] = self.normalize_ft(obs["ft"])
+        observation = self.observation_tokens(obs)
+        B = observation.shape[0]
+        x = torch.randn((B, self.config.horizon, self.config.action_dim), generator=generator,
+                        device=observation.device, dtype=observation.dtype)
+        self.scheduler.set_timesteps(self.config.num_inference_steps)
+        for t in self.scheduler.timesteps:
+            eps = self.head(x, t.expand(B).to(observation.device), observation)
+            x = self.scheduler.step(eps, t, x, generator=generator).prev_sample
+        return x * self.action_scale + self.action_offset
+
+    def parameter_counts(self) -> dict[str, dict[str, int]]:
+        """Parameters per block: trainable and frozen."""
+        blocks = {"image_encoder": self.image_encoder, "ft_encoder": self.ft_encoder, "fusion": self.fusion,
+                  "head": self.head}
+        out = {}
+        for name, block in blocks.items():
+            params = list(block.parameters()) if block is not None else []
+            out[name] = {"trainable": sum(p.numel() for p in params if p.requires_grad),
+                         "frozen": sum(p.numel() for p in params if not p.requires_grad)}
+        return out

@@ -1,0 +1,124 @@
+import numpy as np
+import pytest
+import torch
+
+from manipforce_lite.model import FMTConfig, FMTPolicy
+from manipforce_lite.model.encoders import Dinov2ImageEncoder, resample_patch_embedding
+from manipforce_lite.model.fusion import resample_frequency_embedding
+from manipforce_lite.windowing import Normalizer
+
+NORM = Normalizer(np.zeros(10), np.ones(10), np.zeros(6), np.ones(6))
+SMALL = dict(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1, decoder_heads=2, dropout=0.0)
+
+
+def _obs(config, batch=2, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = {k: torch.rand(batch, config.n_obs_frames, 3, config.image_px, config.image_px, generator=g)
+           for k in ("cam_wide", "cam_close")}
+    obs["ft"] = torch.randn(batch, config.n_ft, 6, generator=g)
+    return obs
+
+
+def _policy(**overrides):
+    torch.manual_seed(0)
+    return FMTPolicy(FMTConfig(**{**SMALL, **overrides}), NORM).eval()
+
+
+def test_config_json_round_trip_and_presets():
+    for name in ("lite", "paper"):
+        config = FMTConfig.preset(name, ft_rate_hz=60)
+        assert FMTConfig.from_json(config.to_json()) == config and config.n_ft == 3
+    paper = FMTConfig.preset("paper")
+    assert (paper.n_image_tokens, paper.n_obs_tokens, paper.d_model) == (256, 1032, 768)
+    assert [FMTConfig(ft_rate_hz=r).n_ft for r in (30, 60, 120, 200)] == [2, 3, 5, 8]
+    with pytest.raises(ValueError, match="unknown FMTConfig fields"):
+        FMTConfig.from_json('{"depth": 3}')
+    with pytest.raises(ValueError, match="unknown preset"):
+        FMTConfig.preset("huge")
+
+
+def test_switches_change_the_token_set():
+    full = _policy()
+    obs = _obs(full.config)
+    with torch.no_grad():
+        assert full.observation_tokens(obs).shape == (2, full.config.n_obs_tokens, 32)
+        rgb = _policy(use_ft=False)
+        tokens = rgb.observation_tokens(obs)
+        assert tokens.shape[1] == 2 * 4 * 2 and rgb.ft_encoder is None  # image tokens only
+        # Without cross-attention the image tokens do not depend on F/T; with it they do.
+        other = dict(obs, ft=obs["ft"] + 5.0)
+        L_img = 2 * 4 * 2
+        plain = _policy(use_cross_attention=False)
+        assert torch.allclose(plain.observation_tokens(obs)[:, :L_img], plain.observation_tokens(other)[:, :L_img])
+        assert not torch.allclose(full.observation_tokens(obs)[:, :L_img], full.observation_tokens(other)[:, :L_img])
+        assert _policy(use_embeddings=False).fusion.embedding is None
+
+
+def test_frequency_embedding_resampling():
+    e = torch.arange(8.0)[:, None].repeat(1, 3)
+    aligned = resample_frequency_embedding(e, 2, align_corners=True)
+    assert torch.allclose(aligned[:, 0], torch.tensor([0.0, 7.0]))  # endpoints on the frame times
+    official = resample_frequency_embedding(e, 2, align_corners=False)
+    assert torch.allclose(official[:, 0], torch.tensor([1.5, 5.5]))
+
+
+def test_gradient_reaches_every_trainable_parameter():
+    policy = _policy().train()
+    batch = _obs(policy.config, batch=3)
+    batch["action"] = torch.randn(3, 8, 10)
+    batch["action_is_pad"] = torch.zeros(3, 8, dtype=torch.bool)
+    policy.compute_loss(batch).backward()
+    missing = [n for n, p in policy.named_parameters() if p.requires_grad and (p.grad is None or not p.grad.abs().sum())]
+    assert missing == []
+
+
+def test_predict_action_is_in_real_units_and_seeded():
+    norm = Normalizer(np.full(10, 0.5), np.full(10, 0.01), np.zeros(6), np.ones(6))
+    torch.manual_seed(0)
+    policy = FMTPolicy(FMTConfig(**SMALL), norm).eval()
+    obs = _obs(policy.config, batch=1)
+    a = policy.predict_action(obs, generator=torch.Generator().manual_seed(1))
+    b = policy.predict_action(obs, generator=torch.Generator().manual_seed(1))
+    assert a.shape == (1, 8, 10) and torch.equal(a, b)
+    assert ((a - 0.5).abs() <= 0.01 + 1e-6).all()  # clip_sample keeps [-1, 1], unnormalized to 0.5 +- 0.01
+
+
+def test_bad_batches_name_both_sizes():
+    policy = _policy()
+    obs = _obs(policy.config)
+    with pytest.raises(ValueError, match=r"ft: batch has shape \(2, 3, 6\), the config expects \(B, 8, 6\)"):
+        policy.observation_tokens(dict(obs, ft=obs["ft"][:, :3]))
+    with pytest.raises(ValueError, match=r"cam_wide: batch images are \(2, 2, 3, 16, 16\).*image_px=32"):
+        policy.observation_tokens(dict(obs, cam_wide=obs["cam_wide"][..., :16, :16]))
+
+
+def test_dinov2_weights_load_from_a_local_folder_with_resampled_patches(tmp_path):
+    from transformers import Dinov2Config, Dinov2Model
+
+    saved = Dinov2Model(Dinov2Config(image_size=28, patch_size=14, hidden_size=32, num_hidden_layers=1,
+                                     num_attention_heads=2))
+    saved.save_pretrained(tmp_path / "dino")
+    config = FMTConfig(image_encoder="dinov2", image_px=32, patch_px=16, d_model=32, n_heads=2, decoder_heads=2,
+                       freeze_backbone=True, dinov2_weights=str(tmp_path / "dino"))
+    encoder = Dinov2ImageEncoder(config, Dinov2Config(image_size=32, patch_size=16, hidden_size=32,
+                                                      num_hidden_layers=1, num_attention_heads=2))
+    w_saved = saved.embeddings.patch_embeddings.projection.weight
+    w = encoder.backbone.embeddings.patch_embeddings.projection.weight
+    assert w.shape[-1] == 16 and torch.allclose(w, resample_patch_embedding(w_saved, 16))
+    # A constant patch gives about the same response with the resampled kernel (area-scaled).
+    ratio = w.sum(dim=(1, 2, 3)) / w_saved.sum(dim=(1, 2, 3))
+    assert (ratio - 1).abs().median() < 0.1
+    assert torch.equal(encoder.backbone.encoder.layer[0].mlp.fc1.weight, saved.encoder.layer[0].mlp.fc1.weight)
+    tokens = encoder(torch.rand(2, 3, 32, 32))
+    assert tokens.shape == (2, 4, 32)
+    assert not any(p.requires_grad for p in encoder.backbone.parameters())
+
+
+def test_paper_preset_builds_and_runs_on_cpu():
+    torch.manual_seed(0)
+    policy = FMTPolicy(FMTConfig.preset("paper", decoder_layers=1), NORM).eval()
+    counts = policy.parameter_counts()
+    assert 85e6 < counts["image_encoder"]["frozen"] < 88e6  # DINOv2-B
+    with torch.no_grad():
+        tokens = policy.observation_tokens(_obs(policy.config, batch=1))
+    assert tokens.shape == (1, 1032, 768)
