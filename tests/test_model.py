@@ -122,3 +122,20 @@ def test_paper_preset_builds_and_runs_on_cpu():
     with torch.no_grad():
         tokens = policy.observation_tokens(_obs(policy.config, batch=1))
     assert tokens.shape == (1, 1032, 768)
+
+
+def test_save_and_load_round_trip(tmp_path):
+    from manipforce_lite.model import load_policy, save_policy
+
+    norm = Normalizer(np.full(10, 0.1), np.full(10, 2.0), np.arange(6.0), np.full(6, 3.0))
+    torch.manual_seed(0)
+    policy = FMTPolicy(FMTConfig(**SMALL, ft_rate_hz=60), norm).eval()
+    save_policy(policy, tmp_path / "ckpt")
+    save_policy(policy, tmp_path / "ckpt")  # overwriting keeps one complete checkpoint
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]
+    loaded = load_policy(tmp_path / "ckpt").eval()
+    assert loaded.config == policy.config and loaded.config.n_ft == 3
+    obs = _obs(policy.config, batch=1)
+    a = policy.predict_action(obs, generator=torch.Generator().manual_seed(0))
+    b = loaded.predict_action(obs, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a, b)

@@ -6,6 +6,6 @@ policy.py (FMTPolicy: compute_loss, predict_action).
 """
 
 from .config import FMTConfig
-from .policy import FMTPolicy
+from .policy import FMTPolicy, load_policy, save_policy
 
-__all__ = ["FMTConfig", "FMTPolicy"]
+__all__ = ["FMTConfig", "FMTPolicy", "save_policy", "load_policy"]

@@ -19,7 +19,7 @@ class LiteImageEncoder(nn.Module):
 
     def __init__(self, config: FMTConfig):
         super().__init__()
-        widths = [3, 32, 64, 128, config.d_model]
+        widths = [3, 16, 32, 64, config.d_model]
         layers = []
         for c_in, c_out in zip(widths[:-1], widths[1:]):
             layers += [nn.Conv2d(c_in, c_out, 3, stride=2, padding=1), nn.GroupNorm(8, c_out), nn.GELU()]

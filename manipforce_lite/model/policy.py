@@ -12,7 +12,7 @@ from .encoders import FTEncoder, build_image_encoder
 from .fusion import Fusion
 from .head import DiffusionHead
 
-__all__ = ["FMTPolicy", "CAMERAS"]
+__all__ = ["FMTPolicy", "CAMERAS", "save_policy", "load_policy"]
 
 CAMERAS = ("cam_wide", "cam_close")
 
@@ -97,9 +97,10 @@ class FMTPolicy(nn.Module):
         B = observation.shape[0]
         x = torch.randn((B, self.config.horizon, self.config.action_dim), generator=generator,
                         device=observation.device, dtype=observation.dtype)
+        cache = self.head.prepare(observation)  # the observation's keys/values, once per chunk
         self.scheduler.set_timesteps(self.config.num_inference_steps)
         for t in self.scheduler.timesteps:
-            eps = self.head(x, t.expand(B).to(observation.device), observation)
+            eps = self.head(x, t.expand(B).to(observation.device), cache=cache)
             x = self.scheduler.step(eps, t, x, generator=generator).prev_sample
         return x * self.action_scale + self.action_offset
 
@@ -113,3 +114,49 @@ class FMTPolicy(nn.Module):
             out[name] = {"trainable": sum(p.numel() for p in params if p.requires_grad),
                          "frozen": sum(p.numel() for p in params if not p.requires_grad)}
         return out
+
+
+def save_policy(policy: FMTPolicy, folder) -> None:
+    """Write ``config.json``, ``normalizer.json`` and ``weights.pt`` into ``folder``, atomically
+    (a new folder is built beside it and renamed over the old one)."""
+    import os
+    import shutil
+    import tempfile
+    from pathlib import Path
+
+    from ..files import write_bytes_atomic
+
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
+    try:
+        write_bytes_atomic(tmp / "config.json", policy.config.to_json().encode())
+        normalizer = Normalizer(*(getattr(policy, k).cpu().double().numpy() for k in
+                                  ("action_offset", "action_scale", "ft_mean", "ft_std")))
+        normalizer.save(tmp / "normalizer.json")
+        torch.save(policy.state_dict(), tmp / "weights.pt")
+        if folder.exists():
+            old = folder.with_name(f".{folder.name}.old")
+            os.replace(folder, old)
+            os.replace(tmp, folder)
+            shutil.rmtree(old)
+        else:
+            os.replace(tmp, folder)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def load_policy(folder, map_location: str = "cpu") -> FMTPolicy:
+    """The policy saved by :func:`save_policy` (weights loaded with ``weights_only=True``)."""
+    from pathlib import Path
+
+    folder = Path(folder)
+    config = FMTConfig.from_json((folder / "config.json").read_text())
+    if config.dinov2_weights:  # the saved weights already hold the backbone
+        import dataclasses
+
+        config = dataclasses.replace(config, dinov2_weights=None)
+    policy = FMTPolicy(config, Normalizer.load(folder / "normalizer.json"))
+    policy.load_state_dict(torch.load(folder / "weights.pt", map_location=map_location, weights_only=True))
+    return policy
