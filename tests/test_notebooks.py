@@ -3,6 +3,7 @@
 import json
 
 import nbformat
+import numpy as np
 import pytest
 
 from manipforce_lite.recording import RecordingStore
@@ -12,8 +13,9 @@ NOTEBOOKS = notebook_paths()
 
 
 def test_there_are_notebooks():
-    assert [p.name for p in NOTEBOOKS][:4] == ["01_gravity_compensation.ipynb", "02_aruco_calibration.ipynb",
-                                              "03_demonstrations.ipynb", "04_dataset_windowing.ipynb"]
+    assert [p.name for p in NOTEBOOKS][:5] == ["01_gravity_compensation.ipynb", "02_aruco_calibration.ipynb",
+                                              "03_demonstrations.ipynb", "04_dataset_windowing.ipynb",
+                                              "05_fmt_model.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -86,3 +88,16 @@ def test_04_dataset_windowing_smoke(tmp_path):
     assert spike["200 Hz"] > 9 and spike["30 Hz anti-aliased"] > 2
     assert results["batch_shapes"]["ft"] == [16, 8, 6] and results["batch_shapes"]["action"] == [16, 8, 10]
     assert (tmp_path / "04_normalizer.json").stat().st_size > 0
+
+
+@pytest.mark.notebook
+def test_05_fmt_model_smoke(tmp_path):
+    run_notebook(NOTEBOOKS[4], "smoke", tmp_path)
+    results = json.loads((tmp_path / "05_fmt_model.json").read_text())
+    assert results["lite_observation_tokens"] == 152 and results["paper_observation_tokens"] == 1032
+    variants = results["variants"]
+    assert variants["RGB-only"]["F/T tokens"] == 0 and variants["F/T at 30 Hz"]["F/T tokens"] == 2
+    assert not variants["no cross-attention"]["image tokens change with F/T"]
+    assert variants["FMT"]["image tokens change with F/T"]
+    assert 85 < results["parameters_m"]["paper"]["image_encoder (frozen)"] < 88
+    assert np.isfinite(results["loss_random_weights"])
