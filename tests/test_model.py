@@ -112,6 +112,14 @@ def test_dinov2_weights_load_from_a_local_folder_with_resampled_patches(tmp_path
     tokens = encoder(torch.rand(2, 3, 32, 32))
     assert tokens.shape == (2, 4, 32)
     assert not any(p.requires_grad for p in encoder.backbone.parameters())
+    # The same weights from a single .safetensors file (a checkpoint rather than a folder).
+    from safetensors.torch import save_file
+
+    save_file({k: v.contiguous() for k, v in saved.state_dict().items()}, str(tmp_path / "dino.safetensors"))
+    from_file = Dinov2ImageEncoder(
+        FMTConfig(**{**config.__dict__, "dinov2_weights": str(tmp_path / "dino.safetensors")}),
+        Dinov2Config(image_size=32, patch_size=16, hidden_size=32, num_hidden_layers=1, num_attention_heads=2))
+    assert torch.equal(from_file.backbone.embeddings.patch_embeddings.projection.weight, w)
 
 
 def test_paper_preset_builds_and_runs_on_cpu():
