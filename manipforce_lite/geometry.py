@@ -44,6 +44,7 @@ __all__ = [
     "interpolate_poses",
     "pose7_from_transform",
     "transform_from_pose7",
+    "pose_errors",
 ]
 
 
@@ -302,3 +303,12 @@ def transform_from_pose7(pose: np.ndarray) -> np.ndarray:
     if ok.any():
         out[ok] = make_transform(matrix_from_quat_wxyz(flat[ok, 3:]), flat[ok, :3])
     return out.reshape(pose.shape[:-1] + (4, 4))
+
+
+def pose_errors(T_estimate: np.ndarray, T_truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(...) translation errors in metres and rotation errors in radians between (..., 4, 4) poses."""
+    T_estimate = _check_last_dims("T_estimate", T_estimate, (4, 4))
+    T_truth = _check_last_dims("T_truth", T_truth, (4, 4))
+    translation = np.linalg.norm(T_estimate[..., :3, 3] - T_truth[..., :3, 3], axis=-1)
+    rotation = rotation_angle(np.swapaxes(T_estimate[..., :3, :3], -1, -2) @ T_truth[..., :3, :3])
+    return translation, rotation

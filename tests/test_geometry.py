@@ -127,3 +127,10 @@ def test_validation_errors_name_the_problem():
         g.rotation_6d_from_matrix(np.full((3, 3), np.nan))
     with pytest.raises(ValueError, match="at least 2"):
         g.pose_deltas(np.zeros((1, 3)), np.eye(3)[None])
+
+
+def test_pose_errors():
+    T = g.make_transform(g.rotation_about_axis(np.array([0, 0, 1.0]), 0.2), np.array([0.01, 0, 0]))
+    translation, rotation = g.pose_errors(T, np.eye(4))
+    assert np.isclose(translation, 0.01) and np.isclose(rotation, 0.2)
+    assert g.pose_errors(np.stack([T, np.eye(4)]), np.stack([np.eye(4)] * 2))[0].shape == (2,)

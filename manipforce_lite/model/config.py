@@ -81,10 +81,17 @@ class FMTConfig:
             raise ValueError(f"unknown preset {name!r}; choose one of {sorted(presets)}")
         return cls(**{**presets[name], **overrides})
 
+    def window_spec(self, **overrides):
+        """The windowing.WindowSpec whose windows this model takes (same T_img, rate, H)."""
+        from ..windowing import WindowSpec
+
+        return WindowSpec(**{"n_obs_frames": self.n_obs_frames, "image_rate_hz": self.image_rate_hz,
+                             "ft_rate_hz": self.ft_rate_hz, "horizon": self.horizon, **overrides})
+
     @property
     def n_ft(self) -> int:
-        """T_ft = round(r S) + 1 with S the span of the observed frames."""
-        return int(round(self.ft_rate_hz * (self.n_obs_frames - 1) / self.image_rate_hz)) + 1
+        """T_ft = round(r S) + 1 with S the span of the observed frames (windowing's rule)."""
+        return self.window_spec().n_ft
 
     @property
     def n_image_tokens(self) -> int:
