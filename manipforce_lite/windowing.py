@@ -293,8 +293,8 @@ class WindowDataset:
         episodes: the episodes of one split.
         spec: window contents. normalizer: fitted on the training split.
         image_px: side of the square model input; images are padded and resized once, here.
-        train: random shifts (pad 4 px, crop) as augmentation, training only.
-        seed: seeds the augmentation.
+        train: random shifts (pad 4 px, crop) as augmentation, training only (drawn from torch's
+            generator: seed it with ``torch.manual_seed``).
 
     An item is a dict of torch tensors: ``cam_wide``/``cam_close`` (T_img, 3, S, S) float in [0, 1],
     ``ft`` (T_ft, 6) normalized, ``action`` (H, 10) normalized, ``action_is_pad`` (H,) bool,
@@ -302,12 +302,11 @@ class WindowDataset:
     """
 
     def __init__(self, episodes: list[EpisodeArrays], spec: WindowSpec, normalizer: Normalizer, *,
-                 image_px: int = 96, train: bool = True, seed: int = 0, shift_px: int = 4):
+                 image_px: int = 96, train: bool = True, shift_px: int = 4):
         self.episodes, self.spec, self.normalizer = episodes, spec, normalizer
         self.train, self.shift_px = train, shift_px
         self.index = window_index(episodes, spec)
         self.images = [{k: _square_resize(v, image_px) for k, v in e.images.items()} for e in episodes]
-        self._rng = np.random.default_rng(seed)
 
     def __len__(self) -> int:
         return len(self.index)
@@ -343,9 +342,12 @@ class WindowDataset:
         return item
 
     def _shift(self, frames: np.ndarray) -> np.ndarray:
-        """Random translation by up to shift_px (edge-padded), the same for all frames of a window."""
+        """Random translation by up to shift_px (edge-padded), the same for all frames of a window.
+        Drawn from torch's generator, so a resumed training run replays the same shifts."""
+        import torch
+
         s = self.shift_px
-        dy, dx = self._rng.integers(0, 2 * s + 1, size=2)
+        dy, dx = (int(v) for v in torch.randint(0, 2 * s + 1, (2,)))
         padded = np.pad(frames, ((0, 0), (s, s), (s, s), (0, 0)), mode="edge")
         h, w = frames.shape[1:3]
         return padded[:, dy:dy + h, dx:dx + w]

@@ -159,7 +159,7 @@ def test_dataset_items_and_augmentation():
     episodes = [_episode(s, n_img_px=12) for s in range(2)]
     norm = Normalizer.fit(episodes)
     spec = WindowSpec()
-    train = WindowDataset(episodes, spec, norm, image_px=16, train=True, seed=0)
+    train = WindowDataset(episodes, spec, norm, image_px=16, train=True)
     evaluation = WindowDataset(episodes, spec, norm, image_px=16, train=False)
     item = evaluation[3]
     assert item["cam_wide"].shape == (2, 3, 16, 16) and item["cam_wide"].dtype == torch.float32

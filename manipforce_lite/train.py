@@ -1,0 +1,210 @@
+"""Training FMT: AdamW, cosine learning rate with warm-up, EMA of the weights, gradient clipping,
+periodic validation, checkpoints, and resuming after an interruption exactly where it stopped.
+
+The paper's settings are the defaults: AdamW lr 1e-4, betas (0.95, 0.999), weight decay 1e-6,
+cosine schedule with 500 warm-up steps, EMA with power 0.75, batch 64. A run writes into one
+folder:
+
+    last.pt     the resumable state: weights, EMA weights, optimizer, step, RNG, history
+                (written atomically every ``checkpoint_every`` steps and at the end)
+    policy/     the EMA policy for inference (model.save_policy: config, normalizer, weights)
+    history.json  losses per step, validation losses, learning rates, seconds
+
+Resuming replays the same batches in the same order with the same noise: a run interrupted and
+resumed ends with the same weights as one that never stopped (on the same device).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from .files import write_json_atomic
+from .model import FMTPolicy, save_policy
+
+__all__ = ["TrainSpec", "EMA", "lr_factor", "train"]
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """Optimization settings (the paper's, except the step count, which a profile sets)."""
+
+    steps: int
+    batch_size: int = 64
+    lr: float = 1e-4
+    betas: tuple[float, float] = (0.95, 0.999)
+    weight_decay: float = 1e-6
+    warmup_steps: int = 500
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
+    grad_clip_norm: float = 1.0
+    val_every: int = 100
+    checkpoint_every: int = 100
+    seed: int = 0
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.batch_size < 1:
+            raise ValueError(f"steps and batch_size must be >= 1: {self}")
+
+
+def lr_factor(step: int, warmup_steps: int, total_steps: int) -> float:
+    """Linear warm-up over ``warmup_steps``, then cosine decay to 0 at ``total_steps``."""
+    if step < warmup_steps:
+        return (step + 1) / warmup_steps
+    progress = (step - warmup_steps) / max(1, total_steps - warmup_steps)
+    return 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0)))
+
+
+class EMA:
+    """Exponential moving average of a model's weights, with the warm-up of Diffusion Policy:
+    decay = 1 - (1 + step)^(-power), capped at ``max_decay`` (early steps follow the model closely)."""
+
+    def __init__(self, model: torch.nn.Module, power: float = 0.75, max_decay: float = 0.9999):
+        self.model = copy.deepcopy(model).eval().requires_grad_(False)
+        self.power, self.max_decay, self.step = power, max_decay, 0
+
+    def decay(self) -> float:
+        return min(self.max_decay, 1.0 - (1.0 + self.step) ** -self.power)
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        d = self.decay()
+        for ema_p, p in zip(self.model.parameters(), model.parameters()):
+            if p.requires_grad:
+                ema_p.mul_(d).add_(p.detach(), alpha=1 - d)
+        for ema_b, b in zip(self.model.buffers(), model.buffers()):
+            ema_b.copy_(b)
+        self.step += 1
+
+
+def _batches(dataset, batch_size: int, seed: int, epoch: int, skip: int = 0):
+    """The batches of one epoch: a permutation seeded by (seed, epoch), starting at batch
+    ``skip`` without loading the skipped items (their augmentation draws would shift the RNG)."""
+    order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed * 100_003 + epoch))
+    n_batches = max(1, len(dataset) // batch_size)
+    for b in range(skip, n_batches):
+        yield torch.utils.data.default_collate([dataset[int(i)] for i in order[b * batch_size:(b + 1) * batch_size]])
+
+
+def _to(batch: dict, device: str) -> dict:
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+@torch.no_grad()
+def _validate(model: FMTPolicy, dataset, batch_size: int, device: str, seed: int) -> float:
+    """Mean denoising loss over the validation set, with fixed noise (seeded) for comparability."""
+    state = torch.get_rng_state()
+    torch.manual_seed(seed)
+    model.eval()
+    total, count = 0.0, 0
+    for batch in torch.utils.data.DataLoader(dataset, batch_size=batch_size):
+        n = len(batch["action"])
+        total += model.compute_loss(_to(batch, device)).item() * n
+        count += n
+    torch.set_rng_state(state)
+    return total / max(count, 1)
+
+
+def _save_state(path: Path, state: dict) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        torch.save(state, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *, val_set=None,
+          resume: bool = True, progress: bool = True, stop_after: int | None = None) -> dict:
+    """Train ``policy`` on ``train_set`` (a WindowDataset) for ``spec.steps`` steps.
+
+    Args:
+        out_dir: the run's folder (see the module docstring); with ``resume`` and a ``last.pt``
+            there, training continues from it.
+        val_set: validation windows, evaluated with the EMA weights every ``val_every`` steps.
+        stop_after: stop (with a checkpoint) after this many steps of this call, as an
+            interruption would; for tests and time-boxed runs.
+
+    Returns:
+        The history: ``step``, ``loss``, ``lr`` per step; ``val_step``, ``val_loss``; ``seconds``.
+    """
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    device = spec.device
+    policy.to(device).train()
+    trainable = [p for p in policy.parameters() if p.requires_grad]
+    optimizer = torch.optim.AdamW(trainable, lr=spec.lr, betas=spec.betas, weight_decay=spec.weight_decay)
+    ema = EMA(policy, spec.ema_power, spec.ema_max_decay)
+    history = {"step": [], "loss": [], "lr": [], "val_step": [], "val_loss": [], "seconds": 0.0}
+    step = 0
+    torch.manual_seed(spec.seed)
+    checkpoint = out_dir / "last.pt"
+    if resume and checkpoint.exists():
+        state = torch.load(checkpoint, map_location=device, weights_only=True)
+        policy.load_state_dict(state["model"])
+        ema.model.load_state_dict(state["ema"])
+        ema.step = state["ema_step"]
+        optimizer.load_state_dict(state["optimizer"])
+        step, history = state["step"], json.loads(state["history"])
+        torch.set_rng_state(state["torch_rng"])
+    per_epoch = max(1, len(train_set) // spec.batch_size)
+    epoch, skip = divmod(step, per_epoch)
+    batches = _batches(train_set, spec.batch_size, spec.seed, epoch, skip)  # skip what was already used
+    started, ran = time.perf_counter(), 0
+    bar = tqdm(total=spec.steps, initial=step, disable=not progress, desc="training", unit="step")
+
+    def save() -> None:
+        _save_state(checkpoint, {"model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
+                                 "optimizer": optimizer.state_dict(), "step": step,
+                                 "history": json.dumps(history), "torch_rng": torch.get_rng_state(),
+                                 "config": policy.config.to_json(), "train_spec": json.dumps(asdict(spec))})
+        write_json_atomic(out_dir / "history.json", history)
+
+    while step < spec.steps and (stop_after is None or ran < stop_after):
+        try:
+            batch = next(batches)
+        except StopIteration:
+            epoch += 1
+            batches = _batches(train_set, spec.batch_size, spec.seed, epoch)
+            continue
+        for group in optimizer.param_groups:
+            group["lr"] = spec.lr * lr_factor(step, spec.warmup_steps, spec.steps)
+        policy.train()
+        loss = policy.compute_loss(_to(batch, device))
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(trainable, spec.grad_clip_norm)
+        optimizer.step()
+        ema.update(policy)
+        history["step"].append(step)
+        history["loss"].append(float(loss.item()))
+        history["lr"].append(optimizer.param_groups[0]["lr"])
+        step += 1
+        ran += 1
+        bar.update(1)
+        if val_set is not None and len(val_set) and (step % spec.val_every == 0 or step == spec.steps):
+            history["val_step"].append(step)
+            history["val_loss"].append(_validate(ema.model, val_set, spec.batch_size, device, spec.seed))
+        if step % spec.checkpoint_every == 0 or step == spec.steps:
+            history["seconds"] += time.perf_counter() - started
+            started = time.perf_counter()
+            save()
+    bar.close()
+    history["seconds"] += time.perf_counter() - started
+    save()
+    if step >= spec.steps:
+        save_policy(ema.model, out_dir / "policy")
+    return history
