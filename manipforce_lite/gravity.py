@@ -222,7 +222,10 @@ def estimate_gravity(times_s: np.ndarray, specific_force: np.ndarray, angular_ve
     if time_constant_s <= 0:
         raise ValueError(f"time_constant_s must be positive, got {time_constant_s}")
     out = np.empty_like(A)
-    g = -A[0] / np.linalg.norm(A[0])
+    # Start from the first reading that looks like gravity (not a shake, not free fall).
+    plausible = np.abs(np.linalg.norm(A, axis=1) - gravity_mps2) < accel_gate_mps2
+    first = A[int(np.argmax(plausible))] if plausible.any() else A[0]
+    g = -first / np.linalg.norm(first)
     out[0] = g * gravity_mps2
     for k in range(1, len(t)):
         dt = steps[k - 1]

@@ -330,6 +330,9 @@ class Device:
         if gripper_width_m is not None:
             self.set_gripper_width(gripper_width_m)
             self.data.qpos[self._jaw_qpos] = self.data.qpos[self._jaw_left_qpos] = gripper_width_m / 2
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        self.carry_weight()  # held from the first instant: sensors read a supported device, not free fall
         mujoco.mj_forward(self.model, self.data)
 
     # --- poses (world frame, (4, 4), metres) ---

@@ -1,0 +1,183 @@
+"""Robot execution in simulation: a policy drives the same device, under the same compliance
+controller, with the same sensors as the demonstrations.
+
+Every 1/30 s (the wrist cameras' rate) the runner builds an observation like a training window:
+the last T_img wrist frames and the F/T window ending now, gravity-compensated exactly as the
+demonstrations were (IMU filter, the identified tool). The policy returns a chunk of H actions;
+the first ``n_action_steps`` are executed, one per frame, by accumulating each TCP-frame delta
+onto the controller's **target** (as the official evaluation does), not onto the measured pose:
+in contact the target runs ahead of the device, and that offset is what presses. Then the
+policy is asked again (receding horizon).
+
+Latency: the simulation pauses while the policy computes, so a chunk starts at the frame it was
+computed from (zero latency in simulated time). A real robot acts one inference later.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+import torch
+
+from ..geometry import decode_pose_delta, make_transform
+from ..gravity import ToolParams, compensate, estimate_gravity, to_sensor_frame
+from ..hardware import load_hardware
+from ..windowing import EpisodeArrays, select_ft
+from .collect import Collector, RecorderSpec
+from .sensors import FTSensorSpec, IMUSpec
+from .tasks import Task
+
+__all__ = ["RolloutSpec", "RolloutResult", "rollout"]
+
+
+@dataclass(frozen=True)
+class RolloutSpec:
+    """How the policy is executed.
+
+    Attributes:
+        n_action_steps: actions of each chunk executed before re-planning.
+        max_duration_s: episode time limit.
+        release_width_m: a commanded opening above this releases a grasped object.
+        ft, imu: sensor models (the demonstrations').
+        zero_ft, shuffle_ft: diagnostics of force use: feed zeros, or windows from a random
+            other time, instead of the current F/T.
+    """
+
+    n_action_steps: int = 8
+    max_duration_s: float = 15.0
+    release_width_m: float = 0.05
+    ft: FTSensorSpec = FTSensorSpec()
+    imu: IMUSpec = IMUSpec()
+    zero_ft: bool = False
+    shuffle_ft: bool = False
+
+
+@dataclass
+class RolloutResult:
+    """One execution: success, time to success (s, or None), contact force statistics (N, from
+    the compensated F/T), and the per-frame log (times, commanded target TCP and TCP positions)."""
+
+    success: bool
+    time_to_success_s: float | None
+    mean_force_n: float
+    peak_force_n: float
+    duration_s: float
+    log: dict = field(default_factory=dict)
+
+
+def rollout(policy, task: Task, seed: int, tool: ToolParams, spec: RolloutSpec = RolloutSpec(), *,
+            wrist_px: int | None = None, collector: Collector | None = None,
+            on_frame: Callable | None = None) -> RolloutResult:
+    """Run ``policy`` (an FMTPolicy, or anything with ``config`` and ``predict_action``) on the
+    task from ``seed``. ``collector`` reuses a scene (its recorder sets the wrist image size)."""
+    config = policy.config
+    own = collector is None
+    if own:
+        collector = Collector(task, RecorderSpec(wrist_px=wrist_px or config.image_px))
+    try:
+        return _run(policy, collector, seed, tool, spec, on_frame)
+    finally:
+        if own:
+            collector.close()
+
+
+def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: RolloutSpec, on_frame) -> RolloutResult:
+    task, device, model, data = collector.task, collector.device, collector.model, collector.data
+    config = policy.config
+    hw = load_hardware()
+    R_ft_imu = hw.rotation("ft", "imu")
+    T_ft_tcp = hw.transform("ft", "tcp")
+    T_tcp_ft = np.linalg.inv(T_ft_tcp)
+    task.reset(seed)
+    rng = np.random.default_rng(seed + 40_000)
+    dt = float(model.opt.timestep)
+    frame_every = int(round(1.0 / (config.image_rate_hz * dt)))
+    ft_every = int(round(1.0 / (spec.ft.rate_hz * dt)))
+    renderer = collector._wrist
+    wrist_px = renderer.width
+    if wrist_px != config.image_px:
+        raise ValueError(f"wrist images are {wrist_px} px, the policy expects {config.image_px} px")
+    frames = {"cam_wide": [], "cam_close": []}
+    frame_t, ft_t, ft_raw, imu_t, imu_raw = [], [], [], [], []
+    target_tcp = device.target_pose() @ T_ft_tcp
+    queue: list[np.ndarray] = []
+    log = {"t": [], "target_tcp": [], "tcp": [], "width": []}
+    success_t = None
+    forces = []
+    width = device.gripper_width()
+    step = 0
+    while step * dt < spec.max_duration_s:
+        t = step * dt
+        if step % ft_every == 0:
+            ft_t.append(t)
+            ft_raw.append(spec.ft.measure(device.wrench()[None], rng)[0][0])
+            imu_t.append(t)
+            a, g = spec.imu.measure(device.specific_force()[None], device.angular_velocity()[None], rng)
+            imu_raw.append(np.concatenate([a[0], g[0]]))
+        if step % frame_every == 0:
+            for name in frames:
+                renderer.update_scene(data, camera=f"device/{name[4:]}")
+                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
+                frames[name].append(renderer.render().copy())
+            frame_t.append(t)
+            if not queue:
+                queue = list(_plan(policy, frames, frame_t, ft_t, ft_raw, imu_t, imu_raw, tool, R_ft_imu, spec, rng))
+            action = queue.pop(0)
+            dp, dR = decode_pose_delta(action[:9])
+            target_tcp = target_tcp @ make_transform(dR, dp)
+            width = float(np.clip(action[9], 0.0, 0.08))
+            device.set_target(target_tcp @ T_tcp_ft)
+            device.set_gripper_width(width)
+            if width > spec.release_width_m and getattr(task, "grasped", False):
+                task.release()
+            log["t"].append(t)
+            log["target_tcp"].append(target_tcp[:3, 3].copy())
+            log["tcp"].append(device.tcp_pose()[:3, 3].copy())
+            log["width"].append(width)
+            if on_frame is not None:
+                on_frame(t, frames, collector)
+            if success_t is None and task.success():
+                success_t = t
+                break
+        device.step()
+        step += 1
+    if ft_raw:
+        contact = _compensated(np.array(ft_t), np.array(ft_raw), np.array(imu_t), np.array(imu_raw), tool, R_ft_imu)
+        force = np.linalg.norm(contact[:, :3], axis=1)
+        forces = force
+    success = success_t is not None or task.success()
+    return RolloutResult(success, success_t, float(np.mean(forces)) if len(forces) else 0.0,
+                         float(np.max(forces)) if len(forces) else 0.0, step * dt,
+                         {k: np.array(v) for k, v in log.items()})
+
+
+def _compensated(ft_t, ft_raw, imu_t, imu_raw, tool, R_ft_imu) -> np.ndarray:
+    g_imu = estimate_gravity(imu_t, imu_raw[:, :3], imu_raw[:, 3:])
+    g = np.stack([np.interp(ft_t, imu_t, g_imu[:, k]) for k in range(3)], axis=1)
+    return compensate(ft_raw, to_sensor_frame(g, R_ft_imu), tool)
+
+
+def _plan(policy, frames, frame_t, ft_t, ft_raw, imu_t, imu_raw, tool, R_ft_imu, spec: RolloutSpec, rng):
+    """One policy call: the observation window ending at the latest frame -> executed actions."""
+    config = policy.config
+    n = config.n_obs_frames
+    idx = [max(len(frame_t) - 1 - k, 0) for k in reversed(range(n))]  # first frame repeated at the start
+    obs = {name: torch.from_numpy(np.stack([images[i] for i in idx]).transpose(0, 3, 1, 2)).float()[None] / 255.0
+           for name, images in frames.items()}
+    if config.use_ft:
+        t, raw = np.array(ft_t), np.array(ft_raw)
+        contact = _compensated(t, raw, np.array(imu_t), np.array(imu_raw), tool, R_ft_imu)
+        if spec.shuffle_ft:
+            contact = contact[rng.permutation(len(contact))]
+        arrays = EpisodeArrays(np.array(frame_t[-1:]), {}, t, contact, np.zeros((0, 10)), "rollout")
+        window, _ = select_ft(arrays, np.array([frame_t[-1]]), config.window_spec())
+        if spec.zero_ft:
+            window = np.zeros_like(window)
+        obs["ft"] = torch.from_numpy(window.astype(np.float32))
+    device_ = next(policy.parameters()).device if hasattr(policy, "parameters") else "cpu"
+    obs = {k: v.to(device_) for k, v in obs.items()}
+    chunk = policy.predict_action(obs)[0].cpu().numpy().astype(np.float64)
+    return chunk[:spec.n_action_steps]

@@ -1,0 +1,90 @@
+import numpy as np
+import pytest
+import torch
+
+from manipforce_lite.evaluate import evaluate_policy, summarize, wilson_interval
+from manipforce_lite.gravity import ToolParams
+from manipforce_lite.model import FMTConfig, FMTPolicy
+from manipforce_lite.sim.collect import Collector, RecorderSpec
+from manipforce_lite.sim.rollout import RolloutSpec, rollout
+from manipforce_lite.sim.tasks import get_task
+from manipforce_lite.windowing import Normalizer
+
+TOOL = ToolParams(0.7, np.array([0.01, 0.01, 0.03]), np.array([0.8, -0.6, 1.1]), np.array([0.16, -0.12, 0.04]))
+HOLD = np.array([0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0.04])
+
+
+class ConstantPolicy:
+    """Returns the same chunk every time; records what it was shown."""
+
+    def __init__(self, action, image_px=32):
+        self.config = FMTConfig(image_px=image_px)
+        self.action = np.asarray(action, dtype=np.float32)
+        self.observations = []
+
+    def predict_action(self, obs):
+        self.observations.append({k: v.clone() for k, v in obs.items()})
+        return torch.from_numpy(np.tile(self.action, (1, self.config.horizon, 1)))
+
+
+@pytest.fixture(scope="module")
+def collector():
+    with Collector(get_task("gear_assembly"), RecorderSpec(wrist_px=32)) as c:
+        yield c
+
+
+def test_actions_accumulate_on_the_target_not_the_measured_pose(collector):
+    down = HOLD.copy()
+    down[2] = 0.001  # 1 mm per frame along the tool axis (pointing down)
+    policy = ConstantPolicy(down)
+    result = rollout(policy, collector.task, 3, TOOL, RolloutSpec(max_duration_s=0.5), collector=collector)
+    z = result.log["target_tcp"][:, 2]
+    assert np.allclose(np.diff(z), -0.001, atol=1e-9)  # exactly 1 mm per frame, down
+    assert len(z) == 16  # a frame every 33 physics steps
+    # The device follows with the controller's lag.
+    assert result.log["tcp"][-1, 2] > z[-1] - 0.01
+    # Observations look like training windows.
+    obs = policy.observations[0]
+    assert obs["cam_wide"].shape == (1, 2, 3, 32, 32) and obs["ft"].shape == (1, 8, 6)
+    assert len(policy.observations) == 2  # re-planned every 8 frames
+
+
+def test_holding_still_keeps_the_gear_and_feels_its_weight(collector):
+    result = rollout(ConstantPolicy(HOLD), collector.task, 4, TOOL, RolloutSpec(max_duration_s=0.5), collector=collector)
+    assert np.abs(result.log["tcp"][-1] - result.log["tcp"][0]).max() < 0.002
+    assert not result.success and collector.task.grasped
+    assert 0.1 < result.mean_force_n < 1.2  # the gear's 0.3 N (tool-only compensation) plus noise
+
+
+def test_opening_the_gripper_releases(collector):
+    release = HOLD.copy()
+    release[9] = 0.07
+    rollout(ConstantPolicy(release), collector.task, 5, TOOL, RolloutSpec(max_duration_s=0.3), collector=collector)
+    assert not collector.task.grasped
+
+
+def test_zeroed_ft_diagnostic(collector):
+    policy = ConstantPolicy(HOLD)
+    rollout(policy, collector.task, 6, TOOL, RolloutSpec(max_duration_s=0.1, zero_ft=True), collector=collector)
+    assert torch.count_nonzero(policy.observations[0]["ft"]) == 0
+
+
+def test_a_random_fmt_policy_runs_and_evaluation_summarizes():
+    torch.manual_seed(0)
+    norm = Normalizer(np.zeros(10), np.full(10, 0.001), np.zeros(6), np.ones(6))
+    policy = FMTPolicy(FMTConfig(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1,
+                                 decoder_heads=2, num_inference_steps=4), norm).eval()
+    trials = evaluate_policy(policy, "gear_assembly", [100_000, 100_001], TOOL, RolloutSpec(max_duration_s=0.4))
+    assert list(trials.columns) == ["seed", "success", "time_to_success_s", "mean_force_n", "peak_force_n", "duration_s"]
+    assert len(trials) == 2 and not trials["success"].any()
+    summary = summarize(trials)
+    assert summary["trials"] == 2 and summary["success_rate"] == 0.0
+    assert (summary["ci95_low"], summary["ci95_high"]) == pytest.approx(wilson_interval(0, 2))
+
+
+def test_wilson_interval():
+    low, high = wilson_interval(19, 20)
+    assert 0.76 < low < 0.77 and 0.99 < high <= 1.0
+    assert wilson_interval(0, 20)[0] == 0.0
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
