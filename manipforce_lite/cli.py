@@ -1,5 +1,6 @@
 """``manipforce-lite`` command line: run the notebooks (``reproduce``) without opening Jupyter,
-record demonstrations (``collect``), print the device's marker sheets (``markers``)."""
+record demonstrations (``collect``), train a policy (``train``), evaluate it in simulation
+(``evaluate``), print the device's marker sheets (``markers``)."""
 
 from __future__ import annotations
 
@@ -28,6 +29,24 @@ def main(argv: list[str] | None = None) -> int:
     collect.add_argument("--tracker", choices=["truth", "rendered"], default="truth",
                          help="tracker from ground truth + noise (fast) or from rendered 1280x720 frames")
     collect.add_argument("--wrist-px", type=int, default=96)
+    tr = commands.add_parser("train", help="train FMT (or an ablation) on a training store; resumable")
+    tr.add_argument("--data", required=True, help="training store (processing.process_store's output)")
+    tr.add_argument("--out", required=True, help="run folder: last.pt, history.json, policy/")
+    tr.add_argument("--preset", choices=["lite", "paper"], default="lite")
+    tr.add_argument("--variant", choices=sorted(VARIANTS), default="fmt")
+    tr.add_argument("--ft-rate", type=float, default=200.0, help="F/T rate of the windows (30/60/120/200 Hz)")
+    tr.add_argument("--steps", type=int, required=True)
+    tr.add_argument("--batch", type=int, default=64)
+    tr.add_argument("--val-fraction", type=float, default=0.2)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--device", default="cpu")
+    ev = commands.add_parser("evaluate", help="run a trained policy on evaluation seeds; writes a CSV of trials")
+    ev.add_argument("--policy", required=True, help="a policy folder (train's OUT/policy)")
+    ev.add_argument("--task", default="gear_assembly")
+    ev.add_argument("--trials", type=int, default=20)
+    ev.add_argument("--tool-from", required=True, help="training store whose episodes carry the identified tool")
+    ev.add_argument("--out", required=True, help="CSV path")
+    ev.add_argument("--max-duration", type=float, default=15.0, help="seconds per trial")
     args = parser.parse_args(argv)
 
     if args.command == "reproduce":
@@ -46,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         demos = [store.meta(i) for i in range(len(store)) if store.meta(i).get("kind") == "demonstration"]
         print(f"{store.path}: {len(demos)} demonstrations ({sum(d['success'] for d in demos)} successful), "
               f"{store.nbytes_stored() / 1e6:.1f} MB")
+    elif args.command == "train":
+        _train(args)
+    elif args.command == "evaluate":
+        _evaluate(args)
     elif args.command == "markers":
         from .markers import write_print_sheets
 
@@ -53,6 +76,56 @@ def main(argv: list[str] | None = None) -> int:
             print(path)
         print("print at 100 % (no fit-to-page) and check the 50 mm bar")
     return 0
+
+
+# The paper's ablations, as switches on the model's config.
+VARIANTS = {"fmt": {}, "rgb_only": {"use_ft": False}, "no_embeddings": {"use_embeddings": False},
+            "no_cross_attention": {"use_cross_attention": False}}
+
+
+def _train(args) -> None:
+    import numpy as np
+    import torch
+
+    from .model import FMTConfig, FMTPolicy
+    from .recording import RecordingStore
+    from .train import TrainSpec, train
+    from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
+
+    store = RecordingStore.open(args.data)
+    episodes = [EpisodeArrays.from_store(store, i) for i in range(len(store))]
+    train_ids, val_ids = split_episodes(len(episodes), args.val_fraction, args.seed)
+    config = FMTConfig.preset(args.preset, ft_rate_hz=args.ft_rate, **VARIANTS[args.variant])
+    normalizer = Normalizer.fit([episodes[i] for i in train_ids])
+    make = lambda ids, training: WindowDataset([episodes[i] for i in ids], config.window_spec(), normalizer,  # noqa: E731
+                                               image_px=config.image_px, train=training)
+    torch.manual_seed(args.seed)
+    policy = FMTPolicy(config, normalizer)
+    history = train(policy, make(train_ids, True), TrainSpec(steps=args.steps, batch_size=args.batch, seed=args.seed,
+                                                               device=args.device),
+                    args.out, val_set=make(val_ids, False) if val_ids else None)
+    print(f"{args.out}: {len(history['loss'])} steps, loss {np.mean(history['loss'][-50:]):.4f} (last 50), "
+          f"validation {history['val_loss'][-1] if history['val_loss'] else float('nan'):.4f}, "
+          f"{history['seconds']:.0f} s")
+
+
+def _evaluate(args) -> None:
+    from .config import EVALUATION_SEED_START
+    from .evaluate import evaluate_policy, summarize
+    from .files import write_bytes_atomic
+    from .gravity import ToolParams
+    from .model import load_policy
+    from .recording import RecordingStore
+    from .sim.rollout import RolloutSpec
+
+    policy = load_policy(args.policy).eval()
+    tool = ToolParams.from_dict(RecordingStore.open(args.tool_from).meta(0)["tool"])
+    trials = evaluate_policy(policy, args.task, range(EVALUATION_SEED_START, EVALUATION_SEED_START + args.trials),
+                             tool, RolloutSpec(max_duration_s=args.max_duration), progress=True)
+    write_bytes_atomic(args.out, trials.to_csv(index=False).encode())
+    summary = summarize(trials)
+    print(f"{args.task}: {summary['successes']}/{summary['trials']} = {summary['success_rate']:.0%} "
+          f"(95 % CI {summary['ci95_low']:.0%}-{summary['ci95_high']:.0%}); trials in {args.out}")
 
 
 if __name__ == "__main__":

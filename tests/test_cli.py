@@ -1,0 +1,39 @@
+import numpy as np
+import pandas as pd
+
+from manipforce_lite.cli import main
+from manipforce_lite.gravity import ToolParams
+from manipforce_lite.processing import TRAINING_SCHEMA
+from manipforce_lite.recording import Episode, RecordingStore, Stream
+
+TOOL = ToolParams(0.7, np.array([0.01, 0.01, 0.03]), np.array([0.8, -0.6, 1.1]), np.array([0.16, -0.12, 0.04]))
+
+
+def _training_store(path, n_episodes=3, px=96):
+    rng = np.random.default_rng(0)
+    store = RecordingStore.create(path, TRAINING_SCHEMA, name="training")
+    for e in range(n_episodes):
+        t_img = np.arange(0.02, 0.8, 1 / 30)
+        t_ft = np.arange(0.0, 0.8, 1 / 200)
+        n = len(t_img)
+        action = np.concatenate([rng.normal(size=(n - 1, 3)) * 0.001, np.tile([1.0, 0, 0, 0, 1, 0], (n - 1, 1)),
+                                 np.full((n - 1, 1), 0.04)], axis=1)
+        streams = {"tcp_pose": Stream(t_img, np.tile([0, 0, 0, 1.0, 0, 0, 0], (n, 1))),
+                   "action": Stream(t_img[:-1], action), "ft": Stream(t_ft, rng.normal(size=(len(t_ft), 6))),
+                   "cam_wide": Stream(t_img, rng.integers(0, 255, (n, px, px, 3), dtype=np.uint8)),
+                   "cam_close": Stream(t_img, rng.integers(0, 255, (n, px, px, 3), dtype=np.uint8))}
+        store.append(Episode(streams, {"seed": e, "tool": TOOL.to_dict()}))
+    return store
+
+
+def test_train_then_evaluate_from_the_command_line(tmp_path, capsys):
+    _training_store(tmp_path / "train.zarr")
+    assert main(["train", "--data", str(tmp_path / "train.zarr"), "--out", str(tmp_path / "run"), "--steps", "3",
+                 "--batch", "8", "--variant", "rgb_only"]) == 0
+    assert (tmp_path / "run" / "policy" / "config.json").exists()
+    assert '"use_ft": false' in (tmp_path / "run" / "policy" / "config.json").read_text()
+    assert main(["evaluate", "--policy", str(tmp_path / "run" / "policy"), "--trials", "1", "--tool-from",
+                 str(tmp_path / "train.zarr"), "--out", str(tmp_path / "trials.csv"), "--max-duration", "0.3"]) == 0
+    trials = pd.read_csv(tmp_path / "trials.csv")
+    assert len(trials) == 1 and trials["seed"][0] == 100_000 and not trials["success"][0]
+    assert "gear_assembly: 0/1" in capsys.readouterr().out
