@@ -133,6 +133,12 @@ class Collector:
                 self._detector = MarkerDetector(self.layout.dictionary)
                 self._calibration = CameraCalibration.ideal(self.camera.K, tracker.width_px, tracker.height_px)
 
+    def render_wrist(self, camera: str) -> np.ndarray:
+        """(S, S, 3) uint8 frame of wrist camera ``"cam_wide"`` or ``"cam_close"`` at the recorder's size."""
+        self._wrist.update_scene(self.data, camera=f"device/{camera[4:]}")
+        self._wrist.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False  # they look at the table
+        return self._wrist.render().copy()
+
     def close(self) -> None:
         for renderer in (self._wrist, self._tracker_renderer):
             if renderer is not None:
@@ -215,9 +221,7 @@ class Collector:
             _push(buffers["imu"], t, np.concatenate([device.specific_force(), device.angular_velocity()]))
         for name, steps in zip(("cam_wide", "cam_close"), cam_steps):
             if step in steps:
-                self._wrist.update_scene(self.data, camera=f"device/{name[4:]}")
-                self._wrist.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False  # they look at the table
-                _push(buffers[name], t, self._wrist.render().copy())
+                _push(buffers[name], t, self.render_wrist(name))
         if step in ticks["tracker"]:
             if self._tracker_renderer is not None:
                 self._tracker_renderer.update_scene(self.data, camera="tracker")

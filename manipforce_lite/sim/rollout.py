@@ -18,7 +18,6 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import mujoco
 import numpy as np
 import torch
 
@@ -85,7 +84,7 @@ def rollout(policy, task: Task, seed: int, tool: ToolParams, spec: RolloutSpec =
 
 
 def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: RolloutSpec, on_frame) -> RolloutResult:
-    task, device, model, data = collector.task, collector.device, collector.model, collector.data
+    task, device, model = collector.task, collector.device, collector.model
     config = policy.config
     hw = load_hardware()
     R_ft_imu = hw.rotation("ft", "imu")
@@ -96,8 +95,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
     dt = float(model.opt.timestep)
     frame_every = int(round(1.0 / (config.image_rate_hz * dt)))
     ft_every = int(round(1.0 / (spec.ft.rate_hz * dt)))
-    renderer = collector._wrist
-    wrist_px = renderer.width
+    wrist_px = collector.recorder.wrist_px
     if wrist_px != config.image_px:
         raise ValueError(f"wrist images are {wrist_px} px, the policy expects {config.image_px} px")
     frames = {"cam_wide": [], "cam_close": []}
@@ -119,9 +117,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
             imu_raw.append(np.concatenate([a[0], g[0]]))
         if step % frame_every == 0:
             for name in frames:
-                renderer.update_scene(data, camera=f"device/{name[4:]}")
-                renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = False
-                frames[name].append(renderer.render().copy())
+                frames[name].append(collector.render_wrist(name))
             frame_t.append(t)
             if not queue:
                 queue = list(_plan(policy, frames, frame_t, ft_t, ft_raw, imu_t, imu_raw, tool, R_ft_imu, spec, rng))
