@@ -88,3 +88,12 @@ def test_wilson_interval():
     assert wilson_interval(0, 20)[0] == 0.0
     with pytest.raises(ValueError):
         wilson_interval(3, 2)
+
+
+def test_the_target_never_runs_far_ahead_of_the_tcp(collector):
+    down = HOLD.copy()
+    down[2] = 0.02  # 20 mm per frame: far faster than the device can follow into the shaft and table
+    result = rollout(ConstantPolicy(down), collector.task, 7, TOOL, RolloutSpec(max_duration_s=1.5), collector=collector)
+    offsets = np.linalg.norm(result.log["target_tcp"] - result.log["tcp"], axis=1)
+    assert offsets.max() <= 0.0101
+    assert result.peak_force_n < 40.0  # about K x 10 mm, plus the impact

@@ -6,8 +6,9 @@ the last T_img wrist frames and the F/T window ending now, gravity-compensated e
 demonstrations were (IMU filter, the identified tool). The policy returns a chunk of H actions;
 the first ``n_action_steps`` are executed, one per frame, by accumulating each TCP-frame delta
 onto the controller's **target** (as the official evaluation does), not onto the measured pose:
-in contact the target runs ahead of the device, and that offset is what presses. Then the
-policy is asked again (receding horizon).
+in contact the target runs ahead of the device, and that offset is what presses (up to a safety
+limit on the offset, like a robot's force limit). Then the policy is asked again (receding
+horizon).
 
 Latency: the simulation pauses while the policy computes, so a chunk starts at the frame it was
 computed from (zero latency in simulated time). A real robot acts one inference later.
@@ -40,6 +41,9 @@ class RolloutSpec:
         n_action_steps: actions of each chunk executed before re-planning.
         max_duration_s: episode time limit.
         release_width_m: a commanded opening above this releases a grasped object.
+        max_target_offset_m: safety limit, as a robot's force limit: the accumulated target is
+            kept within this distance of the measured TCP (10 mm x 1500 N/m = 15 N at most);
+            a drifting policy presses hard, never through the table.
         ft, imu: sensor models (the demonstrations').
         zero_ft, shuffle_ft: diagnostics of force use: feed zeros, or windows from a random
             other time, instead of the current F/T.
@@ -48,6 +52,7 @@ class RolloutSpec:
     n_action_steps: int = 8
     max_duration_s: float = 15.0
     release_width_m: float = 0.05
+    max_target_offset_m: float = 0.01
     ft: FTSensorSpec = FTSensorSpec()
     imu: IMUSpec = IMUSpec()
     zero_ft: bool = False
@@ -124,6 +129,10 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
             action = queue.pop(0)
             dp, dR = decode_pose_delta(action[:9])
             target_tcp = target_tcp @ make_transform(dR, dp)
+            offset = target_tcp[:3, 3] - device.tcp_pose()[:3, 3]
+            distance = np.linalg.norm(offset)
+            if distance > spec.max_target_offset_m:
+                target_tcp[:3, 3] -= offset * (1 - spec.max_target_offset_m / distance)
             width = float(np.clip(action[9], 0.0, 0.08))
             device.set_target(target_tcp @ T_tcp_ft)
             device.set_gripper_width(width)
