@@ -31,7 +31,7 @@ from .files import write_json_atomic
 
 __all__ = ["STANDARD_GRAVITY_MPS2", "ToolParams", "identify_tool", "gravity_wrench", "compensate",
            "gravity_from_accelerometer", "to_sensor_frame", "estimate_gravity",
-           "find_static_intervals", "mean_in_intervals"]
+           "compensate_with_imu", "find_static_intervals", "mean_in_intervals"]
 
 # MuJoCo's default |g|; use your site's value on a real rig.
 STANDARD_GRAVITY_MPS2 = 9.81
@@ -243,6 +243,20 @@ def estimate_gravity(times_s: np.ndarray, specific_force: np.ndarray, angular_ve
         g = g / np.linalg.norm(g)
         out[k] = g * gravity_mps2
     return out
+
+
+def compensate_with_imu(ft_times_s: np.ndarray, wrench: np.ndarray, imu_times_s: np.ndarray,
+                        specific_force: np.ndarray, angular_velocity: np.ndarray, R_ft_imu: np.ndarray,
+                        tool: ToolParams, *, time_constant_s: float = 0.5) -> np.ndarray:
+    """Contact wrench (N, 6) from raw F/T and an IMU on its own clock, the way the kit does it for
+    demonstrations and robot execution alike (the paper applies one procedure to both):
+    :func:`estimate_gravity` on the IMU clock, linear interpolation to the F/T timestamps
+    (renormalized to |g|), :func:`to_sensor_frame`, :func:`compensate`."""
+    g_imu = estimate_gravity(imu_times_s, specific_force, angular_velocity, time_constant_s=time_constant_s)
+    t = np.asarray(ft_times_s, dtype=np.float64)
+    g = np.stack([np.interp(t, imu_times_s, g_imu[:, k]) for k in range(3)], axis=1)
+    g = g / np.linalg.norm(g, axis=1, keepdims=True) * STANDARD_GRAVITY_MPS2
+    return compensate(wrench, to_sensor_frame(g, R_ft_imu), tool)
 
 
 def find_static_intervals(times_s: np.ndarray, specific_force: np.ndarray, angular_velocity: np.ndarray,

@@ -28,8 +28,8 @@ import numpy as np
 
 from .geometry import (encode_pose_delta, interpolate_poses, invert_transform, make_transform, pose_deltas,
                        pose7_from_transform, transform_from_pose7)
-from .gravity import (STANDARD_GRAVITY_MPS2, ToolParams, compensate, estimate_gravity, find_static_intervals,
-                      gravity_from_accelerometer, identify_tool, mean_in_intervals, to_sensor_frame)
+from .gravity import (ToolParams, compensate_with_imu, find_static_intervals, gravity_from_accelerometer,
+                      identify_tool, mean_in_intervals, to_sensor_frame)
 from .hardware import DeviceHardware
 from .recording import Episode, RecordingStore, Stream, StreamSpec
 from .tracking import CubeObservation, NoCubePose, refine_trajectory
@@ -74,13 +74,6 @@ def identify_tool_from_episode(calibration: Episode, hardware: DeviceHardware, *
     return identify_tool(gravity, mean_in_intervals(ft.time_s, ft.data, rests))
 
 
-def _gravity_at(times_s: np.ndarray, imu: Stream, R_ft_imu: np.ndarray, time_constant_s: float) -> np.ndarray:
-    """Filtered gravity in the ft frame, interpolated from the IMU clock to ``times_s``."""
-    g_imu = estimate_gravity(imu.time_s, imu.data[:, :3], imu.data[:, 3:], time_constant_s=time_constant_s)
-    g = np.stack([np.interp(times_s, imu.time_s, g_imu[:, k]) for k in range(3)], axis=1) @ R_ft_imu.T
-    return g / np.linalg.norm(g, axis=1, keepdims=True) * STANDARD_GRAVITY_MPS2
-
-
 def _actions(positions: np.ndarray, rotations: np.ndarray, widths: np.ndarray) -> np.ndarray:
     dp, dR = pose_deltas(positions, rotations)
     return np.concatenate([encode_pose_delta(dp, dR), widths[1:, None]], axis=1)
@@ -102,8 +95,8 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
 
     # 1. F/T
     ft, imu = raw["ft_raw"], raw["imu"]
-    g_ft = _gravity_at(ft.time_s, imu, hardware.rotation("ft", "imu"), spec.gravity_time_constant_s)
-    contact = compensate(ft.data, g_ft, tool)
+    contact = compensate_with_imu(ft.time_s, ft.data, imu.time_s, imu.data[:, :3], imu.data[:, 3:],
+                                  hardware.rotation("ft", "imu"), tool, time_constant_s=spec.gravity_time_constant_s)
 
     # 2. TCP from the tracker, on the tracker clock
     tracker = raw["tracker"]

@@ -160,3 +160,16 @@ def test_static_intervals_and_means():
     assert np.allclose(gravity.mean_in_intervals(t, values, rests)[:, 0], [1.0, 3.0])
     with pytest.raises(ValueError, match="interval 0 .* holds no sample"):
         gravity.mean_in_intervals(t, values, [(10.0, 11.0)])
+
+
+def test_compensate_with_imu_across_clocks():
+    # A static tool: IMU at 100 Hz, F/T at 200 Hz with another phase; the contact wrench is zero.
+    R = rotation_about_axis(np.array([1.0, 0, 0]), 0.7)
+    g_sensor = R.T @ G_DOWN
+    imu_t = np.arange(0, 1, 0.01) + 0.003
+    ft_t = np.arange(0.004, 0.99, 0.005)
+    accel = np.tile(-g_sensor, (len(imu_t), 1))
+    gyro = np.zeros_like(accel)
+    wrench = np.tile(static_readings(R[None])[1][0], (len(ft_t), 1))
+    contact = gravity.compensate_with_imu(ft_t, wrench, imu_t, accel, gyro, np.eye(3), TOOL)
+    assert contact.shape == (len(ft_t), 6) and np.allclose(contact, 0.0, atol=1e-9)

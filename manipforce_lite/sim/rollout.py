@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from ..geometry import decode_pose_delta, make_transform
-from ..gravity import ToolParams, compensate, estimate_gravity, to_sensor_frame
+from ..gravity import ToolParams, compensate_with_imu
 from ..hardware import load_hardware
 from ..windowing import EpisodeArrays, select_ft
 from .collect import Collector, RecorderSpec
@@ -160,9 +160,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
 
 
 def _compensated(ft_t, ft_raw, imu_t, imu_raw, tool, R_ft_imu) -> np.ndarray:
-    g_imu = estimate_gravity(imu_t, imu_raw[:, :3], imu_raw[:, 3:])
-    g = np.stack([np.interp(ft_t, imu_t, g_imu[:, k]) for k in range(3)], axis=1)
-    return compensate(ft_raw, to_sensor_frame(g, R_ft_imu), tool)
+    return compensate_with_imu(ft_t, ft_raw, imu_t, imu_raw[:, :3], imu_raw[:, 3:], R_ft_imu, tool)
 
 
 def _plan(policy, frames, frame_t, ft_t, ft_raw, imu_t, imu_raw, tool, R_ft_imu, spec: RolloutSpec, rng):
