@@ -8,6 +8,7 @@ import argparse
 import sys
 
 from .config import PROFILES, hardware_dir, runs_dir
+from .variants import ACTION_SOURCES, VARIANTS
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,10 +35,13 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--out", required=True, help="run folder: last.pt, history.json, policy/")
     tr.add_argument("--preset", choices=["lite", "paper"], default="lite")
     tr.add_argument("--variant", choices=sorted(VARIANTS), default="fmt")
-    tr.add_argument("--ft-rate", type=float, default=200.0, help="F/T rate of the windows (30/60/120/200 Hz)")
+    tr.add_argument("--actions", choices=sorted(ACTION_SOURCES), default="commanded",
+                    help="deltas of the commanded target (default) or of the tracked TCP (the paper's)")
     tr.add_argument("--steps", type=int, required=True)
     tr.add_argument("--batch", type=int, default=64)
-    tr.add_argument("--val-fraction", type=float, default=0.2)
+    tr.add_argument("--lr", type=float, default=1e-4)
+    tr.add_argument("--warmup", type=int, default=500, help="warm-up steps")
+    tr.add_argument("--val-fraction", type=float, default=0.1)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--device", default="cpu")
     ev = commands.add_parser("evaluate", help="run a trained policy on evaluation seeds; writes a CSV of trials")
@@ -50,13 +54,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     if args.command == "reproduce":
-        from .runner import run_all
+        from .runner import results_table, run_all
 
         results = run_all(args.profile, args.output_dir, seed=args.seed, only=args.only)
         total = sum(seconds for _, seconds in results)
         out = args.output_dir or runs_dir(args.profile)
         print(f"\n{len(results)} notebook(s) in {total:.0f} s; executed notebooks, figures and "
               f"results are in {out}")
+        table = results_table(out)
+        if table:
+            print("\n" + table)
     elif args.command == "collect":
         from .sim.collect import RecorderSpec, collect_demonstrations
 
@@ -78,32 +85,17 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-# The paper's ablations, as switches on the model's config.
-VARIANTS = {"fmt": {}, "rgb_only": {"use_ft": False}, "no_embeddings": {"use_embeddings": False},
-            "no_cross_attention": {"use_cross_attention": False}}
-
-
 def _train(args) -> None:
     import numpy as np
-    import torch
 
-    from .model import FMTConfig, FMTPolicy
     from .recording import RecordingStore
-    from .train import TrainSpec, train
-    from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
+    from .train import TrainSpec
+    from .variants import train_variant
 
-    store = RecordingStore.open(args.data)
-    episodes = [EpisodeArrays.from_store(store, i) for i in range(len(store))]
-    train_ids, val_ids = split_episodes(len(episodes), args.val_fraction, args.seed)
-    config = FMTConfig.preset(args.preset, ft_rate_hz=args.ft_rate, **VARIANTS[args.variant])
-    normalizer = Normalizer.fit([episodes[i] for i in train_ids])
-    make = lambda ids, training: WindowDataset([episodes[i] for i in ids], config.window_spec(), normalizer,  # noqa: E731
-                                               image_px=config.image_px, train=training)
-    torch.manual_seed(args.seed)
-    policy = FMTPolicy(config, normalizer)
-    history = train(policy, make(train_ids, True), TrainSpec(steps=args.steps, batch_size=args.batch, seed=args.seed,
-                                                               device=args.device),
-                    args.out, val_set=make(val_ids, False) if val_ids else None)
+    spec = TrainSpec(steps=args.steps, batch_size=args.batch, lr=args.lr, warmup_steps=args.warmup, seed=args.seed,
+                     device=args.device)
+    _, history = train_variant(RecordingStore.open(args.data), args.variant, args.out, spec, preset=args.preset,
+                               actions=args.actions, val_fraction=args.val_fraction)
     print(f"{args.out}: {len(history['loss'])} steps, loss {np.mean(history['loss'][-50:]):.4f} (last 50), "
           f"validation {history['val_loss'][-1] if history['val_loss'] else float('nan'):.4f}, "
           f"{history['seconds']:.0f} s")

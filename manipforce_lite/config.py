@@ -13,7 +13,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["GravitySizes", "TrackingSizes", "DemoSizes", "Profile", "PROFILES", "get_profile", "repo_root", "hardware_dir",
+__all__ = ["GravitySizes", "TrackingSizes", "DemoSizes", "TrainSizes", "EvalSizes", "Profile", "PROFILES", "get_profile", "repo_root", "hardware_dir",
            "data_dir", "runs_dir"]
 
 
@@ -79,6 +79,48 @@ class DemoSizes:
 
 
 @dataclass(frozen=True)
+class TrainSizes:
+    """Sizes of chapters 06-07 (training, ablations).
+
+    Attributes:
+        steps: optimizer steps of FMT and the RGB-only baseline.
+        ablation_steps: steps of each ablation (no embeddings, no cross-attention, 30/60/120 Hz).
+        batch_size: windows per step (the paper: 64).
+        lr: peak learning rate (the paper: 1e-4 over far more steps).
+        warmup_steps: linear warm-up before the cosine decay.
+    """
+
+    steps: int
+    ablation_steps: int
+    batch_size: int
+    lr: float
+    warmup_steps: int
+
+    def __post_init__(self) -> None:
+        if min(self.steps, self.ablation_steps, self.batch_size) < 1 or self.lr <= 0 or self.warmup_steps < 0:
+            raise ValueError(f"invalid training sizes: {self}")
+
+
+@dataclass(frozen=True)
+class EvalSizes:
+    """Sizes of chapter 08 (evaluation in MuJoCo).
+
+    Attributes:
+        n_trials: trials of FMT and of RGB-only (the paper: 20 per task).
+        n_ablation_trials: trials of each ablation and of each force diagnostic.
+        max_duration_s: time limit of a trial, seconds.
+    """
+
+    n_trials: int
+    n_ablation_trials: int
+    max_duration_s: float
+
+    def __post_init__(self) -> None:
+        if self.n_trials < 1 or self.n_ablation_trials < 1 or self.max_duration_s <= 0:
+            raise ValueError(f"invalid evaluation sizes: {self}")
+
+
+@dataclass(frozen=True)
 class Profile:
     """A named set of sizes with the seed every random draw of a run derives from."""
 
@@ -87,6 +129,8 @@ class Profile:
     gravity: GravitySizes
     tracking: TrackingSizes
     demos: DemoSizes
+    training: TrainSizes
+    evaluation: EvalSizes
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -96,15 +140,21 @@ PROFILES: dict[str, Profile] = {
     "smoke": Profile("smoke", seed=0,
                      gravity=GravitySizes(n_calibration_poses=4, hold_s=0.6, move_s=0.8),
                      tracking=TrackingSizes(n_calibration_views=8, duration_s=2.0, n_waypoints=3),
-                     demos=DemoSizes(n_demos=2, n_success_seeds=4, wrist_px=64)),
+                     demos=DemoSizes(n_demos=2, n_success_seeds=4, wrist_px=64),
+                     training=TrainSizes(steps=4, ablation_steps=2, batch_size=4, lr=3e-4, warmup_steps=1),
+                     evaluation=EvalSizes(n_trials=1, n_ablation_trials=1, max_duration_s=0.5)),
     "quick": Profile("quick", seed=0,
                      gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
                      tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
-                     demos=DemoSizes(n_demos=10, n_success_seeds=50, wrist_px=96)),
+                     demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=96),
+                     training=TrainSizes(steps=1500, ablation_steps=600, batch_size=32, lr=3e-4, warmup_steps=150),
+                     evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, max_duration_s=10.0)),
     "full": Profile("full", seed=0,
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),
                     tracking=TrackingSizes(n_calibration_views=60, duration_s=40.0, n_waypoints=24),
-                    demos=DemoSizes(n_demos=100, n_success_seeds=200, wrist_px=96)),
+                    demos=DemoSizes(n_demos=100, n_success_seeds=200, wrist_px=96),
+                    training=TrainSizes(steps=8000, ablation_steps=8000, batch_size=64, lr=1e-4, warmup_steps=500),
+                    evaluation=EvalSizes(n_trials=20, n_ablation_trials=20, max_duration_s=15.0)),
 }
 
 

@@ -25,8 +25,12 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
 def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, progress: bool = False):
     """Run ``policy`` on ``task_name`` for each seed (evaluation seeds, disjoint from the
     demonstrations'); returns a pandas DataFrame, one row per trial: seed, success,
-    time_to_success_s, mean_force_n, peak_force_n, duration_s."""
+    time_to_success_s, mean_force_n, peak_force_n, duration_s.
+
+    Each trial seeds torch's RNG (the diffusion noise) with its seed, so a trial can be rerun
+    alone (for a video) and gives the same result."""
     import pandas as pd
+    import torch
     from tqdm import tqdm
 
     from .sim.collect import Collector, RecorderSpec
@@ -37,6 +41,7 @@ def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, progress:
     rows = []
     with Collector(get_task(task_name), RecorderSpec(wrist_px=policy.config.image_px)) as collector:
         for seed in tqdm(list(seeds), disable=not progress, desc=f"evaluating on {task_name}", unit="trial"):
+            torch.manual_seed(int(seed))
             result = rollout(policy, collector.task, int(seed), tool, spec, collector=collector)
             rows.append({"seed": int(seed), "success": result.success, "time_to_success_s": result.time_to_success_s,
                          "mean_force_n": result.mean_force_n, "peak_force_n": result.peak_force_n,

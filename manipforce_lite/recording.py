@@ -19,6 +19,7 @@ and streams they ask for.
 
 from __future__ import annotations
 
+import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -275,6 +276,12 @@ class RecordingStore:
             except RecordingError as e:
                 problems.append(str(e))
         return problems
+
+    def fingerprint(self) -> str:
+        """A hash of the committed index (episodes, their metadata and row ranges): equal for
+        stores holding the same recordings, different after any append or re-recording."""
+        text = json.dumps({"schema_version": SCHEMA_VERSION, "episodes": self._index}, sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def nbytes_stored(self) -> int:
         """Bytes on disk (compressed)."""

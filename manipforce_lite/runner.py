@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .config import PROFILES, repo_root, runs_dir
 
-__all__ = ["notebook_paths", "run_notebook", "run_all"]
+__all__ = ["notebook_paths", "run_notebook", "run_all", "training_store", "results_table"]
 
 
 def notebook_paths(notebooks_dir: str | Path | None = None) -> list[Path]:
@@ -54,3 +54,46 @@ def run_all(profile: str, output_dir: str | Path | None = None, *, seed: int | N
     if not results:
         raise ValueError(f"no notebook matches {only!r}")
     return results
+
+
+def training_store(profile, out_dir: str | Path):
+    """Notebook 03's processed gear-assembly store in ``out_dir`` (03_gear_train.zarr); when a
+    later chapter runs standalone and it is missing, the profile's demonstrations are recorded
+    and processed first (as notebook 03 does, without its checks)."""
+    from .hardware import load_hardware
+    from .processing import process_store
+    from .recording import RecordingStore
+    from .sim.collect import RecorderSpec, collect_demonstrations
+
+    out_dir = Path(out_dir)
+    train_path = out_dir / "03_gear_train.zarr"
+    if not (train_path / "index.json").exists():
+        raw = collect_demonstrations("gear_assembly", profile.demos.n_demos, out_dir / "03_gear_demos.zarr",
+                                     recorder=RecorderSpec(wrist_px=profile.demos.wrist_px), progress=False)
+        process_store(raw, train_path, load_hardware())
+    return RecordingStore.open(train_path)
+
+
+def results_table(out_dir: str | Path) -> str:
+    """The evaluation's results (notebook 08's JSON in ``out_dir``) as a text table: Table I,
+    the ablations and F/T rates, the force diagnostics; '' if notebook 08 has not run."""
+    import json
+
+    path = Path(out_dir) / "08_mujoco_evaluation.json"
+    if not path.exists():
+        return ""
+    results = json.loads(path.read_text())
+    paper = results["paper_table_1"]
+    lines = [f"gear assembly, profile {results['profile']}, seed {results['seed']}, evaluation seeds "
+             f"{results['evaluation_seeds'][0]}-{results['evaluation_seeds'][1]}",
+             f"{'':30s} {'success':>8s} {'95 % CI':>11s} {'trials':>6s} {'mean F [N]':>10s} {'paper':>6s}"]
+
+    def row(label: str, s: dict, paper_rate: str = "") -> str:
+        return (f"{label:30s} {s['success_rate']:8.2f} {s['ci95_low']:5.2f}-{s['ci95_high']:4.2f} {s['trials']:6d} "
+                f"{s['mean_force_n']:10.2f} {paper_rate:>6s}")
+
+    lines += [row("Table I: RGB-only", results["table_1"]["rgb_only"], f"{paper['rgb_only']:.2f}"),
+              row("Table I: FMT", results["table_1"]["fmt"], f"{paper['fmt']:.2f}")]
+    lines += [row(f"ablation: {k}", v) for k, v in results["ablations"].items()]
+    lines += [row(f"FMT, {k}", v) for k, v in results["diagnostics"].items()]
+    return "\n".join(lines)

@@ -17,6 +17,7 @@ resumed ends with the same weights as one that never stopped (on the same device
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import math
 import os
@@ -30,7 +31,7 @@ import torch
 from .files import write_json_atomic
 from .model import FMTPolicy, save_policy
 
-__all__ = ["TrainSpec", "EMA", "lr_factor", "train"]
+__all__ = ["TrainSpec", "EMA", "lr_factor", "run_key", "checkpoint_key", "train"]
 
 
 @dataclass(frozen=True)
@@ -125,13 +126,31 @@ def _save_state(path: Path, state: dict) -> None:
         raise
 
 
+def run_key(policy: FMTPolicy, train_set, spec: TrainSpec, data_id: str = "") -> str:
+    """What a checkpoint must have been trained on to be resumed: a hash of the model config,
+    the TrainSpec, the number of training windows and ``data_id`` (e.g. the store's
+    ``fingerprint()``)."""
+    text = json.dumps([policy.config.to_json(), asdict(spec), len(train_set), data_id], sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def checkpoint_key(out_dir: str | Path) -> str | None:
+    """The run key of the checkpoint in ``out_dir`` (None without one)."""
+    checkpoint = Path(out_dir) / "last.pt"
+    if not checkpoint.exists():
+        return None
+    return torch.load(checkpoint, map_location="cpu", weights_only=True).get("run_key")
+
+
 def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *, val_set=None,
-          resume: bool = True, progress: bool = True, stop_after: int | None = None) -> dict:
+          resume: bool = True, progress: bool = True, stop_after: int | None = None, data_id: str = "") -> dict:
     """Train ``policy`` on ``train_set`` (a WindowDataset) for ``spec.steps`` steps.
 
     Args:
         out_dir: the run's folder (see the module docstring); with ``resume`` and a ``last.pt``
-            there, training continues from it.
+            there, training continues from it, if it was trained on the same config, spec, data
+            (:func:`run_key`); otherwise ValueError, so no other run is overwritten.
+        data_id: identifies the training data in the run key (``RecordingStore.fingerprint()``).
         val_set: validation windows, evaluated with the EMA weights every ``val_every`` steps.
         stop_after: stop (with a checkpoint) after this many steps of this call, as an
             interruption would; for tests and time-boxed runs.
@@ -152,8 +171,12 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
     step = 0
     torch.manual_seed(spec.seed)
     checkpoint = out_dir / "last.pt"
+    key = run_key(policy, train_set, spec, data_id)
     if resume and checkpoint.exists():
         state = torch.load(checkpoint, map_location=device, weights_only=True)
+        if state.get("run_key") != key:
+            raise ValueError(f"{checkpoint}: a run on other data or settings (run key {state.get('run_key')}, "
+                             f"this run {key}); delete it or train into another folder")
         policy.load_state_dict(state["model"])
         ema.model.load_state_dict(state["ema"])
         ema.step = state["ema_step"]
@@ -170,7 +193,8 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
         _save_state(checkpoint, {"model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
                                  "optimizer": optimizer.state_dict(), "step": step,
                                  "history": json.dumps(history), "torch_rng": torch.get_rng_state(),
-                                 "config": policy.config.to_json(), "train_spec": json.dumps(asdict(spec))})
+                                 "config": policy.config.to_json(), "train_spec": json.dumps(asdict(spec)),
+                                 "run_key": key})
         write_json_atomic(out_dir / "history.json", history)
 
     while step < spec.steps and (stop_after is None or ran < stop_after):

@@ -113,15 +113,20 @@ class EpisodeArrays:
         self._cumsum = np.vstack([np.zeros((1, self.ft.shape[1])), np.cumsum(self.ft, axis=0)])
 
     @classmethod
-    def from_episode(cls, episode: Episode, name: str = "episode", images: tuple[str, ...] = ("cam_wide", "cam_close")):
-        """From a training episode (processing.TRAINING_SCHEMA)."""
+    def from_episode(cls, episode: Episode, name: str = "episode", images: tuple[str, ...] = ("cam_wide", "cam_close"),
+                     actions: str = "action"):
+        """From a training episode (processing.TRAINING_SCHEMA). ``actions``: "action" (from the
+        tracked TCP, the paper's) or "target_action" (from the demonstrator's commanded target)."""
+        if actions not in ("action", "target_action"):
+            raise ValueError(f"actions must be 'action' or 'target_action', got {actions!r}")
         return cls(episode["tcp_pose"].time_s, {k: episode[k].data for k in images if k in episode.streams},
-                   episode["ft"].time_s, episode["ft"].data, episode["action"].data, name)
+                   episode["ft"].time_s, episode["ft"].data, episode[actions].data, name)
 
     @classmethod
-    def from_store(cls, store: RecordingStore, index: int, images: tuple[str, ...] = ("cam_wide", "cam_close")):
-        streams = ["tcp_pose", "ft", "action", *[k for k in images if k in store.stream_names(index)]]
-        return cls.from_episode(store.episode(index, streams), f"{store.path} episode {index}", images)
+    def from_store(cls, store: RecordingStore, index: int, images: tuple[str, ...] = ("cam_wide", "cam_close"),
+                   actions: str = "action"):
+        streams = ["tcp_pose", "ft", actions, *[k for k in images if k in store.stream_names(index)]]
+        return cls.from_episode(store.episode(index, streams), f"{store.path} episode {index}", images, actions)
 
 
 def _check_clock(t: np.ndarray, what: str) -> None:
@@ -188,8 +193,12 @@ def action_chunk(actions: np.ndarray, anchor: np.ndarray, spec: WindowSpec,
 class Normalizer:
     """Per-channel affine maps, fitted on the training split only, saved with a model.
 
-    Actions: position deltas and the gripper width to [-1, 1] by their min and max (diffusion
-    policies denoise in a bounded range); the rotation_6d part is already in [-1, 1] and stays.
+    Actions: every component to [-1, 1] by its min and max (diffusion policies denoise in a
+    bounded range), the rotation_6d components included. They are bounded already, but a
+    per-frame rotation delta differs from the identity's (1, 0, 0, 0, 1, 0) by about 1e-3: left
+    as they are, a sampling error of 1 % of the denoising range is a degree per frame, and the
+    deltas, accumulated onto the robot's target, tilt the tool over within seconds. Scaled, the
+    same error is 1 % of the demonstrated rotation rate.
     F/T: zero mean, unit variance per channel. The official code feeds F/T raw: forces of
     several newtons next to torques of a few hundredths of a newton-metre, so the torque channels,
     where alignment shows, are nearly invisible to the network's first layer.
@@ -209,7 +218,6 @@ class Normalizer:
         lo, hi = actions.min(axis=0), actions.max(axis=0)
         scale = np.where(hi - lo > 1e-9, (hi - lo) / 2, 1.0)
         offset = (hi + lo) / 2
-        scale[3:9], offset[3:9] = 1.0, 0.0  # rotation_6d: already bounded
         return cls(offset, scale, ft.mean(axis=0), np.maximum(ft.std(axis=0), 1e-6))
 
     def normalize_action(self, a: np.ndarray) -> np.ndarray:

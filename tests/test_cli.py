@@ -19,7 +19,8 @@ def _training_store(path, n_episodes=3, px=96):
         action = np.concatenate([rng.normal(size=(n - 1, 3)) * 0.001, np.tile([1.0, 0, 0, 0, 1, 0], (n - 1, 1)),
                                  np.full((n - 1, 1), 0.04)], axis=1)
         streams = {"tcp_pose": Stream(t_img, np.tile([0, 0, 0, 1.0, 0, 0, 0], (n, 1))),
-                   "action": Stream(t_img[:-1], action), "ft": Stream(t_ft, rng.normal(size=(len(t_ft), 6))),
+                   "action": Stream(t_img[:-1], action), "target_action": Stream(t_img[:-1], action * 1.5),
+                   "ft": Stream(t_ft, rng.normal(size=(len(t_ft), 6))),
                    "cam_wide": Stream(t_img, rng.integers(0, 255, (n, px, px, 3), dtype=np.uint8)),
                    "cam_close": Stream(t_img, rng.integers(0, 255, (n, px, px, 3), dtype=np.uint8))}
         store.append(Episode(streams, {"seed": e, "tool": TOOL.to_dict()}))

@@ -13,9 +13,10 @@ NOTEBOOKS = notebook_paths()
 
 
 def test_there_are_notebooks():
-    assert [p.name for p in NOTEBOOKS][:5] == ["01_gravity_compensation.ipynb", "02_aruco_calibration.ipynb",
-                                              "03_demonstrations.ipynb", "04_dataset_windowing.ipynb",
-                                              "05_fmt_model.ipynb"]
+    assert [p.name for p in NOTEBOOKS] == ["01_gravity_compensation.ipynb", "02_aruco_calibration.ipynb",
+                                           "03_demonstrations.ipynb", "04_dataset_windowing.ipynb",
+                                           "05_fmt_model.ipynb", "06_training.ipynb", "07_ablations.ipynb",
+                                           "08_mujoco_evaluation.ipynb"]
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
@@ -101,3 +102,49 @@ def test_05_fmt_model_smoke(tmp_path):
     assert variants["FMT"]["image tokens change with F/T"]
     assert 85 < results["parameters_m"]["paper"]["image_encoder (frozen)"] < 88
     assert np.isfinite(results["loss_random_weights"])
+
+
+@pytest.fixture(scope="module")
+def chapters_dir(tmp_path_factory):
+    """One folder for chapters 06-08, run in order as `make reproduce` does (each also runs alone)."""
+    return tmp_path_factory.mktemp("chapters_06_08")
+
+
+@pytest.mark.notebook
+def test_06_training_smoke(chapters_dir):
+    run_notebook(NOTEBOOKS[5], "smoke", chapters_dir)
+    results = json.loads((chapters_dir / "06_training.json").read_text())
+    assert set(results["models"]) == {"FMT", "RGB-only"} and results["actions"] == "commanded"
+    for model in results["models"].values():
+        assert model["steps"] == 4 and np.isfinite(model["val_loss"]) and model["reloaded predicts the same"]
+        assert model["last.pt [MB]"] > model["policy/ [MB]"] > 0
+    assert results["models"]["RGB-only"]["parameters [M]"] < results["models"]["FMT"]["parameters [M]"]
+    for name in ("06_loss_curves.png", "06_fmt/policy/weights.pt", "06_rgb_only/last.pt"):
+        assert (chapters_dir / name).stat().st_size > 0
+
+
+@pytest.mark.notebook
+def test_07_ablations_smoke(chapters_dir):
+    run_notebook(NOTEBOOKS[6], "smoke", chapters_dir)
+    results = json.loads((chapters_dir / "07_ablations.json").read_text())
+    assert results["t_ft_per_rate"] == {"30 Hz": 2, "60 Hz": 3, "120 Hz": 5, "200 Hz": 8}
+    variants = results["variants"]
+    assert [variants[k]["T_ft"] for k in ("F/T 30 Hz", "F/T 60 Hz", "F/T 120 Hz", "FMT")] == [2, 3, 5, 8]
+    assert all(v["steps"] == 2 and np.isfinite(v["validation loss"]) for v in variants.values())
+    assert (chapters_dir / "07_fmt_tracked" / "policy" / "config.json").exists()
+
+
+@pytest.mark.notebook
+def test_08_mujoco_evaluation_smoke(chapters_dir):
+    run_notebook(NOTEBOOKS[7], "smoke", chapters_dir)
+    results = json.loads((chapters_dir / "08_mujoco_evaluation.json").read_text())
+    assert results["evaluation_seeds"] == [100_000, 100_000]  # evaluation seeds, never demonstration seeds
+    for name in ("fmt", "rgb_only"):
+        summary = results["table_1"][name]
+        assert summary["trials"] == 1 and 0.0 <= summary["ci95_low"] <= summary["ci95_high"] <= 1.0
+        assert (chapters_dir / f"08_trials_{name}.csv").stat().st_size > 0
+    assert len(results["ablations"]) == 7 and set(results["diagnostics"]) == {
+        "F/T as measured", "F/T zeroed", "F/T shuffled in time"}
+    assert set(results["replays"]) == {"tracked TCP", "commanded target"}
+    assert all((chapters_dir / v["gif"]).stat().st_size > 0 for v in results["videos"].values())
+    assert results["videos"]  # at least one rollout to watch

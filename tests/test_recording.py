@@ -107,3 +107,13 @@ def test_create_refuses_to_overwrite(tmp_path):
     assert RecordingStore.create(tmp_path / "s.zarr", exist_ok=True).schema_name == "raw"
     index = json.loads((tmp_path / "s.zarr" / "index.json").read_text())
     assert index == {"schema_version": 1, "episodes": []}
+
+
+def test_fingerprint_changes_with_the_recordings(tmp_path):
+    from manipforce_lite.recording import Episode, Stream
+
+    a = RecordingStore.create(tmp_path / "a.zarr")
+    empty = a.fingerprint()
+    assert RecordingStore.create(tmp_path / "b.zarr").fingerprint() == empty  # same content, same print
+    a.append(Episode({"ft_raw": Stream(np.arange(3) / 200, np.zeros((3, 6)))}, {"seed": 1}))
+    assert a.fingerprint() != empty and RecordingStore.open(tmp_path / "a.zarr").fingerprint() == a.fingerprint()

@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from manipforce_lite.evaluate import evaluate_policy, summarize, wilson_interval
+from manipforce_lite.geometry import rotation_about_axis, rotation_angle
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.model import FMTConfig, FMTPolicy
 from manipforce_lite.sim.collect import Collector, RecorderSpec
@@ -11,7 +12,7 @@ from manipforce_lite.sim.tasks import get_task
 from manipforce_lite.windowing import Normalizer
 
 TOOL = ToolParams(0.7, np.array([0.01, 0.01, 0.03]), np.array([0.8, -0.6, 1.1]), np.array([0.16, -0.12, 0.04]))
-HOLD = np.array([0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0.04])
+HOLD = np.array([0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0.04])  # no motion, gripper on the gear
 
 
 class ConstantPolicy:
@@ -97,3 +98,42 @@ def test_the_target_never_runs_far_ahead_of_the_tcp(collector):
     offsets = np.linalg.norm(result.log["target_tcp"] - result.log["tcp"], axis=1)
     assert offsets.max() <= 0.0101
     assert result.peak_force_n < 40.0  # about K x 10 mm, plus the impact
+
+
+def test_replaying_a_demonstration_open_loop_repeats_it():
+    """The executor is the demonstrations' inverse: a recorded demo's actions, replayed from the
+    same seed, seat the gear; and a ReplayPolicy holds still after the last action."""
+    from manipforce_lite.hardware import load_hardware
+    from manipforce_lite.processing import process_episode
+    from manipforce_lite.sim.rollout import ReplayPolicy
+
+    with Collector(get_task("gear_assembly"), RecorderSpec(wrist_px=32)) as collector:
+        demo = collector.run(11)
+        assert demo.success
+        episode = process_episode(demo.episode, TOOL, load_hardware())
+        actions = episode["target_action"].data
+        replay = ReplayPolicy(actions, config=FMTConfig(image_px=32, use_ft=False))
+        result = rollout(replay, collector.task, 11, TOOL, RolloutSpec(max_duration_s=12.0),
+                         collector=collector)
+    assert result.success and result.time_to_success_s < len(actions) / 30 + 0.5
+    replay = ReplayPolicy(actions[:3], n_action_steps=2)
+    first, second = replay.predict_action({})[0].numpy(), replay.predict_action({})[0].numpy()
+    assert np.array_equal(first[:3], actions[:3]) and np.array_equal(second[0], actions[2])
+    assert np.allclose(second[1:, :9], HOLD[:9]) and np.all(second[1:, 9] == actions[2, 9])
+    with pytest.raises(ValueError):
+        ReplayPolicy(np.zeros((0, 10)))
+
+
+def test_the_target_never_turns_far_from_the_tcp(collector):
+    """Rotation deltas accumulate like translations; a torque-like limit keeps a biased policy
+    from winding the target round (which slammed the tool into the table before the limit)."""
+    spin = HOLD.copy()
+    spin[3:9] = np.concatenate([[np.cos(0.2), np.sin(0.2), 0], [-np.sin(0.2), np.cos(0.2), 0]])  # 0.2 rad/frame in yaw
+    spec = RolloutSpec(max_duration_s=1.0)
+    result = rollout(ConstantPolicy(spin), collector.task, 8, TOOL, spec, collector=collector)
+    assert result.peak_force_n < 40.0
+    from manipforce_lite.sim.rollout import _limit_rotation
+
+    R = _limit_rotation(np.eye(3), rotation_about_axis(np.array([0.0, 0, 1]), 0.5), 0.1)
+    assert np.isclose(rotation_angle(R), 0.1) and np.allclose(R, rotation_about_axis(np.array([0.0, 0, 1]), 0.1))
+    assert np.array_equal(_limit_rotation(np.eye(3), R, 0.2), R)

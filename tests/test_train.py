@@ -68,3 +68,40 @@ def test_resume_after_an_interruption_gives_the_same_weights(tmp_path):
     assert history["step"] == list(range(12))
     for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
         assert torch.allclose(a, b, atol=1e-6), name
+
+
+def test_a_checkpoint_from_other_settings_is_never_resumed(tmp_path):
+    from manipforce_lite.train import checkpoint_key, run_key
+
+    dataset, norm = _dataset()
+    spec = TrainSpec(steps=3, batch_size=8, warmup_steps=1, val_every=100)
+    policy = _policy(norm)
+    train(policy, dataset, spec, tmp_path, progress=False, data_id="store-a")
+    assert checkpoint_key(tmp_path) == run_key(policy, dataset, spec, "store-a")
+    assert checkpoint_key(tmp_path / "nothing") is None
+    for other_spec, data_id in ((TrainSpec(steps=4, batch_size=8, warmup_steps=1, val_every=100), "store-a"),
+                                (spec, "store-b")):
+        try:
+            train(_policy(norm), dataset, other_spec, tmp_path, progress=False, data_id=data_id)
+        except ValueError as error:
+            assert "last.pt" in str(error) and "other data or settings" in str(error)
+        else:
+            raise AssertionError("resumed a run made from other settings")
+    again = train(_policy(norm), dataset, spec, tmp_path, progress=False, data_id="store-a")  # finished: nothing to do
+    assert again["step"] == [0, 1, 2]
+
+
+def test_rotation_deltas_are_scaled_to_the_denoising_range():
+    """Per-frame rotation deltas are about 1e-3 from the identity; normalized, they span [-1, 1]
+    like the positions, so a small denoising error is a small fraction of the demonstrated rate."""
+    from manipforce_lite.geometry import encode_pose_delta, rotation_about_axis
+
+    angles = np.linspace(-0.01, 0.01, 21)
+    dR = rotation_about_axis(np.array([0.0, 0.0, 1.0]), angles)
+    action = np.concatenate([encode_pose_delta(np.zeros((21, 3)), dR), np.full((21, 1), 0.04)], axis=1)
+    episode = EpisodeArrays(np.arange(22) / 30, {}, np.arange(0, 0.75, 0.005), np.zeros((150, 6)), action)
+    normalized = Normalizer.fit([episode]).normalize_action(action)
+    varying = np.ptp(action, axis=0) > 1e-9
+    assert varying[3:9].sum() >= 2  # a yaw changes sin (and, barely, cos) components
+    assert np.allclose(normalized[:, varying].min(axis=0), -1) and np.allclose(normalized[:, varying].max(axis=0), 1)
+    assert np.allclose(Normalizer.fit([episode]).unnormalize_action(normalized), action)

@@ -6,9 +6,9 @@ the last T_img wrist frames and the F/T window ending now, gravity-compensated e
 demonstrations were (IMU filter, the identified tool). The policy returns a chunk of H actions;
 the first ``n_action_steps`` are executed, one per frame, by accumulating each TCP-frame delta
 onto the controller's **target** (as the official evaluation does), not onto the measured pose:
-in contact the target runs ahead of the device, and that offset is what presses (up to a safety
-limit on the offset, like a robot's force limit). Then the policy is asked again (receding
-horizon).
+in contact the target runs ahead of the device, and that offset is what presses (up to safety
+limits on the offset and on the rotation, like a robot's force and torque limits). Then the
+policy is asked again (receding horizon).
 
 Latency: the simulation pauses while the policy computes, so a chunk starts at the frame it was
 computed from (zero latency in simulated time). A real robot acts one inference later.
@@ -21,16 +21,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 from ..geometry import decode_pose_delta, make_transform
 from ..gravity import ToolParams, compensate_with_imu
 from ..hardware import load_hardware
+from ..model import FMTConfig
 from ..windowing import EpisodeArrays, select_ft
 from .collect import Collector, RecorderSpec
 from .sensors import FTSensorSpec, IMUSpec
 from .tasks import Task
 
-__all__ = ["RolloutSpec", "RolloutResult", "rollout"]
+__all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "rollout"]
 
 
 @dataclass(frozen=True)
@@ -40,10 +42,17 @@ class RolloutSpec:
     Attributes:
         n_action_steps: actions of each chunk executed before re-planning.
         max_duration_s: episode time limit.
-        release_width_m: a commanded opening above this releases a grasped object.
+        release_width_m: a commanded opening above this releases a grasped object (half way
+            from the gear's 40 mm to the 70 mm the demonstrator opens to).
+        gripper_time_constant_s: the jaws follow the commanded width with this first-order lag,
+            as a real gripper does; a single noisy sample of the policy's width does not open
+            them, a sustained command does within a few frames (0: no lag).
         max_target_offset_m: safety limit, as a robot's force limit: the accumulated target is
             kept within this distance of the measured TCP (10 mm x 1500 N/m = 15 N at most);
             a drifting policy presses hard, never through the table.
+        max_target_rotation_rad: the same for the orientation, as a torque limit (0.1 rad x
+            40 Nm/rad = 4 Nm): rotation deltas accumulate too, and a policy's small bias would
+            otherwise wind the target round and slam the tool into the table.
         ft, imu: sensor models (the demonstrations').
         zero_ft, shuffle_ft: diagnostics of force use: feed zeros, or windows from a random
             other time, instead of the current F/T.
@@ -51,8 +60,10 @@ class RolloutSpec:
 
     n_action_steps: int = 8
     max_duration_s: float = 15.0
-    release_width_m: float = 0.05
+    release_width_m: float = 0.055
+    gripper_time_constant_s: float = 0.1
     max_target_offset_m: float = 0.01
+    max_target_rotation_rad: float = 0.1
     ft: FTSensorSpec = FTSensorSpec()
     imu: IMUSpec = IMUSpec()
     zero_ft: bool = False
@@ -62,7 +73,9 @@ class RolloutSpec:
 @dataclass
 class RolloutResult:
     """One execution: success, time to success (s, or None), contact force statistics (N, from
-    the compensated F/T), and the per-frame log (times, commanded target TCP and TCP positions)."""
+    the compensated F/T), and the log: per frame ``t``, ``target_tcp`` and ``tcp`` positions (m,
+    world), ``width`` (m); per F/T sample ``ft_t`` and the compensated ``contact_wrench`` (N, Nm,
+    sensor frame)."""
 
     success: bool
     time_to_success_s: float | None
@@ -70,6 +83,28 @@ class RolloutResult:
     peak_force_n: float
     duration_s: float
     log: dict = field(default_factory=dict)
+
+
+class ReplayPolicy:
+    """Replays recorded actions (N, 10) open loop, ignoring what it observes: a check of the
+    executor, and of what an action stream makes the device do (tracked vs commanded).
+
+    Each call returns the next chunk and advances by ``n_action_steps`` (the rollout's); after
+    the last action it holds still with the last gripper width.
+    """
+
+    def __init__(self, actions: np.ndarray, n_action_steps: int = 8, config: FMTConfig = FMTConfig(use_ft=False)):
+        self.actions = np.asarray(actions, dtype=np.float64)
+        if self.actions.ndim != 2 or self.actions.shape[1] != config.action_dim or not len(self.actions):
+            raise ValueError(f"actions must be (N >= 1, {config.action_dim}), got {self.actions.shape}")
+        self.config, self.n_action_steps, self._next = config, n_action_steps, 0
+
+    def predict_action(self, obs: dict) -> torch.Tensor:
+        hold = np.array([0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, self.actions[-1, 9]])
+        chunk = np.array([self.actions[i] if i < len(self.actions) else hold
+                          for i in range(self._next, self._next + self.config.horizon)])
+        self._next += self.n_action_steps
+        return torch.from_numpy(chunk[None])
 
 
 def rollout(policy, task: Task, seed: int, tool: ToolParams, spec: RolloutSpec = RolloutSpec(), *,
@@ -111,6 +146,8 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
     success_t = None
     forces = []
     width = device.gripper_width()
+    gripper_gain = 1.0 - np.exp(-1.0 / (config.image_rate_hz * spec.gripper_time_constant_s)) \
+        if spec.gripper_time_constant_s > 0 else 1.0
     step = 0
     while step * dt < spec.max_duration_s:
         t = step * dt
@@ -133,7 +170,10 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
             distance = np.linalg.norm(offset)
             if distance > spec.max_target_offset_m:
                 target_tcp[:3, 3] -= offset * (1 - spec.max_target_offset_m / distance)
-            width = float(np.clip(action[9], 0.0, 0.08))
+            target_tcp[:3, :3] = _limit_rotation(device.tcp_pose()[:3, :3], target_tcp[:3, :3],
+                                                 spec.max_target_rotation_rad)
+            # The gripper follows its command with a first-order lag (a real gripper's bandwidth).
+            width += gripper_gain * (float(np.clip(action[9], 0.0, 0.08)) - width)
             device.set_target(target_tcp @ T_tcp_ft)
             device.set_gripper_width(width)
             if width > spec.release_width_m and getattr(task, "grasped", False):
@@ -151,12 +191,22 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
         step += 1
     if ft_raw:
         contact = _compensated(np.array(ft_t), np.array(ft_raw), np.array(imu_t), np.array(imu_raw), tool, R_ft_imu)
-        force = np.linalg.norm(contact[:, :3], axis=1)
-        forces = force
+        forces = np.linalg.norm(contact[:, :3], axis=1)
+    log = {k: np.array(v) for k, v in log.items()}
+    log["ft_t"] = np.array(ft_t)
+    log["contact_wrench"] = contact if ft_raw else np.zeros((0, 6))
     success = success_t is not None or task.success()
     return RolloutResult(success, success_t, float(np.mean(forces)) if len(forces) else 0.0,
-                         float(np.max(forces)) if len(forces) else 0.0, step * dt,
-                         {k: np.array(v) for k, v in log.items()})
+                         float(np.max(forces)) if len(forces) else 0.0, step * dt, log)
+
+
+def _limit_rotation(R_tcp: np.ndarray, R_target: np.ndarray, max_angle_rad: float) -> np.ndarray:
+    """R_target moved toward R_tcp until their relative angle is at most ``max_angle_rad``."""
+    rotvec = Rotation.from_matrix(R_tcp.T @ R_target).as_rotvec()
+    angle = np.linalg.norm(rotvec)
+    if angle <= max_angle_rad:
+        return R_target
+    return R_tcp @ Rotation.from_rotvec(rotvec * (max_angle_rad / angle)).as_matrix()
 
 
 def _compensated(ft_t, ft_raw, imu_t, imu_raw, tool, R_ft_imu) -> np.ndarray:

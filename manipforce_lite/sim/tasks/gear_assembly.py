@@ -47,6 +47,11 @@ class GearAssemblyConfig:
     shaft_xy_range_m: float = 0.02
     shaft_yaw_range_deg: float = 20.0
     nominal_xy_m: tuple[float, float] = (0.0, 0.02)
+    # Where the device starts, relative to the shaft: the demonstrator has brought the gear
+    # over the shaft (0-4 mm off axis, 2-4 cm above its top); finding the bore and the key is
+    # the contact-rich part that is left.
+    start_offset_range_m: tuple[float, float] = (0.0, 0.004)
+    start_height_range_m: tuple[float, float] = (0.02, 0.04)
     contact_solref: tuple[float, float] = (0.004, 1.0)
     friction: float = 0.3
 
@@ -209,7 +214,7 @@ class GearAssembly:
 
     def reset(self, seed: int) -> None:
         """Randomize from ``seed``: shaft pose, the gear's yaw in the hand (within 40 deg of the
-        key), the device's start (gear 6-9 cm above the shaft top, 1-3 cm off to the side); the
+        key), the device's start (see ``start_offset_range_m``, ``start_height_range_m``); the
         gear starts grasped."""
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
@@ -225,8 +230,9 @@ class GearAssembly:
         mujoco.mju_mat2Quat(q, R_tool_gear.reshape(9))
         # relpose = the gear's pose in the tool frame (anchor at the gear's origin).
         m.eq_data[self._grasp, :12] = [0, 0, 0, *self._tcp_in_tool, *q, 1.0, 1.0]
-        offset = rng.uniform(0.01, 0.03) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])
-        start_tcp = np.array([*(self.shaft_xy + offset), c.shaft_top_z_m + c.gear_thickness_m / 2 + rng.uniform(0.06, 0.09)])
+        offset = rng.uniform(*c.start_offset_range_m) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])
+        start_tcp = np.array([*(self.shaft_xy + offset),
+                              c.shaft_top_z_m + c.gear_thickness_m / 2 + rng.uniform(*c.start_height_range_m)])
         R = rotation_about_axis(_Z, np.deg2rad(rng.uniform(-15, 15))) @ _DOWN
         start = make_transform(R, start_tcp - R @ self._tcp_in_tool)
         # Jaws straight to the rim (not closing through the gear from zero).

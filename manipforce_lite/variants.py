@@ -1,0 +1,84 @@
+"""The paper's model variants (FMT, the RGB-only baseline, the ablations, the F/T-rate sweep)
+and one function that trains any of them on a training store, shared by notebooks 06-07 and
+``manipforce-lite train``."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import torch
+
+from .model import FMTConfig, FMTPolicy, load_policy
+from .recording import RecordingStore
+from .train import TrainSpec, checkpoint_key, run_key, train
+from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
+
+__all__ = ["VARIANTS", "ACTION_SOURCES", "variant_config", "load_episodes", "profile_train_spec", "train_variant"]
+
+# Switches on FMTConfig: Table I (fmt, rgb_only), Fig. 6 (the ablations), Fig. 7 (the F/T rates).
+VARIANTS: dict[str, dict] = {
+    "fmt": {},
+    "rgb_only": {"use_ft": False},
+    "no_embeddings": {"use_embeddings": False},
+    "no_cross_attention": {"use_cross_attention": False},
+    "ft_30hz": {"ft_rate_hz": 30.0},
+    "ft_60hz": {"ft_rate_hz": 60.0},
+    "ft_120hz": {"ft_rate_hz": 120.0},
+}
+
+# Which stream of a training episode becomes the action: the paper's deltas of the tracked TCP,
+# or the deltas of the target the demonstrator commanded (recorded only in simulation).
+ACTION_SOURCES = {"tracked": "action", "commanded": "target_action"}
+
+
+def variant_config(variant: str, preset: str = "lite", **overrides) -> FMTConfig:
+    """The FMTConfig of ``variant`` (a key of VARIANTS) on ``preset``."""
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose one of {sorted(VARIANTS)}")
+    return FMTConfig.preset(preset, **{**VARIANTS[variant], **overrides})
+
+
+def load_episodes(store: RecordingStore, actions: str = "commanded") -> list[EpisodeArrays]:
+    """Every episode of a training store, with actions from ``actions`` ('tracked' or 'commanded')."""
+    if actions not in ACTION_SOURCES:
+        raise ValueError(f"actions must be one of {sorted(ACTION_SOURCES)}, got {actions!r}")
+    return [EpisodeArrays.from_store(store, i, actions=ACTION_SOURCES[actions]) for i in range(len(store))]
+
+
+def profile_train_spec(profile, ablation: bool = False) -> TrainSpec:
+    """The TrainSpec of a profile's main models (notebook 06) or of its ablations (notebook 07,
+    ``TrainSizes.ablation_steps``); validation and checkpoints ten times per run."""
+    sizes = profile.training
+    steps = sizes.ablation_steps if ablation else sizes.steps
+    every = max(steps // 10, 1)
+    return TrainSpec(steps=steps, batch_size=sizes.batch_size, lr=sizes.lr,
+                     warmup_steps=min(sizes.warmup_steps, steps // 4) if ablation else sizes.warmup_steps,
+                     val_every=every, checkpoint_every=every, seed=profile.seed)
+
+
+def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec: TrainSpec, *,
+                  preset: str = "lite", actions: str = "commanded", val_fraction: float = 0.1,
+                  fresh_if_changed: bool = False, progress: bool = True, **config_overrides) -> tuple[FMTPolicy, dict]:
+    """Train ``variant`` on ``store`` into ``out_dir`` (resuming a run there with the same data
+    and settings); returns the EMA policy and the history.
+
+    The episodes are split into training and validation by ``split_episodes(val_fraction,
+    spec.seed)``; the normalizer is fitted on the training episodes. ``fresh_if_changed``
+    deletes a run in ``out_dir`` trained on other data or settings (otherwise: ValueError).
+    """
+    episodes = load_episodes(store, actions)
+    config = variant_config(variant, preset, **config_overrides)
+    train_ids, val_ids = split_episodes(len(episodes), val_fraction, spec.seed)
+    normalizer = Normalizer.fit([episodes[i] for i in train_ids])
+    windows = lambda ids, training: WindowDataset([episodes[i] for i in ids], config.window_spec(), normalizer,  # noqa: E731
+                                                  image_px=config.image_px, train=training)
+    train_set = windows(train_ids, True)
+    torch.manual_seed(spec.seed)
+    policy = FMTPolicy(config, normalizer)
+    data_id = f"{store.fingerprint()}:{actions}:{sorted(train_ids)}"
+    if fresh_if_changed and checkpoint_key(out_dir) not in (None, run_key(policy, train_set, spec, data_id)):
+        shutil.rmtree(out_dir)
+    history = train(policy, train_set, spec, out_dir, val_set=windows(val_ids, False) if val_ids else None,
+                    progress=progress, data_id=data_id)
+    return load_policy(Path(out_dir) / "policy"), history

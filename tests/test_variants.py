@@ -1,0 +1,52 @@
+import numpy as np
+import pytest
+
+from manipforce_lite.config import get_profile
+from manipforce_lite.recording import RecordingStore
+from manipforce_lite.variants import VARIANTS, load_episodes, profile_train_spec, train_variant, variant_config
+
+from test_cli import _training_store
+
+
+def test_variants_are_the_papers_switches():
+    assert variant_config("fmt").use_ft and variant_config("fmt").ft_rate_hz == 200
+    assert not variant_config("rgb_only").use_ft
+    assert not variant_config("no_embeddings").use_embeddings
+    assert not variant_config("no_cross_attention").use_cross_attention
+    assert [variant_config(f"ft_{r}hz").n_ft for r in (30, 60, 120)] == [2, 3, 5]
+    assert variant_config("fmt", d_model=64).d_model == 64
+    assert set(VARIANTS) >= {"fmt", "rgb_only", "no_embeddings", "no_cross_attention"}
+    with pytest.raises(ValueError, match="unknown variant 'rgb'"):
+        variant_config("rgb")
+
+
+def test_action_sources(tmp_path):
+    store = _training_store(tmp_path / "train.zarr", n_episodes=1)
+    tracked, commanded = load_episodes(store, "tracked")[0], load_episodes(store, "commanded")[0]
+    assert np.allclose(commanded.action, 1.5 * tracked.action)  # the test store's target_action
+    with pytest.raises(ValueError, match="actions must be one of"):
+        load_episodes(store, "target")
+
+
+def test_profile_train_specs():
+    quick = get_profile("quick")
+    assert profile_train_spec(quick).steps == quick.training.steps
+    assert profile_train_spec(quick, ablation=True).steps == quick.training.ablation_steps
+    full = get_profile("full")
+    assert profile_train_spec(full) == profile_train_spec(full, ablation=True)  # full: ablations at full scale
+
+
+def test_train_variant_resumes_or_starts_fresh(tmp_path):
+    from manipforce_lite.train import TrainSpec
+
+    store = _training_store(tmp_path / "train.zarr")
+    spec = TrainSpec(steps=2, batch_size=4, warmup_steps=1, val_every=100)
+    small = dict(d_model=32, n_heads=2, decoder_layers=1, decoder_heads=2, lite_grid=2)
+    policy, history = train_variant(store, "rgb_only", tmp_path / "run", spec, progress=False, **small)
+    assert not policy.config.use_ft and len(history["loss"]) == 2
+    with pytest.raises(ValueError, match="other data or settings"):
+        train_variant(store, "rgb_only", tmp_path / "run", spec, actions="tracked", progress=False, **small)
+    _, history = train_variant(store, "rgb_only", tmp_path / "run", spec, actions="tracked", fresh_if_changed=True,
+                               progress=False, **small)
+    assert len(history["loss"]) == 2
+    assert RecordingStore.open(tmp_path / "train.zarr").fingerprint() == store.fingerprint()
