@@ -66,7 +66,7 @@ class DemoSizes:
     Attributes:
         n_demos: demonstrations recorded per task (the paper: about 100).
         n_success_seeds: seeds the expert runs on, unrecorded, for its success rate.
-        wrist_px: wrist image size (the lite model: 96; the paper's: 256).
+        wrist_px: wrist image size, and the lite model's input (quick: 64, full: 96; the paper: 256).
     """
 
     n_demos: int
@@ -146,8 +146,8 @@ PROFILES: dict[str, Profile] = {
     "quick": Profile("quick", seed=0,
                      gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
                      tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
-                     demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=96),
-                     training=TrainSizes(steps=1500, ablation_steps=600, batch_size=32, lr=3e-4, warmup_steps=150),
+                     demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
+                     training=TrainSizes(steps=4000, ablation_steps=800, batch_size=32, lr=3e-4, warmup_steps=200),
                      evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, max_duration_s=10.0)),
     "full": Profile("full", seed=0,
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),

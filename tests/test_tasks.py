@@ -56,3 +56,19 @@ def test_the_key_blocks_a_misaligned_gear(collector):
 def test_unknown_task():
     with pytest.raises(ValueError, match="unknown task 'juggling'"):
         get_task("juggling")
+
+
+def test_the_expert_presses_by_feel(collector):
+    """In contact the demonstrator moves its target by the force it feels (integral force
+    control), so its commanded motion depends on the F/T."""
+    task = collector.task
+    task.reset(0)
+    expert = task.expert(0)
+    expert._target = task.device.tcp_pose().copy()
+    z0, tcp_z = expert._target[2, 3], task.device.tcp_pose()[2, 3]
+    assert expert._pressed_z(0.0) < z0 < expert._pressed_z(2 * expert.press_n)  # too light: down; too hard: up
+    assert np.isclose(expert._pressed_z(expert.press_n), z0)
+    step = z0 - expert._pressed_z(0.0)
+    assert np.isclose(step, expert.press_n / (1500.0 * expert.press_time_constant_s) / expert.control_hz)
+    expert._target[2, 3] = tcp_z - 1.0  # far below: the hand never presses more than twice its force
+    assert np.isclose(expert._pressed_z(0.0), tcp_z - 2 * expert.press_n / 1500.0)

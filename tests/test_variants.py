@@ -3,7 +3,8 @@ import pytest
 
 from manipforce_lite.config import get_profile
 from manipforce_lite.recording import RecordingStore
-from manipforce_lite.variants import VARIANTS, load_episodes, profile_train_spec, train_variant, variant_config
+from manipforce_lite.variants import (VARIANTS, load_episodes, profile_model, profile_train_spec, train_variant,
+                                     variant_config)
 
 from test_cli import _training_store
 
@@ -26,6 +27,13 @@ def test_action_sources(tmp_path):
     assert np.allclose(commanded.action, 1.5 * tracked.action)  # the test store's target_action
     with pytest.raises(ValueError, match="actions must be one of"):
         load_episodes(store, "target")
+
+
+def test_profile_model_matches_the_recorded_images():
+    for name in ("smoke", "quick", "full"):
+        profile = get_profile(name)
+        config = variant_config("fmt", **profile_model(profile))
+        assert config.image_px == profile.demos.wrist_px and config.n_image_tokens == (config.image_px // 16) ** 2
 
 
 def test_profile_train_specs():

@@ -281,7 +281,8 @@ class GearExpert:
     approach   min-jerk move over the shaft as seen (position off by up to 1 mm, gear yaw off
                by up to 15 deg from the key), with a curved path and a possible pause;
     descend    down at 10-20 mm/s until the axial load exceeds ``contact_n`` (contact);
-    seek       (contact on the shaft's top) press with about 3 N and spiral in x-y until the
+    seek       (contact on the shaft's top) press with about 3 N (integral force control on the
+               felt load, :meth:`_pressed_z`, in every pressing phase) and spiral in x-y until the
                gear drops 2 mm: the chamfer has caught the bore; it then slides down the round
                part until the key stops it;
     align      (contact on the key) still pressing, turn about the tool axis, sweeping +-35 deg,
@@ -297,6 +298,8 @@ class GearExpert:
     contact_n = 1.5
     drop_n = 0.6
     seated_n = 6.0
+    press_time_constant_s = 0.15
+    control_hz = 200.0  # how often the recorder asks the expert (its F/T rate)
 
     def __init__(self, task: GearAssembly, seed: int):
         self.task = task
@@ -338,6 +341,17 @@ class GearExpert:
         self._blocked_z = self._tcp()[2, 3]
         self._yaw0 = np.arctan2(self._target[1, 0], self._target[0, 0])
         self._enter("align", t)
+
+    def _pressed_z(self, load: float) -> float:
+        """The target's height pressing about ``press_n``: the hand moves its target down while it
+        feels less than that and up while it feels more (integral force control, time constant
+        ``press_time_constant_s`` through the device's 1500 N/m). So the commanded motion in
+        contact is a function of the felt force, as a person's is, and a demonstration shows how
+        to correct a press that is too hard or too light, which only the F/T can tell."""
+        gain_m_per_n_s = 1.0 / (1500.0 * self.press_time_constant_s)
+        z = self._target[2, 3] - gain_m_per_n_s * (self.press_n - load) / self.control_hz
+        # Never let the target run more than twice the nominal press below the tool (a hand would not).
+        return float(max(z, self._tcp()[2, 3] - 2 * self.press_n / 1500.0))
 
     def _tremor(self, t: float, scale: float) -> np.ndarray:
         return scale * self.tremor_amp_m * np.sin(2 * np.pi * self.tremor_hz * t + self.tremor_phase)
@@ -385,7 +399,7 @@ class GearExpert:
             turns = 1.5 * elapsed
             radius = 0.0004 * turns
             xy = self._press_from[:2] + radius * np.array([np.cos(2 * np.pi * turns), np.sin(2 * np.pi * turns)])
-            z = self._tcp()[2, 3] - self.press_n / 1500.0
+            z = self._pressed_z(load)
             self._target = self._target.copy()
             self._target[:3, 3] = [*xy, z]
             if self._depth() > c.key_below_top_m + 0.0005:
@@ -396,8 +410,9 @@ class GearExpert:
                 self._enter("give_up", t)
         elif self.phase == "slide":
             # Down the round part of the shaft until the key stops the gear.
+            z = self._pressed_z(load)
             self._target = self._target.copy()
-            self._target[2, 3] = self._tcp()[2, 3] - self.press_n / 1500.0
+            self._target[2, 3] = z
             self._target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - self._target[:2, 3])  # let the shaft centre it
             if load > self.contact_n and elapsed > 0.15:
                 self._start_align(t)
@@ -407,7 +422,7 @@ class GearExpert:
             sweep = np.deg2rad(35) * np.sin(2 * np.pi * 0.15 * self.speed * elapsed) * self.spin
             R = rotation_about_axis(_Z, self._yaw0 + sweep) @ _DOWN
             p = self._target[:3, 3].copy()
-            p[2] = self._tcp()[2, 3] - self.press_n / 1500.0
+            p[2] = self._pressed_z(load)
             p[:2] += 0.2 * (self._tcp()[:2, 3] - p[:2])
             self._target = make_transform(R, p)
             if self._tcp()[2, 3] < self._blocked_z - 0.002 or (load < self.drop_n and elapsed > 0.2):

@@ -1,0 +1,63 @@
+"""Robot execution speed in simulation: a lite FMT (random weights) driving the device; prints JSON.
+
+    .venv/bin/python benchmarks/bench_rollout.py [--trials 3] [--duration 5] [--px 96] [--threads 2]
+
+Each trial runs the full loop of notebook 08 (physics at 1 kHz, both wrist cameras rendered at
+30 Hz, F/T and IMU at 200 Hz, gravity compensation, a policy call every 8 frames) for
+``--duration`` simulated seconds. Reported: simulated seconds per wall second (real-time factor)
+and the same loop with a policy that costs nothing (replayed hold actions), which isolates the
+simulation's share.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+import torch
+
+import manipforce_lite  # noqa: F401  (first: offscreen GL back end)
+from manipforce_lite.config import EVALUATION_SEED_START
+from manipforce_lite.gravity import ToolParams
+from manipforce_lite.model import FMTConfig, FMTPolicy
+from manipforce_lite.sim.collect import Collector, RecorderSpec
+from manipforce_lite.sim.rollout import ReplayPolicy, RolloutSpec, rollout
+from manipforce_lite.sim.tasks import get_task
+from manipforce_lite.windowing import Normalizer
+
+TOOL = ToolParams(0.7, np.array([0.01, 0.01, 0.03]), np.zeros(3), np.zeros(3))
+HOLD = np.array([[0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0.04]])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--trials", type=int, default=3)
+    parser.add_argument("--duration", type=float, default=5.0)
+    parser.add_argument("--px", type=int, default=96)
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    config = FMTConfig(image_px=args.px, lite_grid=args.px // 16)
+    # Small action scale: the random policy barely moves, so trials last the full duration.
+    normalizer = Normalizer(np.zeros(10), np.full(10, 1e-4), np.zeros(6), np.ones(6))
+    policies = {"lite FMT": FMTPolicy(config, normalizer).eval(), "no policy cost": ReplayPolicy(HOLD, config=config)}
+    spec = RolloutSpec(max_duration_s=args.duration)
+    out = {"machine": platform.machine(), "threads": args.threads, "px": args.px, "trials": args.trials}
+    with Collector(get_task("gear_assembly"), RecorderSpec(wrist_px=args.px)) as collector:
+        for name, policy in policies.items():
+            simulated = wall = 0.0
+            for k in range(args.trials):
+                start = time.perf_counter()
+                result = rollout(policy, collector.task, EVALUATION_SEED_START + k, TOOL, spec, collector=collector)
+                wall += time.perf_counter() - start
+                simulated += result.duration_s
+            out[f"{name}: real-time factor"] = round(simulated / wall, 2)
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
