@@ -41,7 +41,9 @@ def test_the_expert_pressed_with_contact_forces_visible_in_ft(recorded):
     train = process_episode(result.episode, tool, HW)
     ft = train["ft"]
     axial = -ft.data[:, 2]
-    assert axial.max() > 4.0  # pressing on the key / seating on the base
+    # Pressing on the key and seating: the hand regulates about 2.5-4 N (integral force control),
+    # far above the sensor's 0.08 N noise, never a slam.
+    assert 2.0 < axial.max() < 12.0
     assert np.abs(ft.data[ft.time_s < 1.0, :3]).max() < 1.0  # free space at the start: within +-1 N
 
 
