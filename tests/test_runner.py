@@ -1,0 +1,38 @@
+import json
+
+import pytest
+
+from manipforce_lite.evaluate import wilson_interval
+from manipforce_lite.runner import notebook_paths, results_table
+
+
+def _summary(k, n, force):
+    low, high = wilson_interval(k, n)
+    return {"trials": n, "successes": k, "success_rate": k / n, "ci95_low": low, "ci95_high": high,
+            "mean_force_n": force, "peak_force_n": 3 * force}
+
+
+def test_results_table_reads_notebook_08(tmp_path):
+    assert results_table(tmp_path) == ""  # notebook 08 has not run
+    results = {"profile": "quick", "seed": 0, "evaluation_seeds": [100_000, 100_019],
+               "paper_table_1": {"fmt": 0.95, "rgb_only": 0.35},
+               "table_1": {"fmt": _summary(15, 20, 3.2), "rgb_only": _summary(4, 20, 1.5)},
+               "ablations": {"F/T 30 Hz": _summary(5, 10, 2.0)}, "diagnostics": {"F/T zeroed": _summary(1, 10, 6.0)}}
+    (tmp_path / "08_mujoco_evaluation.json").write_text(json.dumps(results))
+    lines = results_table(tmp_path).splitlines()
+    assert "profile quick, seed 0" in lines[0] and "100000-100019" in lines[0]
+    fmt = next(line for line in lines if line.startswith("Table I: FMT"))
+    assert fmt.split()[3:5] == ["0.75", f"{wilson_interval(15, 20)[0]:.2f}-{wilson_interval(15, 20)[1]:.2f}"]
+    assert fmt.split()[-1] == "0.95" and "20" in fmt.split()
+    assert any(line.startswith("ablation: F/T 30 Hz") for line in lines)
+    assert any(line.startswith("FMT, F/T zeroed") for line in lines)
+
+
+def test_notebook_paths_are_in_chapter_order(tmp_path):
+    for name in ("02_b.ipynb", "01_a.ipynb", "notes.ipynb", "10_c.ipynb"):
+        (tmp_path / name).write_text("{}")
+    assert [p.name for p in notebook_paths(tmp_path)] == ["01_a.ipynb", "02_b.ipynb", "10_c.ipynb"]
+    with pytest.raises(ValueError, match="unknown profile"):
+        from manipforce_lite.runner import run_notebook
+
+        run_notebook(tmp_path / "01_a.ipynb", "fast", tmp_path)
