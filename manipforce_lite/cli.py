@@ -37,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--variant", choices=sorted(VARIANTS), default="fmt")
     tr.add_argument("--actions", choices=sorted(ACTION_SOURCES), default="commanded",
                     help="deltas of the commanded target (default) or of the tracked TCP (the paper's)")
+    tr.add_argument("--image-px", type=int, default=None,
+                    help="model input size (default: the store's wrist images; one token per 16 px)")
     tr.add_argument("--steps", type=int, required=True)
     tr.add_argument("--batch", type=int, default=64)
     tr.add_argument("--lr", type=float, default=1e-4)
@@ -94,8 +96,11 @@ def _train(args) -> None:
 
     spec = TrainSpec(steps=args.steps, batch_size=args.batch, lr=args.lr, warmup_steps=args.warmup, seed=args.seed,
                      device=args.device)
-    _, history = train_variant(RecordingStore.open(args.data), args.variant, args.out, spec, preset=args.preset,
-                               actions=args.actions, val_fraction=args.val_fraction)
+    store = RecordingStore.open(args.data)
+    px = args.image_px or int(store.stream(0, "cam_wide").data.shape[1])
+    model = {"image_px": px, "lite_grid": max(px // 16, 1)} if args.preset == "lite" else {"image_px": px}
+    _, history = train_variant(store, args.variant, args.out, spec, preset=args.preset, actions=args.actions,
+                               val_fraction=args.val_fraction, **model)
     print(f"{args.out}: {len(history['loss'])} steps, loss {np.mean(history['loss'][-50:]):.4f} (last 50), "
           f"validation {history['val_loss'][-1] if history['val_loss'] else float('nan'):.4f}, "
           f"{history['seconds']:.0f} s")

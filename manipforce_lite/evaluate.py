@@ -50,8 +50,11 @@ def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, progress:
 
 
 def summarize(trials) -> dict:
-    """Success rate with its Wilson 95 % interval, and force statistics, of a trials DataFrame."""
+    """Success rate with its Wilson 95 % interval, force statistics, and the mean time to success
+    (None without a success) of a trials DataFrame."""
     n, k = len(trials), int(trials["success"].sum())
     low, high = wilson_interval(k, n)
+    ok = trials["success"].astype(bool)
     return {"trials": n, "successes": k, "success_rate": k / n, "ci95_low": low, "ci95_high": high,
-            "mean_force_n": float(trials["mean_force_n"].mean()), "peak_force_n": float(trials["peak_force_n"].max())}
+            "mean_force_n": float(trials["mean_force_n"].mean()), "peak_force_n": float(trials["peak_force_n"].max()),
+            "time_to_success_s": float(trials.loc[ok, "time_to_success_s"].mean()) if ok.any() else None}

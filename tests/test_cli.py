@@ -33,6 +33,7 @@ def test_train_then_evaluate_from_the_command_line(tmp_path, capsys):
                  "--batch", "8", "--variant", "rgb_only"]) == 0
     assert (tmp_path / "run" / "policy" / "config.json").exists()
     assert '"use_ft": false' in (tmp_path / "run" / "policy" / "config.json").read_text()
+    assert '"image_px": 96' in (tmp_path / "run" / "policy" / "config.json").read_text()  # the store's images
     assert main(["evaluate", "--policy", str(tmp_path / "run" / "policy"), "--trials", "1", "--tool-from",
                  str(tmp_path / "train.zarr"), "--out", str(tmp_path / "trials.csv"), "--max-duration", "0.3"]) == 0
     trials = pd.read_csv(tmp_path / "trials.csv")

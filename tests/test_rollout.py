@@ -80,6 +80,7 @@ def test_a_random_fmt_policy_runs_and_evaluation_summarizes():
     assert len(trials) == 2 and not trials["success"].any()
     summary = summarize(trials)
     assert summary["trials"] == 2 and summary["success_rate"] == 0.0
+    assert summary["time_to_success_s"] is None
     assert (summary["ci95_low"], summary["ci95_high"]) == pytest.approx(wilson_interval(0, 2))
 
 
