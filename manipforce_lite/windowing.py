@@ -198,7 +198,11 @@ class Normalizer:
     per-frame rotation delta differs from the identity's (1, 0, 0, 0, 1, 0) by about 1e-3: left
     as they are, a sampling error of 1 % of the denoising range is a degree per frame, and the
     deltas, accumulated onto the robot's target, tilt the tool over within seconds. Scaled, the
-    same error is 1 % of the demonstrated rotation rate.
+    same error is 1 % of the demonstrated rotation rate. A component the demonstrations never
+    vary (a gear turned only about the tool axis never tilts: two rotation_6d components are
+    exactly 0) gets scale 0: it normalizes to 0 and unnormalizes to its constant, whatever the
+    network outputs there. With any nonzero scale the network's error in a channel it was never
+    shown moving becomes motion, and a tilt of a degree per frame jams the gear on the shaft.
     F/T: zero mean, unit variance per channel. The official code feeds F/T raw: forces of
     several newtons next to torques of a few hundredths of a newton-metre, so the torque channels,
     where alignment shows, are nearly invisible to the network's first layer.
@@ -216,12 +220,13 @@ class Normalizer:
         actions = np.concatenate([e.action for e in episodes])
         ft = np.concatenate([e.ft for e in episodes])
         lo, hi = actions.min(axis=0), actions.max(axis=0)
-        scale = np.where(hi - lo > 1e-9, (hi - lo) / 2, 1.0)
+        scale = np.where(hi - lo > 1e-9, (hi - lo) / 2, 0.0)
         offset = (hi + lo) / 2
         return cls(offset, scale, ft.mean(axis=0), np.maximum(ft.std(axis=0), 1e-6))
 
     def normalize_action(self, a: np.ndarray) -> np.ndarray:
-        return (a - self.action_offset) / self.action_scale
+        moving = self.action_scale > 0
+        return np.divide(a - self.action_offset, self.action_scale, out=np.zeros(np.shape(a)), where=moving)
 
     def unnormalize_action(self, a: np.ndarray) -> np.ndarray:
         return a * self.action_scale + self.action_offset

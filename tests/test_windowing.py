@@ -123,6 +123,19 @@ def test_normalizer_round_trip_and_split(tmp_path):
     assert np.array_equal(loaded.ft_std, norm.ft_std) and np.array_equal(loaded.action_scale, norm.action_scale)
 
 
+def test_a_channel_the_demonstrations_never_move_stays_put():
+    """Gears turned only about the tool axis: the tilt terms of rotation_6d are exactly 0 in every
+    demonstration; whatever the network outputs there, the executed action keeps them at 0."""
+    episodes = [_episode(s) for s in range(3)]
+    for e in episodes:
+        e.action[:, 5] = 0.0
+    norm = Normalizer.fit(episodes)
+    assert norm.action_scale[5] == 0 and np.all(norm.action_scale[[0, 1, 2, 9]] > 0)
+    assert np.all(norm.normalize_action(episodes[0].action)[:, 5] == 0)
+    network_output = np.random.default_rng(0).normal(size=(50, 10))
+    assert np.all(norm.unnormalize_action(network_output)[:, 5] == 0)
+
+
 def _to_training_episode(arrays: EpisodeArrays) -> Episode:
     n = len(arrays.image_time_s)
     pose = np.tile([0, 0, 0, 1.0, 0, 0, 0], (n, 1))

@@ -1,13 +1,19 @@
-"""Gear assembly: slide a gear with a keyed bore onto a keyed shaft.
+"""Gear assembly: slide a gear with a keyed bore down a shaft and over its key, onto the base.
 
-The shaft (6 mm radius) stands on a base; its key (3 mm wide) stops 10 mm below the shaft's
-chamfered top. The gear's bore leaves 0.5 mm of total clearance and its keyway 0.5 mm on the
-key. So the gear first slides onto the round top of the shaft, then sits on the key until it is
-turned to the key's angle, drops, and slides down to the base. The shaft's position (+-2 cm)
-and yaw (+-20 deg) are random; the demonstrator sees roughly where the shaft is but must find
-the key by feel. What decides success, sub-millimetre alignment and the moment the gear drops
-over the key, shows in F/T as a force plateau and a sudden unloading, and barely in a 96 px
-wrist image.
+The shaft (6 mm radius, 20 mm tall) stands on a base; its key (3 mm wide) is a short shoulder,
+4 mm tall, at the shaft's foot. The gear's bore leaves 0.5 mm of total clearance and its keyway
+0.5 mm on the key. An episode starts with the gear's bore already on the shaft's chamfered top
+(the visual part, bringing the gear over the shaft, is done) and its keyway 5-35 deg clockwise of
+the key: the gear slides down the round shaft until it stands on the key, is turned until the
+keyway meets the key, drops 4 mm onto the base, and is let go. The shaft's position (+-2 cm)
+and yaw (+-20 deg) are random.
+
+What decides success is invisible to the wrist cameras: the key is hidden under the gear, and
+standing on the key differs from seated by 4 mm of height. It is plain in the F/T: standing on
+the key the load passes through one side of the gear (a tilting moment of about load x 4 mm,
+9 mNm at 2.3 N, against the sensor's 3 mNm noise);
+the drop is a sudden unloading; seated, the load is centred. So an RGB-only policy must guess
+when to stop turning and when to let go.
 
 Collision geometry: the bore is a ring of boxes (MuJoCo collides convex shapes), the keyway two
 wall boxes and a floor; chamfers are convex meshes.
@@ -34,24 +40,26 @@ class GearAssemblyConfig:
 
     shaft_radius_m: float = 0.006
     clearance_m: float = 0.0005          # total, on the diameter and on the key
-    shaft_height_m: float = 0.032        # above the base
+    shaft_height_m: float = 0.020        # above the base
     base_radius_m: float = 0.014        # inside the open fingertips, which pass beside it
     base_height_m: float = 0.008
     key_width_m: float = 0.003
     key_protrusion_m: float = 0.0022
-    key_below_top_m: float = 0.010       # round part of the shaft above the key
-    chamfer_m: float = 0.0015
+    key_height_m: float = 0.004          # above the base: the gear on the key stands this high
+    chamfer_m: float = 0.0015            # the shaft's top: catches the bore
+    key_chamfer_m: float = 0.0003        # the key's top: small, so the key does not turn the gear
     gear_radius_m: float = 0.020
     gear_thickness_m: float = 0.010
     gear_mass_kg: float = 0.03
     shaft_xy_range_m: float = 0.02
     shaft_yaw_range_deg: float = 20.0
     nominal_xy_m: tuple[float, float] = (0.0, 0.02)
-    # Where the device starts, relative to the shaft: the demonstrator has brought the gear
-    # over the shaft (0-4 mm off axis, 2-4 cm above its top); finding the bore and the key is
-    # the contact-rich part that is left.
-    start_offset_range_m: tuple[float, float] = (0.0, 0.004)
-    start_height_range_m: tuple[float, float] = (0.02, 0.04)
+    # Where an episode starts: the gear's bore is on the shaft, its bottom this far below the
+    # shaft's top, and its keyway this far clockwise of the key (seen from above). The
+    # demonstrator sets the gear down short of the key on purpose and turns it one way: which
+    # way to turn is not observable, so a two-way search would teach a coin flip.
+    start_engagement_range_m: tuple[float, float] = (0.002, 0.006)
+    start_keyway_offset_range_deg: tuple[float, float] = (5.0, 35.0)
     contact_solref: tuple[float, float] = (0.004, 1.0)
     friction: float = 0.3
 
@@ -61,7 +69,7 @@ class GearAssemblyConfig:
 
     @property
     def key_top_z_m(self) -> float:
-        return self.shaft_top_z_m - self.key_below_top_m
+        return self.base_height_m + self.key_height_m
 
     @property
     def seated_z_m(self) -> float:
@@ -153,14 +161,14 @@ class GearAssembly:
         _frustum_mesh(spec, "shaft_chamfer", c.shaft_radius_m, c.shaft_radius_m - c.chamfer_m, c.chamfer_m)
         collide(shaft.add_geom(name="shaft_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="shaft_chamfer",
                                pos=[0, 0, top], rgba=steel))
-        key_top = c.key_top_z_m - c.chamfer_m
+        key_top = c.key_top_z_m - c.key_chamfer_m
         key_inner = c.shaft_radius_m - 0.001
         key_outer = c.shaft_radius_m + c.key_protrusion_m
         collide(shaft.add_geom(name="key", type=mujoco.mjtGeom.mjGEOM_BOX,
                                pos=[(key_inner + key_outer) / 2, 0, (c.base_height_m + key_top) / 2],
                                size=[(key_outer - key_inner) / 2, c.key_width_m / 2, (key_top - c.base_height_m) / 2],
                                rgba=steel))
-        _wedge_mesh(spec, "key_roof", c.key_width_m, key_outer - key_inner, c.chamfer_m)
+        _wedge_mesh(spec, "key_roof", c.key_width_m, key_outer - key_inner, c.key_chamfer_m)
         collide(shaft.add_geom(name="key_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="key_roof",
                                pos=[key_inner, 0, key_top], rgba=steel))
 
@@ -213,15 +221,17 @@ class GearAssembly:
         self._tcp_in_tool = (np.linalg.inv(device.ft_pose()) @ device.tcp_pose())[:3, 3]
 
     def reset(self, seed: int) -> None:
-        """Randomize from ``seed``: shaft pose, the gear's yaw in the hand (within 40 deg of the
-        key), the device's start (see ``start_offset_range_m``, ``start_height_range_m``); the
-        gear starts grasped."""
+        """Randomize from ``seed``: the shaft's pose, the device's yaw (+-15 deg), how far the gear
+        starts on the shaft and how far its keyway is from the key (``start_*`` ranges); the gear
+        starts grasped, its bore concentric with the shaft."""
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
         self.shaft_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.shaft_xy_range_m, c.shaft_xy_range_m, 2)
         self.shaft_yaw = np.deg2rad(rng.uniform(-c.shaft_yaw_range_deg, c.shaft_yaw_range_deg))
-        # The person picked the gear up roughly aligned with the shaft they are about to use.
-        self.gear_yaw_in_hand = self.shaft_yaw + np.deg2rad(rng.uniform(-40, 40))
+        device_yaw = self.shaft_yaw + np.deg2rad(rng.uniform(-15, 15))
+        gear_yaw = self.shaft_yaw - np.deg2rad(rng.uniform(*c.start_keyway_offset_range_deg))
+        # The gear's world yaw is the tool's plus the yaw in the hand (both about the tool axis).
+        self.gear_yaw_in_hand = gear_yaw - device_yaw
         mujoco.mj_resetData(m, d)
         d.mocap_pos[self._shaft] = [*self.shaft_xy, 0.0]
         d.mocap_quat[self._shaft] = [np.cos(self.shaft_yaw / 2), 0, 0, np.sin(self.shaft_yaw / 2)]
@@ -230,11 +240,9 @@ class GearAssembly:
         mujoco.mju_mat2Quat(q, R_tool_gear.reshape(9))
         # relpose = the gear's pose in the tool frame (anchor at the gear's origin).
         m.eq_data[self._grasp, :12] = [0, 0, 0, *self._tcp_in_tool, *q, 1.0, 1.0]
-        offset = rng.uniform(*c.start_offset_range_m) * np.array([np.cos(a := rng.uniform(0, 2 * np.pi)), np.sin(a)])
-        start_tcp = np.array([*(self.shaft_xy + offset),
-                              c.shaft_top_z_m + c.gear_thickness_m / 2 + rng.uniform(*c.start_height_range_m)])
-        R = rotation_about_axis(_Z, np.deg2rad(rng.uniform(-15, 15))) @ _DOWN
-        start = make_transform(R, start_tcp - R @ self._tcp_in_tool)
+        gear_z = c.shaft_top_z_m + c.gear_thickness_m / 2 - rng.uniform(*c.start_engagement_range_m)
+        R = rotation_about_axis(_Z, device_yaw) @ _DOWN
+        start = make_transform(R, np.array([*self.shaft_xy, gear_z]) - R @ self._tcp_in_tool)
         # Jaws straight to the rim (not closing through the gear from zero).
         self.device.place(start, gripper_width_m=2 * c.gear_radius_m)
         T_gear = start @ make_transform(R_tool_gear, self._tcp_in_tool)
@@ -242,6 +250,7 @@ class GearAssembly:
         mujoco.mju_mat2Quat(q, T_gear[:3, :3].reshape(9))
         d.qpos[self._gear_qpos + 3:self._gear_qpos + 7] = q
         d.eq_active[self._grasp] = 1
+        self._placed = False
         mujoco.mj_forward(m, d)
 
     # --- state ---
@@ -250,6 +259,8 @@ class GearAssembly:
         return bool(self.data.eq_active[self._grasp])
 
     def release(self) -> None:
+        """Let go of the gear, noting whether it was placed (seated, see :meth:`success`) or dropped."""
+        self._placed = self.grasped and self._seated()
         self.data.eq_active[self._grasp] = 0
 
     def payload_kg(self) -> float:
@@ -261,13 +272,20 @@ class GearAssembly:
     def shaft_pose(self) -> np.ndarray:
         return make_transform(rotation_about_axis(_Z, self.shaft_yaw), np.array([*self.shaft_xy, 0.0]))
 
-    def success(self) -> bool:
-        """Released, seated on the base (within 2 mm) and upright (within 5 deg)."""
+    def _seated(self) -> bool:
+        """On the base (within 1 mm; standing on the key is 4 mm up), on the shaft's axis, upright."""
         T = self.object_pose()
-        seated = T[2, 3] < self.config.seated_z_m + 0.002
+        seated = T[2, 3] < self.config.seated_z_m + 0.001
         centred = np.linalg.norm(T[:2, 3] - self.shaft_xy) < 0.002
         upright = T[2, 2] > np.cos(np.deg2rad(5))
-        return bool(not self.grasped and seated and centred and upright)
+        return bool(seated and centred and upright)
+
+    def success(self) -> bool:
+        """Placed, not dropped: the gear was seated (:meth:`_seated`) when the fingers let go, and
+        still is. A gear let go above the key and dropped can bounce off the key's edge into the
+        keyway in simulation (from within about 15 deg), which a real one seldom does; counting
+        that would reward letting go early, which is what a policy that cannot feel the key does."""
+        return bool(not self.grasped and self._placed and self._seated())
 
     def expert(self, seed: int) -> "GearExpert":
         return GearExpert(self, seed)
@@ -278,49 +296,45 @@ class GearExpert:
 
     Phases (the decisions use the contact force it feels, as a person's hand would):
 
-    approach   min-jerk move over the shaft as seen (position off by up to 1 mm, gear yaw off
-               by up to 15 deg from the key), with a curved path and a possible pause;
-    descend    down at 10-20 mm/s until the axial load exceeds ``contact_n`` (contact);
-    seek       (contact on the shaft's top) press with about 3 N (integral force control on the
-               felt load, :meth:`_pressed_z`, in every pressing phase) and spiral in x-y until the
-               gear drops 2 mm: the chamfer has caught the bore; it then slides down the round
-               part until the key stops it;
-    align      (contact on the key) still pressing, turn about the tool axis, sweeping +-35 deg,
-               until the gear unloads (load under ``drop_n``) or drops 2 mm: keyway met key;
-    insert     down at 15 mm/s until the load exceeds ``seated_n`` (the base) or the gear is
-               deep enough, then pause;
+    slide      press the gear down the round shaft (integral force control on the felt axial
+               load, :meth:`_pressed_z`, in every pressing phase: in free sliding the target runs
+               ahead and the gear follows) until the key stops it (load over ``contact_n``);
+    align      still pressing, turn the gear counterclockwise at 15-25 deg/s until it unloads
+               (load under ``drop_n``) or drops 1.5 mm: the keyway met the key;
+    insert     pressing on, the gear slides down onto the base; seated (at the base, pressed
+               with at least half the press force), it keeps pressing for a moment (pause).
+               Like a person, it reacts to the drop late (0.05-0.3 s) and turns on meanwhile,
+               twisting the keyway against the key; feeling the twist, it relaxes its turn
+               toward where the gear is (:meth:`_unwound`). So the demonstrations show what a
+               policy that overshoots must do, and that it is the F/T (a torque about the
+               tool axis) that tells;
     release    open the weld ("the fingers") and the jaws; retreat 6 cm up.
+    give_up    turned 60 deg without finding the key (does not happen with the task's ranges).
 
-    Variation between demonstrations comes from the seed: speeds, path, pauses, press force,
-    search directions, and a small hand tremor (0.1-0.2 mm, 8-12 Hz) on the target.
+    In every pressing phase the target's x-y is drawn toward the measured TCP, so the shaft
+    centres the gear. Variation between demonstrations comes from the seed: speed, press force,
+    turning rate and the pause before letting go.
     """
 
     contact_n = 1.5
     drop_n = 0.6
-    seated_n = 6.0
     press_time_constant_s = 0.15
     control_hz = 200.0  # how often the recorder asks the expert (its F/T rate)
 
     def __init__(self, task: GearAssembly, seed: int):
         self.task = task
-        self.rng = np.random.default_rng(seed + 10_000)
-        c = task.config
-        rng = self.rng
+        rng = np.random.default_rng(seed + 10_000)
         self.speed = rng.uniform(0.7, 1.3)
         self.press_n = rng.uniform(2.5, 4.0)
-        self.spin = rng.choice([-1.0, 1.0])
-        self.tremor_amp_m = rng.uniform(0.0001, 0.0002)
-        self.tremor_hz = rng.uniform(8, 12, size=3)
-        self.tremor_phase = rng.uniform(0, 2 * np.pi, size=3)
+        self.turn_rate_rad_s = np.deg2rad(rng.uniform(15.0, 25.0))
         self.pause_s = rng.uniform(0.0, 0.3)
-        self.seen_xy = task.shaft_xy + rng.uniform(-0.001, 0.001, 2)
-        self.seen_yaw_error = np.deg2rad(rng.uniform(-15, 15))
+        self.reaction_s = rng.uniform(0.05, 0.3)  # a person's reaction to the drop: turns on a little
         self.T_tcp_ft = np.linalg.inv(make_transform(np.eye(3), task._tcp_in_tool))
-        self.phase = "approach"
+        self.phase = "slide"
         self.done = False
         self._phase_t = 0.0
-        self._start = None
-        self._c = c
+        self._target = None
+        self._c = task.config
 
     # --- helpers ---
     def _tcp(self) -> np.ndarray:
@@ -331,16 +345,8 @@ class GearExpert:
 
     def _enter(self, phase: str, t: float) -> None:
         self.phase, self._phase_t = phase, t
-
-    def _depth(self) -> float:
-        """How far the gear's bottom is below the shaft's top, m (negative: above it)."""
-        c = self._c
-        return c.shaft_top_z_m + c.gear_thickness_m / 2 - self._tcp()[2, 3]
-
-    def _start_align(self, t: float) -> None:
-        self._blocked_z = self._tcp()[2, 3]
-        self._yaw0 = np.arctan2(self._target[1, 0], self._target[0, 0])
-        self._enter("align", t)
+        if phase == "align":
+            self._align_t = t
 
     def _pressed_z(self, load: float) -> float:
         """The target's height pressing about ``press_n``: the hand moves its target down while it
@@ -353,102 +359,62 @@ class GearExpert:
         # Never let the target run more than twice the nominal press below the tool (a hand would not).
         return float(max(z, self._tcp()[2, 3] - 2 * self.press_n / 1500.0))
 
-    def _tremor(self, t: float, scale: float) -> np.ndarray:
-        return scale * self.tremor_amp_m * np.sin(2 * np.pi * self.tremor_hz * t + self.tremor_phase)
+    def _pressed(self, load: float) -> np.ndarray:
+        """The target pressed (:meth:`_pressed_z`), its x-y drawn toward the TCP (the shaft centres the gear)."""
+        target = self._target.copy()
+        target[2, 3] = self._pressed_z(load)
+        target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - target[:2, 3])
+        return target
+
+    def _turned(self, t: float) -> np.ndarray:
+        """The target's orientation turned counterclockwise since the align phase began."""
+        return rotation_about_axis(_Z, self._yaw0 + self.turn_rate_rad_s * self.speed * (t - self._align_t)) @ _DOWN
+
+    def _unwound(self) -> np.ndarray:
+        """The target's orientation relaxed toward the TCP's (time constant 0.1 s at 200 Hz): the
+        hand stops twisting the keyway against the key once it feels the twist."""
+        yaw = _yaw(self._target)
+        return rotation_about_axis(_Z, yaw + 0.05 * np.angle(np.exp(1j * (_yaw(self._tcp()) - yaw)))) @ _DOWN
 
     def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
         c = self._c
         load = -felt_wrench[2]  # axial: pressing the gear along the tool axis
-        if self._start is None:
-            self._start = self._tcp()
-            self._goal_yaw = self.task.shaft_yaw + self.seen_yaw_error - self.task.gear_yaw_in_hand
-            above = np.array([*self.seen_xy, c.shaft_top_z_m + c.gear_thickness_m / 2 + 0.006])
-            self._approach = (self._start, above, self.rng.uniform(0.01, 0.03))
-            self._approach_s = (1.2 + 0.8 * self.rng.random()) / self.speed
-            self._target = self._start.copy()
+        if self._target is None:
+            self._target = self._tcp()
         elapsed = t - self._phase_t
         width = 2 * c.gear_radius_m
-        if self.phase == "approach":
-            start, goal, bulge = self._approach
-            u = min(elapsed / self._approach_s, 1.0)
-            s = u * u * u * (10 + u * (-15 + 6 * u))
-            p = (1 - s) * start[:3, 3] + s * goal + np.array([0, 0, bulge * 4 * s * (1 - s)])
-            yaw0 = np.arctan2(start[1, 0], start[0, 0])
-            R = rotation_about_axis(_Z, (1 - s) * yaw0 + s * (yaw0 + _wrap(self._goal_yaw - yaw0))) @ _DOWN
-            self._target = make_transform(R, p + self._tremor(t, 1.0))
-            if u >= 1.0 and elapsed > self._approach_s + self.pause_s:
-                self._enter("descend", t)
-        elif self.phase == "descend":
-            self._target = self._target.copy()
-            self._target[2, 3] -= 0.015 * self.speed / 200
-            if load > self.contact_n:
-                # Where did it touch? The demonstrator sees the shaft's top (to a millimetre) and
-                # feels how far the gear went: on the top (seek the bore), on the key (align), or
-                # already past the key by luck (insert).
-                self._contact_z = self._tcp()[2, 3]
-                self._press_from = self._target[:3, 3].copy()
-                depth = self._depth()
-                if depth > c.key_below_top_m + 0.0005:
-                    self._enter("insert", t)
-                elif depth > 0.002:
-                    self._start_align(t)
-                else:
-                    self._enter("seek", t)
-        elif self.phase == "seek":
-            # Spiral: radius grows 0.4 mm per turn, 1.5 turns/s, pressing press_n.
-            turns = 1.5 * elapsed
-            radius = 0.0004 * turns
-            xy = self._press_from[:2] + radius * np.array([np.cos(2 * np.pi * turns), np.sin(2 * np.pi * turns)])
-            z = self._pressed_z(load)
-            self._target = self._target.copy()
-            self._target[:3, 3] = [*xy, z]
-            if self._depth() > c.key_below_top_m + 0.0005:
-                self._enter("insert", t)
-            elif self._tcp()[2, 3] < self._contact_z - 0.002:
-                self._enter("slide", t)
-            elif elapsed > 6.0:
-                self._enter("give_up", t)
-        elif self.phase == "slide":
-            # Down the round part of the shaft until the key stops the gear.
-            z = self._pressed_z(load)
-            self._target = self._target.copy()
-            self._target[2, 3] = z
-            self._target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - self._target[:2, 3])  # let the shaft centre it
+        on_key_z = c.key_top_z_m + c.gear_thickness_m / 2
+        if self.phase == "slide":
+            self._target = self._pressed(load)
             if load > self.contact_n and elapsed > 0.15:
-                self._start_align(t)
-            elif self._tcp()[2, 3] < c.key_top_z_m + c.gear_thickness_m / 2 - 0.004:
+                self._blocked_z = self._tcp()[2, 3]
+                self._yaw0 = _yaw(self._target)
+                self._enter("align", t)
+            elif self._tcp()[2, 3] < on_key_z - 0.002:
                 self._enter("insert", t)  # the keyway happened to be aligned already
         elif self.phase == "align":
-            sweep = np.deg2rad(35) * np.sin(2 * np.pi * 0.15 * self.speed * elapsed) * self.spin
-            R = rotation_about_axis(_Z, self._yaw0 + sweep) @ _DOWN
-            p = self._target[:3, 3].copy()
-            p[2] = self._pressed_z(load)
-            p[:2] += 0.2 * (self._tcp()[:2, 3] - p[:2])
-            self._target = make_transform(R, p)
-            if self._tcp()[2, 3] < self._blocked_z - 0.002 or (load < self.drop_n and elapsed > 0.2):
+            target = self._pressed(load)
+            target[:3, :3] = self._turned(t)
+            self._target = target
+            if self._tcp()[2, 3] < self._blocked_z - 0.0015 or (load < self.drop_n and elapsed > 0.2):
+                self._stop_turning_t = t + self.reaction_s
                 self._enter("insert", t)
-            elif elapsed > 8.0:
+            elif self.turn_rate_rad_s * self.speed * elapsed > np.deg2rad(60):
                 self._enter("give_up", t)
-        elif self.phase == "insert":
-            self._target = self._target.copy()
-            self._target[2, 3] = min(self._target[2, 3], self._tcp()[2, 3]) - 0.015 * self.speed / 200
-            self._target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - self._target[:2, 3])
-            if load > self.seated_n or self._tcp()[2, 3] < c.seated_z_m + 0.0005:
-                self._hold_z = self._tcp()[2, 3]
+        elif self.phase in ("insert", "pause"):
+            target = self._pressed(load)
+            target[:3, :3] = self._turned(t) if t < self._stop_turning_t else self._unwound()
+            self._target = target
+            if self.phase == "insert" and self._tcp()[2, 3] < c.seated_z_m + 0.0005 and load > 0.5 * self.press_n:
                 self._enter("pause", t)
-        elif self.phase == "pause":
-            self._target = self._target.copy()
-            self._target[2, 3] = self._hold_z - 0.001  # keep a light press
-            if elapsed > 0.2 + self.pause_s:
+            elif self.phase == "pause" and elapsed > 0.2 + self.pause_s:
                 self.task.release()
                 self._enter("release", t)
         elif self.phase == "release":
-            width = 0.07
             if elapsed > 0.3:
                 self._retreat_from = self._target.copy()
                 self._enter("retreat", t)
         elif self.phase == "retreat":
-            width = 0.07
             u = min(elapsed / (0.8 / self.speed), 1.0)
             s = u * u * u * (10 + u * (-15 + 6 * u))
             self._target = self._retreat_from.copy()
@@ -462,5 +428,6 @@ class GearExpert:
         return self._to_ft(self._target), width
 
 
-def _wrap(angle: float) -> float:
-    return float(np.angle(np.exp(1j * angle)))
+def _yaw(T: np.ndarray) -> float:
+    """Heading of a tool pointing down (R = R_z(yaw) diag(1, -1, -1)), rad."""
+    return float(np.arctan2(T[1, 0], T[0, 0]))
