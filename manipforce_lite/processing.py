@@ -126,6 +126,9 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
                                              trajectory.rotations[trajectory.valid], t_img)
     jaw = raw["jaw_width"]
     seen = np.isfinite(jaw.data)
+    if not seen.any():
+        raise ValueError(f"episode {raw.meta.get('seed', '?')}: stream 'jaw_width' has no finite sample in "
+                         f"{len(jaw.data)}: the tracker never saw a jaw marker, so the gripper state is unknown")
     widths = np.interp(t_img, jaw.time_s[seen], jaw.data[seen])
 
     # 3. actions, tracked and commanded

@@ -311,22 +311,31 @@ def tcp_pose(T_cam_cube: np.ndarray, hardware: DeviceHardware, cube_frame: str =
 
 def jaw_width(detections: dict[int, np.ndarray], calibration: CameraCalibration, layout: MarkerLayout,
               hardware: DeviceHardware, T_cam_cube: np.ndarray | None = None) -> float | None:
-    """Gripper opening (metres) from the two jaw markers, or None when either is not seen.
+    """Gripper opening (metres) from the jaw markers, or None when they do not tell it.
 
     Each jaw marker rides with its fingertip pad, so the opening is the markers' separation
     along the ft frame's x axis minus the separation at zero opening (2 x ``center_closed_m[0]``).
-    With the cube pose known, the separation is measured along that axis; without it, the
-    distance between the marker centres is used (exact while the jaws stay parallel).
+    With the cube pose known, the separation is measured along that axis, and one marker is
+    enough: the jaws are coupled (rack and pinion), each pad sits ``center_closed_m[0]`` plus
+    half the opening off the ft frame's y-z plane. Without the cube pose both markers are needed
+    and the distance between their centres is used (exact while the jaws stay parallel).
     """
     left, right = layout.jaw_ids["left"], layout.jaw_ids["right"]
-    if left not in detections or right not in detections:
-        return None
-    centres = [_single_marker_pose(detections[i], layout.jaw_marker_m, calibration)[:3, 3] for i in (left, right)]
+    seen = [i for i in (left, right) if i in detections]
     closed = 2 * layout.jaw_center_closed_m[0]
+    centres = {i: _single_marker_pose(detections[i], layout.jaw_marker_m, calibration)[:3, 3] for i in seen}
     if T_cam_cube is None:
-        return float(np.linalg.norm(centres[1] - centres[0]) - closed)
-    x_axis_cam = (np.asarray(T_cam_cube)[:3, :3] @ hardware.rotation(layout.cube_frame, "ft"))[:, 0]
-    return float((centres[1] - centres[0]) @ x_axis_cam - closed)
+        if len(seen) < 2:
+            return None
+        return float(np.linalg.norm(centres[right] - centres[left]) - closed)
+    T_ft_cam = np.linalg.inv(np.asarray(T_cam_cube) @ hardware.transform(layout.cube_frame, "ft"))
+    if not seen:
+        return None
+    # Opening from each seen pad's offset along the ft x axis (right pad at +x, left at -x).
+    x_ft = {i: (T_ft_cam[:3, :3] @ centres[i] + T_ft_cam[:3, 3])[0] for i in seen}
+    half = [x_ft[right]] if right in x_ft else []
+    half += [-x_ft[left]] if left in x_ft else []
+    return float(2 * np.mean(half) - closed)
 
 
 def gripper_events(times_s: np.ndarray, widths_m: np.ndarray, *, speed_m_s: float = 0.03,

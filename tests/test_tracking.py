@@ -210,7 +210,9 @@ def test_jaw_width_from_synthetic_markers():
     assert abs(tracking.jaw_width(dets, CAL, LAYOUT, HW, T_cam_cube) - width) < 1e-4
     assert abs(tracking.jaw_width(dets, CAL, LAYOUT, HW) - width) < 1e-4
     del dets[LAYOUT.jaw_ids["left"]]
-    assert tracking.jaw_width(dets, CAL, LAYOUT, HW) is None
+    assert tracking.jaw_width(dets, CAL, LAYOUT, HW) is None  # one marker, no cube pose: unknown
+    assert abs(tracking.jaw_width(dets, CAL, LAYOUT, HW, T_cam_cube) - width) < 5e-4  # coupled jaws: one is enough
+    assert tracking.jaw_width({}, CAL, LAYOUT, HW, T_cam_cube) is None
 
 
 def test_gripper_events():
