@@ -94,6 +94,14 @@ def test_standing_on_the_key_shows_as_a_tilting_moment(collector):
     assert moment(seated) < 0.5 * moment(on_key)
 
 
+def test_a_keyway_that_starts_aligned_needs_no_turn():
+    from manipforce_lite.sim.tasks.gear_assembly import GearAssembly, GearAssemblyConfig
+
+    with Collector(GearAssembly(GearAssemblyConfig(start_keyway_offset_range_deg=(0.0, 0.0))), None) as c:
+        result = c.run(3)
+    assert result.success and [p for p, _ in result.phases] == ["slide", "insert", "pause", "release", "retreat"]
+
+
 def test_unknown_task():
     with pytest.raises(ValueError, match="unknown task 'juggling'"):
         get_task("juggling")

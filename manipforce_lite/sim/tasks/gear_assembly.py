@@ -334,6 +334,7 @@ class GearExpert:
         self.done = False
         self._phase_t = 0.0
         self._target = None
+        self._stop_turning_t = -np.inf  # no turn to finish unless the align phase ran
         self._c = task.config
 
     # --- helpers ---
@@ -345,8 +346,6 @@ class GearExpert:
 
     def _enter(self, phase: str, t: float) -> None:
         self.phase, self._phase_t = phase, t
-        if phase == "align":
-            self._align_t = t
 
     def _pressed_z(self, load: float) -> float:
         """The target's height pressing about ``press_n``: the hand moves its target down while it
@@ -387,8 +386,7 @@ class GearExpert:
         if self.phase == "slide":
             self._target = self._pressed(load)
             if load > self.contact_n and elapsed > 0.15:
-                self._blocked_z = self._tcp()[2, 3]
-                self._yaw0 = _yaw(self._target)
+                self._blocked_z, self._yaw0, self._align_t = self._tcp()[2, 3], _yaw(self._target), t
                 self._enter("align", t)
             elif self._tcp()[2, 3] < on_key_z - 0.002:
                 self._enter("insert", t)  # the keyway happened to be aligned already
