@@ -143,6 +143,8 @@ def test_08_mujoco_evaluation_smoke(chapters_dir):
         summary = results["table_1"][name]
         assert summary["trials"] == 1 and 0.0 <= summary["ci95_low"] <= summary["ci95_high"] <= 1.0
         assert (chapters_dir / f"08_trials_{name}.csv").stat().st_size > 0
+    # the ablations' FMT reference has its own file; it must not replace Table I's
+    assert (chapters_dir / "08_trials_07_fmt.csv").stat().st_size > 0
     assert len(results["ablations"]) == 7 and set(results["diagnostics"]) == {
         "F/T as measured", "F/T zeroed", "F/T shuffled in time"}
     assert set(results["replays"]) == {"tracked TCP", "commanded target"}
