@@ -328,9 +328,9 @@ def jaw_width(detections: dict[int, np.ndarray], calibration: CameraCalibration,
         if len(seen) < 2:
             return None
         return float(np.linalg.norm(centres[right] - centres[left]) - closed)
-    T_ft_cam = np.linalg.inv(np.asarray(T_cam_cube) @ hardware.transform(layout.cube_frame, "ft"))
     if not seen:
         return None
+    T_ft_cam = np.linalg.inv(np.asarray(T_cam_cube) @ hardware.transform(layout.cube_frame, "ft"))
     # Opening from each seen pad's offset along the ft x axis (right pad at +x, left at -x).
     x_ft = {i: (T_ft_cam[:3, :3] @ centres[i] + T_ft_cam[:3, 3])[0] for i in seen}
     half = [x_ft[right]] if right in x_ft else []
