@@ -25,7 +25,8 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
 def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, progress: bool = False):
     """Run ``policy`` on ``task_name`` for each seed (evaluation seeds, disjoint from the
     demonstrations'); returns a pandas DataFrame, one row per trial: seed, success,
-    time_to_success_s, mean_force_n, peak_force_n, duration_s.
+    time_to_success_s, mean_force_n, peak_force_n, duration_s, released_s (when the gripper let go,
+    or NaN: letting go too early is how most failures look).
 
     Each trial seeds torch's RNG (the diffusion noise) with its seed, so a trial can be rerun
     alone (for a video) and gives the same result."""
@@ -45,7 +46,7 @@ def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, progress:
             result = rollout(policy, collector.task, int(seed), tool, spec, collector=collector)
             rows.append({"seed": int(seed), "success": result.success, "time_to_success_s": result.time_to_success_s,
                          "mean_force_n": result.mean_force_n, "peak_force_n": result.peak_force_n,
-                         "duration_s": result.duration_s})
+                         "duration_s": result.duration_s, "released_s": result.released_s})
     return pd.DataFrame(rows)
 
 

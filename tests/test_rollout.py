@@ -60,8 +60,13 @@ def test_holding_still_keeps_the_gear_and_feels_its_weight(collector):
 def test_opening_the_gripper_releases(collector):
     release = HOLD.copy()
     release[9] = 0.07
-    rollout(ConstantPolicy(release), collector.task, 5, TOOL, RolloutSpec(max_duration_s=0.3), collector=collector)
+    result = rollout(ConstantPolicy(release), collector.task, 5, TOOL, RolloutSpec(max_duration_s=0.3),
+                     collector=collector)
     assert not collector.task.grasped
+    # The jaws lag their command (0.1 s), so they open past the release width a few frames in.
+    assert 0.0 < result.released_s < 0.2
+    held = rollout(ConstantPolicy(HOLD), collector.task, 5, TOOL, RolloutSpec(max_duration_s=0.2), collector=collector)
+    assert held.released_s is None
 
 
 def test_zeroed_ft_diagnostic(collector):
@@ -76,7 +81,8 @@ def test_a_random_fmt_policy_runs_and_evaluation_summarizes():
     policy = FMTPolicy(FMTConfig(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1,
                                  decoder_heads=2, num_inference_steps=4), norm).eval()
     trials = evaluate_policy(policy, "gear_assembly", [100_000, 100_001], TOOL, RolloutSpec(max_duration_s=0.4))
-    assert list(trials.columns) == ["seed", "success", "time_to_success_s", "mean_force_n", "peak_force_n", "duration_s"]
+    assert list(trials.columns) == ["seed", "success", "time_to_success_s", "mean_force_n", "peak_force_n", "duration_s",
+                                    "released_s"]
     assert len(trials) == 2 and not trials["success"].any()
     summary = summarize(trials)
     assert summary["trials"] == 2 and summary["success_rate"] == 0.0
@@ -117,6 +123,7 @@ def test_replaying_a_demonstration_open_loop_repeats_it():
         result = rollout(replay, collector.task, 11, TOOL, RolloutSpec(max_duration_s=12.0),
                          collector=collector)
     assert result.success and result.time_to_success_s < len(actions) / 30 + 0.5
+    assert result.released_s <= result.time_to_success_s  # placed, then counted
     replay = ReplayPolicy(actions[:3], n_action_steps=2)
     first, second = replay.predict_action({})[0].numpy(), replay.predict_action({})[0].numpy()
     assert np.array_equal(first[:3], actions[:3]) and np.array_equal(second[0], actions[2])

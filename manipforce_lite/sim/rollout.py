@@ -73,7 +73,7 @@ class RolloutSpec:
 @dataclass
 class RolloutResult:
     """One execution: success, time to success (s, or None), contact force statistics (N, from
-    the compensated F/T), and the log: per frame ``t``, ``target_tcp`` and ``tcp`` positions (m,
+    the compensated F/T), when the gripper let go of the object (s, or None), and the log: per frame ``t``, ``target_tcp`` and ``tcp`` positions (m,
     world), ``width`` (m); per F/T sample ``ft_t`` and the compensated ``contact_wrench`` (N, Nm,
     sensor frame)."""
 
@@ -82,6 +82,7 @@ class RolloutResult:
     mean_force_n: float
     peak_force_n: float
     duration_s: float
+    released_s: float | None = None
     log: dict = field(default_factory=dict)
 
 
@@ -143,7 +144,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
     target_tcp = device.target_pose() @ T_ft_tcp
     queue: list[np.ndarray] = []
     log = {"t": [], "target_tcp": [], "tcp": [], "width": []}
-    success_t = None
+    success_t = released_t = None
     forces = []
     width = device.gripper_width()
     gripper_gain = 1.0 - np.exp(-1.0 / (config.image_rate_hz * spec.gripper_time_constant_s)) \
@@ -178,6 +179,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
             device.set_gripper_width(width)
             if width > spec.release_width_m and getattr(task, "grasped", False):
                 task.release()
+                released_t = t
             log["t"].append(t)
             log["target_tcp"].append(target_tcp[:3, 3].copy())
             log["tcp"].append(device.tcp_pose()[:3, 3].copy())
@@ -197,7 +199,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
     log["contact_wrench"] = contact if ft_raw else np.zeros((0, 6))
     success = success_t is not None or task.success()
     return RolloutResult(success, success_t, float(np.mean(forces)) if len(forces) else 0.0,
-                         float(np.max(forces)) if len(forces) else 0.0, step * dt, log)
+                         float(np.max(forces)) if len(forces) else 0.0, step * dt, released_t, log)
 
 
 def _limit_rotation(R_tcp: np.ndarray, R_target: np.ndarray, max_angle_rad: float) -> np.ndarray:
