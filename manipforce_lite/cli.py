@@ -92,15 +92,14 @@ def _train(args) -> None:
 
     from .recording import RecordingStore
     from .train import TrainSpec
-    from .variants import train_variant
+    from .variants import image_size_overrides, train_variant
 
     spec = TrainSpec(steps=args.steps, batch_size=args.batch, lr=args.lr, warmup_steps=args.warmup, seed=args.seed,
                      device=args.device)
     store = RecordingStore.open(args.data)
     px = args.image_px or int(store.stream(0, "cam_wide").data.shape[1])
-    model = {"image_px": px, "lite_grid": max(px // 16, 1)} if args.preset == "lite" else {"image_px": px}
     _, history = train_variant(store, args.variant, args.out, spec, preset=args.preset, actions=args.actions,
-                               val_fraction=args.val_fraction, **model)
+                               val_fraction=args.val_fraction, **image_size_overrides(px, args.preset))
     print(f"{args.out}: {len(history['loss'])} steps, loss {np.mean(history['loss'][-50:]):.4f} (last 50), "
           f"validation {history['val_loss'][-1] if history['val_loss'] else float('nan'):.4f}, "
           f"{history['seconds']:.0f} s")

@@ -14,8 +14,8 @@ from .recording import RecordingStore
 from .train import TrainSpec, checkpoint_key, run_key, train
 from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
 
-__all__ = ["VARIANTS", "ACTION_SOURCES", "variant_config", "load_episodes", "profile_model", "profile_train_spec",
-           "train_variant"]
+__all__ = ["VARIANTS", "ACTION_SOURCES", "variant_config", "load_episodes", "image_size_overrides", "profile_model",
+           "profile_train_spec", "train_variant"]
 
 # Switches on FMTConfig: Table I (fmt, rgb_only), Fig. 6 (the ablations), Fig. 7 (the F/T rates).
 VARIANTS: dict[str, dict] = {
@@ -47,11 +47,16 @@ def load_episodes(store: RecordingStore, actions: str = "commanded") -> list[Epi
     return [EpisodeArrays.from_store(store, i, actions=ACTION_SOURCES[actions]) for i in range(len(store))]
 
 
+def image_size_overrides(image_px: int, preset: str = "lite") -> dict:
+    """FMTConfig overrides for wrist images of ``image_px``: the lite model takes one image token
+    per 16 x 16 pixels (DINOv2's grid follows from its patch size)."""
+    return {"image_px": image_px, "lite_grid": max(image_px // 16, 1)} if preset == "lite" else {"image_px": image_px}
+
+
 def profile_model(profile) -> dict:
     """FMTConfig overrides for a profile: the lite model sees the wrist images at the size they
-    were recorded (``DemoSizes.wrist_px``), with one image token per 16 x 16 pixels."""
-    px = profile.demos.wrist_px
-    return {"image_px": px, "lite_grid": max(px // 16, 1)}
+    were recorded (``DemoSizes.wrist_px``)."""
+    return image_size_overrides(profile.demos.wrist_px)
 
 
 def profile_train_spec(profile, ablation: bool = False) -> TrainSpec:

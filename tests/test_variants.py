@@ -58,3 +58,11 @@ def test_train_variant_resumes_or_starts_fresh(tmp_path):
                                progress=False, **small)
     assert len(history["loss"]) == 2
     assert RecordingStore.open(tmp_path / "train.zarr").fingerprint() == store.fingerprint()
+
+
+def test_image_size_overrides():
+    from manipforce_lite.variants import image_size_overrides
+
+    assert image_size_overrides(64) == {"image_px": 64, "lite_grid": 4}
+    assert image_size_overrides(256, "paper") == {"image_px": 256}  # DINOv2's grid comes from its patches
+    assert variant_config("fmt", **image_size_overrides(96)).n_image_tokens == 36

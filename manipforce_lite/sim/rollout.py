@@ -73,9 +73,9 @@ class RolloutSpec:
 @dataclass
 class RolloutResult:
     """One execution: success, time to success (s, or None), contact force statistics (N, from
-    the compensated F/T), when the gripper let go of the object (s, or None), and the log: per frame ``t``, ``target_tcp`` and ``tcp`` positions (m,
-    world), ``width`` (m); per F/T sample ``ft_t`` and the compensated ``contact_wrench`` (N, Nm,
-    sensor frame)."""
+    the compensated F/T), when the gripper let go of the object (s, or None), and the log: per
+    frame ``t``, ``target_tcp`` and ``tcp`` positions (m, world), ``width`` (m); per F/T sample
+    ``ft_t`` and the compensated ``contact_wrench`` (N, Nm, sensor frame)."""
 
     success: bool
     time_to_success_s: float | None
