@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 import manipforce_lite  # noqa: F401  (first: offscreen GL back end)
-from manipforce_lite.config import EVALUATION_SEED_START
+from manipforce_lite.config import DEVELOPMENT_SEEDS
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.model import FMTConfig, FMTPolicy
 from manipforce_lite.sim.collect import Collector, RecorderSpec
@@ -52,7 +52,7 @@ def main() -> None:
             simulated = wall = 0.0
             for k in range(args.trials):
                 start = time.perf_counter()
-                result = rollout(policy, collector.task, EVALUATION_SEED_START + k, TOOL, spec, collector=collector)
+                result = rollout(policy, collector.task, DEVELOPMENT_SEEDS.start + k, TOOL, spec, collector=collector)
                 wall += time.perf_counter() - start
                 simulated += result.duration_s
             out[f"{name}: real-time factor"] = round(simulated / wall, 2)

@@ -53,6 +53,8 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--tool-from", required=True, help="training store whose episodes carry the identified tool")
     ev.add_argument("--out", required=True, help="CSV path")
     ev.add_argument("--max-duration", type=float, default=15.0, help="seconds per trial")
+    ev.add_argument("--seeds", choices=["development", "report"], default="development",
+                    help="development seeds while tuning; report seeds only for a final table")
     args = parser.parse_args(argv)
 
     if args.command == "reproduce":
@@ -106,7 +108,7 @@ def _train(args) -> None:
 
 
 def _evaluate(args) -> None:
-    from .config import EVALUATION_SEED_START
+    from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS
     from .evaluate import evaluate_policy, summarize
     from .files import write_bytes_atomic
     from .gravity import ToolParams
@@ -116,7 +118,8 @@ def _evaluate(args) -> None:
 
     policy = load_policy(args.policy).eval()
     tool = ToolParams.from_dict(RecordingStore.open(args.tool_from).meta(0)["tool"])
-    trials = evaluate_policy(policy, args.task, range(EVALUATION_SEED_START, EVALUATION_SEED_START + args.trials),
+    seeds = (REPORT_SEEDS if args.seeds == "report" else DEVELOPMENT_SEEDS).seeds(args.trials)
+    trials = evaluate_policy(policy, args.task, seeds,
                              tool, RolloutSpec(max_duration_s=args.max_duration), progress=True)
     write_bytes_atomic(args.out, trials.to_csv(index=False).encode())
     summary = summarize(trials)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 __all__ = ["GravitySizes", "TrackingSizes", "DemoSizes", "TrainSizes", "EvalSizes", "Profile", "PROFILES", "get_profile", "repo_root", "hardware_dir",
-           "data_dir", "runs_dir"]
+           "data_dir", "runs_dir", "SeedRange", "DEMO_SEEDS", "DEVELOPMENT_SEEDS", "REPORT_SEEDS", "SEED_RANGES"]
 
 
 @dataclass(frozen=True)
@@ -189,7 +189,41 @@ def runs_dir(profile: str | Profile) -> Path:
     return Path(os.environ.get("MANIPFORCE_RUNS_DIR", repo_root() / "runs")) / name
 
 
-# Seed ranges, disjoint by purpose so no evaluation ever replays a training scene.
-DEMO_SEED_START = 0
-EXPERT_CHECK_SEED_START = 50_000
-EVALUATION_SEED_START = 100_000
+@dataclass(frozen=True)
+class SeedRange:
+    """A block of episode seeds kept for one purpose.
+
+    Attributes:
+        name: what the seeds are for.
+        start: the first seed. size: how many seeds the block holds.
+    """
+
+    name: str
+    start: int
+    size: int
+
+    def seeds(self, n: int, offset: int = 0) -> list[int]:
+        """``n`` seeds of the block from ``start + offset``; ValueError past the block's end (the
+        next block's seeds are someone else's)."""
+        if n < 0 or offset < 0 or offset + n > self.size:
+            raise ValueError(f"{self.name} seeds hold {self.size} seeds from {self.start}: "
+                             f"{n} from offset {offset} do not fit")
+        return list(range(self.start + offset, self.start + offset + n))
+
+    def __contains__(self, seed: int) -> bool:
+        return self.start <= seed < self.start + self.size
+
+
+# The seeds protocol. Every episode of the kit (a task's randomization, the expert's variation,
+# the sensors' noise) derives from its seed, so disjoint blocks keep purposes apart:
+#   DEMO_SEEDS         recorded demonstrations (training data)
+#   DEVELOPMENT_SEEDS  tuning and debugging: a design change (a task, an expert, a model, a
+#                      blind script's search) is judged here, and so are the notebooks'
+#                      exploratory cells (notebook 03's expert check, notebook 08's examples)
+#   REPORT_SEEDS       the tables of notebook 08 and the README, and nothing else: never looked
+#                      at while tuning. (Seeds 100000-100999 reported the tasks of earlier
+#                      versions and were looked at while they were redesigned; they are retired.)
+DEMO_SEEDS = SeedRange("demonstration", 0, 50_000)
+DEVELOPMENT_SEEDS = SeedRange("development", 50_000, 50_000)
+REPORT_SEEDS = SeedRange("report", 900_000, 100_000)
+SEED_RANGES = (DEMO_SEEDS, DEVELOPMENT_SEEDS, REPORT_SEEDS)

@@ -44,7 +44,9 @@ def test_the_expert_pressed_with_contact_forces_visible_in_ft(recorded):
     # Pressing on the key and seating: the hand regulates about 2.5-4 N (integral force control),
     # far above the sensor's 0.08 N noise, never a slam.
     assert 2.0 < axial.max() < 12.0
-    assert np.abs(ft.data[ft.time_s < 1.0, :3]).max() < 1.0  # free space at the start: within +-1 N
+    # Sliding down the shaft, before the gear lands on the key (the expert then aligns): within +-1 N.
+    landed_s = dict(result.phases)["align"] - 0.1
+    assert np.abs(ft.data[ft.time_s < landed_s - 0.2, :3]).max() < 1.0
 
 
 def test_calibration_episode_identifies_the_tool(recorded):

@@ -48,3 +48,18 @@ def test_pins_and_forbidden_packages():
     assert not {"timm", "torchvision"} & {_name(d) for d in deps}
     makefile = (repo_root() / "Makefile").read_text()
     assert makefile.index("torch==2.13.0") < makefile.index('-e ".[test]"')  # torch first
+
+
+def test_seed_ranges_are_disjoint_and_bounded():
+    from manipforce_lite.config import DEMO_SEEDS, DEVELOPMENT_SEEDS, REPORT_SEEDS, SEED_RANGES
+
+    blocks = sorted(SEED_RANGES, key=lambda r: r.start)
+    for first, second in zip(blocks, blocks[1:]):
+        assert first.start + first.size <= second.start, (first, second)
+    assert REPORT_SEEDS.seeds(3) == [900_000, 900_001, 900_002]
+    assert DEVELOPMENT_SEEDS.seeds(2, offset=10) == [50_010, 50_011]
+    assert 900_005 in REPORT_SEEDS and 900_005 not in DEVELOPMENT_SEEDS
+    # The seeds of earlier versions' tables (looked at while redesigning) belong to no block.
+    assert all(100_000 not in block for block in SEED_RANGES)
+    with pytest.raises(ValueError, match="demonstration seeds hold 50000 seeds"):
+        DEMO_SEEDS.seeds(10, offset=49_995)

@@ -190,6 +190,7 @@ class Collector:
                 if not phases or phases[-1][0] != getattr(expert, "phase", ""):
                     phases.append((getattr(expert, "phase", ""), round(t, 3)))
             device.step()
+            task.after_step()
             if record:
                 self._sample(step, t, ticks, cam_steps, buffers, rng, T_cam_world, T_cube_in_ft)
             step += 1

@@ -190,6 +190,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
                 success_t = t
                 break
         device.step()
+        task.after_step()
         step += 1
     if ft_raw:
         contact = _compensated(np.array(ft_t), np.array(ft_raw), np.array(imu_t), np.array(imu_raw), tool, R_ft_imu)

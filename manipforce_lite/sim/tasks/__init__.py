@@ -1,8 +1,10 @@
 """Simulated versions of the paper's contact-rich tasks, one module each.
 
 Every task follows the same small interface (:class:`Task`): it adds its objects to a scene
-once, randomizes them per episode from a seed (without recompiling), says whether an episode
-succeeded, and provides a scripted, force-reactive expert that plays the human demonstrator. :func:`get_task` looks a task up by name.
+once, randomizes them per episode from a seed (without recompiling, hidden parameters
+included), watches its parts for damage after every physics step, says whether an episode
+succeeded (strictly and leniently), and provides a scripted, force-reactive expert that plays
+the human demonstrator. :func:`get_task` looks a task up by name.
 """
 
 from __future__ import annotations
@@ -39,7 +41,17 @@ class Task(Protocol):
 
     def expert(self, seed: int) -> Expert: ...
 
-    def success(self) -> bool: ...
+    def after_step(self) -> None:
+        """Called after every physics step: watches the loads on the parts (damage)."""
+
+    def success(self) -> bool:
+        """Strict success: the task done as a person would count it (the object placed, intact)."""
+
+    def lenient_success(self) -> bool:
+        """The end state only: the object where it must be and intact, however it got there."""
+
+    def events(self) -> dict:
+        """What decided the episode (damage, peak loads against their limits), for trial tables."""
 
     def object_pose(self) -> np.ndarray:
         """(4, 4) ground-truth pose of the task's manipulated object, for evaluation."""

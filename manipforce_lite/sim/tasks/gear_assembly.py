@@ -1,19 +1,48 @@
-"""Gear assembly: slide a gear with a keyed bore down a shaft and over its key, onto the base.
+"""Gear assembly: turn a gear with a keyed bore onto the key of its shaft and press it home,
+without stripping the key or cracking the gear.
 
-The shaft (6 mm radius, 20 mm tall) stands on a base; its key (3 mm wide) is a short shoulder,
-4 mm tall, at the shaft's foot. The gear's bore leaves 0.5 mm of total clearance and its keyway
-0.5 mm on the key. An episode starts with the gear's bore already on the shaft's chamfered top
-(the visual part, bringing the gear over the shaft, is done) and its keyway 5-35 deg clockwise of
-the key: the gear slides down the round shaft until it stands on the key, is turned until the
-keyway meets the key, drops 4 mm onto the base, and is let go. The shaft's position (+-2 cm)
-and yaw (+-20 deg) are random.
+The shaft (6 mm radius) stands on a base on a fixture; its key (3 mm wide) is a short shoulder,
+4 mm tall, at the shaft's foot. The gear's bore leaves 0.5 mm of total clearance, its keyway
+0.5 mm on the key (about 4 deg of play). An episode starts with the gear's bore already on the
+shaft's chamfered top (bringing the gear over the shaft, the visual part, is done): the gear
+slides down until it stands on the key, is turned counterclockwise (seen from above) until its
+keyway meets the key, drops 4 mm onto the base, is pressed home and let go.
 
-What decides success is invisible to the wrist cameras: the key is hidden under the gear, and
-standing on the key differs from seated by 4 mm of height. It is plain in the F/T: standing on
-the key the load passes through one side of the gear (a tilting moment of about load x 4 mm,
-9 mNm at 2.3 N, against the sensor's 3 mNm noise);
-the drop is a sudden unloading; seated, the load is centred. So an RGB-only policy must guess
-when to stop turning and when to let go.
+Hidden parameters, drawn per episode from the seed (``GearAssemblyConfig``'s ranges):
+
+=====================  ==============  ====================================================
+parameter              range           how the F/T reveals it
+=====================  ==============  ====================================================
+keyway offset          10-60 deg       standing on the key, the load passes through one
+                                       side of the gear: a tilting moment of about load x
+                                       4 mm; when the keyway meets the key the gear drops:
+                                       the axial load collapses; turned further, the key's
+                                       reaction is a twisting moment about the tool axis
+strip torque           0.8-1.5 Nm      not before it is reached: the demonstrator turns with
+                                       a limited effort (0.25-0.45 Nm), below every episode's
+                                       strip torque, and stops once the gear has dropped
+crack force            8-12 N          the same: the demonstrator regulates its press (2.5-4 N
+                                       felt), below every episode's limit
+start engagement       2-6 mm          when the gear lands on the key, the axial load rises
+fixture height         0-8 mm          the same (and so an absolute TCP height says nothing
+                                       about whether the gear is down)
+shaft pose             +-2 cm, +-20 deg  not needed: the shaft centres the bore
+=====================  ==============  ====================================================
+
+Consequences, checked after every physics step (:meth:`GearAssembly.after_step`) on the loads
+the key and the base carry (force and torque sensors in the fixture, low-passed at 20 ms as a
+part fails under a sustained load, not a 1 ms contact spike): a twisting moment on the key
+above the strip torque shears the key (it stops colliding: the gear then spins freely), an
+axial load above the crack force cracks the gear. Either fails the trial.
+
+Why no open-loop script covers them: once the keyway has met the key, every further degree
+winds the compliance up (40 Nm/rad), so a fixed turn succeeds only when the episode's offset
+lies within the play plus strip torque / stiffness (about 5-6 deg) below it: about one
+episode in ten of a 50 deg range, before the press and the moment of letting go, which a script
+must also fix in advance against a 4 mm uncertain start and a load that, pressed hard enough to
+seat every episode, cracks some. The cameras see neither the key (under the gear) nor the
+fixture's height; they see the drop only as a small change of the shaft's top in the bore
+(measured in notebook 03).
 
 Collision geometry: the bore is a ring of boxes (MuJoCo collides convex shapes), the keyway two
 wall boxes and a floor; chamfers are convex meshes.
@@ -21,14 +50,14 @@ wall boxes and a floor; chamfers are convex meshes.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 
-__all__ = ["GearAssemblyConfig", "GearAssembly", "GearExpert"]
+__all__ = ["GearAssemblyConfig", "EpisodeParams", "GearAssembly", "GearExpert"]
 
 _Z = np.array([0.0, 0.0, 1.0])
 _DOWN = np.diag([1.0, -1.0, -1.0])  # tool axis pointing down, cube toward the tracker (-y)
@@ -36,7 +65,8 @@ _DOWN = np.diag([1.0, -1.0, -1.0])  # tool axis pointing down, cube toward the t
 
 @dataclass(frozen=True)
 class GearAssemblyConfig:
-    """Geometry (metres, kilograms) and randomization of the task."""
+    """Geometry (metres, kilograms), limits and randomization of the task. Heights are above
+    the fixture's top, which stands ``fixture_height_range_m`` above the table."""
 
     shaft_radius_m: float = 0.006
     clearance_m: float = 0.0005          # total, on the diameter and on the key
@@ -54,12 +84,16 @@ class GearAssemblyConfig:
     shaft_xy_range_m: float = 0.02
     shaft_yaw_range_deg: float = 20.0
     nominal_xy_m: tuple[float, float] = (0.0, 0.02)
+    fixture_height_range_m: tuple[float, float] = (0.0, 0.008)
     # Where an episode starts: the gear's bore is on the shaft, its bottom this far below the
     # shaft's top, and its keyway this far clockwise of the key (seen from above). The
-    # demonstrator sets the gear down short of the key on purpose and turns it one way: which
-    # way to turn is not observable, so a two-way search would teach a coin flip.
+    # demonstrator turns one way: which way to turn is not observable, so a two-way search
+    # would teach a coin flip.
     start_engagement_range_m: tuple[float, float] = (0.002, 0.006)
-    start_keyway_offset_range_deg: tuple[float, float] = (5.0, 35.0)
+    start_keyway_offset_range_deg: tuple[float, float] = (10.0, 60.0)
+    strip_torque_range_nm: tuple[float, float] = (0.8, 1.5)
+    crack_force_range_n: tuple[float, float] = (8.0, 12.0)
+    damage_time_constant_s: float = 0.02
     contact_solref: tuple[float, float] = (0.004, 1.0)
     friction: float = 0.3
 
@@ -73,7 +107,7 @@ class GearAssemblyConfig:
 
     @property
     def seated_z_m(self) -> float:
-        """Gear centre height when seated on the base."""
+        """Gear centre height above the fixture when seated on the base."""
         return self.base_height_m + self.gear_thickness_m / 2
 
 
@@ -126,6 +160,20 @@ def _wedge_mesh(spec, name: str, width: float, depth: float, height: float):
     return mesh
 
 
+@dataclass
+class EpisodeParams:
+    """What :meth:`GearAssembly.reset` drew for one episode (metres, radians, N, Nm)."""
+
+    shaft_xy_m: np.ndarray
+    shaft_yaw_rad: float
+    fixture_z_m: float
+    keyway_offset_rad: float
+    engagement_m: float
+    strip_torque_nm: float
+    crack_force_n: float
+    device_yaw_rad: float = field(default=0.0)
+
+
 class GearAssembly:
     """The task (see the module docstring). One object serves one episode at a time."""
 
@@ -141,36 +189,51 @@ class GearAssembly:
         solref = list(c.contact_solref)
         solimp = [0.95, 0.99, 0.0005, 0.5, 2.0]
 
-        def collide(geom, hidden: bool = False):
+        def collide(geom, hidden: bool = False, massless: bool = False):
             geom.solref, geom.solimp = solref, solimp
             geom.friction = [c.friction, 0.005, 0.0001]
             if hidden:
                 geom.group = 3  # collision only: the visual gear mesh shows the shape
+            if massless:
+                geom.mass = 0.0  # the fixture's sensors then read the contact loads alone
             return geom
 
-        # Shaft on its base, key along the shaft's +x.
-        # A mocap body, so each episode can move it without recompiling the scene.
-        shaft = spec.worldbody.add_body(name="shaft", mocap=True, pos=[*c.nominal_xy_m, 0.0])
-        steel, brass = [0.55, 0.57, 0.6, 1], [0.78, 0.62, 0.25, 1]
-        collide(shaft.add_geom(name="shaft_base", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                               pos=[0, 0, c.base_height_m / 2], size=[c.base_radius_m, c.base_height_m / 2], rgba=steel))
+        # The fixture: a mocap body, so each episode can move it without recompiling; its top
+        # stands on a riser that reaches into the table at every height.
+        fixture = spec.worldbody.add_body(name="shaft", mocap=True, pos=[*c.nominal_xy_m, 0.0])
+        steel, brass, dark = [0.55, 0.57, 0.6, 1], [0.78, 0.62, 0.25, 1], [0.3, 0.3, 0.32, 1]
+        riser = fixture.add_geom(name="fixture_riser", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[0, 0, -0.01],
+                                 size=[c.base_radius_m + 0.004, 0.01], rgba=dark)
+        riser.contype = riser.conaffinity = 0
+        # Base and shaft on one body, the key on another: each body's force and torque sensors
+        # read what the gear puts on it.
+        seat = fixture.add_body(name="seat")
+        seat.add_site(name="seat_site", pos=[0, 0, c.base_height_m], group=4)
+        collide(seat.add_geom(name="shaft_base", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                              pos=[0, 0, c.base_height_m / 2], size=[c.base_radius_m, c.base_height_m / 2],
+                              rgba=steel), massless=True)
         top = c.shaft_top_z_m - c.chamfer_m
-        collide(shaft.add_geom(name="shaft", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                               pos=[0, 0, (c.base_height_m + top) / 2],
-                               size=[c.shaft_radius_m, (top - c.base_height_m) / 2], rgba=steel))
+        collide(seat.add_geom(name="shaft", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                              pos=[0, 0, (c.base_height_m + top) / 2],
+                              size=[c.shaft_radius_m, (top - c.base_height_m) / 2], rgba=steel), massless=True)
         _frustum_mesh(spec, "shaft_chamfer", c.shaft_radius_m, c.shaft_radius_m - c.chamfer_m, c.chamfer_m)
-        collide(shaft.add_geom(name="shaft_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="shaft_chamfer",
-                               pos=[0, 0, top], rgba=steel))
+        collide(seat.add_geom(name="shaft_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="shaft_chamfer",
+                              pos=[0, 0, top], rgba=steel), massless=True)
+        key = fixture.add_body(name="key")
+        key.add_site(name="key_site", pos=[0, 0, c.base_height_m], group=4)  # on the shaft's axis
         key_top = c.key_top_z_m - c.key_chamfer_m
         key_inner = c.shaft_radius_m - 0.001
         key_outer = c.shaft_radius_m + c.key_protrusion_m
-        collide(shaft.add_geom(name="key", type=mujoco.mjtGeom.mjGEOM_BOX,
-                               pos=[(key_inner + key_outer) / 2, 0, (c.base_height_m + key_top) / 2],
-                               size=[(key_outer - key_inner) / 2, c.key_width_m / 2, (key_top - c.base_height_m) / 2],
-                               rgba=steel))
+        collide(key.add_geom(name="key", type=mujoco.mjtGeom.mjGEOM_BOX,
+                             pos=[(key_inner + key_outer) / 2, 0, (c.base_height_m + key_top) / 2],
+                             size=[(key_outer - key_inner) / 2, c.key_width_m / 2, (key_top - c.base_height_m) / 2],
+                             rgba=steel), massless=True)
         _wedge_mesh(spec, "key_roof", c.key_width_m, key_outer - key_inner, c.key_chamfer_m)
-        collide(shaft.add_geom(name="key_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="key_roof",
-                               pos=[key_inner, 0, key_top], rgba=steel))
+        collide(key.add_geom(name="key_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="key_roof",
+                             pos=[key_inner, 0, key_top], rgba=steel), massless=True)
+        for body, site in (("seat", "seat_site"), ("key", "key_site")):
+            for kind, suffix in ((mujoco.mjtSensor.mjSENS_FORCE, "force"), (mujoco.mjtSensor.mjSENS_TORQUE, "torque")):
+                spec.add_sensor(name=f"{body}_{suffix}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
 
         # Gear: a free body; bore = ring of boxes, keyway along the gear's +x.
         gear = spec.worldbody.add_body(name="gear")
@@ -206,10 +269,14 @@ class GearAssembly:
         visual = gear.add_geom(name="gear_visual", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="gear_visual", rgba=brass)
         visual.contype = visual.conaffinity = 0
         visual.group = 1
-        # Grasp: the fingertips hold the gear's rim; a soft weld stands in for friction. Its
-        # relative pose (the gear's yaw in the hand) is set per episode in reset().
+        # Grasp: the fingertips hold the gear's rim; a weld stands in for their friction. Its
+        # relative pose (the gear's yaw in the hand) is set per episode in reset(). A weld's
+        # stiffness scales with the welded body's inertia, and the gear's is tiny: at MuJoCo's
+        # default impedance it slipped 60 deg in the hand under 0.5 Nm. Near-hard (d = 0.999),
+        # it turns about 0.25 deg per Nm, as a firm grip on a rim does before it slips.
         spec.add_equality(name="grasp", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
-                          name1="device/tool", name2="gear", solref=[0.01, 1.0])
+                          name1="device/tool", name2="gear", solref=[0.002, 1.0],
+                          solimp=[0.999, 0.999, 0.001, 0.5, 2.0])
 
     def bind(self, model: mujoco.MjModel, data: mujoco.MjData, device) -> None:
         self.model, self.data, self.device = model, data, device
@@ -218,31 +285,45 @@ class GearAssembly:
         self._gear_qpos = model.jnt_qposadr[ids(mujoco.mjtObj.mjOBJ_JOINT, "gear_free")]
         self._grasp = ids(mujoco.mjtObj.mjOBJ_EQUALITY, "grasp")
         self._shaft = model.body_mocapid[ids(mujoco.mjtObj.mjOBJ_BODY, "shaft")]
+        self._key_geoms = [ids(mujoco.mjtObj.mjOBJ_GEOM, name) for name in ("key", "key_tip")]
+        self._key_contype = model.geom_contype[self._key_geoms].copy()
+        self._key_conaffinity = model.geom_conaffinity[self._key_geoms].copy()
+        adr = lambda name: int(model.sensor_adr[ids(mujoco.mjtObj.mjOBJ_SENSOR, name)])  # noqa: E731
+        # Axial loads (z of the seat's and the key's support force) and the key's twist (z torque).
+        self._axial_adr = [adr("seat_force") + 2, adr("key_force") + 2]
+        self._twist_adr = adr("key_torque") + 2
         self._tcp_in_tool = (np.linalg.inv(device.ft_pose()) @ device.tcp_pose())[:3, 3]
 
     def reset(self, seed: int) -> None:
-        """Randomize from ``seed``: the shaft's pose, the device's yaw (+-15 deg), how far the gear
-        starts on the shaft and how far its keyway is from the key (``start_*`` ranges); the gear
-        starts grasped, its bore concentric with the shaft."""
+        """Randomize from ``seed`` (:class:`EpisodeParams`, the ranges of the config): the shaft's
+        pose and the fixture's height, the device's yaw (+-15 deg), how far the gear starts on
+        the shaft, how far its keyway is from the key, and the key's and the gear's strength; the
+        gear starts grasped, its bore concentric with the shaft."""
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
-        self.shaft_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.shaft_xy_range_m, c.shaft_xy_range_m, 2)
-        self.shaft_yaw = np.deg2rad(rng.uniform(-c.shaft_yaw_range_deg, c.shaft_yaw_range_deg))
-        device_yaw = self.shaft_yaw + np.deg2rad(rng.uniform(-15, 15))
-        gear_yaw = self.shaft_yaw - np.deg2rad(rng.uniform(*c.start_keyway_offset_range_deg))
+        shaft_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.shaft_xy_range_m, c.shaft_xy_range_m, 2)
+        shaft_yaw = np.deg2rad(rng.uniform(-c.shaft_yaw_range_deg, c.shaft_yaw_range_deg))
+        device_yaw = shaft_yaw + np.deg2rad(rng.uniform(-15, 15))
+        offset = np.deg2rad(rng.uniform(*c.start_keyway_offset_range_deg))
+        engagement = rng.uniform(*c.start_engagement_range_m)
+        self.params = EpisodeParams(shaft_xy, shaft_yaw, rng.uniform(*c.fixture_height_range_m), offset, engagement,
+                                    rng.uniform(*c.strip_torque_range_nm), rng.uniform(*c.crack_force_range_n),
+                                    device_yaw)
         # The gear's world yaw is the tool's plus the yaw in the hand (both about the tool axis).
-        self.gear_yaw_in_hand = gear_yaw - device_yaw
+        self.gear_yaw_in_hand = (shaft_yaw - offset) - device_yaw
         mujoco.mj_resetData(m, d)
-        d.mocap_pos[self._shaft] = [*self.shaft_xy, 0.0]
-        d.mocap_quat[self._shaft] = [np.cos(self.shaft_yaw / 2), 0, 0, np.sin(self.shaft_yaw / 2)]
+        m.geom_contype[self._key_geoms] = self._key_contype
+        m.geom_conaffinity[self._key_geoms] = self._key_conaffinity
+        d.mocap_pos[self._shaft] = [*shaft_xy, self.params.fixture_z_m]
+        d.mocap_quat[self._shaft] = [np.cos(shaft_yaw / 2), 0, 0, np.sin(shaft_yaw / 2)]
         R_tool_gear = _DOWN @ rotation_about_axis(_Z, self.gear_yaw_in_hand)
         q = np.empty(4)
         mujoco.mju_mat2Quat(q, R_tool_gear.reshape(9))
         # relpose = the gear's pose in the tool frame (anchor at the gear's origin).
         m.eq_data[self._grasp, :12] = [0, 0, 0, *self._tcp_in_tool, *q, 1.0, 1.0]
-        gear_z = c.shaft_top_z_m + c.gear_thickness_m / 2 - rng.uniform(*c.start_engagement_range_m)
+        gear_z = self.params.fixture_z_m + c.shaft_top_z_m + c.gear_thickness_m / 2 - engagement
         R = rotation_about_axis(_Z, device_yaw) @ _DOWN
-        start = make_transform(R, np.array([*self.shaft_xy, gear_z]) - R @ self._tcp_in_tool)
+        start = make_transform(R, np.array([*shaft_xy, gear_z]) - R @ self._tcp_in_tool)
         # Jaws straight to the rim (not closing through the gear from zero).
         self.device.place(start, gripper_width_m=2 * c.gear_radius_m)
         T_gear = start @ make_transform(R_tool_gear, self._tcp_in_tool)
@@ -251,16 +332,46 @@ class GearAssembly:
         d.qpos[self._gear_qpos + 3:self._gear_qpos + 7] = q
         d.eq_active[self._grasp] = 1
         self._placed = False
+        self.damage: str | None = None
+        self.peak_twist_nm = self.peak_axial_n = 0.0
+        self._twist = self._axial = 0.0
         mujoco.mj_forward(m, d)
+
+    # --- backwards-compatible views of the episode's draw ---
+    @property
+    def shaft_xy(self) -> np.ndarray:
+        return self.params.shaft_xy_m
+
+    @property
+    def shaft_yaw(self) -> float:
+        return self.params.shaft_yaw_rad
 
     # --- state ---
     @property
     def grasped(self) -> bool:
         return bool(self.data.eq_active[self._grasp])
 
+    def after_step(self) -> None:
+        """Watch the fixture's loads (called after every physics step): a sustained twist on the
+        key above the episode's strip torque shears it, a sustained axial load above the crack
+        force cracks the gear (low-pass with ``damage_time_constant_s``)."""
+        d = self.data
+        gain = float(self.model.opt.timestep) / self.config.damage_time_constant_s
+        self._twist += gain * (abs(float(d.sensordata[self._twist_adr])) - self._twist)
+        self._axial += gain * (float(d.sensordata[self._axial_adr[0]] + d.sensordata[self._axial_adr[1]]) - self._axial)
+        self.peak_twist_nm = max(self.peak_twist_nm, self._twist)
+        self.peak_axial_n = max(self.peak_axial_n, self._axial)
+        if self.damage is None:
+            if self._twist > self.params.strip_torque_nm:
+                self.damage = "key stripped"
+                self.model.geom_contype[self._key_geoms] = 0
+                self.model.geom_conaffinity[self._key_geoms] = 0
+            elif self._axial > self.params.crack_force_n:
+                self.damage = "gear cracked"
+
     def release(self) -> None:
         """Let go of the gear, noting whether it was placed (seated, see :meth:`success`) or dropped."""
-        self._placed = self.grasped and self._seated()
+        self._placed = self.grasped and self.seated()
         self.data.eq_active[self._grasp] = 0
 
     def payload_kg(self) -> float:
@@ -270,22 +381,34 @@ class GearAssembly:
         return make_transform(self.data.xmat[self._gear].reshape(3, 3), self.data.xpos[self._gear].copy())
 
     def shaft_pose(self) -> np.ndarray:
-        return make_transform(rotation_about_axis(_Z, self.shaft_yaw), np.array([*self.shaft_xy, 0.0]))
+        return make_transform(rotation_about_axis(_Z, self.shaft_yaw),
+                              np.array([*self.shaft_xy, self.params.fixture_z_m]))
 
-    def _seated(self) -> bool:
+    def seated(self) -> bool:
         """On the base (within 1 mm; standing on the key is 4 mm up), on the shaft's axis, upright."""
         T = self.object_pose()
-        seated = T[2, 3] < self.config.seated_z_m + 0.001
+        seated = T[2, 3] < self.params.fixture_z_m + self.config.seated_z_m + 0.001
         centred = np.linalg.norm(T[:2, 3] - self.shaft_xy) < 0.002
         upright = T[2, 2] > np.cos(np.deg2rad(5))
         return bool(seated and centred and upright)
 
     def success(self) -> bool:
-        """Placed, not dropped: the gear was seated (:meth:`_seated`) when the fingers let go, and
-        still is. A gear let go above the key and dropped can bounce off the key's edge into the
-        keyway in simulation (from within about 15 deg), which a real one seldom does; counting
-        that would reward letting go early, which is what a policy that cannot feel the key does."""
-        return bool(not self.grasped and self._placed and self._seated())
+        """Strict success, placed: the gear was seated (:meth:`seated`) when the fingers let go,
+        still is, and nothing broke. A gear let go above the key and dropped can bounce off the
+        key's edge into the keyway in simulation (from within about 15 deg), which a real one
+        seldom does; counting that would reward letting go early, which is what a policy that
+        cannot feel the key does."""
+        return bool(not self.grasped and self._placed and self.seated() and self.damage is None)
+
+    def lenient_success(self) -> bool:
+        """Seated and intact now, however it got there (held or let go, placed or dropped)."""
+        return bool(self.seated() and self.damage is None)
+
+    def events(self) -> dict:
+        """What decided the episode, for trial tables: damage (or None) and the peak low-passed
+        twist on the key (Nm) and axial load on the fixture (N), beside the episode's limits."""
+        return {"damage": self.damage, "peak_twist_nm": self.peak_twist_nm, "strip_torque_nm": self.params.strip_torque_nm,
+                "peak_axial_n": self.peak_axial_n, "crack_force_n": self.params.crack_force_n}
 
     def expert(self, seed: int) -> "GearExpert":
         return GearExpert(self, seed)
@@ -294,46 +417,57 @@ class GearAssembly:
 class GearExpert:
     """A force-reactive demonstrator for :class:`GearAssembly`.
 
-    Phases (the decisions use the contact force it feels, as a person's hand would):
+    Phases, each decided from the contact wrench it feels (compensated F/T, as a hand feels it):
 
     slide      press the gear down the round shaft (integral force control on the felt axial
                load, :meth:`_pressed_z`, in every pressing phase: in free sliding the target runs
-               ahead and the gear follows) until the key stops it (load over ``contact_n``);
-    align      still pressing, turn the gear counterclockwise at 15-25 deg/s until it unloads
-               (load under ``drop_n``) or drops 1.5 mm: the keyway met the key;
-    insert     pressing on, the gear slides down onto the base; seated (at the base, pressed
-               with at least half the press force), it keeps pressing for a moment (pause).
-               Like a person, it reacts to the drop late (0.05-0.3 s) and turns on meanwhile,
-               twisting the keyway against the key; feeling the twist, it relaxes its turn
-               toward where the gear is (:meth:`_unwound`). So the demonstrations show what a
-               policy that overshoots must do, and that it is the F/T (a torque about the
-               tool axis) that tells;
-    release    open the weld ("the fingers") and the jaws; retreat 6 cm up.
-    give_up    turned 60 deg without finding the key (does not happen with the task's ranges).
+               ahead and the gear follows) until it lands (load over ``contact_n`` for 0.1 s):
+               standing on the key (a tilting moment, :meth:`_tilted`) -> align; centred (the
+               keyway met the key on the way down) -> insert;
+    align      still pressing, turn counterclockwise at 10-16 deg/s with a limited effort
+               (:meth:`_turn`: the turn slows as the felt twist nears ``effort_nm``, so it never
+               twists harder than that) until the gear drops: the axial load collapses (under
+               ``drop_n``);
+    insert     pressing on, the gear slides down onto the base. Like a person, it reacts to the
+               drop late (0.05-0.3 s) and turns on meanwhile (still effort-limited), then
+               relaxes the twist toward where the gear is (:meth:`_unwound`). Loaded again
+               (over half the press force for 0.1 s): seated -> pause. (A tilting moment no
+               longer tells here: a keyway pushed against the key's side tilts the gear too);
+    pause      keeps pressing for 0.2-0.5 s;
+    release    opens the weld ("the fingers") and the jaws; retreat 6 cm up.
+    give_up    turned 80 deg without a drop (does not happen with the task's ranges).
 
-    In every pressing phase the target's x-y is drawn toward the measured TCP, so the shaft
-    centres the gear. Variation between demonstrations comes from the seed: speed, press force,
-    turning rate and the pause before letting go.
+    What it reads besides the felt wrench: its own hand's pose (the TCP, as proprioception)
+    to start its target there, to draw the target's x-y toward it while pressing (the shaft
+    centres the gear) and to unwind toward it. It never reads the gear's, the key's or the
+    fixture's state, nor the episode's hidden parameters. Variation between demonstrations
+    comes from the seed: speed, press force, effort, turning rate, reaction time and the pause
+    before letting go.
     """
 
     contact_n = 1.5
     drop_n = 0.6
+    tilt_m = 0.0015  # a tilting moment over this x the load: standing on the key's side
     press_time_constant_s = 0.15
+    stiffness_n_per_m = 1500.0  # the device's translational stiffness (sim/controller.py)
     control_hz = 200.0  # how often the recorder asks the expert (its F/T rate)
 
     def __init__(self, task: GearAssembly, seed: int):
         self.task = task
         rng = np.random.default_rng(seed + 10_000)
-        self.speed = rng.uniform(0.7, 1.3)
+        self.speed = rng.uniform(0.8, 1.2)
         self.press_n = rng.uniform(2.5, 4.0)
-        self.turn_rate_rad_s = np.deg2rad(rng.uniform(15.0, 25.0))
+        self.effort_nm = rng.uniform(0.25, 0.45)
+        self.turn_rate_rad_s = np.deg2rad(rng.uniform(10.0, 16.0))
         self.pause_s = rng.uniform(0.0, 0.3)
         self.reaction_s = rng.uniform(0.05, 0.3)  # a person's reaction to the drop: turns on a little
         self.T_tcp_ft = np.linalg.inv(make_transform(np.eye(3), task._tcp_in_tool))
         self.phase = "slide"
         self.done = False
         self._phase_t = 0.0
+        self._since = {"landed": None, "seated": None}
         self._target = None
+        self._turned_rad = 0.0
         self._stop_turning_t = -np.inf  # no turn to finish unless the align phase ran
         self._c = task.config
 
@@ -346,17 +480,31 @@ class GearExpert:
 
     def _enter(self, phase: str, t: float) -> None:
         self.phase, self._phase_t = phase, t
+        self._since = dict.fromkeys(self._since)
+
+    def _held(self, name: str, condition: bool, t: float, duration_s: float) -> bool:
+        """``condition`` has held without a break for ``duration_s`` (a person waits to be sure)."""
+        if not condition:
+            self._since[name] = None
+            return False
+        if self._since[name] is None:
+            self._since[name] = t
+        return t - self._since[name] >= duration_s
+
+    def _tilted(self, wrench: np.ndarray, load: float) -> bool:
+        """Loaded through one side (standing on the key): a moment about x-y of over ``tilt_m`` x load."""
+        return bool(np.linalg.norm(wrench[3:5]) > self.tilt_m * load)
 
     def _pressed_z(self, load: float) -> float:
         """The target's height pressing about ``press_n``: the hand moves its target down while it
         feels less than that and up while it feels more (integral force control, time constant
-        ``press_time_constant_s`` through the device's 1500 N/m). So the commanded motion in
+        ``press_time_constant_s`` through the device's stiffness). So the commanded motion in
         contact is a function of the felt force, as a person's is, and a demonstration shows how
         to correct a press that is too hard or too light, which only the F/T can tell."""
-        gain_m_per_n_s = 1.0 / (1500.0 * self.press_time_constant_s)
+        gain_m_per_n_s = 1.0 / (self.stiffness_n_per_m * self.press_time_constant_s)
         z = self._target[2, 3] - gain_m_per_n_s * (self.press_n - load) / self.control_hz
         # Never let the target run more than twice the nominal press below the tool (a hand would not).
-        return float(max(z, self._tcp()[2, 3] - 2 * self.press_n / 1500.0))
+        return float(max(z, self._tcp()[2, 3] - 2 * self.press_n / self.stiffness_n_per_m))
 
     def _pressed(self, load: float) -> np.ndarray:
         """The target pressed (:meth:`_pressed_z`), its x-y drawn toward the TCP (the shaft centres the gear)."""
@@ -365,9 +513,12 @@ class GearExpert:
         target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - target[:2, 3])
         return target
 
-    def _turned(self, t: float) -> np.ndarray:
-        """The target's orientation turned counterclockwise since the align phase began."""
-        return rotation_about_axis(_Z, self._yaw0 + self.turn_rate_rad_s * self.speed * (t - self._align_t)) @ _DOWN
+    def _turn(self, twist_nm: float) -> np.ndarray:
+        """The target's orientation turned counterclockwise by one control step, slowed as the
+        felt twist (Nm, resisting the turn) nears the hand's effort: never beyond it."""
+        rate = self.turn_rate_rad_s * self.speed * float(np.clip(1.0 - twist_nm / self.effort_nm, 0.0, 1.0))
+        self._turned_rad += rate / self.control_hz
+        return rotation_about_axis(_Z, self._yaw0 + self._turned_rad) @ _DOWN
 
     def _unwound(self) -> np.ndarray:
         """The target's orientation relaxed toward the TCP's (time constant 0.1 s at 200 Hz): the
@@ -376,36 +527,35 @@ class GearExpert:
         return rotation_about_axis(_Z, yaw + 0.05 * np.angle(np.exp(1j * (_yaw(self._tcp()) - yaw)))) @ _DOWN
 
     def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
-        c = self._c
         load = -felt_wrench[2]  # axial: pressing the gear along the tool axis
+        twist = felt_wrench[5]  # about the tool axis, resisting a counterclockwise turn
         if self._target is None:
             self._target = self._tcp()
+            self._yaw0 = _yaw(self._target)
         elapsed = t - self._phase_t
-        width = 2 * c.gear_radius_m
-        on_key_z = c.key_top_z_m + c.gear_thickness_m / 2
+        width = 2 * self._c.gear_radius_m
+        loaded = load > self.contact_n
         if self.phase == "slide":
             self._target = self._pressed(load)
-            if load > self.contact_n and elapsed > 0.15:
-                self._blocked_z, self._yaw0, self._align_t = self._tcp()[2, 3], _yaw(self._target), t
-                self._enter("align", t)
-            elif self._tcp()[2, 3] < on_key_z - 0.002:
-                self._enter("insert", t)  # the keyway happened to be aligned already
+            if elapsed > 0.15 and self._held("landed", loaded, t, 0.1):
+                self._enter("align" if self._tilted(felt_wrench, load) else "insert", t)
         elif self.phase == "align":
             target = self._pressed(load)
-            target[:3, :3] = self._turned(t)
+            target[:3, :3] = self._turn(twist)
             self._target = target
-            if self._tcp()[2, 3] < self._blocked_z - 0.0015 or (load < self.drop_n and elapsed > 0.2):
+            if elapsed > 0.2 and load < self.drop_n:
                 self._stop_turning_t = t + self.reaction_s
                 self._enter("insert", t)
-            elif self.turn_rate_rad_s * self.speed * elapsed > np.deg2rad(60):
+            elif self._turned_rad > np.deg2rad(80):
                 self._enter("give_up", t)
         elif self.phase in ("insert", "pause"):
             target = self._pressed(load)
-            target[:3, :3] = self._turned(t) if t < self._stop_turning_t else self._unwound()
+            target[:3, :3] = self._turn(twist) if t < self._stop_turning_t else self._unwound()
             self._target = target
-            if self.phase == "insert" and self._tcp()[2, 3] < c.seated_z_m + 0.0005 and load > 0.5 * self.press_n:
-                self._enter("pause", t)
-            elif self.phase == "pause" and elapsed > 0.2 + self.pause_s:
+            if self.phase == "insert":
+                if self._held("seated", load > 0.5 * self.press_n, t, 0.1):
+                    self._enter("pause", t)
+            elif elapsed > 0.2 + self.pause_s:
                 self.task.release()
                 self._enter("release", t)
         elif self.phase == "release":
