@@ -1,10 +1,18 @@
-"""Evaluation: trials of a policy in simulation, success rates with honest confidence intervals."""
+"""Evaluation: trials in simulation (a policy, or the expert), success rates with honest
+confidence intervals, and paired contrasts between two methods run on the same seeds.
+
+Every trials table has one row per seed with the same columns, whoever ran it: ``seed``,
+``success`` (strict: the task's own count, e.g. the gear *placed*), ``lenient_success`` (the end
+state only), ``damage`` (what broke, or empty), ``time_to_success_s``, ``mean_force_n``,
+``peak_force_n``, ``duration_s``, ``released_s`` and the task's other events (peak loads and
+their limits). Tables and figures show strict success; the CSVs keep both.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["wilson_interval", "evaluate_policy", "summarize"]
+__all__ = ["wilson_interval", "mcnemar_exact", "evaluate_policy", "evaluate_expert", "summarize", "paired_contrast"]
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float, float]:
@@ -22,12 +30,50 @@ def wilson_interval(successes: int, trials: int, z: float = 1.96) -> tuple[float
     return float(max(0.0, centre - half)), float(min(1.0, centre + half))
 
 
-def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, progress: bool = False):
-    """Run ``policy`` on ``task_name`` for each seed (evaluation seeds, disjoint from the
-    demonstrations'); returns a pandas DataFrame, one row per trial: seed, success,
-    time_to_success_s, mean_force_n, peak_force_n, duration_s, released_s (when the gripper let go,
-    or NaN: letting go too early is how most failures look).
+def mcnemar_exact(a, b) -> dict:
+    """Exact McNemar test of two methods' successes on the same seeds.
 
+    ``a``, ``b``: (n,) booleans, trial k of both on the same seed. Only discordant pairs carry
+    information: under the null hypothesis (equal success probabilities) each of the
+    ``a_only + b_only`` discordant pairs goes either way with probability 1/2, so the two-sided
+    p-value is an exact binomial test of ``a_only`` among them (1.0 without discordant pairs).
+    Paired, it can call a difference that two independent Wilson intervals cannot.
+    """
+    from scipy.stats import binomtest
+
+    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    if a.shape != b.shape or a.ndim != 1 or not len(a):
+        raise ValueError(f"need two equally long 1-D success arrays, got {a.shape} and {b.shape}")
+    a_only, b_only = int(np.sum(a & ~b)), int(np.sum(~a & b))
+    p = binomtest(a_only, a_only + b_only, 0.5).pvalue if a_only + b_only else 1.0
+    return {"pairs": len(a), "both": int(np.sum(a & b)), "a_only": a_only, "b_only": b_only,
+            "neither": int(np.sum(~a & ~b)), "p_value": float(p)}
+
+
+def paired_contrast(trials_a, trials_b, column: str = "success") -> dict:
+    """McNemar (:func:`mcnemar_exact`) of two trials tables run on the same seeds, with both
+    success rates; ValueError naming the seeds when they were not run on the same ones."""
+    seeds_a, seeds_b = list(trials_a["seed"]), list(trials_b["seed"])
+    if sorted(seeds_a) != sorted(seeds_b) or len(set(seeds_a)) != len(seeds_a):
+        only = sorted(set(seeds_a) ^ set(seeds_b))
+        raise ValueError(f"a paired contrast needs both methods on the same seeds, each once; differing: {only[:5]}")
+    a = trials_a.set_index("seed").loc[seeds_a, column].astype(bool).to_numpy()
+    b = trials_b.set_index("seed").loc[seeds_a, column].astype(bool).to_numpy()
+    return {"rate_a": float(a.mean()), "rate_b": float(b.mean()), **mcnemar_exact(a, b)}
+
+
+def _row(seed: int, success: bool, lenient: bool, events: dict, **values) -> dict:
+    damage = events.get("damage")
+    return {"seed": int(seed), "success": bool(success), "lenient_success": bool(lenient), "damage": damage or "",
+            **values, **{k: v for k, v in events.items() if k != "damage"}}
+
+
+def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, ft_donors=None, progress: bool = False):
+    """Run ``policy`` on ``task_name`` for each seed (development or report seeds, never a
+    demonstration's); returns a pandas DataFrame, one row per trial (columns: module docstring).
+
+    ``ft_donors``: episodes (windowing.EpisodeArrays) whose F/T is shown to the policy instead of
+    its own, trial k taking donor k modulo their number, for ``spec.ft_source == "other_trial"``.
     Each trial seeds torch's RNG (the diffusion noise) with its seed, so a trial can be rerun
     alone (for a video) and gives the same result."""
     import pandas as pd
@@ -39,23 +85,55 @@ def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, progress:
     from .sim.tasks import get_task
 
     spec = spec or RolloutSpec()
+    if spec.ft_source == "other_trial" and not ft_donors:
+        raise ValueError("ft_source 'other_trial' needs ft_donors (other trials' F/T)")
     rows = []
-    with Collector(get_task(task_name), RecorderSpec(wrist_px=policy.config.image_px)) as collector:
-        for seed in tqdm(list(seeds), disable=not progress, desc=f"evaluating on {task_name}", unit="trial"):
+    recorder = RecorderSpec(wrist_px=policy.config.image_px) if getattr(policy, "observes", True) else None
+    with Collector(get_task(task_name), recorder) as collector:
+        for k, seed in enumerate(tqdm(list(seeds), disable=not progress, desc=f"evaluating on {task_name}", unit="trial")):
             torch.manual_seed(int(seed))
-            result = rollout(policy, collector.task, int(seed), tool, spec, collector=collector)
-            rows.append({"seed": int(seed), "success": result.success, "time_to_success_s": result.time_to_success_s,
-                         "mean_force_n": result.mean_force_n, "peak_force_n": result.peak_force_n,
-                         "duration_s": result.duration_s, "released_s": result.released_s})
+            donor = ft_donors[k % len(ft_donors)] if spec.ft_source == "other_trial" else None
+            if hasattr(policy, "reset"):
+                policy.reset()
+            r = rollout(policy, collector.task, int(seed), tool, spec, collector=collector, ft_donor=donor)
+            rows.append(_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,
+                             mean_force_n=r.mean_force_n, peak_force_n=r.peak_force_n, duration_s=r.duration_s,
+                             released_s=r.released_s))
+    return pd.DataFrame(rows)
+
+
+def evaluate_expert(task_name: str, seeds, *, progress: bool = False):
+    """The task's scripted demonstrator (privileged: it acts at 200 Hz on the true contact
+    wrench) on ``seeds``: the same columns as :func:`evaluate_policy`; forces are the true
+    contact it felt, ``released_s`` when it began letting go."""
+    import pandas as pd
+    from tqdm import tqdm
+
+    from .sim.collect import Collector
+    from .sim.tasks import get_task
+
+    rows = []
+    with Collector(get_task(task_name), None) as collector:
+        for seed in tqdm(list(seeds), disable=not progress, desc=f"expert on {task_name}", unit="trial"):
+            r = collector.run(int(seed))
+            released = dict(r.phases).get("release")
+            rows.append(_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,
+                             mean_force_n=r.mean_force_n, peak_force_n=r.peak_force_n, duration_s=r.duration_s,
+                             released_s=released))
     return pd.DataFrame(rows)
 
 
 def summarize(trials) -> dict:
-    """Success rate with its Wilson 95 % interval, force statistics, and the mean time to success
-    (None without a success) of a trials DataFrame."""
+    """Strict success rate with its Wilson 95 % interval, the lenient rate, how often each kind of
+    damage happened, force statistics, and the mean time to success (None without a success)."""
     n, k = len(trials), int(trials["success"].sum())
     low, high = wilson_interval(k, n)
     ok = trials["success"].astype(bool)
+    lenient = int(trials["lenient_success"].sum()) if "lenient_success" in trials else None
+    damage = trials["damage"].fillna("") if "damage" in trials else None
     return {"trials": n, "successes": k, "success_rate": k / n, "ci95_low": low, "ci95_high": high,
+            "lenient_successes": lenient, "lenient_rate": lenient / n if lenient is not None else None,
+            "damage": {str(kind): int(count) for kind, count in damage[damage != ""].value_counts().items()}
+            if damage is not None else {},
             "mean_force_n": float(trials["mean_force_n"].mean()), "peak_force_n": float(trials["peak_force_n"].max()),
             "time_to_success_s": float(trials.loc[ok, "time_to_success_s"].mean()) if ok.any() else None}

@@ -44,6 +44,7 @@ __all__ = [
     "interpolate_poses",
     "pose7_from_transform",
     "transform_from_pose7",
+    "pose9_from_transform",
     "pose_errors",
 ]
 
@@ -290,6 +291,13 @@ def pose7_from_transform(T: np.ndarray) -> np.ndarray:
     """(..., 4, 4) -> (..., 7) [x, y, z, qw, qx, qy, qz], the form poses are stored in."""
     T = _check_last_dims("T", T, (4, 4))
     return np.concatenate([T[..., :3, 3], quat_wxyz_from_matrix(T[..., :3, :3])], axis=-1)
+
+
+def pose9_from_transform(T: np.ndarray) -> np.ndarray:
+    """(..., 4, 4) -> (..., 9) [x, y, z, rotation_6d]: a pose as a network input (continuous in
+    the rotation, unlike a quaternion's sign)."""
+    T = _check_last_dims("T", T, (4, 4))
+    return np.concatenate([T[..., :3, 3], rotation_6d_from_matrix(T[..., :3, :3])], axis=-1)
 
 
 def transform_from_pose7(pose: np.ndarray) -> np.ndarray:

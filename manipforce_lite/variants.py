@@ -17,10 +17,12 @@ from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
 __all__ = ["VARIANTS", "ACTION_SOURCES", "variant_config", "load_episodes", "image_size_overrides", "profile_model",
            "profile_train_spec", "train_variant"]
 
-# Switches on FMTConfig: Table I (fmt, rgb_only), Fig. 6 (the ablations), Fig. 7 (the F/T rates).
+# Switches on FMTConfig: Table I (fmt, rgb_only, and the rgb_proprio check), Fig. 7 (the ablations),
+# Fig. 8 (the F/T rates).
 VARIANTS: dict[str, dict] = {
     "fmt": {},
     "rgb_only": {"use_ft": False},
+    "rgb_proprio": {"use_ft": False, "use_proprio": True},
     "no_embeddings": {"use_embeddings": False},
     "no_cross_attention": {"use_cross_attention": False},
     "ft_30hz": {"ft_rate_hz": 30.0},

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import json
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +83,9 @@ class EpisodeArrays:
     Attributes:
         image_time_s: (N,) the image clock. images: name -> (N, H, W, 3) uint8 (may be empty).
         ft_time_s: (M,); ft: (M, 6). action: (N - 1, 10), action k at image_time_s[k].
+        pose: (N, 9) or None: the tracked TCP pose at the image times, tracker frame, as
+            [x, y, z (m), rotation_6d] (``geometry.pose9_from_transform``), the input of the
+            ``rgb_proprio`` baseline.
     """
 
     image_time_s: np.ndarray
@@ -91,6 +94,7 @@ class EpisodeArrays:
     ft: np.ndarray
     action: np.ndarray
     name: str = "episode"
+    pose: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         _check_clock(self.image_time_s, f"{self.name}: image_time_s")
@@ -109,6 +113,12 @@ class EpisodeArrays:
         for key, images in self.images.items():
             if len(images) != len(self.image_time_s):
                 raise ValueError(f"{self.name}: {len(images)} {key} frames for {len(self.image_time_s)} timestamps")
+        if self.pose is not None:
+            if self.pose.shape != (len(self.image_time_s), 9):
+                raise ValueError(f"{self.name}: pose has shape {self.pose.shape}, expected ({len(self.image_time_s)}, 9)")
+            bad = ~np.isfinite(self.pose).all(axis=1)
+            if bad.any():
+                raise ValueError(f"{self.name}: pose {int(np.argmax(bad))} is not finite")
         # Prefix sums for the boxcar filter: mean over any time interval in O(log M).
         self._cumsum = np.vstack([np.zeros((1, self.ft.shape[1])), np.cumsum(self.ft, axis=0)])
 
@@ -117,10 +127,14 @@ class EpisodeArrays:
                      actions: str = "action"):
         """From a training episode (processing.TRAINING_SCHEMA). ``actions``: "action" (from the
         tracked TCP, the paper's) or "target_action" (from the demonstrator's commanded target)."""
+        from .geometry import pose9_from_transform, transform_from_pose7
+
         if actions not in ("action", "target_action"):
             raise ValueError(f"actions must be 'action' or 'target_action', got {actions!r}")
-        return cls(episode["tcp_pose"].time_s, {k: episode[k].data for k in images if k in episode.streams},
-                   episode["ft"].time_s, episode["ft"].data, episode[actions].data, name)
+        tcp = episode["tcp_pose"]
+        return cls(tcp.time_s, {k: episode[k].data for k in images if k in episode.streams},
+                   episode["ft"].time_s, episode["ft"].data, episode[actions].data, name,
+                   pose9_from_transform(transform_from_pose7(tcp.data)))
 
     @classmethod
     def from_store(cls, store: RecordingStore, index: int, images: tuple[str, ...] = ("cam_wide", "cam_close"),
@@ -206,12 +220,15 @@ class Normalizer:
     F/T: zero mean, unit variance per channel. The official code feeds F/T raw: forces of
     several newtons next to torques of a few hundredths of a newton-metre, so the torque channels,
     where alignment shows, are nearly invisible to the network's first layer.
+    Tracked pose (when the episodes carry one): zero mean, unit variance per channel.
     """
 
     action_offset: np.ndarray
     action_scale: np.ndarray
     ft_mean: np.ndarray
     ft_std: np.ndarray
+    pose_mean: np.ndarray = field(default_factory=lambda: np.zeros(9))
+    pose_std: np.ndarray = field(default_factory=lambda: np.ones(9))
 
     @classmethod
     def fit(cls, episodes: list[EpisodeArrays]) -> "Normalizer":
@@ -222,7 +239,12 @@ class Normalizer:
         lo, hi = actions.min(axis=0), actions.max(axis=0)
         scale = np.where(hi - lo > 1e-9, (hi - lo) / 2, 0.0)
         offset = (hi + lo) / 2
-        return cls(offset, scale, ft.mean(axis=0), np.maximum(ft.std(axis=0), 1e-6))
+        pose = [e.pose for e in episodes if e.pose is not None]
+        extra = {}
+        if pose:
+            pose = np.concatenate(pose)
+            extra = {"pose_mean": pose.mean(axis=0), "pose_std": np.maximum(pose.std(axis=0), 1e-6)}
+        return cls(offset, scale, ft.mean(axis=0), np.maximum(ft.std(axis=0), 1e-6), **extra)
 
     def normalize_action(self, a: np.ndarray) -> np.ndarray:
         moving = self.action_scale > 0
@@ -233,6 +255,9 @@ class Normalizer:
 
     def normalize_ft(self, ft: np.ndarray) -> np.ndarray:
         return (ft - self.ft_mean) / self.ft_std
+
+    def normalize_pose(self, pose: np.ndarray) -> np.ndarray:
+        return (pose - self.pose_mean) / self.pose_std
 
     def to_dict(self) -> dict:
         return {k: np.asarray(v).tolist() for k, v in asdict(self).items()}
@@ -311,7 +336,8 @@ class WindowDataset:
 
     An item is a dict of torch tensors: ``cam_wide``/``cam_close`` (T_img, 3, S, S) float in [0, 1],
     ``ft`` (T_ft, 6) normalized, ``action`` (H, 10) normalized, ``action_is_pad`` (H,) bool,
-    ``ft_is_pad`` (T_ft,) bool, ``image_is_pad`` (T_img,) bool.
+    ``ft_is_pad`` (T_ft,) bool, ``image_is_pad`` (T_img,) bool, and ``pose`` (T_img, 9)
+    normalized when the episodes carry a tracked pose.
     """
 
     def __init__(self, episodes: list[EpisodeArrays], spec: WindowSpec, normalizer: Normalizer, *,
@@ -335,6 +361,8 @@ class WindowDataset:
         action, action_pad = action_chunk(arrays.action, np.array([anchor]), self.spec, width)
         out = {"ft": ft[0], "ft_is_pad": ft_pad[0], "action": action[0], "action_is_pad": action_pad[0],
                "image_is_pad": image_pad[0], "anchor_time_s": t_anchor, "frames": frames[0]}
+        if arrays.pose is not None:
+            out["pose"] = arrays.pose[frames[0]]
         for key, images in self.images[e].items():
             out[key] = images[frames[0]]
         return out
@@ -347,6 +375,8 @@ class WindowDataset:
                 "action": torch.from_numpy(self.normalizer.normalize_action(w["action"]).astype(np.float32)),
                 "action_is_pad": torch.from_numpy(w["action_is_pad"]), "ft_is_pad": torch.from_numpy(w["ft_is_pad"]),
                 "image_is_pad": torch.from_numpy(w["image_is_pad"])}
+        if "pose" in w:
+            item["pose"] = torch.from_numpy(self.normalizer.normalize_pose(w["pose"]).astype(np.float32))
         for key in self.images[self.index[i][0]]:
             frames = w[key]
             if self.train and self.shift_px:

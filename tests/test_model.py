@@ -147,3 +147,32 @@ def test_save_and_load_round_trip(tmp_path):
     a = policy.predict_action(obs, generator=torch.Generator().manual_seed(0))
     b = loaded.predict_action(obs, generator=torch.Generator().manual_seed(0))
     assert torch.equal(a, b)
+
+
+def test_rgb_proprio_reads_the_tracked_pose_in_real_units(tmp_path):
+    """The rgb_proprio baseline: RGB tokens plus one token per frame from the tracked pose, which
+    it normalizes with the normalizer's pose statistics; saved and loaded with them."""
+    from manipforce_lite.model import load_policy, save_policy
+
+    norm = Normalizer(np.zeros(10), np.ones(10), np.zeros(6), np.ones(6), np.full(9, 0.3), np.full(9, 0.01))
+    torch.manual_seed(0)
+    policy = FMTPolicy(FMTConfig(**SMALL, use_ft=False, use_proprio=True), norm).eval()
+    assert policy.config.n_obs_tokens == 2 * 4 * 2 + 2
+    obs = _obs(policy.config)
+    del obs["ft"]
+    with pytest.raises(ValueError, match="pose: batch has shape None"):
+        policy.observation_tokens(obs)
+    obs["pose"] = torch.full((2, 2, 9), 0.3)
+    with torch.no_grad():
+        tokens = policy.observation_tokens(dict(obs, pose=(obs["pose"] - 0.3) / 0.01))
+        assert tokens.shape == (2, policy.config.n_obs_tokens, 32)
+        moved = policy.observation_tokens(dict(obs, pose=torch.ones(2, 2, 9)))
+        assert not torch.allclose(tokens[:, -2:], moved[:, -2:])
+        a = policy.predict_action(obs, generator=torch.Generator().manual_seed(1))
+    save_policy(policy, tmp_path / "p")
+    loaded = load_policy(tmp_path / "p").eval()
+    assert torch.equal(loaded.pose_mean, policy.pose_mean) and torch.equal(loaded.pose_std, policy.pose_std)
+    with torch.no_grad():
+        assert torch.allclose(loaded.predict_action(obs, generator=torch.Generator().manual_seed(1)), a)
+    # A policy without the pose keeps the old buffers only (earlier checkpoints load unchanged).
+    assert not hasattr(_policy(), "pose_mean")

@@ -71,7 +71,7 @@ def test_opening_the_gripper_releases(collector):
 
 def test_zeroed_ft_diagnostic(collector):
     policy = ConstantPolicy(HOLD)
-    rollout(policy, collector.task, 6, TOOL, RolloutSpec(max_duration_s=0.1, zero_ft=True), collector=collector)
+    rollout(policy, collector.task, 6, TOOL, RolloutSpec(max_duration_s=0.1, ft_source="zeroed"), collector=collector)
     assert torch.count_nonzero(policy.observations[0]["ft"]) == 0
 
 
@@ -81,21 +81,13 @@ def test_a_random_fmt_policy_runs_and_evaluation_summarizes():
     policy = FMTPolicy(FMTConfig(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1,
                                  decoder_heads=2, num_inference_steps=4), norm).eval()
     trials = evaluate_policy(policy, "gear_assembly", [100_000, 100_001], TOOL, RolloutSpec(max_duration_s=0.4))
-    assert list(trials.columns) == ["seed", "success", "time_to_success_s", "mean_force_n", "peak_force_n", "duration_s",
-                                    "released_s"]
+    assert list(trials.columns[:10]) == ["seed", "success", "lenient_success", "damage", "time_to_success_s",
+                                         "mean_force_n", "peak_force_n", "duration_s", "released_s", "peak_twist_nm"]
     assert len(trials) == 2 and not trials["success"].any()
     summary = summarize(trials)
     assert summary["trials"] == 2 and summary["success_rate"] == 0.0
     assert summary["time_to_success_s"] is None
     assert (summary["ci95_low"], summary["ci95_high"]) == pytest.approx(wilson_interval(0, 2))
-
-
-def test_wilson_interval():
-    low, high = wilson_interval(19, 20)
-    assert 0.76 < low < 0.77 and 0.99 < high <= 1.0
-    assert wilson_interval(0, 20)[0] == 0.0
-    with pytest.raises(ValueError):
-        wilson_interval(3, 2)
 
 
 def test_the_target_never_runs_far_ahead_of_the_tcp(collector):
@@ -145,3 +137,55 @@ def test_the_target_never_turns_far_from_the_tcp(collector):
     R = _limit_rotation(np.eye(3), rotation_about_axis(np.array([0.0, 0, 1]), 0.5), 0.1)
     assert np.isclose(rotation_angle(R), 0.1) and np.allclose(R, rotation_about_axis(np.array([0.0, 0, 1]), 0.1))
     assert np.array_equal(_limit_rotation(np.eye(3), R, 0.2), R)
+
+
+def test_ft_sources_of_the_force_diagnostics(collector):
+    """'shuffled' shows a whole window from an earlier moment of the same trial (real, internally
+    consistent F/T with its timing broken); 'other_trial' the window at the same time of another
+    trial; 'zeroed' zeros. Each is asked for by name."""
+    from manipforce_lite.windowing import EpisodeArrays
+
+    down = HOLD.copy()
+    down[2] = 0.0005
+    spec = RolloutSpec(max_duration_s=2.2, shuffle_min_lag_s=1.0)
+    measured = ConstantPolicy(down)
+    rollout(measured, collector.task, 9, TOOL, spec, collector=collector)
+    shuffled = ConstantPolicy(down)
+    result = rollout(shuffled, collector.task, 9, TOOL, RolloutSpec(max_duration_s=2.2, ft_source="shuffled"),
+                     collector=collector)
+    late = [k for k in range(len(measured.observations)) if k * 8 / 30 > 1.0 + 0.05]
+    assert late
+    log_t, log_w = result.log["ft_t"], result.log["contact_wrench"]
+    for k in late:
+        window = shuffled.observations[k]["ft"][0].numpy().astype(np.float64)
+        assert not np.allclose(window, measured.observations[k]["ft"][0].numpy(), atol=1e-4)
+        # Eight consecutive samples of this very trial, ending at least 1 s before the plan.
+        starts = [i for i in range(len(log_w) - 7) if np.allclose(log_w[i:i + 8], window, atol=1e-4)]
+        assert starts and log_t[starts[0] + 7] <= k * 8 / 30 - 1.0 + 1e-6
+    donor_t = np.arange(0.0, 3.0, 0.005)
+    donor = EpisodeArrays(np.array([0.0, 1.0]), {}, donor_t, np.tile(np.arange(6.0), (len(donor_t), 1)) * donor_t[:, None],
+                          np.zeros((1, 10)), "donor")
+    other = ConstantPolicy(down)
+    result = rollout(other, collector.task, 9, TOOL, RolloutSpec(max_duration_s=0.6, ft_source="other_trial"),
+                     collector=collector, ft_donor=donor)
+    second = other.observations[1]["ft"][0].numpy()  # planned at frame 8: the donor's window ending then
+    assert np.allclose(second[-1], np.arange(6.0) * donor_t[donor_t <= result.log["t"][8] + 1e-9][-1], atol=1e-5)
+    with pytest.raises(ValueError, match="needs an ft_donor"):
+        rollout(other, collector.task, 9, TOOL, RolloutSpec(ft_source="other_trial"), collector=collector)
+    with pytest.raises(ValueError, match="ft_source must be one of"):
+        RolloutSpec(ft_source="shuffle")
+
+
+def test_a_proprio_policy_sees_the_tracked_tcp(collector):
+    """rgb_proprio's observation: the TCP pose of each observed frame in the tracker's frame, with
+    the tracker's noise, as position (m) + rotation_6d."""
+    from manipforce_lite.geometry import pose9_from_transform
+
+    policy = ConstantPolicy(HOLD)
+    policy.config = FMTConfig(image_px=32, use_ft=False, use_proprio=True)
+    rollout(policy, collector.task, 10, TOOL, RolloutSpec(max_duration_s=0.1), collector=collector)
+    pose = policy.observations[0]["pose"]
+    assert pose.shape == (1, 2, 9) and "ft" not in policy.observations[0]
+    truth = pose9_from_transform(np.linalg.inv(collector.camera.T_world_cam) @ collector.device.tcp_pose())
+    assert np.abs(pose[0, -1, :3].numpy() - truth[:3]).max() < 0.003  # within the tracker's noise
+    assert np.abs(pose[0, -1, 3:].numpy() - truth[3:]).max() < 0.01

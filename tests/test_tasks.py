@@ -182,3 +182,39 @@ def test_the_expert_turns_with_a_limited_effort(collector):
         expert._turn(twist)
         step = expert.turn_rate_rad_s * expert.speed / expert.control_hz
         assert np.isclose(expert._turned_rad - before, expected * step)
+
+
+def _blind(collector, seed: int, **parameters):
+    from manipforce_lite.baselines import blind_policy
+    from manipforce_lite.gravity import ToolParams
+    from manipforce_lite.sim.rollout import RolloutSpec, rollout
+
+    policy = blind_policy(collector.task.blind_family(**parameters))
+    tool = ToolParams(0.7, np.array([0.01, 0.01, 0.03]))  # unused: a blind script reads no F/T
+    return rollout(policy, collector.task, seed, tool, RolloutSpec(max_duration_s=policy.duration_s + 1.0),
+                   collector=collector)
+
+
+def test_no_single_blind_turn_fits_every_episode(collector):
+    """The blind family fails where it must: a script that seats the gear in one episode (turned
+    just past that episode's keyway offset) strips the key in an episode whose offset is 20 deg
+    smaller and leaves the gear on the key in one whose offset is 20 deg larger; a script
+    turned past every offset strips the key in every episode it reaches."""
+    task = collector.task
+    offsets = {}
+    for seed in range(50_000, 50_040):
+        task.reset(seed)
+        offsets[seed] = np.degrees(task.params.keyway_offset_rad)
+    middle = min(offsets, key=lambda s: abs(offsets[s] - 35))
+    smaller = min(offsets, key=lambda s: abs(offsets[s] - (offsets[middle] - 20)))
+    larger = min(offsets, key=lambda s: abs(offsets[s] - (offsets[middle] + 20)))
+    fitted = dict(slide_mm=14.0, slide_s=1.5, turn_deg=offsets[middle] + 2.0, turn_rate_deg_s=15.0, press_mm=1.0,
+                  hold_s=0.5)
+    assert _blind(collector, middle, **fitted).success
+    too_far = _blind(collector, smaller, **fitted)
+    assert not too_far.success and too_far.events["damage"] == "key stripped"
+    too_short = _blind(collector, larger, **fitted)
+    assert not too_short.success and not too_short.lenient_success and too_short.events["damage"] is None
+    for seed in (smaller, middle):
+        past_all = _blind(collector, seed, **dict(fitted, turn_deg=70.0))
+        assert not past_all.success and past_all.events["damage"] == "key stripped"

@@ -183,3 +183,29 @@ def test_dataset_items_and_augmentation():
     assert any(shifted)
     batch = next(iter(torch.utils.data.DataLoader(evaluation, batch_size=4)))
     assert batch["cam_wide"].shape == (4, 2, 3, 16, 16) and batch["action_is_pad"].shape == (4, 8)
+
+
+def test_the_tracked_pose_rides_along_the_image_frames():
+    """rgb_proprio's input: each window carries the tracked pose of its observed frames, normalized
+    by statistics of the training episodes; a wrong-sized or non-finite pose is refused by name."""
+    import dataclasses
+
+    rng = np.random.default_rng(0)
+    episodes = [_episode(s) for s in range(2)]
+    episodes = [dataclasses.replace(e, pose=rng.normal(0.3, 0.05, (len(e.image_time_s), 9))) for e in episodes]
+    norm = Normalizer.fit(episodes)
+    allpose = np.concatenate([e.pose for e in episodes])
+    assert np.allclose(norm.pose_mean, allpose.mean(axis=0)) and np.allclose(norm.pose_std, allpose.std(axis=0))
+    data = WindowDataset(episodes, WindowSpec(), norm, image_px=4, train=False)
+    window, item = data.window(5), data[5]
+    assert np.array_equal(window["pose"], episodes[data.index[5][0]].pose[window["frames"]])
+    assert np.allclose(item["pose"].numpy(), (window["pose"] - norm.pose_mean) / norm.pose_std, atol=1e-6)
+    bad = episodes[0].pose.copy()
+    bad[4, 2] = np.nan
+    with pytest.raises(ValueError, match="synthetic 0: pose 4 is not finite"):
+        dataclasses.replace(episodes[0], pose=bad)
+    with pytest.raises(ValueError, match=r"pose has shape \(3, 9\)"):
+        dataclasses.replace(episodes[0], pose=bad[:3])
+    # Without poses nothing changes: no 'pose' in the items, identity statistics.
+    plain = Normalizer.fit([_episode(0)])
+    assert np.array_equal(plain.pose_mean, np.zeros(9)) and "pose" not in WindowDataset([_episode(0)], WindowSpec(), plain, image_px=4)[0]

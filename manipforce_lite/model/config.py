@@ -28,6 +28,9 @@ class FMTConfig:
         horizon, action_dim: H and 10.
         num_train_timesteps, num_inference_steps: DDIM (100 / 16 in the paper).
         use_ft: False is the RGB-only baseline (same backbone, image tokens only).
+        use_proprio: add one token per observed frame from the tracked TCP pose (tracker frame,
+            position + rotation_6d): with ``use_ft=False`` the ``rgb_proprio`` baseline, which
+            asks whether the F/T carries more than the state a camera misses.
         use_embeddings: False drops spatial, frequency-aware and modality embeddings.
         use_cross_attention: False concatenates the tokens without cross-attention.
         freq_align_corners: resample the frequency embedding to the frames with the endpoints
@@ -56,6 +59,7 @@ class FMTConfig:
     num_train_timesteps: int = 100
     num_inference_steps: int = 16
     use_ft: bool = True
+    use_proprio: bool = False
     use_embeddings: bool = True
     use_cross_attention: bool = True
     freq_align_corners: bool = True
@@ -101,8 +105,10 @@ class FMTConfig:
 
     @property
     def n_obs_tokens(self) -> int:
-        """(cameras L T_img + T_ft) x d observation tokens (2 L T_img + T_ft in the paper)."""
-        return self.n_cameras * self.n_image_tokens * self.n_obs_frames + (self.n_ft if self.use_ft else 0)
+        """(cameras L T_img + T_ft) x d observation tokens (2 L T_img + T_ft in the paper), plus
+        T_img pose tokens with ``use_proprio``."""
+        return (self.n_cameras * self.n_image_tokens * self.n_obs_frames + (self.n_ft if self.use_ft else 0)
+                + (self.n_obs_frames if self.use_proprio else 0))
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2)

@@ -10,7 +10,8 @@ from torch import nn
 
 from .config import FMTConfig
 
-__all__ = ["LiteImageEncoder", "Dinov2ImageEncoder", "FTEncoder", "build_image_encoder", "resample_patch_embedding"]
+__all__ = ["LiteImageEncoder", "Dinov2ImageEncoder", "FTEncoder", "PoseEncoder", "build_image_encoder",
+           "resample_patch_embedding"]
 
 
 class LiteImageEncoder(nn.Module):
@@ -131,3 +132,14 @@ class FTEncoder(nn.Module):
     def forward(self, ft: torch.Tensor) -> torch.Tensor:
         x = self.conv(ft.transpose(1, 2)).transpose(1, 2)
         return F.gelu(self.norm(x)) + self.residual(ft)
+
+
+class PoseEncoder(nn.Module):
+    """(B, T_img, 9) normalized tracked poses -> (B, T_img, d): a two-layer MLP per frame."""
+
+    def __init__(self, config: FMTConfig):
+        super().__init__()
+        self.net = nn.Sequential(nn.Linear(9, config.d_model), nn.GELU(), nn.Linear(config.d_model, config.d_model))
+
+    def forward(self, pose: torch.Tensor) -> torch.Tensor:
+        return self.net(pose)

@@ -35,6 +35,8 @@ class MultimodalEmbedding(nn.Module):
         self.spatial = nn.Parameter(torch.randn(config.n_cameras, L, d) * 0.02)
         self.frequency = nn.Parameter(torch.randn(config.n_ft, d) * 0.02)
         self.modality = nn.Parameter(torch.randn(config.n_cameras + 1, d) * 0.02)
+        # The tracked pose (rgb_proprio): a modality embedding of its own, per observed frame.
+        self.pose = nn.Parameter(torch.randn(config.n_obs_frames, d) * 0.02) if config.use_proprio else None
 
     def image_embedding(self) -> torch.Tensor:
         """(cameras, T_img, L, d): spatial + resampled frequency + modality."""
@@ -78,11 +80,12 @@ class Fusion(nn.Module):
         self.norm = nn.LayerNorm(d)
 
     def forward(self, image_tokens: torch.Tensor, ft_tokens: torch.Tensor | None, *,
-                return_attention: bool = False):
-        """image_tokens (B, cameras, T_img, L, d); ft_tokens (B, T_ft, d) or None (RGB-only).
+                pose_tokens: torch.Tensor | None = None, return_attention: bool = False):
+        """image_tokens (B, cameras, T_img, L, d); ft_tokens (B, T_ft, d) or None (RGB-only);
+        pose_tokens (B, T_img, d) or None: extra tokens, appended after the cross-attention.
 
-        Returns (B, cameras T_img L + T_ft, d), and with ``return_attention`` the last block's
-        attention weights (img <- ft, ft <- img), averaged over heads.
+        Returns (B, cameras T_img L + T_ft [+ T_img], d), and with ``return_attention`` the last
+        block's attention weights (img <- ft, ft <- img), averaged over heads.
         """
         B = image_tokens.shape[0]
         if self.embedding is not None:
@@ -96,5 +99,9 @@ class Fusion(nn.Module):
             new_ft, w_ft = to_ft(ft_tokens, img, need_weights=return_attention)
             img, ft_tokens, weights = new_img, new_ft, (w_img, w_ft)
         tokens = img if ft_tokens is None else torch.cat([img, ft_tokens], dim=1)
+        if pose_tokens is not None:
+            if self.embedding is not None and self.embedding.pose is not None:
+                pose_tokens = pose_tokens + self.embedding.pose
+            tokens = torch.cat([tokens, pose_tokens], dim=1)
         tokens = self.norm(self.fc(tokens))
         return (tokens, weights) if return_attention else tokens

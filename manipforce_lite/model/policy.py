@@ -8,20 +8,21 @@ from torch import nn
 
 from ..windowing import Normalizer
 from .config import FMTConfig
-from .encoders import FTEncoder, build_image_encoder
+from .encoders import FTEncoder, PoseEncoder, build_image_encoder
 from .fusion import Fusion
 from .head import DiffusionHead
 
 __all__ = ["FMTPolicy", "CAMERAS", "save_policy", "load_policy"]
 
 CAMERAS = ("cam_wide", "cam_close")
+NORMALIZER_FIELDS = ("action_offset", "action_scale", "ft_mean", "ft_std", "pose_mean", "pose_std")
 
 
 class FMTPolicy(nn.Module):
     """The Frequency-Aware Multimodal Transformer with its diffusion policy head.
 
-    Observations are dicts of tensors: ``cam_wide``/``cam_close`` (B, T_img, 3, S, S) in [0, 1]
-    and ``ft`` (B, T_ft, 6). :meth:`compute_loss` takes a batch of :class:`~manipforce_lite.
+    Observations are dicts of tensors: ``cam_wide``/``cam_close`` (B, T_img, 3, S, S) in [0, 1],
+    ``ft`` (B, T_ft, 6) and, with ``use_proprio``, ``pose`` (B, T_img, 9). :meth:`compute_loss` takes a batch of :class:`~manipforce_lite.
     windowing.WindowDataset` (F/T and actions normalized by the same normalizer);
     :meth:`predict_action` takes F/T in newtons and newton-metres and returns (B, H, 10) actions
     in real units. Building it never needs CUDA; ``.to(device)`` moves it anywhere.
@@ -34,9 +35,10 @@ class FMTPolicy(nn.Module):
         self.config = config
         self.image_encoder = build_image_encoder(config)
         self.ft_encoder = FTEncoder(config) if config.use_ft else None
+        self.pose_encoder = PoseEncoder(config) if config.use_proprio else None
         self.fusion = Fusion(config)
         self.head = DiffusionHead(config)
-        for name in ("action_offset", "action_scale", "ft_mean", "ft_std"):
+        for name in NORMALIZER_FIELDS[:4] + (NORMALIZER_FIELDS[4:] if config.use_proprio else ()):
             self.register_buffer(name, torch.as_tensor(np.asarray(getattr(normalizer, name)), dtype=torch.float32))
         self.scheduler = DDIMScheduler(num_train_timesteps=config.num_train_timesteps, beta_schedule="squaredcos_cap_v2",
                                        prediction_type="epsilon", clip_sample=True, set_alpha_to_one=True, steps_offset=0)
@@ -57,9 +59,14 @@ class FMTPolicy(nn.Module):
             if shape is None or len(shape) != 3 or shape[1:] != (c.n_ft, c.ft_channels):
                 raise ValueError(f"ft: batch has shape {shape}, the config expects (B, {c.n_ft}, {c.ft_channels}) "
                                  f"(T_ft = {c.n_ft} at ft_rate_hz={c.ft_rate_hz})")
+        if c.use_proprio:
+            shape = tuple(obs["pose"].shape) if "pose" in obs else None
+            if shape is None or shape[1:] != (c.n_obs_frames, 9):
+                raise ValueError(f"pose: batch has shape {shape}, the config expects (B, {c.n_obs_frames}, 9) "
+                                 f"(use_proprio: the tracked TCP pose of each observed frame)")
 
     def observation_tokens(self, obs: dict, *, return_attention: bool = False):
-        """(B, N_obs, d) observation tokens; F/T in ``obs`` must already be normalized."""
+        """(B, N_obs, d) observation tokens; F/T and pose in ``obs`` must already be normalized."""
         self.check_observation(obs)
         c = self.config
         images = torch.stack([obs[camera] for camera in CAMERAS[:c.n_cameras]], dim=1)  # B, cams, T, 3, S, S
@@ -67,7 +74,8 @@ class FMTPolicy(nn.Module):
         # Every image of the batch through the backbone at once (both cameras, all frames).
         tokens = self.image_encoder(images.flatten(0, 2)).reshape(B, c.n_cameras, c.n_obs_frames, c.n_image_tokens, -1)
         ft_tokens = self.ft_encoder(obs["ft"]) if c.use_ft else None
-        return self.fusion(tokens, ft_tokens, return_attention=return_attention)
+        pose_tokens = self.pose_encoder(obs["pose"]) if c.use_proprio else None
+        return self.fusion(tokens, ft_tokens, pose_tokens=pose_tokens, return_attention=return_attention)
 
     # --- training ---
     def compute_loss(self, batch: dict) -> torch.Tensor:
@@ -89,10 +97,13 @@ class FMTPolicy(nn.Module):
     @torch.no_grad()
     def predict_action(self, obs: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         """(B, H, 10) actions in real units (metres, rotation_6d, gripper width) by DDIM sampling
-        with ``num_inference_steps`` steps. ``obs['ft']`` is in N and Nm."""
+        with ``num_inference_steps`` steps. ``obs['ft']`` is in N and Nm, ``obs['pose']`` in m and
+        rotation_6d."""
         obs = dict(obs)
         if self.config.use_ft:
             obs["ft"] = self.normalize_ft(obs["ft"])
+        if self.config.use_proprio:
+            obs["pose"] = (obs["pose"] - self.pose_mean) / self.pose_std
         observation = self.observation_tokens(obs)
         B = observation.shape[0]
         x = torch.randn((B, self.config.horizon, self.config.action_dim), generator=generator,
@@ -106,8 +117,8 @@ class FMTPolicy(nn.Module):
 
     def parameter_counts(self) -> dict[str, dict[str, int]]:
         """Parameters per block: trainable and frozen."""
-        blocks = {"image_encoder": self.image_encoder, "ft_encoder": self.ft_encoder, "fusion": self.fusion,
-                  "head": self.head}
+        blocks = {"image_encoder": self.image_encoder, "ft_encoder": self.ft_encoder, "pose_encoder": self.pose_encoder,
+                  "fusion": self.fusion, "head": self.head}
         out = {}
         for name, block in blocks.items():
             params = list(block.parameters()) if block is not None else []
@@ -131,8 +142,8 @@ def save_policy(policy: FMTPolicy, folder) -> None:
     tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
     try:
         write_bytes_atomic(tmp / "config.json", policy.config.to_json().encode())
-        normalizer = Normalizer(*(getattr(policy, k).cpu().double().numpy() for k in
-                                  ("action_offset", "action_scale", "ft_mean", "ft_std")))
+        normalizer = Normalizer(**{k: getattr(policy, k).cpu().double().numpy() for k in NORMALIZER_FIELDS
+                                   if hasattr(policy, k)})
         normalizer.save(tmp / "normalizer.json")
         torch.save(policy.state_dict(), tmp / "weights.pt")
         if folder.exists():

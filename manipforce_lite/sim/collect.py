@@ -75,12 +75,20 @@ class RecorderSpec:
 
 @dataclass
 class EpisodeResult:
-    """One recorded episode, with how it went."""
+    """One recorded episode, with how it went: strict success, the phases the expert went
+    through, and for the expert baseline's tables lenient success, the first time strict
+    success held (s, or None), the contact force the expert felt (N, mean and peak of the true
+    contact at its control rate) and the task's events (damage, peak loads)."""
 
     episode: Episode
     success: bool
     duration_s: float
     phases: list[tuple[str, float]] = field(default_factory=list)
+    lenient_success: bool = False
+    time_to_success_s: float | None = None
+    mean_force_n: float = 0.0
+    peak_force_n: float = 0.0
+    events: dict = field(default_factory=dict)
 
 
 def _clock(duration_s: float, rate_hz: float, rng: np.random.Generator, jitter_s: float = 0.0,
@@ -174,7 +182,8 @@ class Collector:
             buffers: dict[str, tuple[list, list]] = {name: ([], []) for name in RAW_SCHEMA}
             T_cube_in_ft = self.hardware.transform("ft", "cube")
             T_cam_world = np.linalg.inv(self.camera.T_world_cam)
-        phases = []
+        phases, forces = [], []
+        success_t = None
         step = 0
         while step * dt < horizon and not expert.done:
             t = step * dt
@@ -184,6 +193,9 @@ class Collector:
                 payload = task.payload_kg()
                 if payload:
                     felt -= gravity_wrench(g[None], ToolParams(payload, tcp_in_ft))[0]
+                forces.append(float(np.linalg.norm(felt[:3])))
+                if success_t is None and task.success():
+                    success_t = t
                 target, width = expert(t, felt)
                 device.set_target(target)
                 device.set_gripper_width(width)
@@ -197,8 +209,12 @@ class Collector:
         duration = step * dt
         meta = {"kind": "demonstration", "task": task.name, "seed": int(seed), "success": task.success(),
                 "duration_s": duration, "phases": phases}
+        outcome = {"lenient_success": task.lenient_success(),
+                   "time_to_success_s": success_t if success_t is not None or not task.success() else duration,
+                   "mean_force_n": float(np.mean(forces)) if forces else 0.0,
+                   "peak_force_n": float(np.max(forces)) if forces else 0.0, "events": task.events()}
         if not record:
-            return EpisodeResult(Episode({}, meta), task.success(), duration, phases)
+            return EpisodeResult(Episode({}, meta), task.success(), duration, phases, **outcome)
         streams = {}
         for name, (times, values) in buffers.items():
             if not times:
@@ -211,7 +227,7 @@ class Collector:
             streams[name] = Stream(np.array(times), values.astype(np.uint8 if name.startswith("cam") else np.float64))
         meta["recorder"] = {"wrist_px": recorder.wrist_px, "tracker": recorder.tracker,
                             "T_world_tracker": self.camera.T_world_cam.tolist()}
-        return EpisodeResult(Episode(streams, meta), task.success(), duration, phases)
+        return EpisodeResult(Episode(streams, meta), task.success(), duration, phases, **outcome)
 
     def _sample(self, step, t, ticks, cam_steps, buffers, rng, T_cam_world, T_cube_in_ft) -> None:
         """Read every stream whose clock ticks at this physics step."""

@@ -14,7 +14,7 @@ from typing import Protocol
 import mujoco
 import numpy as np
 
-__all__ = ["Task", "Expert", "get_task", "TASKS"]
+__all__ = ["Task", "Expert", "BlindScript", "get_task", "TASKS"]
 
 
 class Expert(Protocol):
@@ -26,9 +26,19 @@ class Expert(Protocol):
     def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]: ...
 
 
+class BlindScript(Protocol):
+    """An open-loop script: actions fixed before the episode starts, whatever happens in it."""
+
+    SPACE: dict[str, tuple[float, float]]  # each parameter's search range
+
+    def actions(self, rate_hz: float = 30.0) -> np.ndarray:
+        """(N, 10) TCP-frame delta actions, one per frame at ``rate_hz``."""
+
+
 class Task(Protocol):
     name: str
     max_duration_s: float
+    blind_family: type  # a BlindScript dataclass: the task's family of open-loop scripts
 
     def build(self, spec: mujoco.MjSpec) -> None:
         """Add the task's objects to a scene that holds the device (prefix ``device/``)."""

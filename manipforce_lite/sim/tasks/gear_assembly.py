@@ -51,13 +51,14 @@ wall boxes and a floor; chamfers are convex meshes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import mujoco
 import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 
-__all__ = ["GearAssemblyConfig", "EpisodeParams", "GearAssembly", "GearExpert"]
+__all__ = ["GearAssemblyConfig", "EpisodeParams", "GearAssembly", "GearExpert", "GearBlindScript"]
 
 _Z = np.array([0.0, 0.0, 1.0])
 _DOWN = np.diag([1.0, -1.0, -1.0])  # tool axis pointing down, cube toward the tracker (-y)
@@ -174,11 +175,54 @@ class EpisodeParams:
     device_yaw_rad: float = field(default=0.0)
 
 
+@dataclass(frozen=True)
+class GearBlindScript:
+    """One open-loop script of the blind baseline's family: what an operator who can neither see
+    nor feel would repeat in every episode. At 30 Hz, as TCP-frame deltas with the gripper on the
+    gear's rim (40 mm): slide the target ``slide_mm`` along the tool axis in ``slide_s``; turn it
+    ``turn_deg`` counterclockwise seen from above (the demonstrator's way: turned the other way
+    the keyway meets the key only after 300 deg) at ``turn_rate_deg_s``; press ``press_mm``
+    further in 0.3 s; hold ``hold_s``; open to 80 mm in 0.5 s. :attr:`SPACE` bounds each
+    parameter for the search (``baselines.search_blind_scripts``)."""
+
+    slide_mm: float = 16.0
+    slide_s: float = 1.5
+    turn_deg: float = 40.0
+    turn_rate_deg_s: float = 20.0
+    press_mm: float = 3.0
+    hold_s: float = 0.5
+
+    SPACE: ClassVar[dict[str, tuple[float, float]]] = {
+        "slide_mm": (4.0, 24.0), "slide_s": (0.5, 3.0), "turn_deg": (0.0, 90.0), "turn_rate_deg_s": (5.0, 40.0),
+        "press_mm": (0.0, 10.0), "hold_s": (0.0, 1.5)}
+
+    def actions(self, rate_hz: float = 30.0) -> np.ndarray:
+        """(N, 10) actions [dp (m), rotation_6d, gripper width (m)], one per frame at ``rate_hz``."""
+        hold = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 2 * 0.020])
+
+        def phase(duration_s: float, dz_m: float = 0.0, yaw_rad: float = 0.0, width_m: float | None = None):
+            n = max(int(round(duration_s * rate_hz)), 1 if (dz_m or yaw_rad) else 0)
+            a = np.tile(hold, (n, 1))
+            if n:
+                a[:, 2] = dz_m / n  # the tool axis points down, into the shaft
+                # Counterclockwise from above is about the tool's -z (it points down).
+                R = rotation_about_axis(_Z, -yaw_rad / n)
+                a[:, 3:9] = np.concatenate([R[:, 0], R[:, 1]])
+                if width_m is not None:
+                    a[:, 9] = width_m
+            return a
+
+        turn_s = self.turn_deg / self.turn_rate_deg_s
+        return np.concatenate([phase(self.slide_s, dz_m=self.slide_mm / 1000), phase(turn_s, yaw_rad=np.deg2rad(self.turn_deg)),
+                               phase(0.3, dz_m=self.press_mm / 1000), phase(self.hold_s), phase(0.5, width_m=0.08)])
+
+
 class GearAssembly:
     """The task (see the module docstring). One object serves one episode at a time."""
 
     name = "gear_assembly"
     max_duration_s = 20.0
+    blind_family = GearBlindScript  # the open-loop scripts of the blind baseline
 
     def __init__(self, config: GearAssemblyConfig = GearAssemblyConfig()):
         self.config = config
@@ -414,6 +458,7 @@ class GearAssembly:
         return GearExpert(self, seed)
 
 
+
 class GearExpert:
     """A force-reactive demonstrator for :class:`GearAssembly`.
 
@@ -579,3 +624,4 @@ class GearExpert:
 def _yaw(T: np.ndarray) -> float:
     """Heading of a tool pointing down (R = R_z(yaw) diag(1, -1, -1)), rad."""
     return float(np.arctan2(T[1, 0], T[0, 0]))
+

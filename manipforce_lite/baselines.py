@@ -1,0 +1,130 @@
+"""Baselines that say what a success rate means: the best blind script of a task, found by
+searching the task's family of open-loop scripts on development seeds.
+
+A task tests perception only if no open-loop script solves it. Each task declares a family
+(``task.blind_family``: a dataclass whose ``SPACE`` bounds its parameters, and whose
+``actions()`` are the script's TCP-frame deltas); :func:`search_blind_scripts` samples it with
+a scrambled Sobol sequence, runs every point on a few development seeds, reruns the best ones
+on more, and returns the best script. Only that script is then evaluated on report seeds, like
+any trained policy (``evaluate.evaluate_policy`` with :func:`blind_policy`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from .gravity import ToolParams
+
+__all__ = ["blind_policy", "sample_blind_scripts", "search_blind_scripts", "load_blind_script"]
+
+
+def blind_policy(script, n_action_steps: int = 8):
+    """A policy that executes ``script``'s actions whatever it observes (``sim.rollout.ReplayPolicy``)."""
+    from .sim.rollout import ReplayPolicy
+
+    return ReplayPolicy(script.actions(), n_action_steps)
+
+
+def sample_blind_scripts(family: type, n_points: int, seed: int) -> list:
+    """``n_points`` scripts of ``family`` spread over its ``SPACE`` (scrambled Sobol, seeded)."""
+    from scipy.stats import qmc
+
+    names = list(family.SPACE)
+    low = np.array([family.SPACE[k][0] for k in names])
+    high = np.array([family.SPACE[k][1] for k in names])
+    # A power of two keeps the Sobol sequence balanced; extra points are dropped.
+    n = 1 << max(int(np.ceil(np.log2(max(n_points, 1)))), 0)
+    points = qmc.scale(qmc.Sobol(len(names), scramble=True, seed=seed).random(n), low, high)[:n_points]
+    return [family(**{k: float(v) for k, v in zip(names, row)}) for row in points]
+
+
+def _run_scripts(task_name: str, scripts: list, seeds: list[int], tool: dict, max_duration_s: float,
+                 n_action_steps: int) -> list[tuple[int, int]]:
+    """(strict, lenient) successes of each script over ``seeds``: one process's share of a search."""
+    from .sim.collect import Collector
+    from .sim.rollout import RolloutSpec, rollout
+    from .sim.tasks import get_task
+
+    tool_params = ToolParams.from_dict(tool)
+    counts = []
+    with Collector(get_task(task_name), None) as collector:
+        for script in scripts:
+            policy = blind_policy(script, n_action_steps)
+            # The trial lasts the script and a second to settle, within the evaluation's limit.
+            spec = RolloutSpec(n_action_steps=n_action_steps, max_duration_s=min(policy.duration_s + 1.0, max_duration_s))
+            strict = lenient = 0
+            for seed in seeds:
+                policy.reset()
+                result = rollout(policy, collector.task, seed, tool_params, spec, collector=collector)
+                strict, lenient = strict + result.success, lenient + result.lenient_success
+            counts.append((strict, lenient))
+    return counts
+
+
+def _evaluate_points(task_name, scripts, seeds, tool, max_duration_s, n_action_steps, workers) -> list:
+    if workers <= 1 or len(scripts) < 2:
+        return _run_scripts(task_name, scripts, seeds, tool.to_dict(), max_duration_s, n_action_steps)
+    import multiprocessing
+
+    shares = [scripts[k::workers] for k in range(workers)]
+    # spawn, not fork: the parent may hold torch threads and GL contexts.
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(_run_scripts, task_name, share, seeds, tool.to_dict(), max_duration_s, n_action_steps)
+                   for share in shares]
+        results = [f.result() for f in futures]
+    counts = [None] * len(scripts)
+    for k, share_counts in enumerate(results):
+        counts[k::workers] = share_counts
+    return counts
+
+
+def search_blind_scripts(task_name: str, seeds: list[int], tool: ToolParams, *, n_points: int = 128,
+                         first_seeds: int = 4, keep: int = 16, max_duration_s: float = 15.0,
+                         n_action_steps: int = 8, seed: int = 0, workers: int = 1):
+    """Search the blind family of ``task_name`` on development ``seeds`` (successive halving).
+
+    Every one of ``n_points`` Sobol points runs on the first ``first_seeds`` seeds; the ``keep``
+    best (strict, then lenient successes) run on all ``seeds``; the best of those over all seeds
+    is the blind baseline. Returns (best script, pandas DataFrame of every point: its parameters,
+    ``stage1_successes``, ``stage1_lenient`` and, for the kept ones, ``successes``, ``lenient``
+    and ``trials`` over all seeds). ``workers`` > 1 runs the points in that many processes.
+    """
+    import pandas as pd
+
+    from .sim.tasks import get_task
+
+    seeds = [int(s) for s in seeds]
+    if len(seeds) < first_seeds or first_seeds < 1 or keep < 1:
+        raise ValueError(f"need 1 <= first_seeds <= len(seeds) and keep >= 1, got {first_seeds}, {len(seeds)}, {keep}")
+    family = get_task(task_name).blind_family
+    scripts = sample_blind_scripts(family, n_points, seed)
+    stage1 = _evaluate_points(task_name, scripts, seeds[:first_seeds], tool, max_duration_s, n_action_steps, workers)
+    table = pd.DataFrame([dataclasses.asdict(s) for s in scripts])
+    table["stage1_successes"] = [c[0] for c in stage1]
+    table["stage1_lenient"] = [c[1] for c in stage1]
+    best = table.sort_values(["stage1_successes", "stage1_lenient"], ascending=False, kind="stable").index[:keep]
+    stage2 = _evaluate_points(task_name, [scripts[i] for i in best], seeds, tool, max_duration_s, n_action_steps, workers)
+    for column in ("successes", "lenient", "trials"):
+        table[column] = pd.NA
+    for i, (strict, lenient) in zip(best, stage2):
+        table.loc[i, ["successes", "lenient", "trials"]] = [strict, lenient, len(seeds)]
+    ranked = table.loc[best].sort_values(["successes", "lenient"], ascending=False, kind="stable")
+    return scripts[int(ranked.index[0])], table
+
+
+def load_blind_script(task_name: str, path: str | Path):
+    """The script a search saved as JSON (its parameters) for ``task_name``'s family."""
+    import json
+
+    from .sim.tasks import get_task
+
+    values = json.loads(Path(path).read_text())
+    family = get_task(task_name).blind_family
+    unknown = set(values) - {f.name for f in dataclasses.fields(family)}
+    if unknown:
+        raise ValueError(f"{path}: not parameters of {family.__name__}: {sorted(unknown)}")
+    return family(**values)

@@ -1,0 +1,65 @@
+import numpy as np
+import pandas as pd
+import pytest
+from scipy.stats import binomtest
+
+from manipforce_lite.evaluate import evaluate_expert, mcnemar_exact, paired_contrast, summarize, wilson_interval
+
+
+def test_wilson_interval():
+    low, high = wilson_interval(19, 20)
+    assert 0.76 < low < 0.77 and 0.99 < high <= 1.0
+    assert wilson_interval(0, 20)[0] == 0.0
+    with pytest.raises(ValueError):
+        wilson_interval(3, 2)
+
+
+def test_mcnemar_counts_only_discordant_pairs():
+    a = np.array([1, 1, 1, 1, 1, 1, 1, 0, 0, 0], bool)
+    b = np.array([1, 1, 0, 0, 0, 0, 0, 0, 0, 1], bool)
+    result = mcnemar_exact(a, b)
+    assert (result["both"], result["a_only"], result["b_only"], result["neither"]) == (2, 5, 1, 2)
+    assert result["p_value"] == pytest.approx(binomtest(5, 6, 0.5).pvalue)  # 0.21875
+    assert result["p_value"] == pytest.approx(0.21875)
+    # Concordant pairs change nothing; no discordant pair at all gives p = 1.
+    more = mcnemar_exact(np.concatenate([a, np.ones(30, bool)]), np.concatenate([b, np.ones(30, bool)]))
+    assert more["p_value"] == result["p_value"]
+    assert mcnemar_exact(a, a)["p_value"] == 1.0
+    # 20 of 20 discordant pairs one way: a difference two Wilson intervals of 20 trials could miss.
+    assert mcnemar_exact(np.ones(20, bool), np.zeros(20, bool))["p_value"] < 1e-5
+    with pytest.raises(ValueError):
+        mcnemar_exact(a, b[:5])
+
+
+def _trials(seeds, success, lenient=None, damage=None):
+    n = len(seeds)
+    return pd.DataFrame({"seed": seeds, "success": success, "lenient_success": lenient if lenient is not None else success,
+                         "damage": damage if damage is not None else [""] * n, "mean_force_n": np.ones(n),
+                         "peak_force_n": np.arange(n, dtype=float), "time_to_success_s": np.full(n, 2.0)})
+
+
+def test_paired_contrast_aligns_by_seed_and_refuses_other_seeds():
+    a = _trials([3, 1, 2], [True, False, True])
+    b = _trials([1, 2, 3], [True, False, False])  # another order: seed 1 fails for a, succeeds for b
+    result = paired_contrast(a, b)
+    assert (result["a_only"], result["b_only"], result["both"]) == (2, 1, 0)
+    assert result["rate_a"] == pytest.approx(2 / 3) and result["rate_b"] == pytest.approx(1 / 3)
+    with pytest.raises(ValueError, match="same seeds"):
+        paired_contrast(a, _trials([1, 2, 4], [True, True, True]))
+
+
+def test_summary_reports_strict_lenient_and_damage():
+    trials = _trials([1, 2, 3, 4], [True, False, False, False], lenient=[True, True, False, False],
+                     damage=["", "", "key stripped", "key stripped"])
+    s = summarize(trials)
+    assert (s["successes"], s["lenient_successes"]) == (1, 2) and s["success_rate"] == 0.25
+    assert s["damage"] == {"key stripped": 2} and s["peak_force_n"] == 3.0
+    assert (s["ci95_low"], s["ci95_high"]) == pytest.approx(wilson_interval(1, 4))
+
+
+def test_the_expert_baseline_has_the_trials_columns():
+    trials = evaluate_expert("gear_assembly", [50_000, 50_001])
+    assert list(trials.columns[:4]) == ["seed", "success", "lenient_success", "damage"]
+    assert trials["success"].all() and (trials["damage"] == "").all()
+    assert (trials["released_s"] < trials["time_to_success_s"] + 1e-9).all()  # placed, then counted
+    assert (trials["peak_twist_nm"] < trials["strip_torque_nm"]).all()
