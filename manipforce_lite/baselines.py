@@ -42,16 +42,21 @@ def sample_blind_scripts(family: type, n_points: int, seed: int) -> list:
     return [family(**{k: float(v) for k, v in zip(names, row)}) for row in points]
 
 
-def _run_scripts(task_name: str, scripts: list, seeds: list[int], tool: dict, max_duration_s: float,
+def _task(task):
+    from .sim.tasks import get_task
+
+    return get_task(task) if isinstance(task, str) else task
+
+
+def _run_scripts(task, scripts: list, seeds: list[int], tool: dict, max_duration_s: float,
                  n_action_steps: int) -> list[tuple[int, int]]:
     """(strict, lenient) successes of each script over ``seeds``: one process's share of a search."""
     from .sim.collect import Collector
     from .sim.rollout import RolloutSpec, rollout
-    from .sim.tasks import get_task
 
     tool_params = ToolParams.from_dict(tool)
     counts = []
-    with Collector(get_task(task_name), None) as collector:
+    with Collector(_task(task), None) as collector:
         for script in scripts:
             policy = blind_policy(script, n_action_steps)
             # The trial lasts the script and a second to settle, within the evaluation's limit.
@@ -65,15 +70,15 @@ def _run_scripts(task_name: str, scripts: list, seeds: list[int], tool: dict, ma
     return counts
 
 
-def _evaluate_points(task_name, scripts, seeds, tool, max_duration_s, n_action_steps, workers) -> list:
-    if workers <= 1 or len(scripts) < 2:
-        return _run_scripts(task_name, scripts, seeds, tool.to_dict(), max_duration_s, n_action_steps)
+def _evaluate_points(task, scripts, seeds, tool, max_duration_s, n_action_steps, workers) -> list:
+    if workers <= 1 or len(scripts) < 4 * workers:  # a process costs seconds to start
+        return _run_scripts(task, scripts, seeds, tool.to_dict(), max_duration_s, n_action_steps)
     import multiprocessing
 
     shares = [scripts[k::workers] for k in range(workers)]
     # spawn, not fork: the parent may hold torch threads and GL contexts.
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-        futures = [pool.submit(_run_scripts, task_name, share, seeds, tool.to_dict(), max_duration_s, n_action_steps)
+        futures = [pool.submit(_run_scripts, task, share, seeds, tool.to_dict(), max_duration_s, n_action_steps)
                    for share in shares]
         results = [f.result() for f in futures]
     counts = [None] * len(scripts)
@@ -82,10 +87,11 @@ def _evaluate_points(task_name, scripts, seeds, tool, max_duration_s, n_action_s
     return counts
 
 
-def search_blind_scripts(task_name: str, seeds: list[int], tool: ToolParams, *, n_points: int = 128,
+def search_blind_scripts(task, seeds: list[int], tool: ToolParams, *, n_points: int = 128,
                          first_seeds: int = 4, keep: int = 16, max_duration_s: float = 15.0,
                          n_action_steps: int = 8, seed: int = 0, workers: int = 1):
-    """Search the blind family of ``task_name`` on development ``seeds`` (successive halving).
+    """Search the blind family of ``task`` (a name, or a task object with its own config) on
+    development ``seeds`` (successive halving).
 
     Every one of ``n_points`` Sobol points runs on the first ``first_seeds`` seeds; the ``keep``
     best (strict, then lenient successes) run on all ``seeds``; the best of those over all seeds
@@ -95,19 +101,17 @@ def search_blind_scripts(task_name: str, seeds: list[int], tool: ToolParams, *, 
     """
     import pandas as pd
 
-    from .sim.tasks import get_task
-
     seeds = [int(s) for s in seeds]
     if len(seeds) < first_seeds or first_seeds < 1 or keep < 1:
         raise ValueError(f"need 1 <= first_seeds <= len(seeds) and keep >= 1, got {first_seeds}, {len(seeds)}, {keep}")
-    family = get_task(task_name).blind_family
+    family = _task(task).blind_family
     scripts = sample_blind_scripts(family, n_points, seed)
-    stage1 = _evaluate_points(task_name, scripts, seeds[:first_seeds], tool, max_duration_s, n_action_steps, workers)
+    stage1 = _evaluate_points(task, scripts, seeds[:first_seeds], tool, max_duration_s, n_action_steps, workers)
     table = pd.DataFrame([dataclasses.asdict(s) for s in scripts])
     table["stage1_successes"] = [c[0] for c in stage1]
     table["stage1_lenient"] = [c[1] for c in stage1]
     best = table.sort_values(["stage1_successes", "stage1_lenient"], ascending=False, kind="stable").index[:keep]
-    stage2 = _evaluate_points(task_name, [scripts[i] for i in best], seeds, tool, max_duration_s, n_action_steps, workers)
+    stage2 = _evaluate_points(task, [scripts[i] for i in best], seeds, tool, max_duration_s, n_action_steps, workers)
     for column in ("successes", "lenient", "trials"):
         table[column] = pd.NA
     for i, (strict, lenient) in zip(best, stage2):

@@ -88,6 +88,8 @@ class TrainSizes:
         batch_size: windows per step (the paper: 64).
         lr: peak learning rate (the paper: 1e-4 over far more steps).
         warmup_steps: linear warm-up before the cosine decay.
+        n_training_seeds: how many times FMT and RGB-only are trained, from different seeds, so
+            their spread across training runs can be reported (1: no spread).
     """
 
     steps: int
@@ -95,9 +97,11 @@ class TrainSizes:
     batch_size: int
     lr: float
     warmup_steps: int
+    n_training_seeds: int = 1
 
     def __post_init__(self) -> None:
-        if min(self.steps, self.ablation_steps, self.batch_size) < 1 or self.lr <= 0 or self.warmup_steps < 0:
+        if min(self.steps, self.ablation_steps, self.batch_size, self.n_training_seeds) < 1 or self.lr <= 0 \
+                or self.warmup_steps < 0:
             raise ValueError(f"invalid training sizes: {self}")
 
 
@@ -106,17 +110,29 @@ class EvalSizes:
     """Sizes of chapter 08 (evaluation in MuJoCo).
 
     Attributes:
-        n_trials: trials of FMT and of RGB-only (the paper: 20 per task).
-        n_ablation_trials: trials of each ablation and of each force diagnostic.
+        n_trials: report seeds of Table I: every method (FMT, RGB-only, rgb_proprio, the blind
+            script, the expert) on the same ones, so contrasts are paired (the paper: 20 per task).
+        n_ablation_trials: report seeds of each ablation (the first of Table I's).
+        n_diagnostic_trials: report seeds of each force-use diagnostic (the first of Table I's).
         max_duration_s: time limit of a trial, seconds.
+        n_blind_points: open-loop scripts the blind search tries (Sobol points of the family).
+        n_blind_first_seeds: development seeds every point runs on.
+        n_blind_keep, n_blind_seeds: the best points rerun on this many development seeds.
     """
 
     n_trials: int
     n_ablation_trials: int
+    n_diagnostic_trials: int
     max_duration_s: float
+    n_blind_points: int = 128
+    n_blind_first_seeds: int = 4
+    n_blind_keep: int = 16
+    n_blind_seeds: int = 16
 
     def __post_init__(self) -> None:
-        if self.n_trials < 1 or self.n_ablation_trials < 1 or self.max_duration_s <= 0:
+        if min(self.n_trials, self.n_ablation_trials, self.n_diagnostic_trials, self.n_blind_points,
+               self.n_blind_first_seeds, self.n_blind_keep) < 1 or self.max_duration_s <= 0 \
+                or self.n_blind_seeds < self.n_blind_first_seeds:
             raise ValueError(f"invalid evaluation sizes: {self}")
 
 
@@ -142,19 +158,22 @@ PROFILES: dict[str, Profile] = {
                      tracking=TrackingSizes(n_calibration_views=8, duration_s=2.0, n_waypoints=3),
                      demos=DemoSizes(n_demos=2, n_success_seeds=4, wrist_px=64),
                      training=TrainSizes(steps=4, ablation_steps=2, batch_size=4, lr=3e-4, warmup_steps=1),
-                     evaluation=EvalSizes(n_trials=1, n_ablation_trials=1, max_duration_s=0.5)),
+                     evaluation=EvalSizes(n_trials=1, n_ablation_trials=1, n_diagnostic_trials=1, max_duration_s=0.5,
+                                          n_blind_points=2, n_blind_first_seeds=1, n_blind_keep=1, n_blind_seeds=1)),
     "quick": Profile("quick", seed=0,
                      gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
                      tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
                      demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
                      training=TrainSizes(steps=4000, ablation_steps=600, batch_size=32, lr=3e-4, warmup_steps=200),
-                     evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, max_duration_s=10.0)),
+                     evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, n_diagnostic_trials=20, max_duration_s=12.0)),
     "full": Profile("full", seed=0,
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),
                     tracking=TrackingSizes(n_calibration_views=60, duration_s=40.0, n_waypoints=24),
                     demos=DemoSizes(n_demos=100, n_success_seeds=200, wrist_px=96),
-                    training=TrainSizes(steps=8000, ablation_steps=8000, batch_size=64, lr=1e-4, warmup_steps=500),
-                    evaluation=EvalSizes(n_trials=20, n_ablation_trials=20, max_duration_s=15.0)),
+                    training=TrainSizes(steps=8000, ablation_steps=8000, batch_size=64, lr=1e-4, warmup_steps=500,
+                                        n_training_seeds=3),
+                    evaluation=EvalSizes(n_trials=40, n_ablation_trials=40, n_diagnostic_trials=40, max_duration_s=15.0,
+                                         n_blind_points=256, n_blind_seeds=32)),
 }
 
 

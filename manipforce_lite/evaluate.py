@@ -68,8 +68,14 @@ def _row(seed: int, success: bool, lenient: bool, events: dict, **values) -> dic
             **values, **{k: v for k, v in events.items() if k != "damage"}}
 
 
-def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, ft_donors=None, progress: bool = False):
-    """Run ``policy`` on ``task_name`` for each seed (development or report seeds, never a
+def _task(task):
+    from .sim.tasks import get_task
+
+    return get_task(task) if isinstance(task, str) else task
+
+
+def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, progress: bool = False):
+    """Run ``policy`` on ``task`` (a name, or a task object with its own config) for each seed (development or report seeds, never a
     demonstration's); returns a pandas DataFrame, one row per trial (columns: module docstring).
 
     ``ft_donors``: episodes (windowing.EpisodeArrays) whose F/T is shown to the policy instead of
@@ -82,15 +88,15 @@ def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, ft_donors
 
     from .sim.collect import Collector, RecorderSpec
     from .sim.rollout import RolloutSpec, rollout
-    from .sim.tasks import get_task
 
     spec = spec or RolloutSpec()
     if spec.ft_source == "other_trial" and not ft_donors:
         raise ValueError("ft_source 'other_trial' needs ft_donors (other trials' F/T)")
     rows = []
     recorder = RecorderSpec(wrist_px=policy.config.image_px) if getattr(policy, "observes", True) else None
-    with Collector(get_task(task_name), recorder) as collector:
-        for k, seed in enumerate(tqdm(list(seeds), disable=not progress, desc=f"evaluating on {task_name}", unit="trial")):
+    task = _task(task)
+    with Collector(task, recorder) as collector:
+        for k, seed in enumerate(tqdm(list(seeds), disable=not progress, desc=f"evaluating on {task.name}", unit="trial")):
             torch.manual_seed(int(seed))
             donor = ft_donors[k % len(ft_donors)] if spec.ft_source == "other_trial" else None
             if hasattr(policy, "reset"):
@@ -102,19 +108,19 @@ def evaluate_policy(policy, task_name: str, seeds, tool, spec=None, *, ft_donors
     return pd.DataFrame(rows)
 
 
-def evaluate_expert(task_name: str, seeds, *, progress: bool = False):
-    """The task's scripted demonstrator (privileged: it acts at 200 Hz on the true contact
+def evaluate_expert(task, seeds, *, progress: bool = False):
+    """The scripted demonstrator of ``task`` (a name or a task object) (privileged: it acts at 200 Hz on the true contact
     wrench) on ``seeds``: the same columns as :func:`evaluate_policy`; forces are the true
     contact it felt, ``released_s`` when it began letting go."""
     import pandas as pd
     from tqdm import tqdm
 
     from .sim.collect import Collector
-    from .sim.tasks import get_task
 
     rows = []
-    with Collector(get_task(task_name), None) as collector:
-        for seed in tqdm(list(seeds), disable=not progress, desc=f"expert on {task_name}", unit="trial"):
+    task = _task(task)
+    with Collector(task, None) as collector:
+        for seed in tqdm(list(seeds), disable=not progress, desc=f"expert on {task.name}", unit="trial"):
             r = collector.run(int(seed))
             released = dict(r.phases).get("release")
             rows.append(_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,

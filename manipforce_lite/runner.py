@@ -75,8 +75,9 @@ def training_store(profile, out_dir: str | Path):
 
 
 def results_table(out_dir: str | Path) -> str:
-    """The evaluation's results (notebook 08's JSON in ``out_dir``) as a text table: Table I,
-    the ablations and F/T rates, the force diagnostics; '' if notebook 08 has not run."""
+    """The evaluation's results (notebook 08's JSON in ``out_dir``) as a text table: Table I with
+    its baselines and the paired McNemar p-value of FMT against each, the ablations and F/T rates,
+    the force diagnostics; '' if notebook 08 has not run."""
     import json
 
     path = Path(out_dir) / "08_mujoco_evaluation.json"
@@ -84,16 +85,24 @@ def results_table(out_dir: str | Path) -> str:
         return ""
     results = json.loads(path.read_text())
     paper = results["paper_table_1"]
-    lines = [f"gear assembly, profile {results['profile']}, seed {results['seed']}, evaluation seeds "
-             f"{results['evaluation_seeds'][0]}-{results['evaluation_seeds'][1]}",
-             f"{'':30s} {'success':>8s} {'95 % CI':>11s} {'trials':>6s} {'mean F [N]':>10s} {'paper':>6s}"]
+    lines = [f"{results.get('task', 'gear_assembly')}, profile {results['profile']}, seed {results['seed']}, report seeds "
+             f"{results['report_seeds'][0]}-{results['report_seeds'][1]}",
+             f"{'':34s} {'success':>8s} {'95 % CI':>11s} {'trials':>6s} {'lenient':>7s} {'mean F [N]':>10s} "
+             f"{'p vs FMT':>8s} {'paper':>6s}"]
 
-    def row(label: str, s: dict, paper_rate: str = "") -> str:
-        return (f"{label:30s} {s['success_rate']:8.2f} {s['ci95_low']:5.2f}-{s['ci95_high']:4.2f} {s['trials']:6d} "
-                f"{s['mean_force_n']:10.2f} {paper_rate:>6s}")
+    def row(label: str, s: dict, p_value: float | None = None, paper_rate: float | None = None) -> str:
+        lenient = "" if s.get("lenient_rate") is None else f"{s['lenient_rate']:.2f}"
+        return (f"{label:34s} {s['success_rate']:8.2f} {s['ci95_low']:5.2f}-{s['ci95_high']:4.2f} {s['trials']:6d} "
+                f"{lenient:>7s} {s['mean_force_n']:10.2f} {'' if p_value is None else f'{p_value:.4f}':>8s} "
+                f"{'' if paper_rate is None else f'{paper_rate:.2f}':>6s}")
 
-    lines += [row("Table I: RGB-only", results["table_1"]["rgb_only"], f"{paper['rgb_only']:.2f}"),
-              row("Table I: FMT", results["table_1"]["fmt"], f"{paper['fmt']:.2f}")]
-    lines += [row(f"ablation: {k}", v) for k, v in results["ablations"].items()]
-    lines += [row(f"FMT, {k}", v) for k, v in results["diagnostics"].items()]
+    contrasts = results.get("table_1_contrasts", {})
+    papers = {"FMT": paper.get("fmt"), "RGB-only": paper.get("rgb_only")}
+    for label, s in results["table_1"].items():
+        p_value = contrasts.get(label, {}).get("p_value")
+        lines.append(row(f"Table I: {label}", s, p_value, papers.get(label)))
+    ablation_p = results.get("ablation_contrasts", {})
+    lines += [row(f"ablation: {k}", v, ablation_p.get(k, {}).get("p_value")) for k, v in results["ablations"].items()]
+    diagnostic_p = results.get("diagnostic_contrasts", {})
+    lines += [row(f"FMT, F/T {k}", v, diagnostic_p.get(k, {}).get("p_value")) for k, v in results["diagnostics"].items()]
     return "\n".join(lines)

@@ -5,6 +5,7 @@ and one function that trains any of them on a training store, shared by notebook
 from __future__ import annotations
 
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -14,8 +15,8 @@ from .recording import RecordingStore
 from .train import TrainSpec, checkpoint_key, run_key, train
 from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
 
-__all__ = ["VARIANTS", "ACTION_SOURCES", "variant_config", "load_episodes", "image_size_overrides", "profile_model",
-           "profile_train_spec", "train_variant"]
+__all__ = ["VARIANTS", "ACTION_SOURCES", "TABLE_I_VARIANTS", "TrainingRun", "table_i_runs", "variant_config",
+           "load_episodes", "image_size_overrides", "profile_model", "profile_train_spec", "train_variant"]
 
 # Switches on FMTConfig: Table I (fmt, rgb_only, and the rgb_proprio check), Fig. 7 (the ablations),
 # Fig. 8 (the F/T rates).
@@ -33,6 +34,33 @@ VARIANTS: dict[str, dict] = {
 # Which stream of a training episode becomes the action: the paper's deltas of the tracked TCP,
 # or the deltas of the target the demonstrator commanded (recorded only in simulation).
 ACTION_SOURCES = {"tracked": "action", "commanded": "target_action"}
+
+
+# The trained methods of Table I: FMT, the paper's RGB-only baseline, and the skeptic's check
+# (RGB plus the tracked TCP pose: is it force, or state the camera misses, that helps?).
+TABLE_I_VARIANTS = ("fmt", "rgb_only", "rgb_proprio")
+SEEDED_VARIANTS = ("fmt", "rgb_only")  # trained ``n_training_seeds`` times (their spread is reported)
+
+
+@dataclass(frozen=True)
+class TrainingRun:
+    """One trained policy of a profile: its ``folder`` under runs/<profile>/, the ``variant`` and
+    the training seed (data split, initial weights, batches and noise all derive from it)."""
+
+    folder: str
+    variant: str
+    seed: int
+
+
+def table_i_runs(profile) -> list[TrainingRun]:
+    """The policies notebook 06 trains and notebook 08 evaluates for Table I: each of
+    TABLE_I_VARIANTS from the profile's seed (``06_<variant>``) and, for FMT and RGB-only,
+    ``n_training_seeds - 1`` more (``06_<variant>_seed<k>``, training seed profile.seed + k)."""
+    runs = []
+    for variant in TABLE_I_VARIANTS:
+        n = profile.training.n_training_seeds if variant in SEEDED_VARIANTS else 1
+        runs += [TrainingRun(f"06_{variant}" + (f"_seed{k}" if k else ""), variant, profile.seed + k) for k in range(n)]
+    return runs
 
 
 def variant_config(variant: str, preset: str = "lite", **overrides) -> FMTConfig:

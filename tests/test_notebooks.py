@@ -67,6 +67,10 @@ def test_03_demonstrations_smoke(tmp_path):
     results = json.loads((tmp_path / "03_demonstrations.json").read_text())
     assert results["profile"] == "smoke" and results["demonstrations"] == 2
     assert results["demonstrations_successful"] == 2 and results["expert_success"]["rate"] == 1.0
+    assert results["expert_success"]["damage"] == {} and results["expert_success"]["seeds"][0] == 50_000
+    # What the wrist cameras see of the 4 mm drop: a few pixels at the profile's 64 px, more at 256.
+    drop = results["drop_pixels_over_30_grey_levels"]
+    assert max(drop["64_px"]["cam_close"]) < 50 < min(drop["256_px"]["cam_close"])
     assert results["integration_error"] < 1e-9
     assert results["free_space_ft_peak_n"] < 1.0
     assert results["tcp_error_mm"]["truth_tracker_median"] < 1.0
@@ -114,12 +118,13 @@ def chapters_dir(tmp_path_factory):
 def test_06_training_smoke(chapters_dir):
     run_notebook(NOTEBOOKS[5], "smoke", chapters_dir)
     results = json.loads((chapters_dir / "06_training.json").read_text())
-    assert set(results["models"]) == {"FMT", "RGB-only"} and results["actions"] == "commanded"
+    assert set(results["models"]) == {"FMT", "RGB-only", "RGB + tracked pose"} and results["actions"] == "commanded"
     for model in results["models"].values():
         assert model["steps"] == 4 and np.isfinite(model["val_loss"]) and model["reloaded predicts the same"]
         assert model["last.pt [MB]"] > model["policy/ [MB]"] > 0
     assert results["models"]["RGB-only"]["parameters [M]"] < results["models"]["FMT"]["parameters [M]"]
-    for name in ("06_loss_curves.png", "06_fmt/policy/weights.pt", "06_rgb_only/last.pt"):
+    assert results["models"]["RGB-only"]["parameters [M]"] < results["models"]["RGB + tracked pose"]["parameters [M]"]
+    for name in ("06_loss_curves.png", "06_fmt/policy/weights.pt", "06_rgb_only/last.pt", "06_rgb_proprio/policy/config.json"):
         assert (chapters_dir / name).stat().st_size > 0
 
 
@@ -138,15 +143,27 @@ def test_07_ablations_smoke(chapters_dir):
 def test_08_mujoco_evaluation_smoke(chapters_dir):
     run_notebook(NOTEBOOKS[7], "smoke", chapters_dir)
     results = json.loads((chapters_dir / "08_mujoco_evaluation.json").read_text())
-    assert results["evaluation_seeds"] == [100_000, 100_000]  # evaluation seeds, never demonstration seeds
-    for name in ("fmt", "rgb_only"):
-        summary = results["table_1"][name]
+    assert results["report_seeds"] == [900_000, 900_000]  # report seeds, never demonstration or development seeds
+    methods = ["blind script", "RGB-only", "RGB + tracked pose", "FMT", "expert (privileged)"]
+    assert list(results["table_1"]) == methods
+    for label in methods:
+        summary = results["table_1"][label]
         assert summary["trials"] == 1 and 0.0 <= summary["ci95_low"] <= summary["ci95_high"] <= 1.0
+        assert summary["lenient_rate"] is not None
+    assert set(results["table_1_contrasts"]) == set(methods) - {"FMT"}
+    assert all(0.0 <= c["p_value"] <= 1.0 and c["pairs"] == 1 for c in results["table_1_contrasts"].values())
+    for name in ("fmt", "rgb_only", "rgb_proprio", "blind", "expert"):
         assert (chapters_dir / f"08_trials_{name}.csv").stat().st_size > 0
+    # The blind baseline: searched on development seeds, its best script kept with the search's table.
+    assert results["blind_search"]["seeds"][0] >= 50_000 and results["blind_search"]["seeds"][1] < 100_000
+    assert set(results["blind_search"]["script"]) == {"slide_mm", "slide_s", "turn_deg", "turn_rate_deg_s", "press_mm",
+                                                      "hold_s"}
+    assert (chapters_dir / "08_blind_search.csv").stat().st_size > 0
     # the ablations' FMT reference has its own file; it must not replace Table I's
     assert (chapters_dir / "08_trials_07_fmt.csv").stat().st_size > 0
-    assert len(results["ablations"]) == 7 and set(results["diagnostics"]) == {
-        "F/T as measured", "F/T zeroed", "F/T shuffled in time"}
+    assert len(results["ablations"]) == 7 and set(results["ablation_contrasts"]) == set(results["ablations"]) - {"FMT"}
+    assert set(results["diagnostics"]) == {"as measured", "zeroed", "shuffled", "from another trial"}
+    assert set(results["diagnostic_contrasts"]) == {"zeroed", "shuffled", "from another trial"}
     assert set(results["replays"]) == {"tracked TCP", "commanded target"}
     assert all((chapters_dir / v["gif"]).stat().st_size > 0 for v in results["videos"].values())
     assert results["videos"]  # at least one rollout to watch

@@ -80,7 +80,7 @@ def test_a_random_fmt_policy_runs_and_evaluation_summarizes():
     norm = Normalizer(np.zeros(10), np.full(10, 0.001), np.zeros(6), np.ones(6))
     policy = FMTPolicy(FMTConfig(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1,
                                  decoder_heads=2, num_inference_steps=4), norm).eval()
-    trials = evaluate_policy(policy, "gear_assembly", [100_000, 100_001], TOOL, RolloutSpec(max_duration_s=0.4))
+    trials = evaluate_policy(policy, "gear_assembly", [50_000, 50_001], TOOL, RolloutSpec(max_duration_s=0.4))
     assert list(trials.columns[:10]) == ["seed", "success", "lenient_success", "damage", "time_to_success_s",
                                          "mean_force_n", "peak_force_n", "duration_s", "released_s", "peak_twist_nm"]
     assert len(trials) == 2 and not trials["success"].any()

@@ -6,25 +6,30 @@ from manipforce_lite.evaluate import wilson_interval
 from manipforce_lite.runner import notebook_paths, results_table
 
 
-def _summary(k, n, force):
+def _summary(k, n, force, lenient=None):
     low, high = wilson_interval(k, n)
     return {"trials": n, "successes": k, "success_rate": k / n, "ci95_low": low, "ci95_high": high,
-            "mean_force_n": force, "peak_force_n": 3 * force}
+            "lenient_rate": (lenient if lenient is not None else k) / n, "mean_force_n": force, "peak_force_n": 3 * force}
 
 
 def test_results_table_reads_notebook_08(tmp_path):
     assert results_table(tmp_path) == ""  # notebook 08 has not run
-    results = {"profile": "quick", "seed": 0, "evaluation_seeds": [100_000, 100_019],
+    results = {"profile": "quick", "seed": 0, "task": "gear_assembly", "report_seeds": [900_000, 900_019],
                "paper_table_1": {"fmt": 0.95, "rgb_only": 0.35},
-               "table_1": {"fmt": _summary(15, 20, 3.2), "rgb_only": _summary(4, 20, 1.5)},
-               "ablations": {"F/T 30 Hz": _summary(5, 10, 2.0)}, "diagnostics": {"F/T zeroed": _summary(1, 10, 6.0)}}
+               "table_1": {"blind script": _summary(1, 20, 4.0), "RGB-only": _summary(4, 20, 1.5, lenient=9),
+                           "FMT": _summary(15, 20, 3.2)},
+               "table_1_contrasts": {"blind script": {"p_value": 0.0001}, "RGB-only": {"p_value": 0.0023}},
+               "ablations": {"F/T 30 Hz": _summary(5, 10, 2.0)}, "ablation_contrasts": {"F/T 30 Hz": {"p_value": 0.5}},
+               "diagnostics": {"zeroed": _summary(1, 20, 6.0)}, "diagnostic_contrasts": {"zeroed": {"p_value": 0.001}}}
     (tmp_path / "08_mujoco_evaluation.json").write_text(json.dumps(results))
     lines = results_table(tmp_path).splitlines()
-    assert "profile quick, seed 0" in lines[0] and "100000-100019" in lines[0]
+    assert "profile quick, seed 0" in lines[0] and "900000-900019" in lines[0]
     fmt = next(line for line in lines if line.startswith("Table I: FMT"))
     assert fmt.split()[3:5] == ["0.75", f"{wilson_interval(15, 20)[0]:.2f}-{wilson_interval(15, 20)[1]:.2f}"]
     assert fmt.split()[-1] == "0.95" and "20" in fmt.split()
-    assert any(line.startswith("ablation: F/T 30 Hz") for line in lines)
+    rgb = next(line for line in lines if line.startswith("Table I: RGB-only")).split()
+    assert rgb[-2:] == ["0.0023", "0.35"] and "0.45" in rgb  # p vs FMT, the paper; the lenient rate 9/20
+    assert any(line.startswith("ablation: F/T 30 Hz") and "0.5000" in line for line in lines)
     assert any(line.startswith("FMT, F/T zeroed") for line in lines)
 
 

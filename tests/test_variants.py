@@ -66,3 +66,20 @@ def test_image_size_overrides():
     assert image_size_overrides(64) == {"image_px": 64, "lite_grid": 4}
     assert image_size_overrides(256, "paper") == {"image_px": 256}  # DINOv2's grid comes from its patches
     assert variant_config("fmt", **image_size_overrides(96)).n_image_tokens == 36
+
+
+def test_table_i_runs_name_each_training_seed():
+    import dataclasses
+
+    from manipforce_lite.config import get_profile
+    from manipforce_lite.variants import table_i_runs
+
+    quick = get_profile("quick", seed=3)
+    assert [(r.folder, r.variant, r.seed) for r in table_i_runs(quick)] == [
+        ("06_fmt", "fmt", 3), ("06_rgb_only", "rgb_only", 3), ("06_rgb_proprio", "rgb_proprio", 3)]
+    three = dataclasses.replace(quick, training=dataclasses.replace(quick.training, n_training_seeds=3))
+    folders = [r.folder for r in table_i_runs(three)]
+    assert folders == ["06_fmt", "06_fmt_seed1", "06_fmt_seed2", "06_rgb_only", "06_rgb_only_seed1",
+                       "06_rgb_only_seed2", "06_rgb_proprio"]
+    assert [r.seed for r in table_i_runs(three)][:3] == [3, 4, 5]
+    assert get_profile("full").training.n_training_seeds == 3

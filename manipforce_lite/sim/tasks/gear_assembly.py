@@ -247,7 +247,7 @@ class GearAssembly:
         fixture = spec.worldbody.add_body(name="shaft", mocap=True, pos=[*c.nominal_xy_m, 0.0])
         steel, brass, dark = [0.55, 0.57, 0.6, 1], [0.78, 0.62, 0.25, 1], [0.3, 0.3, 0.32, 1]
         riser = fixture.add_geom(name="fixture_riser", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[0, 0, -0.01],
-                                 size=[c.base_radius_m + 0.004, 0.01], rgba=dark)
+                                 size=[c.base_radius_m, 0.01], rgba=dark)
         riser.contype = riser.conaffinity = 0
         # Base and shaft on one body, the key on another: each body's force and torque sensors
         # read what the gear puts on it.
@@ -368,12 +368,8 @@ class GearAssembly:
         gear_z = self.params.fixture_z_m + c.shaft_top_z_m + c.gear_thickness_m / 2 - engagement
         R = rotation_about_axis(_Z, device_yaw) @ _DOWN
         start = make_transform(R, np.array([*shaft_xy, gear_z]) - R @ self._tcp_in_tool)
-        # Jaws straight to the rim (not closing through the gear from zero).
-        self.device.place(start, gripper_width_m=2 * c.gear_radius_m)
-        T_gear = start @ make_transform(R_tool_gear, self._tcp_in_tool)
-        d.qpos[self._gear_qpos:self._gear_qpos + 3] = T_gear[:3, 3]
-        mujoco.mju_mat2Quat(q, T_gear[:3, :3].reshape(9))
-        d.qpos[self._gear_qpos + 3:self._gear_qpos + 7] = q
+        self._T_tool_gear = make_transform(R_tool_gear, self._tcp_in_tool)
+        self._place(start)
         d.eq_active[self._grasp] = 1
         self._placed = False
         self.damage: str | None = None
@@ -381,7 +377,26 @@ class GearAssembly:
         self._twist = self._axial = 0.0
         mujoco.mj_forward(m, d)
 
-    # --- backwards-compatible views of the episode's draw ---
+    def _place(self, T_world_ft: np.ndarray) -> None:
+        """Device at rest at ``T_world_ft`` holding the gear in this episode's grasp (no physics)."""
+        # Jaws straight to the rim (not closing through the gear from zero).
+        self.device.place(T_world_ft, gripper_width_m=2 * self.config.gear_radius_m)
+        T_gear = T_world_ft @ self._T_tool_gear
+        q = np.empty(4)
+        mujoco.mju_mat2Quat(q, np.ascontiguousarray(T_gear[:3, :3]).reshape(9))
+        self.data.qpos[self._gear_qpos:self._gear_qpos + 7] = [*T_gear[:3, 3], *q]
+        mujoco.mj_forward(self.model, self.data)
+
+    def place_gear(self, height_m: float) -> None:
+        """Put the device, still holding the gear at the current tool yaw, with the gear's centre
+        ``height_m`` above the fixture, on the shaft's axis (kinematic, for rendering: what the
+        cameras see of the gear standing on the key, ``key_top_z_m + thickness / 2``, and seated,
+        ``seated_z_m``)."""
+        R = self.device.ft_pose()[:3, :3]
+        gear = np.array([*self.shaft_xy, self.params.fixture_z_m + height_m])
+        self._place(make_transform(R, gear - R @ self._tcp_in_tool))
+
+    # --- views of the episode's draw ---
     @property
     def shaft_xy(self) -> np.ndarray:
         return self.params.shaft_xy_m
