@@ -1,5 +1,6 @@
 """``manipforce-lite`` command line: run the notebooks (``reproduce``) without opening Jupyter,
-record demonstrations (``collect``), train a policy (``train``), evaluate it in simulation
+record demonstrations (``collect``), train a policy (``train``), search a task's blind scripts
+(``search-blind``), evaluate a policy, a blind script or the expert in simulation
 (``evaluate``), print the device's marker sheets (``markers``)."""
 
 from __future__ import annotations
@@ -46,8 +47,12 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--val-fraction", type=float, default=0.1)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--device", default="cpu")
-    ev = commands.add_parser("evaluate", help="run a trained policy on evaluation seeds; writes a CSV of trials")
-    ev.add_argument("--policy", required=True, help="a policy folder (train's OUT/policy)")
+    ev = commands.add_parser("evaluate", help="run a trained policy, a blind script or the expert in simulation; "
+                                              "writes a CSV of trials")
+    who = ev.add_mutually_exclusive_group(required=True)
+    who.add_argument("--policy", help="a policy folder (train's OUT/policy)")
+    who.add_argument("--blind", help="a blind script's parameters (search-blind's OUT)")
+    who.add_argument("--expert", action="store_true", help="the task's scripted demonstrator (privileged)")
     ev.add_argument("--task", default="gear_assembly")
     ev.add_argument("--trials", type=int, default=20)
     ev.add_argument("--tool-from", required=True, help="training store whose episodes carry the identified tool")
@@ -55,6 +60,17 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--max-duration", type=float, default=15.0, help="seconds per trial")
     ev.add_argument("--seeds", choices=["development", "report"], default="development",
                     help="development seeds while tuning; report seeds only for a final table")
+    sb = commands.add_parser("search-blind", help="search a task's open-loop scripts on development seeds; writes "
+                                                  "the best script (JSON) and the search table (CSV beside it)")
+    sb.add_argument("--task", default="gear_assembly")
+    sb.add_argument("--out", required=True, help="JSON path of the best script")
+    sb.add_argument("--tool-from", required=True, help="training store whose episodes carry the identified tool")
+    sb.add_argument("--points", type=int, default=128)
+    sb.add_argument("--first-seeds", type=int, default=4)
+    sb.add_argument("--keep", type=int, default=16)
+    sb.add_argument("--seeds", type=int, default=16, help="development seeds the kept points rerun on")
+    sb.add_argument("--max-duration", type=float, default=15.0, help="seconds per trial")
+    sb.add_argument("--workers", type=int, default=2)
     args = parser.parse_args(argv)
 
     if args.command == "reproduce":
@@ -80,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         _train(args)
     elif args.command == "evaluate":
         _evaluate(args)
+    elif args.command == "search-blind":
+        _search_blind(args)
     elif args.command == "markers":
         from .markers import write_print_sheets
 
@@ -107,24 +125,53 @@ def _train(args) -> None:
           f"{history['seconds']:.0f} s")
 
 
-def _evaluate(args) -> None:
-    from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS
-    from .evaluate import evaluate_policy, summarize
-    from .files import write_bytes_atomic
+def _tool(store_path: str):
     from .gravity import ToolParams
-    from .model import load_policy
     from .recording import RecordingStore
+
+    return ToolParams.from_dict(RecordingStore.open(store_path).meta(0)["tool"])
+
+
+def _evaluate(args) -> None:
+    from .baselines import blind_policy, load_blind_script
+    from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS
+    from .evaluate import evaluate_expert, evaluate_policy, summarize
+    from .files import write_bytes_atomic
+    from .model import load_policy
     from .sim.rollout import RolloutSpec
 
-    policy = load_policy(args.policy).eval()
-    tool = ToolParams.from_dict(RecordingStore.open(args.tool_from).meta(0)["tool"])
     seeds = (REPORT_SEEDS if args.seeds == "report" else DEVELOPMENT_SEEDS).seeds(args.trials)
-    trials = evaluate_policy(policy, args.task, seeds,
-                             tool, RolloutSpec(max_duration_s=args.max_duration), progress=True)
+    if args.expert:
+        trials = evaluate_expert(args.task, seeds, progress=True)
+    else:
+        policy = load_policy(args.policy).eval() if args.policy else blind_policy(load_blind_script(args.task, args.blind))
+        trials = evaluate_policy(policy, args.task, seeds, _tool(args.tool_from),
+                                 RolloutSpec(max_duration_s=args.max_duration), progress=True)
     write_bytes_atomic(args.out, trials.to_csv(index=False).encode())
     summary = summarize(trials)
     print(f"{args.task}: {summary['successes']}/{summary['trials']} = {summary['success_rate']:.0%} "
-          f"(95 % CI {summary['ci95_low']:.0%}-{summary['ci95_high']:.0%}); trials in {args.out}")
+          f"(95 % CI {summary['ci95_low']:.0%}-{summary['ci95_high']:.0%}), lenient {summary['lenient_successes']}, "
+          f"damage {summary['damage'] or 'none'}; {args.seeds} seeds {seeds[0]}-{seeds[-1]}; trials in {args.out}")
+
+
+def _search_blind(args) -> None:
+    import dataclasses
+    from pathlib import Path
+
+    from .baselines import search_blind_scripts
+    from .config import DEVELOPMENT_SEEDS
+    from .files import write_bytes_atomic, write_json_atomic
+
+    seeds = DEVELOPMENT_SEEDS.seeds(args.seeds, offset=1000)
+    best, table = search_blind_scripts(args.task, seeds, _tool(args.tool_from), n_points=args.points,
+                                       first_seeds=args.first_seeds, keep=args.keep, max_duration_s=args.max_duration,
+                                       workers=args.workers)
+    out = Path(args.out)
+    write_json_atomic(out, dataclasses.asdict(best))
+    write_bytes_atomic(out.with_suffix(".csv"), table.to_csv(index=False).encode())
+    kept = table.dropna(subset=["successes"]).sort_values("successes", ascending=False).iloc[0]
+    print(f"{args.task}: best of {len(table)} scripts {int(kept['successes'])}/{int(kept['trials'])} on development "
+          f"seeds {seeds[0]}-{seeds[-1]}: {best}; {out}, {out.with_suffix('.csv')}")
 
 
 if __name__ == "__main__":

@@ -37,5 +37,19 @@ def test_train_then_evaluate_from_the_command_line(tmp_path, capsys):
     assert main(["evaluate", "--policy", str(tmp_path / "run" / "policy"), "--trials", "1", "--tool-from",
                  str(tmp_path / "train.zarr"), "--out", str(tmp_path / "trials.csv"), "--max-duration", "0.3"]) == 0
     trials = pd.read_csv(tmp_path / "trials.csv")
-    assert len(trials) == 1 and trials["seed"][0] == 100_000 and not trials["success"][0]
+    assert len(trials) == 1 and trials["seed"][0] == 50_000 and not trials["success"][0]  # a development seed
     assert "gear_assembly: 0/1" in capsys.readouterr().out
+
+
+def test_blind_search_and_the_baselines_from_the_command_line(tmp_path, capsys):
+    _training_store(tmp_path / "train.zarr", n_episodes=1)
+    assert main(["search-blind", "--out", str(tmp_path / "blind.json"), "--tool-from", str(tmp_path / "train.zarr"),
+                 "--points", "2", "--first-seeds", "1", "--keep", "1", "--seeds", "1", "--max-duration", "1.0"]) == 0
+    assert "best of 2 scripts" in capsys.readouterr().out and (tmp_path / "blind.csv").exists()
+    assert main(["evaluate", "--blind", str(tmp_path / "blind.json"), "--trials", "1", "--tool-from",
+                 str(tmp_path / "train.zarr"), "--out", str(tmp_path / "blind_trials.csv"), "--max-duration", "1.0",
+                 "--seeds", "report"]) == 0
+    assert pd.read_csv(tmp_path / "blind_trials.csv")["seed"][0] == 900_000
+    assert main(["evaluate", "--expert", "--trials", "1", "--tool-from", str(tmp_path / "train.zarr"),
+                 "--out", str(tmp_path / "expert.csv")]) == 0
+    assert bool(pd.read_csv(tmp_path / "expert.csv")["success"][0])

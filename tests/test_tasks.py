@@ -145,7 +145,7 @@ def test_turning_past_the_key_strips_it(collector):
 def test_a_keyway_that_starts_aligned_needs_no_turn():
     with Collector(GearAssembly(GearAssemblyConfig(start_keyway_offset_range_deg=(0.0, 0.0))), None) as c:
         result = c.run(3)
-    assert result.success and [p for p, _ in result.phases] == ["slide", "insert", "pause", "release", "retreat"]
+    assert result.success and [p for p, _ in result.phases] == ["slide", "insert", "pause", "release"]
 
 
 def test_unknown_task():

@@ -494,7 +494,11 @@ class GearExpert:
                (over half the press force for 0.1 s): seated -> pause. (A tilting moment no
                longer tells here: a keyway pushed against the key's side tilts the gear too);
     pause      keeps pressing for 0.2-0.5 s;
-    release    opens the weld ("the fingers") and the jaws; retreat 6 cm up.
+    release    opens the weld ("the fingers") and the jaws, and holds still for 0.5 s: the
+               demonstration ends there. (It used to lift the hand 6 cm in 0.8 s: 5 mm per frame,
+               a hundred times the 0.02 mm per frame the hand moves while it presses, so the
+               action normalizer's range, set by the lift, left the press 0.4 % of it and a
+               policy's 1 % error became a 2 N/s drift of the press.)
     give_up    turned 80 deg without a drop (does not happen with the task's ranges).
 
     What it reads besides the felt wrench: its own hand's pose (the TCP, as proprioception)
@@ -619,19 +623,11 @@ class GearExpert:
                 self.task.release()
                 self._enter("release", t)
         elif self.phase == "release":
-            if elapsed > 0.3:
-                self._retreat_from = self._target.copy()
-                self._enter("retreat", t)
-        elif self.phase == "retreat":
-            u = min(elapsed / (0.8 / self.speed), 1.0)
-            s = u * u * u * (10 + u * (-15 + 6 * u))
-            self._target = self._retreat_from.copy()
-            self._target[2, 3] += 0.06 * s
-            if u >= 1.0:
+            if elapsed > 0.5:
                 self.done = True
         elif self.phase == "give_up":
             self.done = True
-        if self.phase in ("release", "retreat"):
+        if self.phase == "release":
             width = 0.07
         return self._to_ft(self._target), width
 
