@@ -4,9 +4,10 @@
 
 Each trial runs the full loop of notebook 08 (physics at 1 kHz, both wrist cameras rendered at
 30 Hz, F/T and IMU at 200 Hz, gravity compensation, a policy call every 8 frames) for
-``--duration`` simulated seconds. Reported: simulated seconds per wall second (real-time factor)
-and the same loop with a policy that costs nothing (replayed hold actions), which isolates the
-simulation's share.
+``--duration`` simulated seconds. Reported: simulated seconds per wall second (real-time factor),
+the same loop with a policy that costs nothing (it observes, and returns hold actions), which
+isolates the simulation's share, and the loop of a blind script, which observes nothing (no
+rendering, no observation windows: the blind search's cost per trial).
 """
 
 from __future__ import annotations
@@ -32,6 +33,16 @@ TOOL = ToolParams(0.7, np.array([0.01, 0.01, 0.03]), np.zeros(3), np.zeros(3))
 HOLD = np.array([[0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0.04]])
 
 
+class HoldPolicy:
+    """Observes like a trained policy (images, F/T windows) and returns hold actions at no cost."""
+
+    def __init__(self, config: FMTConfig):
+        self.config = config
+
+    def predict_action(self, obs: dict) -> torch.Tensor:
+        return torch.from_numpy(np.tile(HOLD, (1, self.config.horizon, 1)))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--trials", type=int, default=3)
@@ -44,7 +55,8 @@ def main() -> None:
     config = FMTConfig(image_px=args.px, lite_grid=args.px // 16)
     # Small action scale: the random policy barely moves, so trials last the full duration.
     normalizer = Normalizer(np.zeros(10), np.full(10, 1e-4), np.zeros(6), np.ones(6))
-    policies = {"lite FMT": FMTPolicy(config, normalizer).eval(), "no policy cost": ReplayPolicy(HOLD, config=config)}
+    policies = {"lite FMT": FMTPolicy(config, normalizer).eval(), "no policy cost": HoldPolicy(config),
+                "blind script": ReplayPolicy(HOLD, config=config)}
     spec = RolloutSpec(max_duration_s=args.duration)
     out = {"machine": platform.machine(), "threads": args.threads, "px": args.px, "trials": args.trials}
     with Collector(get_task("gear_assembly"), RecorderSpec(wrist_px=args.px)) as collector:
@@ -52,6 +64,8 @@ def main() -> None:
             simulated = wall = 0.0
             for k in range(args.trials):
                 start = time.perf_counter()
+                if hasattr(policy, "reset"):
+                    policy.reset()
                 result = rollout(policy, collector.task, DEVELOPMENT_SEEDS.start + k, TOOL, spec, collector=collector)
                 wall += time.perf_counter() - start
                 simulated += result.duration_s

@@ -164,7 +164,7 @@ PROFILES: dict[str, Profile] = {
                      gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
                      tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
                      demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
-                     training=TrainSizes(steps=4000, ablation_steps=600, batch_size=32, lr=3e-4, warmup_steps=200),
+                     training=TrainSizes(steps=4000, ablation_steps=300, batch_size=32, lr=3e-4, warmup_steps=200),
                      evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, n_diagnostic_trials=20, max_duration_s=12.0)),
     "full": Profile("full", seed=0,
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),

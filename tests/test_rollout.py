@@ -189,3 +189,14 @@ def test_a_proprio_policy_sees_the_tracked_tcp(collector):
     truth = pose9_from_transform(np.linalg.inv(collector.camera.T_world_cam) @ collector.device.tcp_pose())
     assert np.abs(pose[0, -1, :3].numpy() - truth[:3]).max() < 0.003  # within the tracker's noise
     assert np.abs(pose[0, -1, 3:].numpy() - truth[3:]).max() < 0.01
+
+
+def test_a_trial_ends_once_it_has_failed_for_good(collector):
+    """Let go unplaced, the gear cannot be placed any more: the trial stops a settling second
+    after (the lenient count is read then), not at the time limit."""
+    release = HOLD.copy()
+    release[9] = 0.08
+    result = rollout(ConstantPolicy(release), collector.task, 5, TOOL, RolloutSpec(max_duration_s=10.0),
+                     collector=collector)
+    assert not result.success and collector.task.decided()
+    assert result.released_s + 1.0 - 0.04 <= result.duration_s < result.released_s + 1.1

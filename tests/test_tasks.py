@@ -145,7 +145,7 @@ def test_turning_past_the_key_strips_it(collector):
 def test_a_keyway_that_starts_aligned_needs_no_turn():
     with Collector(GearAssembly(GearAssemblyConfig(start_keyway_offset_range_deg=(0.0, 0.0))), None) as c:
         result = c.run(3)
-    assert result.success and [p for p, _ in result.phases] == ["slide", "insert", "pause", "release"]
+    assert result.success and [p for p, _ in result.phases] == ["slide", "insert", "unwind", "pause", "release"]
 
 
 def test_unknown_task():
@@ -179,8 +179,8 @@ def test_the_expert_turns_with_a_limited_effort(collector):
     expert._yaw0 = 0.0
     for twist, expected in ((0.0, 1.0), (0.5 * expert.effort_nm, 0.5), (expert.effort_nm, 0.0), (2.0, 0.0)):
         before = expert._turned_rad
-        expert._turn(twist)
-        step = expert.turn_rate_rad_s * expert.speed / expert.control_hz
+        expert._turn(twist, expert.turn_rate_rad_s)
+        step = expert.turn_rate_rad_s / expert.control_hz
         assert np.isclose(expert._turned_rad - before, expected * step)
 
 

@@ -59,6 +59,9 @@ class RolloutSpec:
             at least ``shuffle_min_lag_s`` before now when the trial is that old) or
             ``"other_trial"`` (the window at the same time since the start of another trial,
             ``rollout``'s ``ft_donor``).
+        settle_after_decided_s: a trial whose outcome is decided without success (the task's
+            ``decided()``: a part broke, or the object was let go unplaced) ends this long after,
+            once what was let go has settled (the lenient count is read then).
         tracker_noise_m, tracker_noise_deg: noise of the tracked TCP pose shown to a policy that
             observes it (``rgb_proprio``), the truth-based tracker's of the demonstrations.
     """
@@ -73,6 +76,7 @@ class RolloutSpec:
     imu: IMUSpec = IMUSpec()
     ft_source: str = "measured"
     shuffle_min_lag_s: float = 1.0
+    settle_after_decided_s: float = 1.0
     tracker_noise_m: float = 0.0004
     tracker_noise_deg: float = 0.08
 
@@ -188,7 +192,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
     target_tcp = device.target_pose() @ T_ft_tcp
     queue: list[np.ndarray] = []
     log = {"t": [], "target_tcp": [], "tcp": [], "width": []}
-    success_t = released_t = None
+    success_t = released_t = decided_t = None
     forces = []
     width = device.gripper_width()
     gripper_gain = 1.0 - np.exp(-1.0 / (config.image_rate_hz * spec.gripper_time_constant_s)) \
@@ -240,6 +244,10 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
             if success_t is None and task.success():
                 success_t = t
                 break
+            if decided_t is None and task.decided():
+                decided_t = t
+            if decided_t is not None and t - decided_t >= spec.settle_after_decided_s:
+                break  # failed for good (a part broke, or the object was let go unplaced)
         device.step()
         task.after_step()
         step += 1

@@ -60,6 +60,10 @@ class Task(Protocol):
     def lenient_success(self) -> bool:
         """The end state only: the object where it must be and intact, however it got there."""
 
+    def decided(self) -> bool:
+        """Nothing the policy does can make the episode a strict success any more (a part broke,
+        or the object was let go): evaluation may stop it."""
+
     def events(self) -> dict:
         """What decided the episode (damage, peak loads against their limits), for trial tables."""
 
