@@ -23,7 +23,7 @@ def test_expert_succeeds_and_streams_keep_their_own_clocks(recorded):
     result, _ = recorded
     assert result.success and result.episode.meta["success"]
     phases = [p for p, _ in result.phases]
-    assert phases == ["slide", "align", "insert", "unwind", "pause", "release"]
+    assert phases == ["slide", "align", "insert", "pause", "release"]
     ep = result.episode
     rates = {name: 1 / np.median(np.diff(ep[name].time_s)) for name in ep.streams}
     assert rates["ft_raw"] == pytest.approx(200, rel=0.02) and rates["imu"] == pytest.approx(200, rel=0.02)

@@ -27,7 +27,7 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
         task.reset(seed)
         p = task.params
         assert np.all(np.abs(task.shaft_xy - c.nominal_xy_m) <= 0.02) and abs(np.degrees(task.shaft_yaw)) <= 20
-        assert 0.0 <= p.fixture_z_m <= 0.008 and 0.8 <= p.strip_torque_nm <= 1.5 and 8.0 <= p.crack_force_n <= 12.0
+        assert 0.0 <= p.fixture_z_m <= 0.008 and 0.8 <= p.strip_torque_nm <= 1.5 and 12.0 <= p.crack_force_n <= 18.0
         assert task.grasped and not task.success() and task.damage is None  # the gear starts in hand, intact
         # ... its bore on the shaft (bottom 2-6 mm below the top), the keyway 10-60 deg clockwise of the key.
         T = task.object_pose()
@@ -117,9 +117,9 @@ def test_standing_on_the_key_shows_as_a_tilting_moment(collector):
 
 
 def test_pressing_too_hard_cracks_the_gear(collector):
-    """A seated gear pressed with a target 10 mm below the seat (about 15 N) cracks: a failure,
+    """A seated gear pressed with a target 14 mm below the seat (about 21 N) cracks: a failure,
     strict and lenient, though the gear is where it should be."""
-    _press_straight_down(collector, 0.0, 0.010)
+    _press_straight_down(collector, 0.0, 0.014)
     task = collector.task
     assert task.damage == "gear cracked" and task.seated() and not task.lenient_success()
     assert task.peak_axial_n > task.params.crack_force_n
@@ -145,7 +145,7 @@ def test_turning_past_the_key_strips_it(collector):
 def test_a_keyway_that_starts_aligned_needs_no_turn():
     with Collector(GearAssembly(GearAssemblyConfig(start_keyway_offset_range_deg=(0.0, 0.0))), None) as c:
         result = c.run(3)
-    assert result.success and [p for p, _ in result.phases] == ["slide", "insert", "unwind", "pause", "release"]
+    assert result.success and [p for p, _ in result.phases] == ["slide", "insert", "pause", "release"]
 
 
 def test_unknown_task():
@@ -179,8 +179,8 @@ def test_the_expert_turns_with_a_limited_effort(collector):
     expert._yaw0 = 0.0
     for twist, expected in ((0.0, 1.0), (0.5 * expert.effort_nm, 0.5), (expert.effort_nm, 0.0), (2.0, 0.0)):
         before = expert._turned_rad
-        expert._turn(twist, expert.turn_rate_rad_s)
-        step = expert.turn_rate_rad_s / expert.control_hz
+        expert._turn(twist)
+        step = expert.turn_rate_rad_s * expert.speed / expert.control_hz
         assert np.isclose(expert._turned_rad - before, expected * step)
 
 

@@ -21,8 +21,8 @@ keyway offset          10-60 deg       standing on the key, the load passes thro
 strip torque           0.8-1.5 Nm      not before it is reached: the demonstrator turns with
                                        a limited effort (0.25-0.45 Nm), below every episode's
                                        strip torque, and stops once the gear has dropped
-crack force            8-12 N          the same: the demonstrator regulates its press (2.5-4 N
-                                       felt), below every episode's limit
+crack force            12-18 N         the same: the demonstrator regulates its press (2.5-4 N
+                                       felt), far below every episode's limit
 start engagement       2-6 mm          when the gear lands on the key, the axial load rises
 fixture height         0-8 mm          the same (and so an absolute TCP height says nothing
                                        about whether the gear is down)
@@ -93,7 +93,7 @@ class GearAssemblyConfig:
     start_engagement_range_m: tuple[float, float] = (0.002, 0.006)
     start_keyway_offset_range_deg: tuple[float, float] = (10.0, 60.0)
     strip_torque_range_nm: tuple[float, float] = (0.8, 1.5)
-    crack_force_range_n: tuple[float, float] = (8.0, 12.0)
+    crack_force_range_n: tuple[float, float] = (12.0, 18.0)
     damage_time_constant_s: float = 0.02
     contact_solref: tuple[float, float] = (0.004, 1.0)
     friction: float = 0.3
@@ -492,17 +492,11 @@ class GearExpert:
                (:meth:`_turn`: the turn slows as the felt twist nears ``effort_nm``, so it never
                twists harder than that) until the gear drops: the axial load collapses (under
                ``drop_n``);
-    insert     pressing on, the gear slides down onto the base, and the hand turns on into the
-               key's stop, as a person turns until it will not go further: at the turning rate
-               until it reacts to the drop (0.05-0.3 s, a person's reaction), then slowly
-               (2-4 deg/s), still effort-limited, until the felt twist holds at 80 % of its
-               effort (the keyway's wall is on the key; after its reaction time again) -> unwind;
-               slowly, because the compliance winds up at 40 Nm/rad: every degree past the stop is
-               0.7 Nm on the key. So every demonstration shows the twist that says "engaged", and
-               what to do about it;
-    unwind     pressing on, relax the twist toward where the gear is (:meth:`_unwound`); loaded
-               (over half the press force) and relaxed (twist under 30 % of the effort) for
-               0.1 s -> pause;
+    insert     pressing on, the gear slides down onto the base. Like a person, it reacts to the
+               drop late (0.05-0.3 s) and turns on meanwhile (still effort-limited), then
+               relaxes the twist toward where the gear is (:meth:`_unwound`). Loaded again
+               (over half the press force for 0.1 s): seated -> pause. (A tilting moment no
+               longer tells here: a keyway pushed against the key's side tilts the gear too);
     pause      keeps pressing for 0.2-0.5 s;
     release    opens the weld ("the fingers") and the jaws, and holds still for 0.5 s: the
                demonstration ends there. (It used to lift the hand 6 cm in 0.8 s: 5 mm per frame,
@@ -515,8 +509,8 @@ class GearExpert:
     to start its target there, to draw the target's x-y toward it while pressing (the shaft
     centres the gear) and to unwind toward it. It never reads the gear's, the key's or the
     fixture's state, nor the episode's hidden parameters. Variation between demonstrations
-    comes from the seed: speed, press force, effort, turning and seeking rates, reaction time and
-    the pause before letting go.
+    comes from the seed: speed, press force, effort, turning rate, reaction time and the pause
+    before letting go.
     """
 
     contact_n = 1.5
@@ -533,17 +527,16 @@ class GearExpert:
         self.press_n = rng.uniform(2.5, 4.0)
         self.effort_nm = rng.uniform(0.25, 0.45)
         self.turn_rate_rad_s = np.deg2rad(rng.uniform(10.0, 16.0))
-        self.seek_rate_rad_s = np.deg2rad(rng.uniform(2.0, 4.0))
         self.pause_s = rng.uniform(0.0, 0.3)
         self.reaction_s = rng.uniform(0.05, 0.3)  # a person's reaction to the drop: turns on a little
         self.T_tcp_ft = np.linalg.inv(make_transform(np.eye(3), task._tcp_in_tool))
         self.phase = "slide"
         self.done = False
         self._phase_t = 0.0
-        self._since = {"landed": None, "stopped": None, "relaxed": None}
+        self._since = {"landed": None, "seated": None}
         self._target = None
         self._turned_rad = 0.0
-        self._slow_t = -np.inf  # no fast turn to finish unless the align phase ran
+        self._stop_turning_t = -np.inf  # no turn to finish unless the align phase ran
         self._c = task.config
 
     # --- helpers ---
@@ -588,10 +581,10 @@ class GearExpert:
         target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - target[:2, 3])
         return target
 
-    def _turn(self, twist_nm: float, rate_rad_s: float) -> np.ndarray:
-        """The target's orientation turned counterclockwise at ``rate_rad_s`` for one control step,
-        slowed as the felt twist (Nm, resisting the turn) nears the hand's effort: never beyond it."""
-        rate = rate_rad_s * float(np.clip(1.0 - twist_nm / self.effort_nm, 0.0, 1.0))
+    def _turn(self, twist_nm: float) -> np.ndarray:
+        """The target's orientation turned counterclockwise by one control step, slowed as the
+        felt twist (Nm, resisting the turn) nears the hand's effort: never beyond it."""
+        rate = self.turn_rate_rad_s * self.speed * float(np.clip(1.0 - twist_nm / self.effort_nm, 0.0, 1.0))
         self._turned_rad += rate / self.control_hz
         return rotation_about_axis(_Z, self._yaw0 + self._turned_rad) @ _DOWN
 
@@ -616,27 +609,19 @@ class GearExpert:
                 self._enter("align" if self._tilted(felt_wrench, load) else "insert", t)
         elif self.phase == "align":
             target = self._pressed(load)
-            target[:3, :3] = self._turn(twist, self.turn_rate_rad_s * self.speed)
+            target[:3, :3] = self._turn(twist)
             self._target = target
             if elapsed > 0.2 and load < self.drop_n:
-                self._slow_t = t + self.reaction_s
+                self._stop_turning_t = t + self.reaction_s
                 self._enter("insert", t)
             elif self._turned_rad > np.deg2rad(80):
                 self._enter("give_up", t)
-        elif self.phase == "insert":
-            # On at the turning rate until the person reacts to the drop, then slowly into the stop.
-            rate = self.turn_rate_rad_s * self.speed if t < self._slow_t else self.seek_rate_rad_s
+        elif self.phase in ("insert", "pause"):
             target = self._pressed(load)
-            target[:3, :3] = self._turn(twist, rate)
+            target[:3, :3] = self._turn(twist) if t < self._stop_turning_t else self._unwound()
             self._target = target
-            if self._held("stopped", twist > 0.8 * self.effort_nm, t, 0.1 + self.reaction_s) or elapsed > 3.0:
-                self._enter("unwind", t)
-        elif self.phase in ("unwind", "pause"):
-            target = self._pressed(load)
-            target[:3, :3] = self._unwound()
-            self._target = target
-            if self.phase == "unwind":
-                if self._held("relaxed", load > 0.5 * self.press_n and twist < 0.3 * self.effort_nm, t, 0.1):
+            if self.phase == "insert":
+                if self._held("seated", load > 0.5 * self.press_n, t, 0.1):
                     self._enter("pause", t)
             elif elapsed > 0.2 + self.pause_s:
                 self.task.release()
