@@ -84,7 +84,10 @@ class TrainSizes:
 
     Attributes:
         steps: optimizer steps of FMT and the RGB-only baseline.
-        ablation_steps: steps of each ablation (no embeddings, no cross-attention, 30/60/120 Hz).
+        ablation_steps: steps of each ablation (no embeddings, no cross-attention, 30/60/120 Hz);
+            0: the profile trains none (``quick``: at the steps a CPU affords in minutes every
+            variant, the FMT reference included, scored 0-1 of 10, so they bought nothing but
+            time; ``full`` trains them as long as FMT).
         batch_size: windows per step (the paper: 64).
         lr: peak learning rate (the paper: 1e-4 over far more steps).
         warmup_steps: linear warm-up before the cosine decay.
@@ -100,7 +103,7 @@ class TrainSizes:
     n_training_seeds: int = 1
 
     def __post_init__(self) -> None:
-        if min(self.steps, self.ablation_steps, self.batch_size, self.n_training_seeds) < 1 or self.lr <= 0 \
+        if min(self.steps, self.batch_size, self.n_training_seeds) < 1 or self.ablation_steps < 0 or self.lr <= 0 \
                 or self.warmup_steps < 0:
             raise ValueError(f"invalid training sizes: {self}")
 
@@ -164,7 +167,7 @@ PROFILES: dict[str, Profile] = {
                      gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
                      tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
                      demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
-                     training=TrainSizes(steps=4000, ablation_steps=300, batch_size=32, lr=3e-4, warmup_steps=200),
+                     training=TrainSizes(steps=4000, ablation_steps=0, batch_size=32, lr=3e-4, warmup_steps=200),
                      evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, n_diagnostic_trials=20, max_duration_s=12.0)),
     "full": Profile("full", seed=0,
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),

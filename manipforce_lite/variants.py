@@ -94,6 +94,8 @@ def profile_train_spec(profile, ablation: bool = False) -> TrainSpec:
     ``TrainSizes.ablation_steps``); validation and checkpoints ten times per run."""
     sizes = profile.training
     steps = sizes.ablation_steps if ablation else sizes.steps
+    if steps < 1:
+        raise ValueError(f"profile {profile.name!r} trains no ablations (TrainSizes.ablation_steps = 0)")
     every = max(steps // 10, 1)
     return TrainSpec(steps=steps, batch_size=sizes.batch_size, lr=sizes.lr,
                      warmup_steps=min(sizes.warmup_steps, steps // 4) if ablation else sizes.warmup_steps,

@@ -162,8 +162,8 @@ def test_08_mujoco_evaluation_smoke(chapters_dir):
     # the ablations' FMT reference has its own file; it must not replace Table I's
     assert (chapters_dir / "08_trials_07_fmt.csv").stat().st_size > 0
     assert len(results["ablations"]) == 7 and set(results["ablation_contrasts"]) == set(results["ablations"]) - {"FMT"}
-    assert set(results["diagnostics"]) == {"as measured", "zeroed", "shuffled", "from another trial"}
-    assert set(results["diagnostic_contrasts"]) == {"zeroed", "shuffled", "from another trial"}
+    assert set(results["diagnostics"]) == {"measured", "zeroed", "shuffled", "other_trial"}  # RolloutSpec.ft_source
+    assert set(results["diagnostic_contrasts"]) == {"zeroed", "shuffled", "other_trial"}
     assert set(results["replays"]) == {"tracked TCP", "commanded target"}
     assert all((chapters_dir / v["gif"]).stat().st_size > 0 for v in results["videos"].values())
     assert results["videos"]  # at least one rollout to watch

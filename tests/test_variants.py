@@ -37,9 +37,11 @@ def test_profile_model_matches_the_recorded_images():
 
 
 def test_profile_train_specs():
-    quick = get_profile("quick")
+    quick, smoke = get_profile("quick"), get_profile("smoke")
     assert profile_train_spec(quick).steps == quick.training.steps
-    assert profile_train_spec(quick, ablation=True).steps == quick.training.ablation_steps
+    assert profile_train_spec(smoke, ablation=True).steps == smoke.training.ablation_steps == 2
+    with pytest.raises(ValueError, match="profile 'quick' trains no ablations"):
+        profile_train_spec(quick, ablation=True)
     full = get_profile("full")
     assert profile_train_spec(full) == profile_train_spec(full, ablation=True)  # full: ablations at full scale
 
