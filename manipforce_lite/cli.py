@@ -1,5 +1,6 @@
 """``manipforce-lite`` command line: run the notebooks (``reproduce``) without opening Jupyter,
-record demonstrations (``collect``), train a policy (``train``), search a task's blind scripts
+record demonstrations (``collect``), process them into a training store (``process``), train a
+policy (``train``), search a task's blind scripts
 (``search-blind``), evaluate a policy, a blind script or the expert in simulation
 (``evaluate``), print the device's marker sheets (``markers``)."""
 
@@ -31,6 +32,10 @@ def main(argv: list[str] | None = None) -> int:
     collect.add_argument("--tracker", choices=["truth", "rendered"], default="truth",
                          help="tracker from ground truth + noise (fast) or from rendered 1280x720 frames")
     collect.add_argument("--wrist-px", type=int, default=96)
+    pr = commands.add_parser("process", help="process a raw store's successful demonstrations into a training store "
+                                             "(gravity-compensated F/T, actions, tool identified from its calibration)")
+    pr.add_argument("--raw", required=True, help="raw store (collect's OUT)")
+    pr.add_argument("--out", required=True, help="training store path (created or appended to)")
     tr = commands.add_parser("train", help="train FMT (or an ablation) on a training store; resumable")
     tr.add_argument("--data", required=True, help="training store (processing.process_store's output)")
     tr.add_argument("--out", required=True, help="run folder: last.pt, history.json, policy/")
@@ -92,6 +97,13 @@ def main(argv: list[str] | None = None) -> int:
         demos = [store.meta(i) for i in range(len(store)) if store.meta(i).get("kind") == "demonstration"]
         print(f"{store.path}: {len(demos)} demonstrations ({sum(d['success'] for d in demos)} successful), "
               f"{store.nbytes_stored() / 1e6:.1f} MB")
+    elif args.command == "process":
+        from .hardware import load_hardware
+        from .processing import process_store
+        from .recording import RecordingStore
+
+        store = process_store(RecordingStore.open(args.raw), args.out, load_hardware())
+        print(f"{store.path}: {len(store)} training episodes")
     elif args.command == "train":
         _train(args)
     elif args.command == "evaluate":

@@ -53,3 +53,14 @@ def test_blind_search_and_the_baselines_from_the_command_line(tmp_path, capsys):
     assert main(["evaluate", "--expert", "--trials", "1", "--tool-from", str(tmp_path / "train.zarr"),
                  "--out", str(tmp_path / "expert.csv")]) == 0
     assert bool(pd.read_csv(tmp_path / "expert.csv")["success"][0])
+
+
+def test_collect_then_process_another_task(tmp_path, capsys):
+    raw, train = tmp_path / "plug_demos.zarr", tmp_path / "plug_train.zarr"
+    assert main(["collect", "--task", "lan_plug_insertion", "--episodes", "1", "--out", str(raw), "--wrist-px", "16"]) == 0
+    assert "1 demonstrations (1 successful)" in capsys.readouterr().out
+    assert main(["process", "--raw", str(raw), "--out", str(train)]) == 0
+    assert "1 training episodes" in capsys.readouterr().out
+    store = RecordingStore.open(train)
+    assert len(store) == 1 and store.meta(0)["task"] == "lan_plug_insertion" and "tool" in store.meta(0)
+    assert store.stream(0, "cam_wide").data.shape[1:] == (16, 16, 3)

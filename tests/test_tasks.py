@@ -161,13 +161,13 @@ def test_the_expert_presses_by_feel(collector):
     expert = task.expert(0)
     expert._target = task.device.tcp_pose().copy()
     z0, tcp_z = expert._target[2, 3], task.device.tcp_pose()[2, 3]
-    assert expert._pressed_z(0.0) < z0 < expert._pressed_z(2 * expert.press_n)  # too light: down; too hard: up
-    assert np.isclose(expert._pressed_z(expert.press_n), z0)
-    step = z0 - expert._pressed_z(0.0)
-    assert np.isclose(step, expert.press_n / (1500.0 * expert.press_time_constant_s) / expert.control_hz)
+    press = expert.press_n
+    assert expert._pressed_z(0.0, press) < z0 < expert._pressed_z(2 * press, press)  # too light: down; too hard: up
+    assert np.isclose(expert._pressed_z(press, press), z0)
+    step = z0 - expert._pressed_z(0.0, press)
+    assert np.isclose(step, press / (1500.0 * expert.press_time_constant_s) / expert.control_hz)
     expert._target[2, 3] = tcp_z - 1.0  # far below: the hand never presses more than twice its force
-    assert np.isclose(expert._pressed_z(0.0), tcp_z - 2 * expert.press_n / 1500.0)
-
+    assert np.isclose(expert._pressed_z(0.0, press), tcp_z - 2 * press / 1500.0)
 
 def test_the_expert_turns_with_a_limited_effort(collector):
     """Its turn slows as the felt twist nears its effort and stops there: the commanded rotation

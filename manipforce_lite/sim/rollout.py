@@ -41,8 +41,9 @@ class RolloutSpec:
     Attributes:
         n_action_steps: actions of each chunk executed before re-planning.
         max_duration_s: episode time limit.
-        release_width_m: a commanded opening above this releases a grasped object (half way
-            from the gear's 40 mm to the 70 mm the demonstrator opens to).
+        release_width_m: a commanded opening above this releases a grasped object; None: the
+            task's ``release_width_m`` (half way from the part's holding width to the opening
+            the demonstrator lets go with, e.g. the gear's 40 mm to 70 mm).
         gripper_time_constant_s: the jaws follow the commanded width with this first-order lag,
             as a real gripper does; a single noisy sample of the policy's width does not open
             them, a sustained command does within a few frames (0: no lag).
@@ -68,7 +69,7 @@ class RolloutSpec:
 
     n_action_steps: int = 8
     max_duration_s: float = 15.0
-    release_width_m: float = 0.055
+    release_width_m: float | None = None
     gripper_time_constant_s: float = 0.1
     max_target_offset_m: float = 0.01
     max_target_rotation_rad: float = 0.1
@@ -195,6 +196,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
     success_t = released_t = decided_t = None
     forces = []
     width = device.gripper_width()
+    release_width_m = task.release_width_m if spec.release_width_m is None else spec.release_width_m
     gripper_gain = 1.0 - np.exp(-1.0 / (config.image_rate_hz * spec.gripper_time_constant_s)) \
         if spec.gripper_time_constant_s > 0 else 1.0
     step = 0
@@ -232,7 +234,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
             width += gripper_gain * (float(np.clip(action[9], 0.0, 0.08)) - width)
             device.set_target(target_tcp @ T_tcp_ft)
             device.set_gripper_width(width)
-            if width > spec.release_width_m and getattr(task, "grasped", False):
+            if width > release_width_m and getattr(task, "grasped", False):
                 task.release()
                 released_t = t
             log["t"].append(t)

@@ -38,6 +38,7 @@ class BlindScript(Protocol):
 class Task(Protocol):
     name: str
     max_duration_s: float
+    release_width_m: float  # a policy's commanded opening above this lets go of the part (rollout)
     blind_family: type  # a BlindScript dataclass: the task's family of open-loop scripts
 
     def build(self, spec: mujoco.MjSpec) -> None:
@@ -75,7 +76,7 @@ class Task(Protocol):
 
 
 def get_task(name: str) -> Task:
-    """A new task object by name (``"gear_assembly"``)."""
+    """A new task object by name (``"gear_assembly"``, ``"lan_plug_insertion"``)."""
     try:
         return TASKS[name]()
     except KeyError:
@@ -84,8 +85,9 @@ def get_task(name: str) -> Task:
 
 def _tasks() -> dict:
     from .gear_assembly import GearAssembly
+    from .lan_plug_insertion import LanPlugInsertion
 
-    return {"gear_assembly": GearAssembly}
+    return {"gear_assembly": GearAssembly, "lan_plug_insertion": LanPlugInsertion}
 
 
 TASKS = _tasks()

@@ -57,11 +57,10 @@ import mujoco
 import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
+from .common import (DOWN, Z, LowPass, PressingHand, add_grasp_weld, heading, script_phase, set_contact,
+                     set_weld_pose, turned)
 
 __all__ = ["GearAssemblyConfig", "EpisodeParams", "GearAssembly", "GearExpert", "GearBlindScript"]
-
-_Z = np.array([0.0, 0.0, 1.0])
-_DOWN = np.diag([1.0, -1.0, -1.0])  # tool axis pointing down, cube toward the tracker (-y)
 
 
 @dataclass(frozen=True)
@@ -198,19 +197,8 @@ class GearBlindScript:
 
     def actions(self, rate_hz: float = 30.0) -> np.ndarray:
         """(N, 10) actions [dp (m), rotation_6d, gripper width (m)], one per frame at ``rate_hz``."""
-        hold = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 2 * 0.020])
-
-        def phase(duration_s: float, dz_m: float = 0.0, yaw_rad: float = 0.0, width_m: float | None = None):
-            n = max(int(round(duration_s * rate_hz)), 1 if (dz_m or yaw_rad) else 0)
-            a = np.tile(hold, (n, 1))
-            if n:
-                a[:, 2] = dz_m / n  # the tool axis points down, into the shaft
-                # Counterclockwise from above is about the tool's -z (it points down).
-                R = rotation_about_axis(_Z, -yaw_rad / n)
-                a[:, 3:9] = np.concatenate([R[:, 0], R[:, 1]])
-                if width_m is not None:
-                    a[:, 9] = width_m
-            return a
+        def phase(duration_s: float, **move) -> np.ndarray:
+            return script_phase(duration_s, rate_hz, 2 * 0.020, **move)
 
         turn_s = self.turn_deg / self.turn_rate_deg_s
         return np.concatenate([phase(self.slide_s, dz_m=self.slide_mm / 1000), phase(turn_s, yaw_rad=np.deg2rad(self.turn_deg)),
@@ -222,6 +210,7 @@ class GearAssembly:
 
     name = "gear_assembly"
     max_duration_s = 20.0
+    release_width_m = 0.055  # half way from the rim's 40 mm to the demonstrator's 70 mm
     blind_family = GearBlindScript  # the open-loop scripts of the blind baseline
 
     def __init__(self, config: GearAssemblyConfig = GearAssemblyConfig()):
@@ -234,13 +223,7 @@ class GearAssembly:
         solimp = [0.95, 0.99, 0.0005, 0.5, 2.0]
 
         def collide(geom, hidden: bool = False, massless: bool = False):
-            geom.solref, geom.solimp = solref, solimp
-            geom.friction = [c.friction, 0.005, 0.0001]
-            if hidden:
-                geom.group = 3  # collision only: the visual gear mesh shows the shape
-            if massless:
-                geom.mass = 0.0  # the fixture's sensors then read the contact loads alone
-            return geom
+            return set_contact(geom, solref, solimp, c.friction, hidden=hidden, massless=massless)
 
         # The fixture: a mocap body, so each episode can move it without recompiling; its top
         # stands on a riser that reaches into the table at every height.
@@ -313,14 +296,9 @@ class GearAssembly:
         visual = gear.add_geom(name="gear_visual", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="gear_visual", rgba=brass)
         visual.contype = visual.conaffinity = 0
         visual.group = 1
-        # Grasp: the fingertips hold the gear's rim; a weld stands in for their friction. Its
-        # relative pose (the gear's yaw in the hand) is set per episode in reset(). A weld's
-        # stiffness scales with the welded body's inertia, and the gear's is tiny: at MuJoCo's
-        # default impedance it slipped 60 deg in the hand under 0.5 Nm. Near-hard (d = 0.999),
-        # it turns about 0.25 deg per Nm, as a firm grip on a rim does before it slips.
-        spec.add_equality(name="grasp", type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
-                          name1="device/tool", name2="gear", solref=[0.002, 1.0],
-                          solimp=[0.999, 0.999, 0.001, 0.5, 2.0])
+        # Grasp: the fingertips hold the gear's rim; a weld stands in for their friction (its
+        # relative pose, the gear's yaw in the hand, is set per episode in reset()).
+        add_grasp_weld(spec, "gear")
 
     def bind(self, model: mujoco.MjModel, data: mujoco.MjData, device) -> None:
         self.model, self.data, self.device = model, data, device
@@ -360,21 +338,19 @@ class GearAssembly:
         m.geom_conaffinity[self._key_geoms] = self._key_conaffinity
         d.mocap_pos[self._shaft] = [*shaft_xy, self.params.fixture_z_m]
         d.mocap_quat[self._shaft] = [np.cos(shaft_yaw / 2), 0, 0, np.sin(shaft_yaw / 2)]
-        R_tool_gear = _DOWN @ rotation_about_axis(_Z, self.gear_yaw_in_hand)
-        q = np.empty(4)
-        mujoco.mju_mat2Quat(q, R_tool_gear.reshape(9))
-        # relpose = the gear's pose in the tool frame (anchor at the gear's origin).
-        m.eq_data[self._grasp, :12] = [0, 0, 0, *self._tcp_in_tool, *q, 1.0, 1.0]
+        R_tool_gear = DOWN @ rotation_about_axis(Z, self.gear_yaw_in_hand)
+        set_weld_pose(m, self._grasp, make_transform(R_tool_gear, self._tcp_in_tool))
         gear_z = self.params.fixture_z_m + c.shaft_top_z_m + c.gear_thickness_m / 2 - engagement
-        R = rotation_about_axis(_Z, device_yaw) @ _DOWN
+        R = turned(device_yaw)
         start = make_transform(R, np.array([*shaft_xy, gear_z]) - R @ self._tcp_in_tool)
         self._T_tool_gear = make_transform(R_tool_gear, self._tcp_in_tool)
         self._place(start)
         d.eq_active[self._grasp] = 1
         self._placed = False
         self.damage: str | None = None
-        self.peak_twist_nm = self.peak_axial_n = 0.0
-        self._twist = self._axial = 0.0
+        dt = float(m.opt.timestep)
+        self._twist = LowPass(c.damage_time_constant_s, dt)
+        self._axial = LowPass(c.damage_time_constant_s, dt)
         mujoco.mj_forward(m, d)
 
     def _place(self, T_world_ft: np.ndarray) -> None:
@@ -415,18 +391,25 @@ class GearAssembly:
         key above the episode's strip torque shears it, a sustained axial load above the crack
         force cracks the gear (low-pass with ``damage_time_constant_s``)."""
         d = self.data
-        gain = float(self.model.opt.timestep) / self.config.damage_time_constant_s
-        self._twist += gain * (abs(float(d.sensordata[self._twist_adr])) - self._twist)
-        self._axial += gain * (float(d.sensordata[self._axial_adr[0]] + d.sensordata[self._axial_adr[1]]) - self._axial)
-        self.peak_twist_nm = max(self.peak_twist_nm, self._twist)
-        self.peak_axial_n = max(self.peak_axial_n, self._axial)
+        twist = self._twist.update(abs(float(d.sensordata[self._twist_adr])))
+        axial = self._axial.update(float(d.sensordata[self._axial_adr[0]] + d.sensordata[self._axial_adr[1]]))
         if self.damage is None:
-            if self._twist > self.params.strip_torque_nm:
+            if twist > self.params.strip_torque_nm:
                 self.damage = "key stripped"
                 self.model.geom_contype[self._key_geoms] = 0
                 self.model.geom_conaffinity[self._key_geoms] = 0
-            elif self._axial > self.params.crack_force_n:
+            elif axial > self.params.crack_force_n:
                 self.damage = "gear cracked"
+
+    @property
+    def peak_twist_nm(self) -> float:
+        """Highest low-passed twist on the key so far in the episode (Nm)."""
+        return self._twist.peak
+
+    @property
+    def peak_axial_n(self) -> float:
+        """Highest low-passed axial load on the fixture so far in the episode (N)."""
+        return self._axial.peak
 
     def release(self) -> None:
         """Let go of the gear, noting whether it was placed (seated, see :meth:`success`) or dropped."""
@@ -440,7 +423,7 @@ class GearAssembly:
         return make_transform(self.data.xmat[self._gear].reshape(3, 3), self.data.xpos[self._gear].copy())
 
     def shaft_pose(self) -> np.ndarray:
-        return make_transform(rotation_about_axis(_Z, self.shaft_yaw),
+        return make_transform(rotation_about_axis(Z, self.shaft_yaw),
                               np.array([*self.shaft_xy, self.params.fixture_z_m]))
 
     def seated(self) -> bool:
@@ -478,13 +461,13 @@ class GearAssembly:
 
 
 
-class GearExpert:
+class GearExpert(PressingHand):
     """A force-reactive demonstrator for :class:`GearAssembly`.
 
     Phases, each decided from the contact wrench it feels (compensated F/T, as a hand feels it):
 
     slide      press the gear down the round shaft (integral force control on the felt axial
-               load, :meth:`_pressed_z`, in every pressing phase: in free sliding the target runs
+               load, :meth:`PressingHand._pressed_z`, in every pressing phase: in free sliding the target runs
                ahead and the gear follows) until it lands (load over ``contact_n`` for 0.1 s):
                standing on the key (a tilting moment, :meth:`_tilted`) -> align; centred (the
                keyway met the key on the way down) -> insert;
@@ -516,9 +499,6 @@ class GearExpert:
     contact_n = 1.5
     drop_n = 0.6
     tilt_m = 0.0015  # a tilting moment over this x the load: standing on the key's side
-    press_time_constant_s = 0.15
-    stiffness_n_per_m = 1500.0  # the device's translational stiffness (sim/controller.py)
-    control_hz = 200.0  # how often the recorder asks the expert (its F/T rate)
 
     def __init__(self, task: GearAssembly, seed: int):
         self.task = task
@@ -529,86 +509,43 @@ class GearExpert:
         self.turn_rate_rad_s = np.deg2rad(rng.uniform(10.0, 16.0))
         self.pause_s = rng.uniform(0.0, 0.3)
         self.reaction_s = rng.uniform(0.05, 0.3)  # a person's reaction to the drop: turns on a little
-        self.T_tcp_ft = np.linalg.inv(make_transform(np.eye(3), task._tcp_in_tool))
-        self.phase = "slide"
-        self.done = False
-        self._phase_t = 0.0
-        self._since = {"landed": None, "seated": None}
-        self._target = None
+        self._start("slide", ("landed", "seated"))
         self._turned_rad = 0.0
         self._stop_turning_t = -np.inf  # no turn to finish unless the align phase ran
         self._c = task.config
 
-    # --- helpers ---
-    def _tcp(self) -> np.ndarray:
-        return self.task.device.tcp_pose()
-
-    def _to_ft(self, T_tcp: np.ndarray) -> np.ndarray:
-        return T_tcp @ self.T_tcp_ft
-
-    def _enter(self, phase: str, t: float) -> None:
-        self.phase, self._phase_t = phase, t
-        self._since = dict.fromkeys(self._since)
-
-    def _held(self, name: str, condition: bool, t: float, duration_s: float) -> bool:
-        """``condition`` has held without a break for ``duration_s`` (a person waits to be sure)."""
-        if not condition:
-            self._since[name] = None
-            return False
-        if self._since[name] is None:
-            self._since[name] = t
-        return t - self._since[name] >= duration_s
-
     def _tilted(self, wrench: np.ndarray, load: float) -> bool:
         """Loaded through one side (standing on the key): a moment about x-y of over ``tilt_m`` x load."""
         return bool(np.linalg.norm(wrench[3:5]) > self.tilt_m * load)
-
-    def _pressed_z(self, load: float) -> float:
-        """The target's height pressing about ``press_n``: the hand moves its target down while it
-        feels less than that and up while it feels more (integral force control, time constant
-        ``press_time_constant_s`` through the device's stiffness). So the commanded motion in
-        contact is a function of the felt force, as a person's is, and a demonstration shows how
-        to correct a press that is too hard or too light, which only the F/T can tell."""
-        gain_m_per_n_s = 1.0 / (self.stiffness_n_per_m * self.press_time_constant_s)
-        z = self._target[2, 3] - gain_m_per_n_s * (self.press_n - load) / self.control_hz
-        # Never let the target run more than twice the nominal press below the tool (a hand would not).
-        return float(max(z, self._tcp()[2, 3] - 2 * self.press_n / self.stiffness_n_per_m))
-
-    def _pressed(self, load: float) -> np.ndarray:
-        """The target pressed (:meth:`_pressed_z`), its x-y drawn toward the TCP (the shaft centres the gear)."""
-        target = self._target.copy()
-        target[2, 3] = self._pressed_z(load)
-        target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - target[:2, 3])
-        return target
 
     def _turn(self, twist_nm: float) -> np.ndarray:
         """The target's orientation turned counterclockwise by one control step, slowed as the
         felt twist (Nm, resisting the turn) nears the hand's effort: never beyond it."""
         rate = self.turn_rate_rad_s * self.speed * float(np.clip(1.0 - twist_nm / self.effort_nm, 0.0, 1.0))
         self._turned_rad += rate / self.control_hz
-        return rotation_about_axis(_Z, self._yaw0 + self._turned_rad) @ _DOWN
+        return turned(self._yaw0 + self._turned_rad)
 
     def _unwound(self) -> np.ndarray:
         """The target's orientation relaxed toward the TCP's (time constant 0.1 s at 200 Hz): the
         hand stops twisting the keyway against the key once it feels the twist."""
-        yaw = _yaw(self._target)
-        return rotation_about_axis(_Z, yaw + 0.05 * np.angle(np.exp(1j * (_yaw(self._tcp()) - yaw)))) @ _DOWN
+        yaw = heading(self._target)
+        return turned(yaw + 0.05 * np.angle(np.exp(1j * (heading(self._tcp()) - yaw))))
 
     def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
         load = -felt_wrench[2]  # axial: pressing the gear along the tool axis
         twist = felt_wrench[5]  # about the tool axis, resisting a counterclockwise turn
         if self._target is None:
             self._target = self._tcp()
-            self._yaw0 = _yaw(self._target)
+            self._yaw0 = heading(self._target)
         elapsed = t - self._phase_t
         width = 2 * self._c.gear_radius_m
         loaded = load > self.contact_n
         if self.phase == "slide":
-            self._target = self._pressed(load)
+            self._target = self._pressed(load, self.press_n)
             if elapsed > 0.15 and self._held("landed", loaded, t, 0.1):
                 self._enter("align" if self._tilted(felt_wrench, load) else "insert", t)
         elif self.phase == "align":
-            target = self._pressed(load)
+            target = self._pressed(load, self.press_n)
             target[:3, :3] = self._turn(twist)
             self._target = target
             if elapsed > 0.2 and load < self.drop_n:
@@ -617,7 +554,7 @@ class GearExpert:
             elif self._turned_rad > np.deg2rad(80):
                 self._enter("give_up", t)
         elif self.phase in ("insert", "pause"):
-            target = self._pressed(load)
+            target = self._pressed(load, self.press_n)
             target[:3, :3] = self._turn(twist) if t < self._stop_turning_t else self._unwound()
             self._target = target
             if self.phase == "insert":
@@ -634,9 +571,4 @@ class GearExpert:
         if self.phase == "release":
             width = 0.07
         return self._to_ft(self._target), width
-
-
-def _yaw(T: np.ndarray) -> float:
-    """Heading of a tool pointing down (R = R_z(yaw) diag(1, -1, -1)), rad."""
-    return float(np.arctan2(T[1, 0], T[0, 0]))
 

@@ -1,0 +1,150 @@
+"""What the task modules share: the tool's downward pose, contact settings for small parts, the
+grasp weld, a low-pass damage load, open-loop script phases and a pressing hand for experts.
+
+Conventions: a tool pointing down has R = R_z(yaw) diag(1, -1, -1) in the world (its z axis,
+the tool axis, points into the part); TCP-frame delta actions are 10-D [dp (m), rotation_6d,
+gripper width (m)] as the policies' (``sim/rollout.py``).
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from ...geometry import make_transform, rotation_about_axis
+
+__all__ = ["Z", "DOWN", "heading", "turned", "set_contact", "add_grasp_weld", "set_weld_pose", "LowPass", "script_phase",
+           "PressingHand"]
+
+Z = np.array([0.0, 0.0, 1.0])
+DOWN = np.diag([1.0, -1.0, -1.0])  # tool axis pointing down, the cube toward the tracker (-y)
+
+
+def heading(T: np.ndarray) -> float:
+    """Heading of a tool pointing down (R = R_z(yaw) diag(1, -1, -1)), rad."""
+    return float(np.arctan2(T[1, 0], T[0, 0]))
+
+
+def set_contact(geom, solref, solimp, friction: float, *, hidden: bool = False, massless: bool = False):
+    """Contact settings of a task's collision geom. ``hidden``: collision only (group 3; a
+    visual mesh shows the shape); ``massless``: the geom adds no mass, so force sensors on its
+    body read the contact loads alone."""
+    geom.solref, geom.solimp = list(solref), list(solimp)
+    geom.friction = [friction, 0.005, 0.0001]
+    if hidden:
+        geom.group = 3
+    if massless:
+        geom.mass = 0.0
+    return geom
+
+
+def add_grasp_weld(spec: mujoco.MjSpec, body: str, name: str = "grasp") -> None:
+    """The fingertips' hold on ``body``: a weld from the device's tool (its relative pose is set
+    per episode). A weld's stiffness scales with the welded body's inertia, and small parts have
+    tiny ones: at MuJoCo's default impedance a 30 g gear slipped 60 deg in the hand under 0.5 Nm.
+    Near-hard (d = 0.999), a part turns about 0.25 deg per Nm, as a firm grip does before it slips."""
+    spec.add_equality(name=name, type=mujoco.mjtEq.mjEQ_WELD, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                      name1="device/tool", name2=body, solref=[0.002, 1.0], solimp=[0.999, 0.999, 0.001, 0.5, 2.0])
+
+
+def set_weld_pose(model: mujoco.MjModel, weld: int, T_body1_body2: np.ndarray) -> None:
+    """Set a weld's relative pose: body2's pose in body1's frame (anchor at body2's origin,
+    torque scale 1)."""
+    q = np.empty(4)
+    mujoco.mju_mat2Quat(q, np.ascontiguousarray(T_body1_body2[:3, :3]).reshape(9))
+    model.eq_data[weld, :12] = [0, 0, 0, *T_body1_body2[:3, 3], *q, 1.0, 1.0]
+
+
+class LowPass:
+    """A first-order low-pass of a load, as parts fail under a sustained load, not a 1 ms
+    contact spike: ``update`` once per physics step; ``peak`` is the highest filtered value."""
+
+    def __init__(self, time_constant_s: float, dt_s: float):
+        self.gain = dt_s / time_constant_s
+        self.value = self.peak = 0.0
+
+    def update(self, load: float) -> float:
+        self.value += self.gain * (load - self.value)
+        self.peak = max(self.peak, self.value)
+        return self.value
+
+
+def script_phase(duration_s: float, rate_hz: float, hold_width_m: float, *, dz_m: float = 0.0, yaw_rad: float = 0.0,
+                 width_m: float | None = None) -> np.ndarray:
+    """(N, 10) open-loop actions spreading a move over ``duration_s`` at ``rate_hz``: ``dz_m``
+    along the tool axis (into the part), ``yaw_rad`` counterclockwise seen from above (about the
+    tool's -z, which points down), the gripper at ``width_m`` (default: holding, ``hold_width_m``).
+    A move always gets at least one frame; a still phase of zero duration none."""
+    n = max(int(round(duration_s * rate_hz)), 1 if (dz_m or yaw_rad) else 0)
+    a = np.tile([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, hold_width_m], (n, 1))
+    if n:
+        a[:, 2] = dz_m / n
+        R = rotation_about_axis(Z, -yaw_rad / n)
+        a[:, 3:9] = np.concatenate([R[:, 0], R[:, 1]])
+        if width_m is not None:
+            a[:, 9] = width_m
+    return a
+
+
+class PressingHand:
+    """What a demonstrator's hand does in every task: holds a compliance target, presses along
+    the tool axis by feel and waits to be sure of what it feels. Subclasses set ``task`` (with
+    ``device`` and ``_tcp_in_tool``) and call :meth:`_start`.
+
+    Integral force control (:meth:`_pressed_z`): the hand moves its target down while it feels
+    less than the force it means to press with and up while it feels more (time constant
+    ``press_time_constant_s`` through the device's stiffness). So the commanded motion in
+    contact is a function of the felt force, as a person's is, and a demonstration shows how to
+    correct a press that is too hard or too light, which only the F/T can tell.
+    """
+
+    press_time_constant_s = 0.15
+    stiffness_n_per_m = 1500.0  # the device's translational stiffness (sim/controller.py)
+    control_hz = 200.0  # how often the recorder asks the expert (its F/T rate)
+
+    def _start(self, phase: str, watches: tuple[str, ...]) -> None:
+        self.T_tcp_ft = np.linalg.inv(make_transform(np.eye(3), self.task._tcp_in_tool))
+        self.phase = phase
+        self.done = False
+        self._phase_t = 0.0
+        self._since = dict.fromkeys(watches)
+        self._target = None
+
+    def _tcp(self) -> np.ndarray:
+        return self.task.device.tcp_pose()
+
+    def _to_ft(self, T_tcp: np.ndarray) -> np.ndarray:
+        return T_tcp @ self.T_tcp_ft
+
+    def _enter(self, phase: str, t: float) -> None:
+        self.phase, self._phase_t = phase, t
+        self._since = dict.fromkeys(self._since)
+
+    def _held(self, name: str, condition: bool, t: float, duration_s: float) -> bool:
+        """``condition`` has held without a break for ``duration_s`` (a person waits to be sure)."""
+        if not condition:
+            self._since[name] = None
+            return False
+        if self._since[name] is None:
+            self._since[name] = t
+        return t - self._since[name] >= duration_s
+
+    def _pressed_z(self, load_n: float, press_n: float) -> float:
+        """The target's height pressing about ``press_n`` against a felt axial ``load_n`` (see the
+        class docstring). Never more than twice the press below the tool (a hand would not)."""
+        gain_m_per_n_s = 1.0 / (self.stiffness_n_per_m * self.press_time_constant_s)
+        z = self._target[2, 3] - gain_m_per_n_s * (press_n - load_n) / self.control_hz
+        return float(max(z, self._tcp()[2, 3] - 2 * max(press_n, 1.0) / self.stiffness_n_per_m))
+
+    def _pressed(self, load_n: float, press_n: float) -> np.ndarray:
+        """The target pressed (:meth:`_pressed_z`), its x-y drawn toward the TCP (the fixture
+        centres the part)."""
+        target = self._target.copy()
+        target[2, 3] = self._pressed_z(load_n, press_n)
+        target[:2, 3] += 0.2 * (self._tcp()[:2, 3] - target[:2, 3])
+        return target
+
+
+def turned(yaw_rad: float) -> np.ndarray:
+    """A downward tool's orientation at heading ``yaw_rad``."""
+    return rotation_about_axis(Z, yaw_rad) @ DOWN

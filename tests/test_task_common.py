@@ -1,0 +1,30 @@
+import numpy as np
+
+from manipforce_lite.geometry import matrix_from_rotation_6d
+from manipforce_lite.sim.tasks.common import LowPass, heading, script_phase, turned
+
+
+def test_low_pass_follows_a_sustained_load_not_a_spike():
+    step = LowPass(0.02, 0.001)
+    for _ in range(20):
+        step.update(10.0)
+    assert abs(step.value - 10 * (1 - (1 - 0.05) ** 20)) < 1e-9 and 6.0 < step.value < 6.6  # ~63 % after one tau
+    spike = LowPass(0.02, 0.001)
+    spike.update(100.0)  # 1 ms at 100 N
+    for _ in range(50):
+        spike.update(0.0)
+    assert spike.peak == 5.0 and spike.value < 0.5
+
+
+def test_script_phase_spreads_a_move_over_its_frames():
+    a = script_phase(1.0, 30.0, 0.04, dz_m=0.012, yaw_rad=np.deg2rad(30))
+    assert a.shape == (30, 10) and np.isclose(a[:, 2].sum(), 0.012) and np.all(a[:, 9] == 0.04)
+    R = np.eye(3)
+    for row in a:
+        R = R @ matrix_from_rotation_6d(row[3:9])
+    # Applied in the tool frame, whose z points down: about its -z is counterclockwise from above.
+    assert np.isclose(np.arctan2(R[1, 0], R[0, 0]), -np.deg2rad(30))
+    assert np.isclose(heading(turned(0.3) @ R), 0.3 + np.deg2rad(30))
+    assert script_phase(0.0, 30.0, 0.04).shape == (0, 10)  # a still phase of no duration: no frames
+    assert script_phase(0.0, 30.0, 0.04, dz_m=0.001).shape == (1, 10)  # a move: at least one
+    assert np.all(script_phase(0.5, 30.0, 0.04, width_m=0.08)[:, 9] == 0.08)
