@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .config import PROFILES, hardware_dir, runs_dir
+from .config import MAIN_TASK, PROFILES, hardware_dir, runs_dir
 from .variants import ACTION_SOURCES, VARIANTS
 
 
@@ -20,6 +20,8 @@ def main(argv: list[str] | None = None) -> int:
     reproduce.add_argument("--profile", default="quick", choices=sorted(PROFILES))
     reproduce.add_argument("--seed", type=int, default=None, help="override the profile's seed")
     reproduce.add_argument("--only", default=None, help="run only notebooks whose name contains this")
+    reproduce.add_argument("--task", default=None, help="run chapters 03-08 on this task (default: gear assembly, "
+                                                        "every chapter); into runs/<profile>/<task>/")
     reproduce.add_argument("--output-dir", default=None, help="default: runs/<profile>/")
     markers = commands.add_parser("markers", help="write printable marker and ChArUco sheets (PDF + PNG)")
     markers.add_argument("--out", default=None, help="default: hardware/print/")
@@ -81,9 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "reproduce":
         from .runner import results_table, run_all
 
-        results = run_all(args.profile, args.output_dir, seed=args.seed, only=args.only)
+        results = run_all(args.profile, args.output_dir, seed=args.seed, only=args.only, task=args.task)
         total = sum(seconds for _, seconds in results)
-        out = args.output_dir or runs_dir(args.profile)
+        out = args.output_dir or runs_dir(args.profile, args.task or MAIN_TASK)
         print(f"\n{len(results)} notebook(s) in {total:.0f} s; executed notebooks, figures and "
               f"results are in {out}")
         table = results_table(out)

@@ -204,11 +204,15 @@ def data_dir() -> Path:
     return repo_root() / "data"
 
 
-def runs_dir(profile: str | Profile) -> Path:
-    """runs/<profile>/, where executed notebooks, figures and results go ($MANIPFORCE_RUNS_DIR
-    replaces runs/)."""
+MAIN_TASK = "gear_assembly"  # the task `make reproduce` walks through every chapter
+
+
+def runs_dir(profile: str | Profile, task: str = MAIN_TASK) -> Path:
+    """Where executed notebooks, figures and results go: runs/<profile>/ for the main task,
+    runs/<profile>/<task>/ for each other task ($MANIPFORCE_RUNS_DIR replaces runs/)."""
     name = profile.name if isinstance(profile, Profile) else str(profile)
-    return Path(os.environ.get("MANIPFORCE_RUNS_DIR", repo_root() / "runs")) / name
+    folder = Path(os.environ.get("MANIPFORCE_RUNS_DIR", repo_root() / "runs")) / name
+    return folder if task == MAIN_TASK else folder / task
 
 
 @dataclass(frozen=True)

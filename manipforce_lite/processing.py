@@ -151,7 +151,7 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
         p_true, R_true = interpolate_poses(truth.time_s, T_true[:, :3, 3], T_true[:, :3, :3],
                                            np.clip(t_img, truth.time_s[0], truth.time_s[-1]))
         streams["truth_tcp_pose"] = Stream(t_img, pose7_from_transform(make_transform(R_true, p_true)))
-    meta = {k: raw.meta[k] for k in ("task", "seed", "success", "duration_s") if k in raw.meta}
+    meta = {k: raw.meta[k] for k in ("task", "seed", "success", "duration_s", "phases", "events") if k in raw.meta}
     meta.update({"frames": int(keep.sum()), "frames_dropped": int(len(keep) - keep.sum()),
                  "tracker_filled": int(trajectory.filled.sum()), "tracker_rejected": int(trajectory.rejected.sum()),
                  "tool": tool.to_dict()})

@@ -5,9 +5,11 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .config import PROFILES, repo_root, runs_dir
+from .config import MAIN_TASK, PROFILES, repo_root, runs_dir
 
-__all__ = ["notebook_paths", "run_notebook", "run_all", "training_store", "results_table"]
+__all__ = ["notebook_paths", "run_notebook", "run_all", "store_paths", "training_store", "results_table"]
+
+FIRST_TASK_CHAPTER = "03_"  # chapters from here on take a ``task`` parameter; 01-02 calibrate the rig
 
 
 def notebook_paths(notebooks_dir: str | Path | None = None) -> list[Path]:
@@ -17,11 +19,12 @@ def notebook_paths(notebooks_dir: str | Path | None = None) -> list[Path]:
 
 
 def run_notebook(path: str | Path, profile: str, output_dir: str | Path | None = None, *,
-                 seed: int | None = None, timeout_s: int | None = None) -> Path:
-    """Execute one notebook top to bottom with ``profile`` (and ``seed``) injected as parameters.
+                 seed: int | None = None, task: str | None = None, timeout_s: int | None = None) -> Path:
+    """Execute one notebook top to bottom with ``profile`` (and ``seed``, ``task``) injected as
+    parameters; ``task`` only for the chapters that take one (03 on).
 
-    The executed copy goes to ``output_dir`` (default runs/<profile>/), where the notebook also
-    writes its figures and results. On a failing cell, papermill raises PapermillExecutionError
+    The executed copy goes to ``output_dir`` (default ``runs_dir(profile, task)``), where the
+    notebook also writes its figures and results. On a failing cell, papermill raises PapermillExecutionError
     naming the cell and its traceback; the partly executed copy is still written.
     """
     import papermill  # imported here: it is slow to import and only runs need it
@@ -29,11 +32,16 @@ def run_notebook(path: str | Path, profile: str, output_dir: str | Path | None =
     if profile not in PROFILES:
         raise ValueError(f"unknown profile {profile!r}; choose one of {sorted(PROFILES)}")
     path = Path(path).resolve()
-    out_dir = Path(output_dir) if output_dir is not None else runs_dir(profile)
+    takes_task = path.name >= FIRST_TASK_CHAPTER
+    if task is not None and not takes_task:
+        raise ValueError(f"{path.name} takes no task (only chapters from {FIRST_TASK_CHAPTER} on)")
+    out_dir = Path(output_dir) if output_dir is not None else runs_dir(profile, task or MAIN_TASK)
     out_dir.mkdir(parents=True, exist_ok=True)
     parameters = {"profile": profile, "output_dir": str(out_dir)}
     if seed is not None:
         parameters["seed"] = int(seed)
+    if task is not None:
+        parameters["task"] = task
     output = out_dir / path.name
     papermill.execute_notebook(str(path), str(output), parameters=parameters, cwd=str(path.parent),
                                progress_bar=False, execution_timeout=timeout_s, kernel_name="python3")
@@ -41,14 +49,15 @@ def run_notebook(path: str | Path, profile: str, output_dir: str | Path | None =
 
 
 def run_all(profile: str, output_dir: str | Path | None = None, *, seed: int | None = None,
-            only: str | None = None) -> list[tuple[Path, float]]:
-    """Run every notebook in order (or those whose name contains ``only``); (output, seconds) each."""
+            only: str | None = None, task: str | None = None) -> list[tuple[Path, float]]:
+    """Run every notebook in order (or those whose name contains ``only``); (output, seconds)
+    each. With ``task``, the chapters that take one (03 on) on that task."""
     results = []
     for path in notebook_paths():
-        if only and only not in path.name:
+        if (only and only not in path.name) or (task is not None and path.name < FIRST_TASK_CHAPTER):
             continue
         start = time.perf_counter()
-        output = run_notebook(path, profile, output_dir, seed=seed)
+        output = run_notebook(path, profile, output_dir, seed=seed, task=task)
         results.append((output, time.perf_counter() - start))
         print(f"{path.name}: {results[-1][1]:.1f} s -> {output}", flush=True)
     if not results:
@@ -56,8 +65,15 @@ def run_all(profile: str, output_dir: str | Path | None = None, *, seed: int | N
     return results
 
 
-def training_store(profile, out_dir: str | Path):
-    """Notebook 03's processed gear-assembly store in ``out_dir`` (03_gear_train.zarr); when a
+def store_paths(out_dir: str | Path, task: str = MAIN_TASK) -> tuple[Path, Path]:
+    """(raw, training) store paths of notebook 03 in ``out_dir``: 03_gear_demos.zarr and
+    03_gear_train.zarr for gear assembly, 03_<task>_demos.zarr and 03_<task>_train.zarr otherwise."""
+    name = "gear" if task == "gear_assembly" else task
+    return Path(out_dir) / f"03_{name}_demos.zarr", Path(out_dir) / f"03_{name}_train.zarr"
+
+
+def training_store(profile, out_dir: str | Path, task: str = MAIN_TASK):
+    """Notebook 03's processed store of ``task`` in ``out_dir`` (:func:`store_paths`); when a
     later chapter runs standalone and it is missing, the profile's demonstrations are recorded
     and processed first (as notebook 03 does, without its checks)."""
     from .hardware import load_hardware
@@ -65,10 +81,9 @@ def training_store(profile, out_dir: str | Path):
     from .recording import RecordingStore
     from .sim.collect import RecorderSpec, collect_demonstrations
 
-    out_dir = Path(out_dir)
-    train_path = out_dir / "03_gear_train.zarr"
+    raw_path, train_path = store_paths(out_dir, task)
     if not (train_path / "index.json").exists():
-        raw = collect_demonstrations("gear_assembly", profile.demos.n_demos, out_dir / "03_gear_demos.zarr",
+        raw = collect_demonstrations(task, profile.demos.n_demos, raw_path,
                                      recorder=RecorderSpec(wrist_px=profile.demos.wrist_px), progress=False)
         process_store(raw, train_path, load_hardware())
     return RecordingStore.open(train_path)

@@ -40,7 +40,7 @@ def test_expert_succeeds_without_damage(collector):
         assert result.success and result.lenient_success and events["damage"] is None, (result.phases, events)
         assert [p for p, _ in result.phases] == ["slide", "push", "ease", "release"]
         # It stops pushing soon after the click: the stop never carries much over the snap force.
-        assert events["click_s"] is not None and events["peak_stop_n"] < events["snap_force_n"] + 1.2 < events["damage_force_n"]
+        assert events["event_s"] is not None and events["peak_stop_n"] < events["snap_force_n"] + 1.2 < events["damage_force_n"]
 
 
 def test_the_click_is_a_short_transient_in_the_200_hz_ft():
@@ -51,7 +51,7 @@ def test_the_click_is_a_short_transient_in_the_200_hz_ft():
     with Collector(get_task("lan_plug_insertion"), recorder) as c:
         for seed in (300, 301):
             result = c.run(seed)
-            click = result.events["click_s"]
+            click = result.events["event_s"]
             ft = result.episode.streams["ft_raw"]
             t, load = ft.time_s - click, -ft.data[:, 2]  # the tool points down: pushing is -z
             before = np.median(load[(t > -0.05) & (t < 0.0)])
@@ -82,7 +82,7 @@ def test_failure_modes_are_not_success(collector):
     assert not task.success() and not task.lenient_success() and task.decided()
     # Pushed far past the click: the hand's spring crushes the jack's contacts.
     pushed = _blind(collector, 5, push_mm=25.0, push_s=2.0, hold_s=0.3, back_mm=5.0)
-    assert pushed.events["click_s"] is not None and pushed.events["damage"] == "jack damaged"
+    assert pushed.events["event_s"] is not None and pushed.events["damage"] == "jack damaged"
     assert not pushed.success and not pushed.lenient_success
     # Latched but never let go: lenient, not strict.
     task.reset(5)
@@ -110,7 +110,7 @@ def test_no_single_blind_stroke_fits_every_episode(collector):
     fitted = dict(push_mm=1000 * stroke, push_s=3.0, hold_s=0.3, back_mm=3.0)
     assert _blind(collector, middle, **fitted).success
     short = _blind(collector, longer, **fitted)
-    assert not short.success and short.events["click_s"] is None and short.events["damage"] is None
+    assert not short.success and short.events["event_s"] is None and short.events["damage"] is None
     crushed = _blind(collector, shorter, **fitted)
     assert not crushed.success and crushed.events["damage"] == "jack damaged"
     deepest = max(needed.values())

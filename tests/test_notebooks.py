@@ -27,6 +27,7 @@ def test_notebook_hygiene(path):
     tagged = [c for c in nb.cells if "parameters" in c.metadata.get("tags", [])]
     assert len(tagged) == 1, "exactly one cell tagged 'parameters'"
     assert "profile =" in tagged[0].source
+    assert ("task =" in tagged[0].source) == (path.name >= "03_")  # chapters 03-08 run on any task
     first = nb.cells[0]
     assert first.cell_type == "markdown" and "learning goals" in first.source.lower()
     assert "what to try" in nb.cells[-1].source.lower()
@@ -69,14 +70,15 @@ def test_03_demonstrations_smoke(tmp_path):
     assert results["demonstrations_successful"] == 2 and results["expert_success"]["rate"] == 1.0
     assert results["expert_success"]["damage"] == {} and results["expert_success"]["seeds"][0] == 50_000
     # What the wrist cameras see of the 4 mm drop: a few pixels at the profile's 64 px, more at 256.
-    drop = results["drop_pixels_over_30_grey_levels"]
+    assert results["task"] == "gear_assembly" and results["event"] == "drop"
+    drop = results["event_pixels_over_30_grey_levels"]
     assert max(drop["64_px"]["cam_close"]) < 50 < min(drop["256_px"]["cam_close"])
     assert results["integration_error"] < 1e-9
     assert results["free_space_ft_peak_n"] < 1.0
     assert results["tcp_error_mm"]["truth_tracker_median"] < 1.0
     assert results["tcp_error_mm"]["rendered_tracker_median"] < 1.5
     assert abs(results["tool_mass_kg"] - 0.7) / 0.7 < 0.02
-    for name in ("03_streams.png", "03_demo.gif", "03_actions.png"):
+    for name in ("03_streams.png", "03_demo.gif", "03_actions.png", "03_event_ft.png"):
         assert (tmp_path / name).stat().st_size > 0
     store = RecordingStore.open(tmp_path / "03_gear_demos.zarr")
     assert store.validate() == [] and [store.meta(i)["kind"] for i in range(len(store))][0] == "calibration"
@@ -167,3 +169,19 @@ def test_08_mujoco_evaluation_smoke(chapters_dir):
     assert set(results["replays"]) == {"tracked TCP", "commanded target"}
     assert all((chapters_dir / v["gif"]).stat().st_size > 0 for v in results["videos"].values())
     assert results["videos"]  # at least one rollout to watch
+
+
+@pytest.mark.notebook
+def test_chapters_03_to_08_run_on_another_task(tmp_path):
+    """The task parameter: every task chapter runs on LAN plug insertion, into its own stores."""
+    for path in NOTEBOOKS[2:]:
+        run_notebook(path, "smoke", tmp_path, task="lan_plug_insertion")
+    demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
+    assert demos["task"] == "lan_plug_insertion" and demos["event"] == "click"
+    assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
+    # The 0.3 mm click inside the jack is all but invisible to the wrist cameras.
+    assert max(demos["event_pixels_over_30_grey_levels"]["64_px"]["cam_close"]) < 10
+    store = RecordingStore.open(tmp_path / "03_lan_plug_insertion_train.zarr")
+    assert {store.meta(i)["task"] for i in range(len(store))} == {"lan_plug_insertion"}
+    evaluation = json.loads((tmp_path / "08_mujoco_evaluation.json").read_text())
+    assert evaluation["task"] == "lan_plug_insertion" and evaluation["table_1"]["expert (privileged)"]["success_rate"] == 1.0

@@ -82,7 +82,7 @@ def test_a_random_fmt_policy_runs_and_evaluation_summarizes():
                                  decoder_heads=2, num_inference_steps=4), norm).eval()
     trials = evaluate_policy(policy, "gear_assembly", [50_000, 50_001], TOOL, RolloutSpec(max_duration_s=0.4))
     assert list(trials.columns[:10]) == ["seed", "success", "lenient_success", "damage", "time_to_success_s",
-                                         "mean_force_n", "peak_force_n", "duration_s", "released_s", "peak_twist_nm"]
+                                         "mean_force_n", "peak_force_n", "duration_s", "released_s", "event_s"]
     assert len(trials) == 2 and not trials["success"].any()
     summary = summarize(trials)
     assert summary["trials"] == 2 and summary["success_rate"] == 0.0

@@ -208,7 +208,7 @@ class Collector:
             step += 1
         duration = step * dt
         meta = {"kind": "demonstration", "task": task.name, "seed": int(seed), "success": task.success(),
-                "duration_s": duration, "phases": phases}
+                "duration_s": duration, "phases": phases, "events": task.events()}
         outcome = {"lenient_success": task.lenient_success(),
                    "time_to_success_s": success_t if success_t is not None or not task.success() else duration,
                    "mean_force_n": float(np.mean(forces)) if forces else 0.0,

@@ -39,6 +39,8 @@ class Task(Protocol):
     name: str
     max_duration_s: float
     release_width_m: float  # a policy's commanded opening above this lets go of the part (rollout)
+    event_name: str  # the decisive event the F/T shows (events()["event_s"] is when it happened)
+    limits: dict[str, str]  # events() key of each peak load -> key of the episode's limit for it
     blind_family: type  # a BlindScript dataclass: the task's family of open-loop scripts
 
     def build(self, spec: mujoco.MjSpec) -> None:
@@ -66,7 +68,13 @@ class Task(Protocol):
         or the object was let go): evaluation may stop it."""
 
     def events(self) -> dict:
-        """What decided the episode (damage, peak loads against their limits), for trial tables."""
+        """What decided the episode, for trial tables: ``damage`` (or None), ``event_s`` (when the
+        decisive event happened, s, or None) and the peak loads beside their limits (``limits``)."""
+
+    def show_event(self, after: bool) -> None:
+        """Put the episode's parts kinematically just before (``after=False``) or just after the
+        decisive event, the device holding them as it would (no physics): what the cameras see
+        of the event is the difference of the two renders."""
 
     def object_pose(self) -> np.ndarray:
         """(4, 4) ground-truth pose of the task's manipulated object, for evaluation."""

@@ -211,6 +211,8 @@ class GearAssembly:
     name = "gear_assembly"
     max_duration_s = 20.0
     release_width_m = 0.055  # half way from the rim's 40 mm to the demonstrator's 70 mm
+    event_name = "drop"  # the keyway meets the key and the gear falls onto the base
+    limits = {"peak_twist_nm": "strip_torque_nm", "peak_axial_n": "crack_force_n"}
     blind_family = GearBlindScript  # the open-loop scripts of the blind baseline
 
     def __init__(self, config: GearAssemblyConfig = GearAssemblyConfig()):
@@ -345,12 +347,15 @@ class GearAssembly:
         start = make_transform(R, np.array([*shaft_xy, gear_z]) - R @ self._tcp_in_tool)
         self._T_tool_gear = make_transform(R_tool_gear, self._tcp_in_tool)
         self._place(start)
+        # Fallen past half of the key's height: the keyway has met the key (the drop).
+        self._dropped_below_z = self.params.fixture_z_m + c.key_top_z_m + c.gear_thickness_m / 2 - c.key_height_m / 2
         d.eq_active[self._grasp] = 1
         self._placed = False
         self.damage: str | None = None
         dt = float(m.opt.timestep)
         self._twist = LowPass(c.damage_time_constant_s, dt)
         self._axial = LowPass(c.damage_time_constant_s, dt)
+        self.drop_time_s: float | None = None
         mujoco.mj_forward(m, d)
 
     def _place(self, T_world_ft: np.ndarray) -> None:
@@ -372,6 +377,11 @@ class GearAssembly:
         gear = np.array([*self.shaft_xy, self.params.fixture_z_m + height_m])
         self._place(make_transform(R, gear - R @ self._tcp_in_tool))
 
+    def show_event(self, after: bool) -> None:
+        """The gear standing on the key (before the drop) or seated (after), held as now."""
+        c = self.config
+        self.place_gear(c.seated_z_m if after else c.key_top_z_m + c.gear_thickness_m / 2)
+
     # --- views of the episode's draw ---
     @property
     def shaft_xy(self) -> np.ndarray:
@@ -391,6 +401,8 @@ class GearAssembly:
         key above the episode's strip torque shears it, a sustained axial load above the crack
         force cracks the gear (low-pass with ``damage_time_constant_s``)."""
         d = self.data
+        if self.drop_time_s is None and d.xpos[self._gear][2] < self._dropped_below_z:
+            self.drop_time_s = float(d.time)
         twist = self._twist.update(abs(float(d.sensordata[self._twist_adr])))
         axial = self._axial.update(float(d.sensordata[self._axial_adr[0]] + d.sensordata[self._axial_adr[1]]))
         if self.damage is None:
@@ -451,9 +463,10 @@ class GearAssembly:
         return self.damage is not None or not self.grasped
 
     def events(self) -> dict:
-        """What decided the episode, for trial tables: damage (or None) and the peak low-passed
-        twist on the key (Nm) and axial load on the fixture (N), beside the episode's limits."""
-        return {"damage": self.damage, "peak_twist_nm": self.peak_twist_nm, "strip_torque_nm": self.params.strip_torque_nm,
+        """What decided the episode, for trial tables: damage (or None), when the gear dropped
+        over the key (s, or None), the peak low-passed twist on the key (Nm) and axial load on
+        the fixture (N), beside the episode's limits."""
+        return {"damage": self.damage, "event_s": self.drop_time_s, "peak_twist_nm": self.peak_twist_nm, "strip_torque_nm": self.params.strip_torque_nm,
                 "peak_axial_n": self.peak_axial_n, "crack_force_n": self.params.crack_force_n}
 
     def expert(self, seed: int) -> "GearExpert":

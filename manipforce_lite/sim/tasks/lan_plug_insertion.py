@@ -151,6 +151,8 @@ class LanPlugInsertion:
     name = "lan_plug_insertion"
     max_duration_s = 20.0
     release_width_m = 0.014  # half way from the boot's 8 mm to the demonstrator's 20 mm
+    event_name = "click"  # the latch snaps into its recess
+    limits = {"peak_stop_n": "damage_force_n"}
     blind_family = LanPlugBlindScript
 
     def __init__(self, config: LanPlugConfig = LanPlugConfig()):
@@ -267,6 +269,17 @@ class LanPlugInsertion:
         self.data.qpos[self._plug_qpos:self._plug_qpos + 7] = [*T_plug[:3, 3], *q]
         mujoco.mj_forward(self.model, self.data)
 
+    def place_plug(self, depth_m: float) -> None:
+        """Put the device, holding the plug at the current tool yaw, with the plug's tip
+        ``depth_m`` below the jack's face on its axis (kinematic, for rendering)."""
+        R = self.device.ft_pose()[:3, :3]
+        tip = np.array([*self.params.jack_xy_m, self.face_z_m - depth_m])
+        self._place(make_transform(R, tip - R @ self._T_tool_plug[:3, 3]))
+
+    def show_event(self, after: bool) -> None:
+        """The plug at the click (its tab about to snap) or 0.3 mm further, on the stop."""
+        self.place_plug(self.config.jack_depth_m if after else self.config.click_depth_m)
+
     # --- state ---
     @property
     def face_z_m(self) -> float:
@@ -353,7 +366,7 @@ class LanPlugInsertion:
     def events(self) -> dict:
         """What decided the episode: damage (or None), when the latch clicked (s, or None), the
         peak low-passed load on the stop (N) beside the episode's damage and snap forces."""
-        return {"damage": self.damage, "click_s": self.click_time_s, "peak_stop_n": self.peak_stop_n,
+        return {"damage": self.damage, "event_s": self.click_time_s, "peak_stop_n": self.peak_stop_n,
                 "damage_force_n": self.params.damage_force_n, "snap_force_n": self.params.snap_force_n}
 
     def expert(self, seed: int) -> "LanPlugExpert":
