@@ -25,6 +25,9 @@ def test_runs_dir_can_be_redirected(monkeypatch, tmp_path):
     assert runs_dir("smoke") == repo_root() / "runs" / "smoke"
     monkeypatch.setenv("MANIPFORCE_RUNS_DIR", str(tmp_path))
     assert runs_dir(PROFILES["full"]) == tmp_path / "full"
+    # The main task's chapters write into the profile's folder, every other task into its own.
+    assert runs_dir("quick", "gear_assembly") == tmp_path / "quick"
+    assert runs_dir("quick", "lan_plug_insertion") == tmp_path / "quick" / "lan_plug_insertion"
 
 
 def _name(requirement: str) -> str:

@@ -3,7 +3,7 @@ import json
 import pytest
 
 from manipforce_lite.evaluate import wilson_interval
-from manipforce_lite.runner import notebook_paths, results_table
+from manipforce_lite.runner import notebook_paths, results_table, run_notebook, store_paths
 
 
 def _summary(k, n, force, lenient=None):
@@ -41,3 +41,12 @@ def test_notebook_paths_are_in_chapter_order(tmp_path):
         from manipforce_lite.runner import run_notebook
 
         run_notebook(tmp_path / "01_a.ipynb", "fast", tmp_path)
+
+
+def test_task_chapters_and_their_stores(tmp_path):
+    paths = notebook_paths()
+    with pytest.raises(ValueError, match="takes no task"):
+        run_notebook(paths[0], "smoke", tmp_path, task="lan_plug_insertion")  # 01 calibrates the rig
+    assert [p.name for p in store_paths(tmp_path)] == ["03_gear_demos.zarr", "03_gear_train.zarr"]
+    assert [p.name for p in store_paths(tmp_path, "lan_plug_insertion")] == [
+        "03_lan_plug_insertion_demos.zarr", "03_lan_plug_insertion_train.zarr"]
