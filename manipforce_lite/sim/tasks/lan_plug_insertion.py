@@ -18,12 +18,12 @@ Hidden parameters, drawn per episode from the seed (``LanPlugConfig``'s ranges):
 =====================  ==============  ====================================================
 parameter              range           how the F/T reveals it
 =====================  ==============  ====================================================
-start engagement       2-10 mm         the axial load rises when the plug meets the ramp
-snap force             4-14 N          the click: when the tab lets go, the load the hand
+start engagement       2-12 mm         the axial load rises when the plug meets the ramp
+snap force             2.5-10 N        the click: when the tab lets go, the load the hand
                                        was pushing with meets nothing for 0.3 mm; the tool
                                        springs forward and hits the stop: a dip of the
-                                       axial load to about half for about 10 ms, a spike,
-                                       then the load of the stop (measured in the tests)
+                                       axial load, 4-7 N for 10-15 ms, a spike, then the
+                                       load of the stop (measured in the tests)
 stop damage force      snap + 1.5-3 N  not before it is reached: the demonstrator stops
                                        pushing once it has felt the click (50-300 ms later,
                                        pushing on meanwhile at 2.5-4 N/s)
@@ -40,7 +40,7 @@ kit's jack is weaker than a real RJ45 jack, which takes tens of newtons, so that
 be regulated, as it must for fragile connectors: board-to-board, flex, SFP.)
 
 Why no open-loop script covers them: to click, the hand's target must run (click depth -
-engagement) + snap force / stiffness past the start, 5.5-22 mm over the hidden ranges, and
+engagement) + snap force / stiffness past the start, 4.4-19.4 mm over the hidden ranges, and
 it must stop within (0.3 mm + margin / stiffness), 1.3-2.3 mm, past that, or the spring of the
 hand presses the stop above its damage force. A fixed stroke fits only the episodes whose
 needed stroke lies within that window of it. The cameras see the plug slide in, but not the
