@@ -19,7 +19,7 @@ import numpy as np
 
 from .gravity import ToolParams
 
-__all__ = ["blind_policy", "sample_blind_scripts", "search_blind_scripts", "load_blind_script"]
+__all__ = ["blind_policy", "blind_trial", "sample_blind_scripts", "search_blind_scripts", "load_blind_script"]
 
 
 def blind_policy(script, n_action_steps: int = 8):
@@ -27,6 +27,16 @@ def blind_policy(script, n_action_steps: int = 8):
     from .sim.rollout import ReplayPolicy
 
     return ReplayPolicy(script.actions(), n_action_steps)
+
+
+def blind_trial(policy, collector, seed: int, tool: ToolParams, max_duration_s: float = float("inf")):
+    """One trial of a blind policy (:func:`blind_policy`) in ``collector``'s scene: it lasts the
+    script and a second to settle, within ``max_duration_s``; the ``sim.rollout.RolloutResult``."""
+    from .sim.rollout import RolloutSpec, rollout
+
+    spec = RolloutSpec(n_action_steps=policy.n_action_steps, max_duration_s=min(policy.duration_s + 1.0, max_duration_s))
+    policy.reset()
+    return rollout(policy, collector.task, seed, tool, spec, collector=collector)
 
 
 def sample_blind_scripts(family: type, n_points: int, seed: int) -> list:
@@ -52,19 +62,15 @@ def _run_scripts(task, scripts: list, seeds: list[int], tool: dict, max_duration
                  n_action_steps: int) -> list[tuple[int, int]]:
     """(strict, lenient) successes of each script over ``seeds``: one process's share of a search."""
     from .sim.collect import Collector
-    from .sim.rollout import RolloutSpec, rollout
 
     tool_params = ToolParams.from_dict(tool)
     counts = []
     with Collector(_task(task), None) as collector:
         for script in scripts:
             policy = blind_policy(script, n_action_steps)
-            # The trial lasts the script and a second to settle, within the evaluation's limit.
-            spec = RolloutSpec(n_action_steps=n_action_steps, max_duration_s=min(policy.duration_s + 1.0, max_duration_s))
             strict = lenient = 0
             for seed in seeds:
-                policy.reset()
-                result = rollout(policy, collector.task, seed, tool_params, spec, collector=collector)
+                result = blind_trial(policy, collector, seed, tool_params, max_duration_s)
                 strict, lenient = strict + result.success, lenient + result.lenient_success
             counts.append((strict, lenient))
     return counts

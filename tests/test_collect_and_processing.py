@@ -103,3 +103,21 @@ def test_missing_stream_is_named(recorded):
     broken = type(raw)({k: v for k, v in raw.streams.items() if k != "tracker"}, raw.meta)
     with pytest.raises(ValueError, match="stream 'tracker' missing"):
         process_episode(broken, identify_tool_from_episode(calibration, HW), HW)
+
+
+def test_an_unstable_simulation_is_an_error_not_a_silent_reset(tmp_path, monkeypatch):
+    import mujoco
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT where it runs
+
+    from manipforce_lite.sim.collect import check_stable
+
+    model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><freejoint/><geom size=".1"/></body>'
+                                           '</worldbody></mujoco>')
+    data = mujoco.MjData(model)
+    mujoco.mj_step(model, data)
+    check_stable(data, "a ball")  # fine
+    data.qvel[0] = float("nan")
+    mujoco.mj_step(model, data)  # MuJoCo resets the state and only warns
+    with pytest.raises(RuntimeError, match="a ball: the simulation went unstable"):
+        check_stable(data, "a ball")

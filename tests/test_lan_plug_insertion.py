@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from manipforce_lite.baselines import blind_policy
+from manipforce_lite.baselines import blind_policy, blind_trial
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.sim.collect import Collector, RecorderSpec
 from manipforce_lite.sim.rollout import ReplayPolicy, RolloutSpec, rollout
@@ -63,10 +63,8 @@ def test_the_click_is_a_short_transient_in_the_200_hz_ft():
 
 
 def _blind(collector, seed: int, **parameters):
-    policy = blind_policy(collector.task.blind_family(**parameters))
     tool = ToolParams(0.7, np.array([0.01, 0.01, 0.03]))  # unused: a blind script reads no F/T
-    return rollout(policy, collector.task, seed, tool, RolloutSpec(max_duration_s=policy.duration_s + 1.0),
-                   collector=collector)
+    return blind_trial(blind_policy(collector.task.blind_family(**parameters)), collector, seed, tool)
 
 
 def test_failure_modes_are_not_success(collector):

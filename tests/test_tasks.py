@@ -185,14 +185,11 @@ def test_the_expert_turns_with_a_limited_effort(collector):
 
 
 def _blind(collector, seed: int, **parameters):
-    from manipforce_lite.baselines import blind_policy
+    from manipforce_lite.baselines import blind_policy, blind_trial
     from manipforce_lite.gravity import ToolParams
-    from manipforce_lite.sim.rollout import RolloutSpec, rollout
 
-    policy = blind_policy(collector.task.blind_family(**parameters))
     tool = ToolParams(0.7, np.array([0.01, 0.01, 0.03]))  # unused: a blind script reads no F/T
-    return rollout(policy, collector.task, seed, tool, RolloutSpec(max_duration_s=policy.duration_s + 1.0),
-                   collector=collector)
+    return blind_trial(blind_policy(collector.task.blind_family(**parameters)), collector, seed, tool)
 
 
 def test_no_single_blind_turn_fits_every_episode(collector):

@@ -36,7 +36,8 @@ from .scene import TrackerSpec, add_tracker_camera, new_scene
 from .sensors import FTSensorSpec, IMUSpec, record
 from .tasks import Task
 
-__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "run_episode", "record_calibration", "collect_demonstrations"]
+__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "check_stable", "run_episode", "record_calibration",
+           "collect_demonstrations"]
 
 
 @dataclass(frozen=True)
@@ -100,6 +101,17 @@ def _clock(duration_s: float, rate_hz: float, rng: np.random.Generator, jitter_s
     keep = rng.random(len(t)) >= drop_prob
     steps = np.unique(np.round(t[keep & (t >= 0) & (t < duration_s)] / dt).astype(np.int64))
     return steps
+
+
+def check_stable(data: mujoco.MjData, what: str) -> None:
+    """Raise if MuJoCo met NaN or huge accelerations since the episode's reset: it then resets
+    the state by itself mid-episode (and writes MUJOCO_LOG.TXT), which would silently corrupt
+    the episode. Called once per episode, after it ran (not in the step loop)."""
+    for kind in ("BADQPOS", "BADQVEL", "BADQACC", "BADCTRL"):
+        warning = data.warning[getattr(mujoco.mjtWarning, f"mjWARN_{kind}")]
+        if warning.number:
+            raise RuntimeError(f"{what}: the simulation went unstable ({kind[3:].lower()} NaN or huge, "
+                               f"{warning.number} time(s), index {warning.lastinfo}); MuJoCo reset the state")
 
 
 class Collector:
@@ -207,6 +219,7 @@ class Collector:
                 self._sample(step, t, ticks, cam_steps, buffers, rng, T_cam_world, T_cube_in_ft)
             step += 1
         duration = step * dt
+        check_stable(self.data, f"{task.name} seed {seed}")
         meta = {"kind": "demonstration", "task": task.name, "seed": int(seed), "success": task.success(),
                 "duration_s": duration, "phases": phases, "events": task.events()}
         outcome = {"lenient_success": task.lenient_success(),

@@ -27,7 +27,7 @@ from ..geometry import decode_pose_delta, make_transform, pose9_from_transform
 from ..gravity import ToolParams, compensate_with_imu
 from ..model import FMTConfig
 from ..windowing import EpisodeArrays, select_ft
-from .collect import Collector, RecorderSpec
+from .collect import Collector, RecorderSpec, check_stable
 from .sensors import FTSensorSpec, IMUSpec
 from .tasks import Task
 
@@ -253,6 +253,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
         device.step()
         task.after_step()
         step += 1
+    check_stable(collector.data, f"{task.name} seed {seed}, rollout")
     if ft_raw:
         contact = _compensated(np.array(ft_t), np.array(ft_raw), np.array(imu_t), np.array(imu_raw), tool, R_ft_imu)
         forces = np.linalg.norm(contact[:, :3], axis=1)
