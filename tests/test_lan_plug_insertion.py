@@ -38,7 +38,7 @@ def test_expert_succeeds_without_damage(collector):
         result = collector.run(seed)
         events = collector.task.events()
         assert result.success and result.lenient_success and events["damage"] is None, (result.phases, events)
-        assert [p for p, _ in result.phases] == ["slide", "push", "ease", "release"]
+        assert [p for p, _ in result.phases] == ["slide", "push", "ease", "tug", "release"]
         # It stops pushing soon after the click: the stop never carries much over the snap force.
         assert events["event_s"] is not None and events["peak_stop_n"] < events["snap_force_n"] + 1.2 < events["damage_force_n"]
 

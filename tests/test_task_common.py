@@ -1,6 +1,11 @@
+import dataclasses
+
 import numpy as np
+import pytest
 
 from manipforce_lite.geometry import matrix_from_rotation_6d
+from manipforce_lite.sim.collect import Collector
+from manipforce_lite.sim.tasks import TASKS, get_task
 from manipforce_lite.sim.tasks.common import LowPass, heading, script_phase, turned
 
 
@@ -28,3 +33,24 @@ def test_script_phase_spreads_a_move_over_its_frames():
     assert script_phase(0.0, 30.0, 0.04).shape == (0, 10)  # a still phase of no duration: no frames
     assert script_phase(0.0, 30.0, 0.04, dz_m=0.001).shape == (1, 10)  # a move: at least one
     assert np.all(script_phase(0.5, 30.0, 0.04, width_m=0.08)[:, 9] == 0.08)
+
+
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_every_task_keeps_the_interface(name):
+    """What the rollout, the blind search and the notebooks read from any task."""
+    with Collector(get_task(name), None) as c:
+        task = c.task
+        task.reset(3)
+        events = task.events()
+        assert {"damage", "event_s"} <= set(events) and events["damage"] is None and events["event_s"] is None
+        assert all(peak in events and limit in events for peak, limit in task.limits.items())
+        # Holding the part the jaws are below the let-go threshold; the blind scripts open above it.
+        assert c.device.gripper_width() < task.release_width_m
+        fields = {f.name for f in dataclasses.fields(task.blind_family)}
+        assert set(task.blind_family.SPACE) == fields and task.blind_family().actions()[-1, 9] > task.release_width_m
+        assert not task.success() and not task.decided() and task.payload_kg() > 0
+        # The decisive event moves the part, however little.
+        task.show_event(after=False)
+        before = task.object_pose()
+        task.show_event(after=True)
+        assert 0 < np.abs(task.object_pose() - before).max() < 0.01

@@ -84,7 +84,7 @@ class Task(Protocol):
 
 
 def get_task(name: str) -> Task:
-    """A new task object by name (``"gear_assembly"``, ``"lan_plug_insertion"``)."""
+    """A new task object by name (``"gear_assembly"``, ``"lan_plug_insertion"``, ``"open_lid"``)."""
     try:
         return TASKS[name]()
     except KeyError:
@@ -94,8 +94,9 @@ def get_task(name: str) -> Task:
 def _tasks() -> dict:
     from .gear_assembly import GearAssembly
     from .lan_plug_insertion import LanPlugInsertion
+    from .open_lid import OpenLid
 
-    return {"gear_assembly": GearAssembly, "lan_plug_insertion": LanPlugInsertion}
+    return {"gear_assembly": GearAssembly, "lan_plug_insertion": LanPlugInsertion, "open_lid": OpenLid}
 
 
 TASKS = _tasks()

@@ -386,9 +386,15 @@ class LanPlugExpert(PressingHand):
              (a hand feels the give). Like a person it reacts late (50-300 ms) and pushes on
              meanwhile;
     ease     relaxes its press to 0.8-1.5 N and holds it for 0.2-0.5 s;
+    tug      pulls gently (1-2 N) to check that the latch holds, as people do with a network
+             plug, until it has felt the pull held for 0.15 s (a latched plug resists; an
+             unlatched one would slide out: then it gives up). The pull is also what tells a
+             policy that the plug is in and may be let go: without it the end of a
+             demonstration (the plug in the jack, no load) feels and looks like its start;
     release  opens the weld ("the fingers") and the jaws and holds still for 0.5 s: the
              demonstration ends there;
-    give_up  pressed 25 N without a click (does not happen with the task's ranges).
+    give_up  pressed 25 N without a click, or pulled 1 s without feeling the latch (neither
+             happens with the task's ranges).
 
     What it reads besides the felt wrench: its own hand's pose (the TCP, as proprioception), to
     start its target there and to draw its x-y toward it while pressing (the jack guides the
@@ -408,7 +414,8 @@ class LanPlugExpert(PressingHand):
         self.reaction_s = rng.uniform(0.05, 0.3)
         self.ease_n = rng.uniform(0.8, 1.5)
         self.pause_s = rng.uniform(0.2, 0.5)
-        self._start("slide", ("met",))
+        self.tug_n = rng.uniform(1.0, 2.0)
+        self._start("slide", ("met", "taut"))
         self._recent: list[tuple[float, float]] = []  # (t, load) over the last click_window_s
         self.clicked_t: float | None = None
 
@@ -439,8 +446,14 @@ class LanPlugExpert(PressingHand):
         elif self.phase == "ease":
             self._target = self._pressed(load, self.ease_n)
             if elapsed > 0.2 + self.pause_s:
+                self._enter("tug", t)
+        elif self.phase == "tug":
+            self._target = self._pressed(load, -self.tug_n)
+            if self._held("taut", load < -0.7 * self.tug_n, t, 0.15):
                 self.task.release()
                 self._enter("release", t)
+            elif elapsed > 1.0:
+                self._enter("give_up", t)
         elif self.phase == "release":
             width = 0.02
             if elapsed > 0.5:
