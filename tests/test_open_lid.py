@@ -24,7 +24,7 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     for seed in range(20):
         task.reset(seed)
         p = task.params
-        assert 0.0003 <= p.slack_m <= 0.006 and 2.0 <= p.release_force_n <= 12.0
+        assert 0.0005 <= p.slack_m <= 0.010 and 2.0 <= p.release_force_n <= 12.0
         assert 0.03 <= p.hinge_friction_n_m <= 0.12 and p.pop_pull_n + 1.5 <= p.tear_force_n <= p.pop_pull_n + 3.0
         # The pull that pops: the catch's force and the hinge's friction and the lid's weight, at the ring.
         assert p.pop_pull_n > p.release_force_n * c.box_size_m[0] / c.lever_m

@@ -84,7 +84,8 @@ class Task(Protocol):
 
 
 def get_task(name: str) -> Task:
-    """A new task object by name (``"gear_assembly"``, ``"lan_plug_insertion"``, ``"open_lid"``)."""
+    """A new task object by name (``"gear_assembly"``, ``"lan_plug_insertion"``, ``"open_lid"``,
+    ``"battery_insertion"``)."""
     try:
         return TASKS[name]()
     except KeyError:
@@ -92,11 +93,13 @@ def get_task(name: str) -> Task:
 
 
 def _tasks() -> dict:
+    from .battery_insertion import BatteryInsertion
     from .gear_assembly import GearAssembly
     from .lan_plug_insertion import LanPlugInsertion
     from .open_lid import OpenLid
 
-    return {"gear_assembly": GearAssembly, "lan_plug_insertion": LanPlugInsertion, "open_lid": OpenLid}
+    return {"gear_assembly": GearAssembly, "lan_plug_insertion": LanPlugInsertion, "open_lid": OpenLid,
+            "battery_insertion": BatteryInsertion}
 
 
 TASKS = _tasks()

@@ -86,7 +86,7 @@ class OpenLidConfig:
     box_yaw_range_deg: float = 20.0
     nominal_xy_m: tuple[float, float] = (0.0, 0.02)
     fixture_height_range_m: tuple[float, float] = (0.0, 0.008)
-    slack_range_m: tuple[float, float] = (0.0003, 0.006)
+    slack_range_m: tuple[float, float] = (0.0005, 0.010)
     release_force_range_n: tuple[float, float] = (2.0, 12.0)
     hinge_friction_range_n_m: tuple[float, float] = (0.03, 0.12)
     tear_margin_range_n: tuple[float, float] = (1.5, 3.0)  # the ring's tear force above the pull at the pop

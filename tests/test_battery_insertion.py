@@ -1,0 +1,123 @@
+import numpy as np
+import pytest
+
+from manipforce_lite.baselines import blind_policy, blind_trial
+from manipforce_lite.gravity import ToolParams
+from manipforce_lite.sim.collect import Collector, RecorderSpec
+from manipforce_lite.sim.rollout import ReplayPolicy, RolloutSpec, rollout
+from manipforce_lite.sim.tasks import get_task
+
+
+@pytest.fixture(scope="module")
+def collector():
+    with Collector(get_task("battery_insertion"), None) as c:
+        yield c
+
+
+def test_reset_is_seeded_and_within_the_ranges(collector):
+    task = collector.task
+    c = task.config
+    task.reset(7)
+    first = (task.params.holder_xy_m.copy(), task.params.compression_m, task.params.rib_force_n)
+    task.reset(7)
+    assert np.array_equal(first[0], task.params.holder_xy_m) and first[1:] == (task.params.compression_m, task.params.rib_force_n)
+    for seed in range(20):
+        task.reset(seed)
+        p = task.params
+        assert 0.0015 <= p.compression_m <= 0.0045 and 800 <= p.spring_rate_n_per_m <= 2000 and 2 <= p.rib_force_n <= 6
+        assert p.swing_load_n + 1.5 <= p.crush_force_n <= p.swing_load_n + 3 and p.rib_force_n + 2.5 <= p.floor_limit_n
+        # The swing needs the compression plus the rim's overhang, at the spring's rate and preload.
+        overhang = np.hypot(c.length_m, c.radius_m) - c.length_m
+        assert abs(p.swing_load_n - p.preload_n - p.spring_rate_n_per_m * (p.compression_m + overhang)) < 1e-9
+        # The cell starts in hand, tilted, on the uncompressed spring (its preload on the stop).
+        assert task.grasped and not task.clicked and not task.success() and task.damage is None
+        assert abs(np.degrees(task.tilt_rad()) - np.degrees(p.start_tilt_rad)) < 1e-9 and task.compression_m() == 0
+        assert 18 <= np.degrees(p.start_tilt_rad) <= 24 and abs(task.spring_load_n() - p.preload_n) < 1e-9
+
+
+def test_expert_seats_the_cell_without_breaking_anything(collector):
+    for seed in range(200, 204):
+        result = collector.run(seed)
+        task, events = collector.task, collector.task.events()
+        assert result.success and result.lenient_success and events["damage"] is None, (result.phases, events)
+        assert [p for p, _ in result.phases] == ["press", "swing", "snap", "ease", "release"]
+        assert events["peak_spring_n"] < events["crush_force_n"] and events["peak_floor_n"] < events["floor_limit_n"]
+        # Seated: on the floor, the spring pressing the cell against the terminal's face.
+        assert task.tilt_rad() < task.config.rib_click_rad and task.compression_m() == pytest.approx(task.params.compression_m, abs=2e-4)
+
+
+def test_the_click_is_a_short_transient_in_the_200_hz_ft():
+    """Recorded at 200 Hz with the sensor's noise, the click is a jump of the moment about the
+    cell's negative end many times the noise, over within 25 ms (4 samples above half height)."""
+    recorder = RecorderSpec(wrist_px=16)
+    noise = recorder.ft.torque_noise_std_nm
+    with Collector(get_task("battery_insertion"), recorder) as c:
+        pivot = c.task._tcp_in_tool - np.array([0.0, c.task.config.grip_from_negative_m, 0.0])
+        for seed in (300, 301):
+            result = c.run(seed)
+            ft = result.episode.streams["ft_raw"]
+            t = ft.time_s - result.events["event_s"]
+            moment = (ft.data[:, 3:] - np.cross(pivot, ft.data[:, :3]))[:, 0]
+            before = np.median(moment[(t > -0.05) & (t < 0.0)])
+            jump = moment[(t >= 0.0) & (t < 0.06)] - before
+            assert jump.max() > 20 * noise, jump
+            assert np.sum(jump > 0.5 * jump.max()) <= 5, jump
+
+
+def _blind(collector, seed: int, **parameters):
+    tool = ToolParams(0.7, np.array([0.01, 0.01, 0.03]))  # unused: a blind script reads no F/T
+    return blind_trial(blind_policy(collector.task.blind_family(**parameters)), collector, seed, tool)
+
+
+def test_failure_modes_are_not_success(collector):
+    task, device = collector.task, collector.device
+    # Let go at the start: the spring throws the cell out.
+    task.reset(5)
+    device.set_gripper_width(0.025)
+    task.release()
+    for _ in range(1000):
+        device.step()
+        task.after_step()
+    assert task.ejected and not task.success() and not task.lenient_success() and task.decided()
+    assert task.events()["damage"] == "ejected" and np.degrees(task.tilt_rad()) > 30
+    # Pressed far into the spring: the coil is crushed.
+    crushed = _blind(collector, 5, press_mm=15.0, press_s=1.0, swing_deg=20.0, swing_s=1.0, hold_s=0.3, back_mm=0.0)
+    assert crushed.events["damage"] == "spring crushed" and not crushed.success
+    # Not pressed but swung hard, 10 deg past the floor: the rim wedges the cell into the spring
+    # and the ribs give, but the swing's overshoot cracks the floor.
+    task.reset(5)
+    forced = _blind(collector, 5, press_mm=0.0, press_s=1.0, swing_deg=np.degrees(task.params.start_tilt_rad) + 10,
+                    swing_s=1.5, hold_s=0.3, back_mm=0.0)
+    assert forced.events["damage"] == "holder cracked" and not forced.success
+    # Swung short: the ribs never give and the cell, let go, is thrown out.
+    short = _blind(collector, 5, press_mm=5.0, press_s=1.0, swing_deg=10.0, swing_s=1.5, hold_s=0.3, back_mm=0.0)
+    assert short.events["event_s"] is None and short.events["damage"] == "ejected" and not short.success
+
+
+def test_pulled_back_out_the_ribs_let_go(collector):
+    task = collector.task
+    result = collector.run(11)
+    assert result.success and task.clicked
+    task.data.qpos[task._tilt_q] = np.deg2rad(task.config.rib_tilt_deg + 0.5)
+    task.after_step()
+    assert not task.clicked and not task.seated()
+
+
+def test_a_blind_swing_must_match_the_start_and_the_ribs(collector):
+    """The swing's overshoot past the floor is what presses the ribs: too little and they do not
+    give, too much and the floor cracks. A script fitted to one episode fails on others."""
+    task = collector.task
+    task.reset(50_003)
+    lo, hi = task.stroke_window_m()
+    fitted = None
+    for extra_deg in np.arange(0.0, 2.0, 0.1):
+        swing = np.degrees(task.params.start_tilt_rad) + extra_deg
+        script = dict(press_mm=1000 * (lo + hi) / 2, press_s=2.0, swing_deg=swing, swing_s=2.0, press_on_mm=0.0,
+                      hold_s=0.5, back_mm=2.0)
+        if _blind(collector, 50_003, **script).success:
+            fitted = script
+            break
+    assert fitted is not None
+    outcomes = [_blind(collector, seed, **fitted) for seed in range(50_010, 50_020)]
+    assert sum(r.success for r in outcomes) <= 4
+    assert any(r.events["damage"] not in (None, "ejected") or r.events["event_s"] is None for r in outcomes)
