@@ -47,19 +47,18 @@ def test_expert_seats_the_cell_without_breaking_anything(collector):
 
 
 def test_the_click_is_a_short_transient_in_the_200_hz_ft():
-    """Recorded at 200 Hz with the sensor's noise, the click is a jump of the moment about the
-    cell's negative end many times the noise, over within 25 ms (4 samples above half height)."""
+    """Recorded at 200 Hz with the sensor's noise, the click is a drop of the moment that resists
+    the swing many times the noise, over within 25 ms (5 samples above half its depth)."""
     recorder = RecorderSpec(wrist_px=16)
     noise = recorder.ft.torque_noise_std_nm
     with Collector(get_task("battery_insertion"), recorder) as c:
-        pivot = c.task._tcp_in_tool - np.array([0.0, c.task.config.grip_from_negative_m, 0.0])
         for seed in (300, 301):
             result = c.run(seed)
             ft = result.episode.streams["ft_raw"]
             t = ft.time_s - result.events["event_s"]
-            moment = (ft.data[:, 3:] - np.cross(pivot, ft.data[:, :3]))[:, 0]
+            moment = c.task.event_signal(ft.data)  # what resists the swing; raw: the tool's weight in it
             before = np.median(moment[(t > -0.05) & (t < 0.0)])
-            jump = moment[(t >= 0.0) & (t < 0.06)] - before
+            jump = before - moment[(t >= 0.0) & (t < 0.06)]  # the ribs give
             assert jump.max() > 20 * noise, jump
             assert np.sum(jump > 0.5 * jump.max()) <= 5, jump
 

@@ -49,6 +49,8 @@ def test_every_task_keeps_the_interface(name):
         fields = {f.name for f in dataclasses.fields(task.blind_family)}
         assert set(task.blind_family.SPACE) == fields and task.blind_family().actions()[-1, 9] > task.release_width_m
         assert not task.success() and not task.decided() and task.payload_kg() > 0
+        signal = task.event_signal(np.zeros((4, 6)))
+        assert signal.shape == (4,) and np.all(signal == 0) and task.event_signal_label.endswith("]")
         # The decisive event moves the part, however little.
         task.show_event(after=False)
         before = task.object_pose()

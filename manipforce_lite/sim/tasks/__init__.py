@@ -40,6 +40,7 @@ class Task(Protocol):
     max_duration_s: float
     release_width_m: float  # a policy's commanded opening above this lets go of the part (rollout)
     event_name: str  # the decisive event the F/T shows (events()["event_s"] is when it happened)
+    event_signal_label: str  # what event_signal returns, with its unit
     limits: dict[str, str]  # events() key of each peak load -> key of the episode's limit for it
     blind_family: type  # a BlindScript dataclass: the task's family of open-loop scripts
 
@@ -70,6 +71,10 @@ class Task(Protocol):
     def events(self) -> dict:
         """What decided the episode, for trial tables: ``damage`` (or None), ``event_s`` (when the
         decisive event happened, s, or None) and the peak loads beside their limits (``limits``)."""
+
+    def event_signal(self, wrench: np.ndarray) -> np.ndarray:
+        """(N,) the quantity in which the decisive event shows, from (N, 6) compensated wrenches
+        in the ft frame (the axial load, a pull, a moment about a pivot: ``event_signal_label``)."""
 
     def show_event(self, after: bool) -> None:
         """Put the episode's parts kinematically just before (``after=False``) or just after the

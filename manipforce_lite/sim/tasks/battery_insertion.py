@@ -183,6 +183,7 @@ class BatteryInsertion:
     max_duration_s = 20.0
     release_width_m = 0.020  # half way from the cell's 14.5 mm to the demonstrator's 25 mm
     event_name = "click"  # the ribs let the cell through
+    event_signal_label = "moment about the negative end [N m]"
     limits = {"peak_spring_n": "crush_force_n", "peak_floor_n": "floor_limit_n"}
     blind_family = BatteryBlindScript
 
@@ -399,6 +400,13 @@ class BatteryInsertion:
         """Something broke, or the cell was let go: strict success is settled either way."""
         return self.damage is not None or not self.grasped
 
+    def event_signal(self, wrench: np.ndarray) -> np.ndarray:
+        """(N,) what resists the swing (N m) of (N, 6) compensated wrenches in the ft frame: the
+        moment about the cell's negative end (the pivot), about the tool's x."""
+        w = np.asarray(wrench)
+        pivot = self._tcp_in_tool - np.array([0.0, self.config.grip_from_negative_m, 0.0])
+        return -(w[..., 3:] - np.cross(pivot, w[..., :3]))[..., 0]
+
     def events(self) -> dict:
         """What decided the episode: damage ("spring crushed", "holder cracked", "ejected" or
         None), when the ribs clicked (s, or None), the peak low-passed loads on the coil and the
@@ -472,7 +480,6 @@ class BatteryExpert(PressingHand):
         # About the negative end the hand's stiffness is its rotational one plus its
         # translational one times the lever squared.
         self._swing_stiffness = self.rotational_stiffness_n_m_per_rad + self.stiffness_n_per_m * grip ** 2
-        self._pivot_in_ft = task._tcp_in_tool - np.array([0.0, grip, 0.0])
 
     def _tilt(self) -> float:
         """The hand's tilt: how far the tool's y (the cell's axis) rises above the horizontal."""
@@ -510,8 +517,8 @@ class BatteryExpert(PressingHand):
     def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
         axial = felt_wrench[1]  # the spring pushes the cell toward its positive end: the tool's +y
         # What resists the swing: the felt moment about the cell's negative end (the pivot, whose
-        # own force has no moment there), about the tool's x.
-        moment = -(felt_wrench[3:] - np.cross(self._pivot_in_ft, felt_wrench[:3]))[0]
+        # own force has no moment there).
+        moment = float(self.task.event_signal(felt_wrench))
         if self._target is None:
             self._target = self._tcp()
         elapsed = t - self._phase_t

@@ -212,6 +212,7 @@ class GearAssembly:
     max_duration_s = 20.0
     release_width_m = 0.055  # half way from the rim's 40 mm to the demonstrator's 70 mm
     event_name = "drop"  # the keyway meets the key and the gear falls onto the base
+    event_signal_label = "axial load [N]"
     limits = {"peak_twist_nm": "strip_torque_nm", "peak_axial_n": "crack_force_n"}
     blind_family = GearBlindScript  # the open-loop scripts of the blind baseline
 
@@ -461,6 +462,10 @@ class GearAssembly:
     def decided(self) -> bool:
         """A part broke, or the gear was let go: strict success is settled either way."""
         return self.damage is not None or not self.grasped
+
+    def event_signal(self, wrench: np.ndarray) -> np.ndarray:
+        """(N,) the axial load (N, pushing positive) of (N, 6) compensated wrenches in the ft frame."""
+        return -np.asarray(wrench)[..., 2]
 
     def events(self) -> dict:
         """What decided the episode, for trial tables: damage (or None), when the gear dropped

@@ -152,6 +152,7 @@ class LanPlugInsertion:
     max_duration_s = 20.0
     release_width_m = 0.014  # half way from the boot's 8 mm to the demonstrator's 20 mm
     event_name = "click"  # the latch snaps into its recess
+    event_signal_label = "axial load [N]"
     limits = {"peak_stop_n": "damage_force_n"}
     blind_family = LanPlugBlindScript
 
@@ -362,6 +363,10 @@ class LanPlugInsertion:
     def decided(self) -> bool:
         """The jack was damaged, or the plug let go: strict success is settled either way."""
         return self.damage is not None or not self.grasped
+
+    def event_signal(self, wrench: np.ndarray) -> np.ndarray:
+        """(N,) the axial load (N, pushing positive) of (N, 6) compensated wrenches in the ft frame."""
+        return -np.asarray(wrench)[..., 2]
 
     def events(self) -> dict:
         """What decided the episode: damage (or None), when the latch clicked (s, or None), the

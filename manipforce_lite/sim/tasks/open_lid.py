@@ -154,6 +154,7 @@ class OpenLid:
     max_duration_s = 20.0
     release_width_m = 0.013  # half way from the ring's 6 mm to the demonstrator's 20 mm
     event_name = "pop"  # the catch lets go of the lid
+    event_signal_label = "pull on the ring [N]"
     limits = {"peak_ring_pull_n": "tear_force_n"}
     blind_family = OpenLidBlindScript
 
@@ -356,6 +357,10 @@ class OpenLid:
     def decided(self) -> bool:
         """The handle tore, or the ring was let go: strict success is settled either way."""
         return self.damage is not None or not self.grasped
+
+    def event_signal(self, wrench: np.ndarray) -> np.ndarray:
+        """(N,) the pull on the ring (N) of (N, 6) compensated wrenches in the ft frame."""
+        return np.asarray(wrench)[..., 2]
 
     def events(self) -> dict:
         """What decided the episode: damage (or None), when the catch popped (s, or None), the
