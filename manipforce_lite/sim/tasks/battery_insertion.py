@@ -1,6 +1,6 @@
 """Battery insertion: press a cylindrical cell against its holder's spring contact, swing it down
-into the cradle past the retaining ribs (the click), then stop pressing before the spring's
-coil is crushed, and let go with the cell seated.
+into the cradle, press it past the retaining ribs (the click), then stop pressing before the
+cradle's floor cracks, and let go with the cell seated.
 
 The holder is a cradle on a fixture: a coil spring at its negative end, the positive terminal
 (a cup) at the other. An episode starts with the cell in hand, tilted 18-24 deg, its negative
@@ -8,41 +8,49 @@ end on the spring (putting it there, the visual part, is done). The cell is long
 space between the spring and the terminal's face by the compression the spring must take
 (hidden): until it is pressed that far, the positive end cannot swing down past the terminal's
 rim (real contact; forced down on the rim, the cell is wedged back into the spring, as real
-holders' ramped terminals do). Swung down, the cell meets two retaining ribs just above the cradle's
-floor, which give with a force rising to their snap force (hidden) and let it through (the
-click); then they hold it down. Let go, the spring presses the cell against the terminal.
+holders' ramped terminals do). Swung down, the cell meets two retaining ribs at the cradle's
+floor, which give with a force rising to their snap force (hidden) and let it through onto the
+floor (the click, 0.05 deg above it); then they hold it down. Let go, the spring presses the
+cell against the terminal.
 
 The cell rides two joints of the holder, as in the cradle it can only slide along its axis and
 tilt about its negative end: a slide joint (the spring's compression, the joint's stiffness and
-preload) and a hinge (the tilt; its lower limit is the cradle's floor). The ribs are their
-force-tilt curve, applied as a moment on the hinge, as snap-fits are designed.
+preload; its upper limit, the coil gone solid) and a hinge (the tilt; its lower limit is the
+cradle's floor). The ribs are their force-tilt curve, applied as a moment on the hinge, as
+snap-fits are designed.
 
 Hidden parameters, drawn per episode from the seed (``BatteryConfig``'s ranges):
 
 =====================  ==============  ====================================================
 parameter              range           how the F/T reveals it
 =====================  ==============  ====================================================
-compression needed     1.5-4 mm        the swing is blocked (a moment against it) until the
-                                       spring is pressed far enough; then the cell swings
-spring rate, preload   0.3-1.0 N/mm,   the axial load rises with the press: what it takes
-                       0.5-1.5 N       to reach the compression (0.9-6.2 N)
-rib snap force         2-6 N           the click: the ribs let go, the moment the hand
-                                       pressed down with meets nothing until the floor
-coil crush force       seating load    not before it is reached: the demonstrator stops
-                       + 1.5-3 N       pressing once it has felt the click
-fixture height, pose   0-8 mm, +-2 cm, not needed
-                       +-20 deg
+compression needed     1.5-4.5 mm      the swing stops on the rim (a moment against it)
+                                       until the spring is pressed far enough
+spring rate, preload   0.8-2 N/mm,     the axial load rises with the press: the swing needs
+                       0.5-1.5 N       2.1-11.5 N of it
+coil crush force       that + 1.5-3 N  the axial load (the demonstrator stops raising its
+                                       press once the cell swings)
+rib snap force         2-6 N (at the   the click: the ribs let go, the moment the hand
+                       positive end)   pressed down with drops for 10-25 ms until the floor
+                                       takes it (0.15-0.2 N m, measured in the tests)
+floor crack force      ribs + 2.5-4 N  not before it is reached: the demonstrator stops
+                                       pressing down once it has felt the click
+start tilt, pose       18-24 deg,      not needed (seen)
+                       +-2 cm, +-20 deg
 =====================  ==============  ====================================================
 
 Consequences, checked after every physics step (:meth:`BatteryInsertion.after_step`): an axial
-load on the spring above its crush force, low-passed at 20 ms, crushes the coil ("spring
-crushed") and fails the trial. A cell let go before the click is thrown out by the spring
-("ejected"), and fails too.
+load on the spring above its crush force, or a load on the floor above its crack force, each
+low-passed at 20 ms, breaks the part ("spring crushed", "holder cracked") and fails the trial.
+A cell let go before the click is thrown out by the spring ("ejected"), and fails too.
 
-Why no open-loop script covers them: the press must reach the hidden compression, which at a
-hidden spring rate takes a hidden load, and stay below the crush load past it; the swing must
-come after the press has reached it, and press the ribs with a hidden force. The cameras see
-the cell swing, but not how hard the spring or the ribs push back.
+Why no open-loop script covers them: the press must reach the hidden compression (a fixed press
+stroke fits about half the episodes, :meth:`BatteryInsertion.stroke_window_m`), and the swing
+must press the ribs past their hidden snap moment but the floor below its crack moment: through
+the hand's stiffness about the cell's end (41 N m/rad) the target's overshoot past the floor
+has a window 0.17-0.28 deg wide, against a spread of 0.28 deg in where it opens (the ribs) and
+of 6 deg in the start tilt. The cameras see the cell swing, but
+not how hard the spring or the ribs push back, nor the click's 0.05 deg.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ The lid is a plate on a hinge along the back of the box; a ring handle stands on
 edge and the gripper holds it. The catch at the front holds the lid shut: pulled, it gives
 along its hook's ramp (0.6 mm of the lid's front edge) with a force rising to the catch's
 release force, then lets go (the pop). Past the hook the lid is free on its hinge, whose
-friction keeps whatever angle it is left at; its first stop is the stay, 0.5 mm further. (The
+friction keeps whatever angle it is left at; its first stop is the stay, 0.2 mm further. (The
 kit stops at that first stage, as a car bonnet rests on its safety catch: the catch is what
 the task tests; lifting the lid wide, a visual move, is left out, as the plug task leaves out
 finding the jack.) An episode starts with the lid shut and the ring in hand, lying on the lid:
@@ -22,12 +22,12 @@ Hidden parameters, drawn per episode from the seed (``OpenLidConfig``'s ranges):
 =====================  ==============  ====================================================
 parameter              range           how the F/T reveals it
 =====================  ==============  ====================================================
-ring slack             0.3-4 mm        nothing pulls until the ring meets its stop: the
-                                       axial load rises from zero then
+ring slack             0.5-10 mm       nothing pulls until the ring meets its stop (a ring
+                                       folded flat rides up first): the pull rises from zero
 catch release force    2-12 N          the pop: the load the hand pulled with meets nothing
-                                       for 0.5 mm; the hand springs back and the lid hits
-                                       its stay: a dip of the axial load, a spike, then the
-                                       load of the stay (sizes and duration in the tests)
+                                       for 0.2 mm; the hand springs back and the lid hits
+                                       its stay: a dip of the pull, 4-6 N for 10-15 ms, a
+                                       spike, then the load of the stay (in the tests)
 hinge friction         0.03-0.12 N m   a steady part of the pull, 0.4-1.7 N at the ring
 handle tear force      pull at the     not before it is reached: the demonstrator stops
                        pop + 1.5-3 N   pulling once it has felt the pop (50-300 ms later,
@@ -42,9 +42,10 @@ spike, tears the handle off ("handle torn") and fails the trial. A lid let go be
 still latched and fails too.
 
 Why no open-loop script covers them: to pop the catch the hand's target must rise slack +
-ramp + (release force + friction) / stiffness, 2.2-13.8 mm over the hidden ranges, and it must
-stop within (0.5 mm + margin / stiffness), 1.5-2.5 mm, past that. The wrist cameras see the
-lid shut before and after the pop (0.6 mm), and not how hard the hand pulls.
+ramp + (release force + friction) / stiffness, 3.6-20 mm over the hidden ranges, and it must
+stop within (0.2 mm + margin / stiffness), 1.2-2.2 mm, past that: the best fixed stroke fits 18 %
+of the episodes (development seeds 50000-50399). The wrist cameras see the
+lid shut before and after the pop (its front 0.6-0.8 mm up), and not how hard the hand pulls.
 """
 
 from __future__ import annotations
