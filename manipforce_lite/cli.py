@@ -20,8 +20,9 @@ def main(argv: list[str] | None = None) -> int:
     reproduce.add_argument("--profile", default="quick", choices=sorted(PROFILES))
     reproduce.add_argument("--seed", type=int, default=None, help="override the profile's seed")
     reproduce.add_argument("--only", default=None, help="run only notebooks whose name contains this")
-    reproduce.add_argument("--task", default=None, help="run chapters 03-08 on this task (default: gear assembly, "
-                                                        "every chapter); into runs/<profile>/<task>/")
+    reproduce.add_argument("--task", default=None, help="run chapters 03-08 on this task only, into "
+                                                        "runs/<profile>/<task>/ (default: the profile's tasks: every "
+                                                        "chapter on gear assembly, and in `full` 03-08 on the others)")
     reproduce.add_argument("--output-dir", default=None, help="default: runs/<profile>/")
     markers = commands.add_parser("markers", help="write printable marker and ChArUco sheets (PDF + PNG)")
     markers.add_argument("--out", default=None, help="default: hardware/print/")

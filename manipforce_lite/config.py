@@ -139,6 +139,9 @@ class EvalSizes:
             raise ValueError(f"invalid evaluation sizes: {self}")
 
 
+MAIN_TASK = "gear_assembly"  # the task `make reproduce` walks through every chapter
+
+
 @dataclass(frozen=True)
 class Profile:
     """A named set of sizes with the seed every random draw of a run derives from."""
@@ -150,6 +153,7 @@ class Profile:
     demos: DemoSizes
     training: TrainSizes
     evaluation: EvalSizes
+    tasks: tuple[str, ...] = (MAIN_TASK,)  # what `reproduce` runs: every chapter on the first, 03-08 on the rest
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -176,7 +180,8 @@ PROFILES: dict[str, Profile] = {
                     training=TrainSizes(steps=8000, ablation_steps=8000, batch_size=64, lr=1e-4, warmup_steps=500,
                                         n_training_seeds=3),
                     evaluation=EvalSizes(n_trials=40, n_ablation_trials=40, n_diagnostic_trials=40, max_duration_s=15.0,
-                                         n_blind_points=256, n_blind_seeds=32)),
+                                         n_blind_points=256, n_blind_seeds=32),
+                    tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion")),
 }
 
 
@@ -204,7 +209,6 @@ def data_dir() -> Path:
     return repo_root() / "data"
 
 
-MAIN_TASK = "gear_assembly"  # the task `make reproduce` walks through every chapter
 
 
 def runs_dir(profile: str | Profile, task: str = MAIN_TASK) -> Path:

@@ -50,16 +50,22 @@ def run_notebook(path: str | Path, profile: str, output_dir: str | Path | None =
 
 def run_all(profile: str, output_dir: str | Path | None = None, *, seed: int | None = None,
             only: str | None = None, task: str | None = None) -> list[tuple[Path, float]]:
-    """Run every notebook in order (or those whose name contains ``only``); (output, seconds)
-    each. With ``task``, the chapters that take one (03 on) on that task."""
+    """Run every notebook in order (or those whose name contains ``only``) on the profile's
+    first task, then the chapters that take a task (03 on) on each of its other tasks
+    (``Profile.tasks``); (output, seconds) each. With ``task``, those chapters on that task only."""
+    from .config import get_profile
+
+    runs = [(task, True)] if task is not None else [
+        (name if k else None, k > 0) for k, name in enumerate(get_profile(profile).tasks)]
     results = []
-    for path in notebook_paths():
-        if (only and only not in path.name) or (task is not None and path.name < FIRST_TASK_CHAPTER):
-            continue
-        start = time.perf_counter()
-        output = run_notebook(path, profile, output_dir, seed=seed, task=task)
-        results.append((output, time.perf_counter() - start))
-        print(f"{path.name}: {results[-1][1]:.1f} s -> {output}", flush=True)
+    for run_task, task_chapters_only in runs:
+        for path in notebook_paths():
+            if (only and only not in path.name) or (task_chapters_only and path.name < FIRST_TASK_CHAPTER):
+                continue
+            start = time.perf_counter()
+            output = run_notebook(path, profile, output_dir, seed=seed, task=run_task)
+            results.append((output, time.perf_counter() - start))
+            print(f"{path.name}{f' ({run_task})' if run_task else ''}: {results[-1][1]:.1f} s -> {output}", flush=True)
     if not results:
         raise ValueError(f"no notebook matches {only!r}")
     return results

@@ -50,3 +50,23 @@ def test_task_chapters_and_their_stores(tmp_path):
     assert [p.name for p in store_paths(tmp_path)] == ["03_gear_demos.zarr", "03_gear_train.zarr"]
     assert [p.name for p in store_paths(tmp_path, "lan_plug_insertion")] == [
         "03_lan_plug_insertion_demos.zarr", "03_lan_plug_insertion_train.zarr"]
+
+
+def test_reproduce_runs_every_chapter_on_the_first_task_and_the_task_chapters_on_the_rest(monkeypatch, tmp_path):
+    from manipforce_lite import runner
+    from manipforce_lite.config import get_profile
+    from manipforce_lite.sim.tasks import TASKS
+
+    ran = []
+    monkeypatch.setattr(runner, "run_notebook", lambda path, profile, out, seed=None, task=None:
+                        ran.append((path.name[:2], task)) or tmp_path / path.name)
+    runner.run_all("quick", tmp_path)
+    assert ran == [(f"{k:02d}", None) for k in range(1, 9)]  # quick: gear assembly only
+    ran.clear()
+    runner.run_all("full", tmp_path)
+    others = get_profile("full").tasks[1:]
+    assert set(get_profile("full").tasks) == set(TASKS) and ran[:8] == [(f"{k:02d}", None) for k in range(1, 9)]
+    assert ran[8:] == [(f"{k:02d}", name) for name in others for k in range(3, 9)]
+    ran.clear()
+    runner.run_all("full", tmp_path, task="open_lid", only="08")
+    assert ran == [("08", "open_lid")]
