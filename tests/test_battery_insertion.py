@@ -4,7 +4,6 @@ import pytest
 from manipforce_lite.baselines import blind_policy, blind_trial
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.sim.collect import Collector, RecorderSpec
-from manipforce_lite.sim.rollout import ReplayPolicy, RolloutSpec, rollout
 from manipforce_lite.sim.tasks import get_task
 
 

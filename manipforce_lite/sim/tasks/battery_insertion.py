@@ -67,7 +67,6 @@ from .common import Z, LowPass, PressingHand, add_grasp_weld, set_contact, set_w
 __all__ = ["BatteryConfig", "BatteryEpisode", "BatteryInsertion", "BatteryExpert", "BatteryBlindScript"]
 
 
-
 @dataclass(frozen=True)
 class BatteryConfig:
     """Geometry (metres, kilograms), the ribs' curve, limits and randomization of the task.
@@ -94,7 +93,7 @@ class BatteryConfig:
     spring_rate_range_n_per_m: tuple[float, float] = (800.0, 2000.0)
     preload_range_n: tuple[float, float] = (0.5, 1.5)
     rib_force_range_n: tuple[float, float] = (2.0, 6.0)   # at the cell's positive end
-    crush_margin_range_n: tuple[float, float] = (1.5, 3.0)  # the coil's crush load above the seating load
+    crush_margin_range_n: tuple[float, float] = (1.5, 3.0)  # the coil's crush load above the swing's load
     floor_margin_range_n: tuple[float, float] = (2.5, 4.0)  # the holder's floor cracks this far above the rib force
     damage_time_constant_s: float = 0.02
     contact_solref: tuple[float, float] = (0.004, 1.0)
@@ -128,7 +127,6 @@ class BatteryEpisode:
     swing_load_n: float  # the spring's load at the compression the swing needs
     crush_force_n: float
     floor_limit_n: float  # at the cell's positive end
-
 
 
 def _about_negative_end(angle_rad: float, grip_from_negative_m: float) -> np.ndarray:

@@ -410,13 +410,14 @@ class LanPlugExpert(PressingHand):
 
     give_up_n = 25.0
     click_window_s = 0.05
+    reaction_range_s = (0.05, 0.3)  # a person's; shorter, it is a reflex no person has
 
     def __init__(self, task: LanPlugInsertion, seed: int):
         self.task = task
         rng = np.random.default_rng(seed + 10_000)
         self.slide_n = rng.uniform(1.0, 2.0)
         self.ramp_n_per_s = rng.uniform(2.5, 4.0)
-        self.reaction_s = rng.uniform(0.05, 0.3)
+        self.reaction_s = rng.uniform(*self.reaction_range_s)
         self.ease_n = rng.uniform(0.8, 1.5)
         self.pause_s = rng.uniform(0.2, 0.5)
         self.tug_n = rng.uniform(1.0, 2.0)
