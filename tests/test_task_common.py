@@ -6,7 +6,7 @@ import pytest
 from manipforce_lite.geometry import matrix_from_rotation_6d
 from manipforce_lite.sim.collect import Collector
 from manipforce_lite.sim.tasks import TASKS, get_task
-from manipforce_lite.sim.tasks.common import LowPass, heading, script_phase, turned
+from manipforce_lite.sim.tasks.common import GiveDetector, LowPass, heading, script_phase, stroke_script, turned
 
 
 def test_low_pass_follows_a_sustained_load_not_a_spike():
@@ -56,3 +56,23 @@ def test_every_task_keeps_the_interface(name):
         before = task.object_pose()
         task.show_event(after=True)
         assert 0 < np.abs(task.object_pose() - before).max() < 0.01
+
+
+def test_a_give_is_a_fall_from_a_recent_high():
+    give = GiveDetector(window_s=0.05, ratio=0.6)
+    t = np.arange(0, 0.2, 0.005)
+    load = np.where(t < 0.1, 20 * t, 0.5)  # rising to 2 N, then a sudden fall
+    felt = [give(ti, li, 1.0) for ti, li in zip(t, load)]
+    assert not any(felt[:20]) and felt[20]  # the first sample after the fall
+    assert not any(felt[31:])  # 50 ms later the high has left the window
+    slow = GiveDetector()
+    assert not any(slow(ti, 2.0 - ti, 1.0) for ti in t)  # a slow decline is no give
+    low = GiveDetector()
+    assert not any(low(ti, li / 4, 1.0) for ti, li in zip(t, load))  # below the minimum
+
+
+def test_a_stroke_script_goes_and_comes_back():
+    into = stroke_script(0.010, 1.0, 0.5, 0.002, 30.0, 0.008, 0.02)
+    away = stroke_script(-0.010, 1.0, 0.5, 0.002, 30.0, 0.008, 0.02)
+    assert len(into) == 30 + 15 + 9 + 15 and np.isclose(into[:, 2].sum(), 0.008) and np.isclose(away[:, 2].sum(), -0.008)
+    assert np.all(into[:-15, 9] == 0.008) and np.all(into[-15:, 9] == 0.02)

@@ -62,7 +62,7 @@ import mujoco
 import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
-from .common import Z, LowPass, PressingHand, add_grasp_weld, set_contact, set_weld_pose
+from .common import Z, GiveDetector, LowPass, PressingHand, add_grasp_weld, set_contact, set_weld_pose
 
 __all__ = ["BatteryConfig", "BatteryEpisode", "BatteryInsertion", "BatteryExpert", "BatteryBlindScript"]
 
@@ -462,7 +462,6 @@ class BatteryExpert(PressingHand):
     give_up_n_m = 0.6
     rim_clear_rad = np.deg2rad(8.0)
     slow_below_rad = np.deg2rad(5.0)
-    click_window_s = 0.05
     rotational_stiffness_n_m_per_rad = 40.0  # the device's (sim/controller.py)
 
     def __init__(self, task: BatteryInsertion, seed: int):
@@ -478,7 +477,7 @@ class BatteryExpert(PressingHand):
         self.pause_s = rng.uniform(0.2, 0.5)
         self._start("press", ("stopped",))
         self._press_t = 0.0  # how long the press has been raised
-        self._recent: list[tuple[float, float]] = []
+        self._felt_give = GiveDetector()
         self.clicked_t: float | None = None
         self._press_n = 0.5
         self._last_tilt: float | None = None  # at the previous call
@@ -516,9 +515,7 @@ class BatteryExpert(PressingHand):
     def _felt_click(self, t: float, moment: float, effort_n_m: float) -> bool:
         """The ribs gave: the moment had come up to the effort (the cell stopped on them) and
         fell below 60 % of its highest over the last 50 ms."""
-        self._recent = [(s, f) for s, f in self._recent if t - s <= self.click_window_s] + [(t, moment)]
-        highest = max(f for _, f in self._recent)
-        return highest > 0.8 * effort_n_m and moment < 0.6 * highest
+        return self._felt_give(t, moment, 0.8 * effort_n_m)
 
     def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
         axial = felt_wrench[1]  # the spring pushes the cell toward its positive end: the tool's +y

@@ -14,7 +14,7 @@ import numpy as np
 from ...geometry import make_transform, rotation_about_axis
 
 __all__ = ["Z", "DOWN", "heading", "turned", "set_contact", "add_grasp_weld", "set_weld_pose", "LowPass", "script_phase",
-           "PressingHand"]
+           "stroke_script", "GiveDetector", "PressingHand"]
 
 Z = np.array([0.0, 0.0, 1.0])
 DOWN = np.diag([1.0, -1.0, -1.0])  # tool axis pointing down, the cube toward the tracker (-y)
@@ -84,6 +84,35 @@ def script_phase(duration_s: float, rate_hz: float, hold_width_m: float, *, dz_m
         if width_m is not None:
             a[:, 9] = width_m
     return a
+
+
+def stroke_script(stroke_m: float, stroke_s: float, hold_s: float, back_m: float, rate_hz: float, hold_width_m: float,
+                  open_width_m: float) -> np.ndarray:
+    """(N, 10) open-loop actions of a stroke along the tool axis: ``stroke_m`` (positive: into
+    the part, negative: away from it) in ``stroke_s``, a hold of ``hold_s``, ``back_m`` back
+    against the stroke in 0.3 s (to ease the load before letting go), the jaws opened to
+    ``open_width_m`` in 0.5 s."""
+    back = -np.sign(stroke_m) * back_m
+
+    def phase(duration_s: float, **move) -> np.ndarray:
+        return script_phase(duration_s, rate_hz, hold_width_m, **move)
+
+    return np.concatenate([phase(stroke_s, dz_m=stroke_m), phase(hold_s), phase(0.3, dz_m=back),
+                           phase(0.5, width_m=open_width_m)])
+
+
+class GiveDetector:
+    """A hand feeling something give (a latch's click, a catch's pop): the load it feels falls
+    below ``ratio`` of its highest over the last ``window_s``, that highest above a minimum."""
+
+    def __init__(self, window_s: float = 0.05, ratio: float = 0.6):
+        self.window_s, self.ratio = window_s, ratio
+        self._recent: list[tuple[float, float]] = []  # (t, load) over the last window_s
+
+    def __call__(self, t: float, load: float, min_highest: float) -> bool:
+        self._recent = [(s, f) for s, f in self._recent if t - s <= self.window_s] + [(t, load)]
+        highest = max(f for _, f in self._recent)
+        return highest > min_highest and load < self.ratio * highest
 
 
 class PressingHand:

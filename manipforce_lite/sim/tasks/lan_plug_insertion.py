@@ -56,7 +56,7 @@ import mujoco
 import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
-from .common import DOWN, Z, LowPass, PressingHand, add_grasp_weld, script_phase, set_contact, set_weld_pose, turned
+from .common import DOWN, Z, GiveDetector, LowPass, PressingHand, add_grasp_weld, set_contact, set_weld_pose, stroke_script, turned
 
 __all__ = ["LanPlugConfig", "LanPlugEpisode", "LanPlugInsertion", "LanPlugExpert", "LanPlugBlindScript"]
 
@@ -138,11 +138,8 @@ class LanPlugBlindScript:
 
     def actions(self, rate_hz: float = 30.0) -> np.ndarray:
         """(N, 10) actions [dp (m), rotation_6d, gripper width (m)], one per frame at ``rate_hz``."""
-        def phase(duration_s: float, **move) -> np.ndarray:
-            return script_phase(duration_s, rate_hz, LanPlugConfig.plug_thickness_m, **move)
-
-        return np.concatenate([phase(self.push_s, dz_m=self.push_mm / 1000), phase(self.hold_s),
-                               phase(0.3, dz_m=-self.back_mm / 1000), phase(0.5, width_m=0.02)])
+        return stroke_script(self.push_mm / 1000, self.push_s, self.hold_s, self.back_mm / 1000, rate_hz,
+                             LanPlugConfig.plug_thickness_m, 0.02)
 
 
 class LanPlugInsertion:
@@ -409,7 +406,6 @@ class LanPlugExpert(PressingHand):
     """
 
     give_up_n = 25.0
-    click_window_s = 0.05
     reaction_range_s = (0.05, 0.3)  # a person's; shorter, it is a reflex no person has
 
     def __init__(self, task: LanPlugInsertion, seed: int):
@@ -422,13 +418,8 @@ class LanPlugExpert(PressingHand):
         self.pause_s = rng.uniform(0.2, 0.5)
         self.tug_n = rng.uniform(1.0, 2.0)
         self._start("slide", ("met", "taut"))
-        self._recent: list[tuple[float, float]] = []  # (t, load) over the last click_window_s
+        self._felt_click = GiveDetector()
         self.clicked_t: float | None = None
-
-    def _felt_click(self, t: float, load: float) -> bool:
-        self._recent = [(s, f) for s, f in self._recent if t - s <= self.click_window_s] + [(t, load)]
-        highest = max(f for _, f in self._recent)
-        return highest > 1.0 and load < 0.6 * highest
 
     def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
         load = -felt_wrench[2]  # axial: pushing the plug along the tool axis
@@ -443,7 +434,7 @@ class LanPlugExpert(PressingHand):
         elif self.phase == "push":
             press = self.slide_n + self.ramp_n_per_s * elapsed
             self._target = self._pressed(load, press)
-            if self.clicked_t is None and self._felt_click(t, load):
+            if self.clicked_t is None and self._felt_click(t, load, 1.0):
                 self.clicked_t = t
             if self.clicked_t is not None and t >= self.clicked_t + self.reaction_s:
                 self._enter("ease", t)

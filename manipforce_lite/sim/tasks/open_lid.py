@@ -57,7 +57,7 @@ import mujoco
 import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
-from .common import DOWN, Z, LowPass, PressingHand, add_grasp_weld, script_phase, set_weld_pose, turned
+from .common import DOWN, Z, GiveDetector, LowPass, PressingHand, add_grasp_weld, set_weld_pose, stroke_script, turned
 
 __all__ = ["OpenLidConfig", "OpenLidEpisode", "OpenLid", "OpenLidExpert", "OpenLidBlindScript"]
 
@@ -141,11 +141,8 @@ class OpenLidBlindScript:
 
     def actions(self, rate_hz: float = 30.0) -> np.ndarray:
         """(N, 10) actions [dp (m), rotation_6d, gripper width (m)], one per frame at ``rate_hz``."""
-        def phase(duration_s: float, **move) -> np.ndarray:
-            return script_phase(duration_s, rate_hz, OpenLidConfig.ring_thickness_m, **move)
-
-        return np.concatenate([phase(self.pull_s, dz_m=-self.pull_mm / 1000), phase(self.hold_s),
-                               phase(0.3, dz_m=self.back_mm / 1000), phase(0.5, width_m=0.02)])
+        return stroke_script(-self.pull_mm / 1000, self.pull_s, self.hold_s, self.back_mm / 1000, rate_hz,
+                             OpenLidConfig.ring_thickness_m, 0.02)
 
 
 class OpenLid:
@@ -397,7 +394,6 @@ class OpenLidExpert(PressingHand):
     """
 
     give_up_n = 25.0
-    pop_window_s = 0.05
 
     def __init__(self, task: OpenLid, seed: int):
         self.task = task
@@ -408,13 +404,8 @@ class OpenLidExpert(PressingHand):
         self.ease_n = rng.uniform(0.2, 0.5)
         self.pause_s = rng.uniform(0.2, 0.5)
         self._start("take_up", ("tight",))
-        self._recent: list[tuple[float, float]] = []  # (t, pull) over the last pop_window_s
+        self._felt_pop = GiveDetector()
         self.popped_t: float | None = None
-
-    def _felt_pop(self, t: float, pull: float) -> bool:
-        self._recent = [(s, f) for s, f in self._recent if t - s <= self.pop_window_s] + [(t, pull)]
-        highest = max(f for _, f in self._recent)
-        return highest > 1.0 and pull < 0.6 * highest
 
     def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
         pull = felt_wrench[2]  # the tool points down: pulling the ring up loads the sensor along +z
@@ -429,7 +420,7 @@ class OpenLidExpert(PressingHand):
         elif self.phase == "pull":
             wanted = self.take_up_n + self.ramp_n_per_s * elapsed
             self._target = self._pressed(-pull, -wanted)
-            if self.popped_t is None and self._felt_pop(t, pull):
+            if self.popped_t is None and self._felt_pop(t, pull, 1.0):
                 self.popped_t = t
             if self.popped_t is not None and t >= self.popped_t + self.reaction_s:
                 self._enter("ease", t)
