@@ -4,7 +4,9 @@ import numpy as np
 import pytest
 from hypothesis import strategies as st
 
+from manipforce_lite.baselines import blind_policy, blind_trial
 from manipforce_lite.geometry import matrix_from_quat_wxyz
+from manipforce_lite.gravity import ToolParams
 from manipforce_lite.sim.device import Device, build_device_scene
 
 
@@ -15,6 +17,16 @@ def device() -> Device:
     dev = Device(model, mujoco.MjData(model))
     dev.settle(0.3)
     return dev
+
+
+@pytest.fixture
+def run_blind():
+    """``run_blind(collector, seed, **parameters)``: one trial of the collector's task's blind
+    script with those parameters (the tool's gravity parameters are unused: a blind script
+    reads no F/T)."""
+    tool = ToolParams(0.7, np.array([0.01, 0.01, 0.03]))
+    return lambda collector, seed, **parameters: blind_trial(
+        blind_policy(collector.task.blind_family(**parameters)), collector, seed, tool)
 
 
 _quat = st.lists(st.floats(-1, 1, allow_nan=False), min_size=4, max_size=4).filter(

@@ -1,8 +1,6 @@
 import numpy as np
 import pytest
 
-from manipforce_lite.baselines import blind_policy, blind_trial
-from manipforce_lite.gravity import ToolParams
 from manipforce_lite.sim.collect import Collector, RecorderSpec
 from manipforce_lite.sim.tasks import get_task
 
@@ -62,12 +60,7 @@ def test_the_click_is_a_short_transient_in_the_200_hz_ft():
             assert np.sum(jump > 0.5 * jump.max()) <= 5, jump
 
 
-def _blind(collector, seed: int, **parameters):
-    tool = ToolParams(0.7, np.array([0.01, 0.01, 0.03]))  # unused: a blind script reads no F/T
-    return blind_trial(blind_policy(collector.task.blind_family(**parameters)), collector, seed, tool)
-
-
-def test_failure_modes_are_not_success(collector):
+def test_failure_modes_are_not_success(collector, run_blind):
     task, device = collector.task, collector.device
     # Let go at the start: the spring throws the cell out.
     task.reset(5)
@@ -79,16 +72,16 @@ def test_failure_modes_are_not_success(collector):
     assert task.ejected and not task.success() and not task.lenient_success() and task.decided()
     assert task.events()["damage"] == "ejected" and np.degrees(task.tilt_rad()) > 30
     # Pressed far into the spring: the coil is crushed.
-    crushed = _blind(collector, 5, press_mm=15.0, press_s=1.0, swing_deg=20.0, swing_s=1.0, hold_s=0.3, back_mm=0.0)
+    crushed = run_blind(collector, 5, press_mm=15.0, press_s=1.0, swing_deg=20.0, swing_s=1.0, hold_s=0.3, back_mm=0.0)
     assert crushed.events["damage"] == "spring crushed" and not crushed.success
     # Not pressed but swung hard, 10 deg past the floor: the rim wedges the cell into the spring
     # and the ribs give, but the swing's overshoot cracks the floor.
     task.reset(5)
-    forced = _blind(collector, 5, press_mm=0.0, press_s=1.0, swing_deg=np.degrees(task.params.start_tilt_rad) + 10,
+    forced = run_blind(collector, 5, press_mm=0.0, press_s=1.0, swing_deg=np.degrees(task.params.start_tilt_rad) + 10,
                     swing_s=1.5, hold_s=0.3, back_mm=0.0)
     assert forced.events["damage"] == "holder cracked" and not forced.success
     # Swung short: the ribs never give and the cell, let go, is thrown out.
-    short = _blind(collector, 5, press_mm=5.0, press_s=1.0, swing_deg=10.0, swing_s=1.5, hold_s=0.3, back_mm=0.0)
+    short = run_blind(collector, 5, press_mm=5.0, press_s=1.0, swing_deg=10.0, swing_s=1.5, hold_s=0.3, back_mm=0.0)
     assert short.events["event_s"] is None and short.events["damage"] == "ejected" and not short.success
 
 
@@ -101,7 +94,7 @@ def test_pulled_back_out_the_ribs_let_go(collector):
     assert not task.clicked and not task.seated()
 
 
-def test_a_blind_swing_must_match_the_start_and_the_ribs(collector):
+def test_a_blind_swing_must_match_the_start_and_the_ribs(collector, run_blind):
     """The swing's overshoot past the floor is what presses the ribs: too little and they do not
     give, too much and the floor cracks. A script fitted to one episode fails on others."""
     task = collector.task
@@ -112,10 +105,10 @@ def test_a_blind_swing_must_match_the_start_and_the_ribs(collector):
         swing = np.degrees(task.params.start_tilt_rad) + extra_deg
         script = dict(press_mm=1000 * (lo + hi) / 2, press_s=2.0, swing_deg=swing, swing_s=2.0, press_on_mm=0.0,
                       hold_s=0.5, back_mm=2.0)
-        if _blind(collector, 50_003, **script).success:
+        if run_blind(collector, 50_003, **script).success:
             fitted = script
             break
     assert fitted is not None
-    outcomes = [_blind(collector, seed, **fitted) for seed in range(50_010, 50_020)]
+    outcomes = [run_blind(collector, seed, **fitted) for seed in range(50_010, 50_020)]
     assert sum(r.success for r in outcomes) <= 4
     assert any(r.events["damage"] not in (None, "ejected") or r.events["event_s"] is None for r in outcomes)

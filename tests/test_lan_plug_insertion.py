@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-from manipforce_lite.baselines import blind_policy, blind_trial
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.sim.collect import Collector, RecorderSpec
 from manipforce_lite.sim.rollout import ReplayPolicy, RolloutSpec, rollout
@@ -62,12 +61,7 @@ def test_the_click_is_a_short_transient_in_the_200_hz_ft():
             assert np.all(np.abs(after - np.median(after)) < 5 * noise_n), after
 
 
-def _blind(collector, seed: int, **parameters):
-    tool = ToolParams(0.7, np.array([0.01, 0.01, 0.03]))  # unused: a blind script reads no F/T
-    return blind_trial(blind_policy(collector.task.blind_family(**parameters)), collector, seed, tool)
-
-
-def test_failure_modes_are_not_success(collector):
+def test_failure_modes_are_not_success(collector, run_blind):
     task, device = collector.task, collector.device
     # Let go at the start: the plug is not latched, the tab leaves it on its ramp.
     task.reset(5)
@@ -79,7 +73,7 @@ def test_failure_modes_are_not_success(collector):
     assert not task.latched and task.depth_m() < task.config.click_depth_m
     assert not task.success() and not task.lenient_success() and task.decided()
     # Pushed far past the click: the hand's spring crushes the jack's contacts.
-    pushed = _blind(collector, 5, push_mm=25.0, push_s=2.0, hold_s=0.3, back_mm=5.0)
+    pushed = run_blind(collector, 5, push_mm=25.0, push_s=2.0, hold_s=0.3, back_mm=5.0)
     assert pushed.events["event_s"] is not None and pushed.events["damage"] == "jack damaged"
     assert not pushed.success and not pushed.lenient_success
     # Latched but never let go: lenient, not strict.
@@ -90,7 +84,7 @@ def test_failure_modes_are_not_success(collector):
     result = rollout(held_on, task, 5, ToolParams(0.7, np.zeros(3)), RolloutSpec(max_duration_s=5.0), collector=collector)
     assert result.lenient_success and not result.success and task.grasped
 
-def test_no_single_blind_stroke_fits_every_episode(collector):
+def test_no_single_blind_stroke_fits_every_episode(collector, run_blind):
     """The blind family fails where it must: a stroke that latches the plug in one episode
     leaves it unlatched in an episode that needs 3 mm more, and crushes the jack in one that
     allows 3 mm less; a stroke that clicks every episode damages most."""
@@ -106,10 +100,10 @@ def test_no_single_blind_stroke_fits_every_episode(collector):
     longer = next(s for s in needed if needed[s] > stroke + 0.003)
     shorter = next(s for s in needed if windows[s][1] < stroke - 0.003)
     fitted = dict(push_mm=1000 * stroke, push_s=3.0, hold_s=0.3, back_mm=3.0)
-    assert _blind(collector, middle, **fitted).success
-    short = _blind(collector, longer, **fitted)
+    assert run_blind(collector, middle, **fitted).success
+    short = run_blind(collector, longer, **fitted)
     assert not short.success and short.events["event_s"] is None and short.events["damage"] is None
-    crushed = _blind(collector, shorter, **fitted)
+    crushed = run_blind(collector, shorter, **fitted)
     assert not crushed.success and crushed.events["damage"] == "jack damaged"
     deepest = max(needed.values())
     reaching = sum(w[1] > deepest for w in windows.values())

@@ -1,7 +1,6 @@
 import numpy as np
 import pytest
 
-from manipforce_lite.baselines import blind_policy, blind_trial
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.sim.collect import Collector, RecorderSpec
 from manipforce_lite.sim.rollout import ReplayPolicy, RolloutSpec, rollout
@@ -64,12 +63,7 @@ def test_the_pop_is_a_short_transient_in_the_200_hz_ft():
             assert np.all(np.abs(after - np.median(after)) < 5 * noise_n), after
 
 
-def _blind(collector, seed: int, **parameters):
-    tool = ToolParams(0.7, np.array([0.01, 0.01, 0.03]))  # unused: a blind script reads no F/T
-    return blind_trial(blind_policy(collector.task.blind_family(**parameters)), collector, seed, tool)
-
-
-def test_failure_modes_are_not_success(collector):
+def test_failure_modes_are_not_success(collector, run_blind):
     task, device = collector.task, collector.device
     # Let go at the start: the lid stays shut and latched.
     task.reset(5)
@@ -81,7 +75,7 @@ def test_failure_modes_are_not_success(collector):
     assert not task.popped and task.front_lift_m() < task.config.ramp_m
     assert not task.success() and not task.lenient_success() and task.decided()
     # Pulled far past the pop: the hand's spring tears the handle against the stay.
-    pulled = _blind(collector, 5, pull_mm=25.0, pull_s=2.0, hold_s=0.3, back_mm=5.0)
+    pulled = run_blind(collector, 5, pull_mm=25.0, pull_s=2.0, hold_s=0.3, back_mm=5.0)
     assert pulled.events["event_s"] is not None and pulled.events["damage"] == "handle torn"
     assert not pulled.success and not pulled.lenient_success
     # Popped but never let go: lenient, not strict.
@@ -93,18 +87,18 @@ def test_failure_modes_are_not_success(collector):
     assert result.lenient_success and not result.success and task.grasped
 
 
-def test_pushed_shut_the_lid_latches_again(collector):
+def test_pushed_shut_the_lid_latches_again(collector, run_blind):
     task = collector.task
     task.reset(9)
     lo, hi = task.stroke_window_m()
-    result = _blind(collector, 9, pull_mm=1000 * (lo + hi) / 2, pull_s=2.0, hold_s=0.3, back_mm=0.0)
+    result = run_blind(collector, 9, pull_mm=1000 * (lo + hi) / 2, pull_s=2.0, hold_s=0.3, back_mm=0.0)
     assert result.success and task.popped
     task.data.qpos[task._hinge_qpos] = 0.0  # the lid pushed shut
     task.after_step()
     assert not task.popped and not task.success()
 
 
-def test_no_single_blind_stroke_fits_every_episode(collector):
+def test_no_single_blind_stroke_fits_every_episode(collector, run_blind):
     """The blind family fails where it must: a stroke that pops the lid in one episode leaves it
     latched in an episode that needs 3 mm more, and tears the handle in one that allows 3 mm
     less; a stroke that pops every episode tears most."""
@@ -120,10 +114,10 @@ def test_no_single_blind_stroke_fits_every_episode(collector):
     longer = next(s for s in needed if needed[s] > stroke + 0.003)
     shorter = next(s for s in needed if windows[s][1] < stroke - 0.003)
     fitted = dict(pull_mm=1000 * stroke, pull_s=3.0, hold_s=0.3, back_mm=3.0)
-    assert _blind(collector, middle, **fitted).success
-    short = _blind(collector, longer, **fitted)
+    assert run_blind(collector, middle, **fitted).success
+    short = run_blind(collector, longer, **fitted)
     assert not short.success and short.events["event_s"] is None and short.events["damage"] is None
-    torn = _blind(collector, shorter, **fitted)
+    torn = run_blind(collector, shorter, **fitted)
     assert not torn.success and torn.events["damage"] == "handle torn"
     deepest = max(needed.values())
     reaching = sum(w[1] > deepest for w in windows.values())

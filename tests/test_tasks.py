@@ -184,15 +184,7 @@ def test_the_expert_turns_with_a_limited_effort(collector):
         assert np.isclose(expert._turned_rad - before, expected * step)
 
 
-def _blind(collector, seed: int, **parameters):
-    from manipforce_lite.baselines import blind_policy, blind_trial
-    from manipforce_lite.gravity import ToolParams
-
-    tool = ToolParams(0.7, np.array([0.01, 0.01, 0.03]))  # unused: a blind script reads no F/T
-    return blind_trial(blind_policy(collector.task.blind_family(**parameters)), collector, seed, tool)
-
-
-def test_no_single_blind_turn_fits_every_episode(collector):
+def test_no_single_blind_turn_fits_every_episode(collector, run_blind):
     """The blind family fails where it must: a script that seats the gear in one episode (turned
     just past that episode's keyway offset) strips the key in an episode whose offset is 20 deg
     smaller and leaves the gear on the key in one whose offset is 20 deg larger; a script
@@ -207,11 +199,11 @@ def test_no_single_blind_turn_fits_every_episode(collector):
     larger = min(offsets, key=lambda s: abs(offsets[s] - (offsets[middle] + 20)))
     fitted = dict(slide_mm=14.0, slide_s=1.5, turn_deg=offsets[middle] + 2.0, turn_rate_deg_s=15.0, press_mm=1.0,
                   hold_s=0.5)
-    assert _blind(collector, middle, **fitted).success
-    too_far = _blind(collector, smaller, **fitted)
+    assert run_blind(collector, middle, **fitted).success
+    too_far = run_blind(collector, smaller, **fitted)
     assert not too_far.success and too_far.events["damage"] == "key stripped"
-    too_short = _blind(collector, larger, **fitted)
+    too_short = run_blind(collector, larger, **fitted)
     assert not too_short.success and not too_short.lenient_success and too_short.events["damage"] is None
     for seed in (smaller, middle):
-        past_all = _blind(collector, seed, **dict(fitted, turn_deg=70.0))
+        past_all = run_blind(collector, seed, **dict(fitted, turn_deg=70.0))
         assert not past_all.success and past_all.events["damage"] == "key stripped"
