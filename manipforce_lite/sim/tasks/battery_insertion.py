@@ -133,9 +133,12 @@ def _about_negative_end(angle_rad: float, grip_from_negative_m: float) -> np.nda
     """A TCP-frame motion that turns the held cell by ``angle_rad`` about its negative end and
     the tool's x (positive: the positive end goes down, toward the tool's +z). The cell's axis is
     the tool's +y, its negative end ``grip_from_negative_m`` behind the TCP."""
-    R = rotation_about_axis(np.array([1.0, 0.0, 0.0]), angle_rad)
-    end = np.array([0.0, -grip_from_negative_m, 0.0])
-    return make_transform(R, end - R @ end)
+    c, s = np.cos(angle_rad), np.sin(angle_rad)
+    T = np.eye(4)
+    T[1:3, 1:3] = [[c, -s], [s, c]]
+    # About the end (0, -g, 0): the translation is end - R end.
+    T[1, 3], T[2, 3] = -grip_from_negative_m * (1 - c), grip_from_negative_m * s
+    return T
 
 
 @dataclass(frozen=True)
@@ -213,10 +216,10 @@ class BatteryInsertion:
         # The positive terminal's cup: real contact, on its own mocap body (its face moves with
         # the episode's compression).
         terminal = spec.worldbody.add_body(name="terminal", mocap=True, pos=[*c.nominal_xy_m, 0.0])
-        set_contact(terminal.add_geom(name="terminal_cup", type=mujoco.mjtGeom.mjGEOM_BOX,
-                                      pos=[0.0015, 0, -r + c.terminal_rim_m / 2],
-                                      size=[0.0015, 0.8 * r, c.terminal_rim_m / 2], rgba=grey),
-                    c.contact_solref, [0.95, 0.99, 0.0005, 0.5, 2.0], c.terminal_friction)
+        cup = set_contact(terminal.add_geom(name="terminal_cup", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                            pos=[0.0015, 0, -r + c.terminal_rim_m / 2],
+                                            size=[0.0015, 0.8 * r, c.terminal_rim_m / 2], rgba=grey),
+                          c.contact_solref, [0.95, 0.99, 0.0005, 0.5, 2.0], c.terminal_friction)
         # The spring's plate on a slide joint (positive: compressed, toward -x), the cell on a
         # hinge about its negative end on the plate (positive: the positive end up).
         plate = holder.add_body(name="spring_plate")
@@ -229,10 +232,14 @@ class BatteryInsertion:
                               limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=1e-4)  # the spec's angles are degrees
         for joint in (slide, tilt):  # hard stops, as in the open-lid task
             joint.solref_limit, joint.solimp_limit = [0.002, 1.0], [0.999, 0.999, 0.001, 0.5, 2.0]
-        set_contact(cell.add_geom(name="cell", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[length / 2, 0, 0],
-                                  quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[r, length / 2],
-                                  rgba=cell_rgba, mass=c.mass_kg), c.contact_solref, [0.95, 0.99, 0.0005, 0.5, 2.0],
-                    c.friction)
+        body = set_contact(cell.add_geom(name="cell", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[length / 2, 0, 0],
+                                         quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[r, length / 2],
+                                         rgba=cell_rgba, mass=c.mass_kg), c.contact_solref,
+                           [0.95, 0.99, 0.0005, 0.5, 2.0], c.friction)
+        # The cell touches the terminal only: the jaws hold it by the grasp weld, and their pads'
+        # contacts on it would be forces inside the grasp.
+        for geom in (cup, body):
+            geom.contype = geom.conaffinity = 2
         cell.add_geom(name="cell_cap", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[length + 0.0008, 0, 0],
                       quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[0.35 * r, 0.0008], rgba=metal,
                       mass=0.0, contype=0, conaffinity=0)
@@ -410,8 +417,8 @@ class BatteryInsertion:
         """(N,) what resists the swing (N m) of (N, 6) compensated wrenches in the ft frame: the
         moment about the cell's negative end (the pivot), about the tool's x."""
         w = np.asarray(wrench)
-        pivot = self._tcp_in_tool - np.array([0.0, self.config.grip_from_negative_m, 0.0])
-        return -(w[..., 3:] - np.cross(pivot, w[..., :3]))[..., 0]
+        py, pz = -self.config.grip_from_negative_m + self._tcp_in_tool[1], self._tcp_in_tool[2]  # the pivot
+        return -(w[..., 3] - (py * w[..., 2] - pz * w[..., 1]))  # the x of M - p x F, written out (called per step)
 
     def events(self) -> dict:
         """What decided the episode: damage ("spring crushed", "holder cracked", "ejected" or
