@@ -26,7 +26,7 @@ ring slack             0.5-10 mm       nothing pulls until the ring meets its st
                                        folded flat rides up first): the pull rises from zero
 catch release force    2-12 N          the pop: the load the hand pulled with meets nothing
                                        for 0.2 mm; the hand springs back and the lid hits
-                                       its stay: a dip of the pull, 4-6 N for 10-15 ms, a
+                                       its stay: a dip of the pull, 2-6 N for 5-15 ms, a
                                        spike, then the load of the stay (in the tests)
 hinge friction         0.03-0.12 N m   a steady part of the pull, 0.4-1.7 N at the ring
 handle tear force      pull at the     not before it is reached: the demonstrator stops
