@@ -261,6 +261,7 @@ class BatteryInsertion:
         self._floor_limit = int(model.sensor_adr[ids(mujoco.mjtObj.mjOBJ_SENSOR, "floor_limit")])
         self._grasp = ids(mujoco.mjtObj.mjOBJ_EQUALITY, "grasp")
         self._tcp_in_tool = (np.linalg.inv(device.ft_pose()) @ device.tcp_pose())[:3, 3]
+        self._rib_top_rad, self._rib_through_rad = float(np.deg2rad(self.config.rib_tilt_deg)), self.config.rib_click_rad
         # The grasp: the TCP on the cell's axis, grip_from_negative_m from its negative end; the
         # jaws (tool x) across it, the tool's y along it toward the positive end, z into it.
         R_cell_tool = np.column_stack([[0, 1.0, 0], [1.0, 0, 0], [0, 0, -1.0]])
@@ -366,7 +367,7 @@ class BatteryInsertion:
         """The ribs' curve on the tilt for the next step, and the loads on the coil and the
         floor (called after every physics step): sustained above their limits they break."""
         c, d, p = self.config, self.data, self.params
-        tilt, top, through = self.tilt_rad(), np.deg2rad(c.rib_tilt_deg), c.rib_click_rad
+        tilt, top, through = float(d.qpos[self._tilt_q]), self._rib_top_rad, self._rib_through_rad
         if not self.clicked and tilt <= through:
             self.clicked, self.click_time_s = True, float(d.time)
         elif self.clicked and tilt > top:
