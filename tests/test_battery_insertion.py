@@ -17,7 +17,8 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     task.reset(7)
     first = (task.params.holder_xy_m.copy(), task.params.compression_m, task.params.rib_force_n)
     task.reset(7)
-    assert np.array_equal(first[0], task.params.holder_xy_m) and first[1:] == (task.params.compression_m, task.params.rib_force_n)
+    assert np.array_equal(first[0], task.params.holder_xy_m)
+    assert first[1:] == (task.params.compression_m, task.params.rib_force_n)
     for seed in range(20):
         task.reset(seed)
         p = task.params
@@ -40,7 +41,8 @@ def test_expert_seats_the_cell_without_breaking_anything(collector):
         assert [p for p, _ in result.phases] == ["press", "swing", "snap", "ease", "release"]
         assert events["peak_spring_n"] < events["crush_force_n"] and events["peak_floor_n"] < events["floor_limit_n"]
         # Seated: on the floor, the spring pressing the cell against the terminal's face.
-        assert task.tilt_rad() < task.config.rib_click_rad and task.compression_m() == pytest.approx(task.params.compression_m, abs=2e-4)
+        assert task.tilt_rad() < task.config.rib_click_rad
+        assert task.compression_m() == pytest.approx(task.params.compression_m, abs=2e-4)
 
 
 def test_the_click_is_a_short_transient_in_the_200_hz_ft():

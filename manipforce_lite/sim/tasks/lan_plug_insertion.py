@@ -56,7 +56,8 @@ import mujoco
 import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
-from .common import DOWN, Z, GiveDetector, LowPass, PressingHand, add_grasp_weld, set_contact, set_weld_pose, stroke_script, turned
+from .common import (DOWN, Z, GiveDetector, LowPass, PressingHand, add_grasp_weld, set_contact, set_weld_pose, stroke_script,
+                     turned)
 
 __all__ = ["LanPlugConfig", "LanPlugEpisode", "LanPlugInsertion", "LanPlugExpert", "LanPlugBlindScript"]
 

@@ -176,13 +176,12 @@ class OpenLid:
         # The lid: a plate on the hinge (positive angles open it); the catch and the stay act on
         # the hinge, so the lid needs no collisions (nor the ring, which the jaws hold).
         lid = box.add_body(name="lid")
-        hinge = lid.add_joint(name="hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0], range=[0.0, np.degrees(c.stay_rad)],  # the spec's angles are degrees
+        hinge = lid.add_joint(name="hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0],
+                              range=[0.0, np.degrees(c.stay_rad)],  # the spec's angles are degrees
                               limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=c.hinge_damping_n_m_s)
         plate = lid.add_geom(name="lid_plate", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[depth / 2, 0, c.lid_thickness_m / 2],
                              size=[depth / 2, width / 2, c.lid_thickness_m / 2], rgba=lid_rgba, mass=c.lid_mass_kg)
         plate.contype = plate.conaffinity = 0
-        spec.add_sensor(name="hinge_limit", type=mujoco.mjtSensor.mjSENS_JOINTLIMITFRC,
-                        objtype=mujoco.mjtObj.mjOBJ_JOINT, objname="hinge")
         # The ring: on a slide joint along the lid's normal whose range is its slack; the end
         # stop's force is the ring's pull on the lid.
         ring = lid.add_body(name="ring", pos=[c.lever_m, 0, c.lid_thickness_m])
@@ -259,7 +258,6 @@ class OpenLid:
         self._popped_at_release = False
         self.damage: str | None = None
         self._ring_pull = LowPass(c.damage_time_constant_s, float(m.opt.timestep))
-        mujoco.mj_forward(m, d)
 
     def _place(self, ring_base: np.ndarray) -> None:
         """Device at rest holding the ring whose base is at ``ring_base`` (world), at this
