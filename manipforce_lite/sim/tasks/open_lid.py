@@ -392,6 +392,7 @@ class OpenLidExpert(PressingHand):
     """
 
     give_up_n = 25.0
+    ease_range_n = (0.2, 0.5)  # the pull it eases to and lets go at
 
     def __init__(self, task: OpenLid, seed: int):
         self.task = task
@@ -399,7 +400,7 @@ class OpenLidExpert(PressingHand):
         self.take_up_n = rng.uniform(0.5, 1.0)
         self.ramp_n_per_s = rng.uniform(2.5, 4.0)
         self.reaction_s = rng.uniform(0.05, 0.3)
-        self.ease_n = rng.uniform(0.2, 0.5)
+        self.ease_n = rng.uniform(*self.ease_range_n)
         self.pause_s = rng.uniform(0.2, 0.5)
         self._start("take_up", ("tight",))
         self._felt_pop = GiveDetector()
