@@ -55,8 +55,11 @@ def run_all(profile: str, output_dir: str | Path | None = None, *, seed: int | N
     (``Profile.tasks``); (output, seconds) each. With ``task``, those chapters on that task only."""
     from .config import get_profile
 
-    runs = [(task, True)] if task is not None else [
-        (name if k else None, k > 0) for k, name in enumerate(get_profile(profile).tasks)]
+    if task is not None:
+        runs = [(task, True)]
+    else:  # (the task passed to the notebooks, only the chapters that take one)
+        _, *others = get_profile(profile).tasks  # the first, every chapter: the notebooks' default task
+        runs = [(None, False)] + [(name, True) for name in others]
     results = []
     for run_task, task_chapters_only in runs:
         for path in notebook_paths():

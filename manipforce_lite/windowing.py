@@ -32,7 +32,7 @@ from .files import write_json_atomic
 from .recording import Episode, RecordingStore
 
 __all__ = ["WindowSpec", "EpisodeArrays", "ft_sample_times", "select_ft", "image_indices", "action_chunk",
-           "Normalizer", "split_episodes", "window_index", "WindowDataset", "HOLD_ACTION"]
+           "Normalizer", "split_episodes", "window_index", "WindowDataset", "HOLD_ACTION", "event_answers"]
 
 # rotation_6d of the identity (first two columns), the "no rotation" of a hold action.
 HOLD_ACTION = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, np.nan])
@@ -394,3 +394,24 @@ class WindowDataset:
         padded = np.pad(frames, ((0, 0), (s, s), (s, s), (0, 0)), mode="edge")
         h, w = frames.shape[1:3]
         return padded[:, dy:dy + h, dx:dx + w]
+
+
+def event_answers(metas, spec: WindowSpec = WindowSpec()) -> list[dict]:
+    """How each demonstration answered its decisive event, against the F/T window a decision
+    sees: from recorded episodes' metadata (``RecordingStore.meta``: ``events["event_s"]`` and
+    ``phases``), one row per successful demonstration that has an event: its seed, the event's
+    time, the start of the first phase after it (the answer, s), the delay (s) and whether the
+    event lies inside the answering frame's F/T window (the ``spec.span_s`` before it, and at
+    least one frame at ``spec.image_rate_hz``)."""
+    window_s = max(spec.span_s, 1.0 / spec.image_rate_hz)
+    rows = []
+    for meta in metas:
+        event_s = (meta.get("events") or {}).get("event_s")
+        if meta.get("kind") != "demonstration" or not meta.get("success") or event_s is None:
+            continue
+        answer_s = next((start for _, start in meta["phases"] if start > event_s), None)
+        if answer_s is None:
+            continue
+        rows.append({"seed": meta["seed"], "event_s": event_s, "answer_s": answer_s, "delay_s": answer_s - event_s,
+                     "in_window": bool(answer_s - window_s <= event_s)})
+    return rows

@@ -108,3 +108,12 @@ def test_no_single_blind_stroke_fits_every_episode(collector, run_blind):
     deepest = max(needed.values())
     reaching = sum(w[1] > deepest for w in windows.values())
     assert reaching < 0.1 * len(windows)  # of the episodes, few allow the stroke that clicks them all
+
+
+def test_the_cameras_see_little_of_the_click():
+    from manipforce_lite.sim.collect import event_pixels
+
+    counts = event_pixels("lan_plug_insertion", 64, [50_000, 50_001])
+    assert set(counts) == {"cam_wide", "cam_close"} and all(len(v) == 2 for v in counts.values())
+    assert max(max(v) for v in counts.values()) < 10  # of 4096 pixels
+    assert max(event_pixels("lan_plug_insertion", 64, [50_000], threshold=0)["cam_close"]) > 0  # it does move

@@ -209,3 +209,18 @@ def test_the_tracked_pose_rides_along_the_image_frames():
     # Without poses nothing changes: no 'pose' in the items, identity statistics.
     plain = Normalizer.fit([_episode(0)])
     assert np.array_equal(plain.pose_mean, np.zeros(9)) and "pose" not in WindowDataset([_episode(0)], WindowSpec(), plain, image_px=4)[0]
+
+
+def test_event_answers_measure_the_reply_against_the_window():
+    from manipforce_lite.windowing import event_answers
+
+    def meta(seed, event_s, phases, success=True, kind="demonstration"):
+        return {"seed": seed, "kind": kind, "success": success, "events": {"event_s": event_s}, "phases": phases}
+
+    metas = [meta(1, 2.0, [("push", 0.0), ("ease", 2.2), ("release", 3.0)]),  # 200 ms later: outside
+             meta(2, 2.0, [("push", 0.0), ("ease", 2.02)]),                     # 20 ms: inside 33 ms
+             meta(3, None, [("push", 0.0)]), meta(4, 1.0, [("push", 0.0)]),     # no event / no answer
+             meta(5, 1.0, [("ease", 1.1)], success=False), meta(6, 1.0, [("ease", 1.1)], kind="calibration")]
+    rows = event_answers(metas)
+    assert [r["seed"] for r in rows] == [1, 2] and [r["in_window"] for r in rows] == [False, True]
+    assert np.isclose(rows[0]["delay_s"], 0.2) and rows[0]["answer_s"] == 2.2

@@ -36,8 +36,8 @@ from .scene import TrackerSpec, add_tracker_camera, new_scene
 from .sensors import FTSensorSpec, IMUSpec, record
 from .tasks import Task
 
-__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "check_stable", "run_episode", "record_calibration",
-           "collect_demonstrations"]
+__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "check_stable", "run_episode", "event_pixels",
+           "record_calibration", "collect_demonstrations"]
 
 
 @dataclass(frozen=True)
@@ -281,6 +281,25 @@ def run_episode(task: Task, seed: int, recorder: RecorderSpec | None = RecorderS
     """One episode in a scene of its own (see :class:`Collector` to run many)."""
     with Collector(task, recorder, tracker=tracker) as collector:
         return collector.run(seed)
+
+
+def event_pixels(task_name: str, wrist_px: int, seeds, threshold: int = 30) -> dict[str, list[int]]:
+    """What the wrist cameras see of a task's decisive event: per camera and seed, how many
+    pixels of a ``wrist_px`` image change by more than ``threshold`` grey levels (0-255) between
+    the parts just before and just after the event (``Task.show_event``, rendered kinematically)."""
+    from .tasks import get_task
+
+    counts: dict[str, list[int]] = {"cam_wide": [], "cam_close": []}
+    with Collector(get_task(task_name), RecorderSpec(wrist_px=wrist_px)) as collector:
+        for seed in seeds:
+            collector.task.reset(seed)
+            grey = []
+            for after in (False, True):
+                collector.task.show_event(after)
+                grey.append({k: collector.render_wrist(k).astype(float).mean(axis=2) for k in counts})
+            for k in counts:
+                counts[k].append(int((np.abs(grey[0][k] - grey[1][k]) > threshold).sum()))
+    return counts
 
 
 def _pose7(T: np.ndarray) -> np.ndarray:
