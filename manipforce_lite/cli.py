@@ -48,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="deltas of the commanded target (default) or of the tracked TCP (the paper's)")
     tr.add_argument("--image-px", type=int, default=None,
                     help="model input size (default: the store's wrist images; one token per 16 px)")
+    tr.add_argument("--ft-window-s", type=float, default=None,
+                    help="the F/T window's span W in seconds (default: the observed frames' span, 1/30 s, the "
+                         "paper's); longer shows the F/T history before the frames too")
     tr.add_argument("--steps", type=int, required=True)
     tr.add_argument("--batch", type=int, default=64)
     tr.add_argument("--lr", type=float, default=1e-4)
@@ -134,7 +137,8 @@ def _train(args) -> None:
     store = RecordingStore.open(args.data)
     px = args.image_px or int(store.stream(0, "cam_wide").data.shape[1])
     _, history = train_variant(store, args.variant, args.out, spec, preset=args.preset, actions=args.actions,
-                               val_fraction=args.val_fraction, **image_size_overrides(px, args.preset))
+                               val_fraction=args.val_fraction, ft_window_s=args.ft_window_s,
+                               **image_size_overrides(px, args.preset))
     print(f"{args.out}: {len(history['loss'])} steps, loss {np.mean(history['loss'][-50:]):.4f} (last 50), "
           f"validation {history['val_loss'][-1] if history['val_loss'] else float('nan'):.4f}, "
           f"{history['seconds']:.0f} s")

@@ -5,7 +5,9 @@ Every trials table has one row per seed with the same columns, whoever ran it: `
 ``success`` (strict: the task's own count, e.g. the gear *placed*), ``lenient_success`` (the end
 state only), ``damage`` (what broke, or empty), ``time_to_success_s``, ``mean_force_n``,
 ``peak_force_n``, ``duration_s``, ``released_s`` and the task's other events (peak loads and
-their limits). Tables and figures show strict success; the CSVs keep both.
+their limits, ``event_s`` when the decisive event happened); a policy's rows also say whether
+that event fell inside an F/T window the policy was shown (``event_observed``, empty without an
+event). Tables and figures show strict success; the CSVs keep both.
 """
 
 from __future__ import annotations
@@ -102,9 +104,9 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, pro
             if hasattr(policy, "reset"):
                 policy.reset()
             r = rollout(policy, collector.task, int(seed), tool, spec, collector=collector, ft_donor=donor)
-            rows.append(_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,
-                             mean_force_n=r.mean_force_n, peak_force_n=r.peak_force_n, duration_s=r.duration_s,
-                             released_s=r.released_s))
+            rows.append({**_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,
+                                mean_force_n=r.mean_force_n, peak_force_n=r.peak_force_n, duration_s=r.duration_s,
+                                released_s=r.released_s), "event_observed": r.event_observed})
     return pd.DataFrame(rows)
 
 
@@ -136,10 +138,19 @@ def summarize(trials) -> dict:
     low, high = wilson_interval(k, n)
     ok = trials["success"].astype(bool)
     lenient = int(trials["lenient_success"].sum()) if "lenient_success" in trials else None
-    damage = trials["damage"].fillna("") if "damage" in trials else None
+    # A CSV whose damage column is all empty reads back as float NaN.
+    damage = trials["damage"].astype(object).where(trials["damage"].notna(), "") if "damage" in trials else None
     return {"trials": n, "successes": k, "success_rate": k / n, "ci95_low": low, "ci95_high": high,
             "lenient_successes": lenient, "lenient_rate": lenient / n if lenient is not None else None,
             "damage": {str(kind): int(count) for kind, count in damage[damage != ""].value_counts().items()}
             if damage is not None else {},
             "mean_force_n": float(trials["mean_force_n"].mean()), "peak_force_n": float(trials["peak_force_n"].max()),
-            "time_to_success_s": float(trials.loc[ok, "time_to_success_s"].mean()) if ok.any() else None}
+            "time_to_success_s": float(trials.loc[ok, "time_to_success_s"].mean()) if ok.any() else None,
+            "events_observed": _observed_fraction(trials)}
+
+
+def _observed_fraction(trials) -> float | None:
+    if "event_observed" not in trials:
+        return None
+    seen = trials["event_observed"].dropna().astype(bool)  # a CSV's empty cells read as NaN
+    return float(seen.mean()) if len(seen) else None

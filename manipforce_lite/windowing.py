@@ -4,9 +4,13 @@ For an anchor image frame t (the "now" of a policy step):
 
 * **Images**: T_img frames t - ods (T_img - 1), ..., t - ods, t (ods: observation down-sampling).
   Before the episode's first frame, the first frame is repeated.
-* **F/T**: T_ft = round(r S) + 1 samples at rate r, where S = ods (T_img - 1) / image_rate is the
-  nominal span of the observed frames: 30/60/120/200 Hz give 2/3/5/8 for S = 1/30 s, the
-  paper's numbers. Sample k stands for time tau_k = t_anchor - (T_ft - 1 - k) / r, so the window
+* **F/T**: T_ft = round(r W) + 1 samples at rate r over a window of W seconds. The paper's W is
+  S = ods (T_img - 1) / image_rate, the nominal span of the observed frames: 30/60/120/200 Hz
+  give 2/3/5/8 for S = 1/30 s, the paper's numbers. A longer ``ft_window_s`` (W > S) also shows
+  the F/T before the first observed frame: a policy that replans every 8 frames (267 ms) sees a
+  15 ms event in its 33 ms window about one time in eight, in a 267 ms window every time, and a
+  demonstrator who answers an event 50-300 ms late answers it in a window that still holds it.
+  Sample k stands for time tau_k = t_anchor - (T_ft - 1 - k) / r, so the window
   ends exactly at the anchor frame's timestamp. It is read *by time* from the native stream:
   plain decimation takes the latest native sample at or before tau_k; with anti-aliasing (the
   default below the native rate) it takes the mean of the native samples in (tau_k - 1/r, tau_k],
@@ -49,6 +53,8 @@ class WindowSpec:
         ft_native_rate_hz: the sensor's rate; below it, ``antialias`` decides the filter.
         antialias: boxcar low-pass before decimation (False: plain decimation, for the ablation).
         horizon: H, actions per chunk.
+        ft_window_s: W, the F/T window's span (s); None: the observed frames' span S (the
+            paper's). At least S: the window always covers the observed frames.
     """
 
     n_obs_frames: int = 2
@@ -58,6 +64,7 @@ class WindowSpec:
     ft_native_rate_hz: float = 200.0
     antialias: bool = True
     horizon: int = 8
+    ft_window_s: float | None = None
 
     def __post_init__(self) -> None:
         if self.n_obs_frames < 1 or self.obs_downsample < 1 or self.horizon < 1:
@@ -65,14 +72,28 @@ class WindowSpec:
         if not 0 < self.ft_rate_hz <= self.ft_native_rate_hz:
             raise ValueError(f"ft_rate_hz must be in (0, ft_native_rate_hz = {self.ft_native_rate_hz}], "
                              f"got {self.ft_rate_hz}")
+        if self.ft_window_s is not None and not self.ft_window_s >= self.span_s - 1e-12:
+            raise ValueError(f"ft_window_s ({self.ft_window_s} s) must be at least the observed frames' span "
+                             f"({self.span_s:.4f} s)")
 
     @property
     def span_s(self) -> float:
+        """S, the nominal span of the observed frames (s)."""
         return self.obs_downsample * (self.n_obs_frames - 1) / self.image_rate_hz
 
     @property
+    def window_s(self) -> float:
+        """W, the F/T window's span (s): ``ft_window_s``, or S."""
+        return self.span_s if self.ft_window_s is None else float(self.ft_window_s)
+
+    @property
     def n_ft(self) -> int:
-        """T_ft = round(r S) + 1 (at least 1)."""
+        """T_ft = round(r W) + 1 (at least 1)."""
+        return int(round(self.ft_rate_hz * self.window_s)) + 1
+
+    @property
+    def n_ft_frames(self) -> int:
+        """The last round(r S) + 1 of the T_ft samples, the ones that span the observed frames."""
         return int(round(self.ft_rate_hz * self.span_s)) + 1
 
 
@@ -401,9 +422,9 @@ def event_answers(metas, spec: WindowSpec = WindowSpec()) -> list[dict]:
     sees: from recorded episodes' metadata (``RecordingStore.meta``: ``events["event_s"]`` and
     ``phases``), one row per successful demonstration that has an event: its seed, the event's
     time, the start of the first phase after it (the answer, s), the delay (s) and whether the
-    event lies inside the answering frame's F/T window (the ``spec.span_s`` before it, and at
+    event lies inside the answering frame's F/T window (the ``spec.window_s`` before it, and at
     least one frame at ``spec.image_rate_hz``)."""
-    window_s = max(spec.span_s, 1.0 / spec.image_rate_hz)
+    window_s = max(spec.window_s, 1.0 / spec.image_rate_hz)
     rows = []
     for meta in metas:
         event_s = (meta.get("events") or {}).get("event_s")

@@ -57,6 +57,14 @@ def test_summary_reports_strict_lenient_and_damage():
     assert (s["ci95_low"], s["ci95_high"]) == pytest.approx(wilson_interval(1, 4))
 
 
+def test_summary_counts_the_events_a_policy_observed(tmp_path):
+    trials = _trials([1, 2, 3, 4], [True, False, False, False]).assign(event_observed=[True, False, True, None])
+    assert summarize(trials)["events_observed"] == pytest.approx(2 / 3)
+    trials.to_csv(tmp_path / "t.csv", index=False)  # the empty cell reads back as NaN
+    assert summarize(pd.read_csv(tmp_path / "t.csv"))["events_observed"] == pytest.approx(2 / 3)
+    assert summarize(_trials([1], [True]))["events_observed"] is None
+
+
 def test_the_expert_baseline_has_the_trials_columns():
     trials = evaluate_expert("gear_assembly", [50_000, 50_001])
     assert list(trials.columns[:4]) == ["seed", "success", "lenient_success", "damage"]

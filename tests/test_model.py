@@ -62,6 +62,21 @@ def test_frequency_embedding_resampling():
     assert torch.allclose(official[:, 0], torch.tensor([1.5, 5.5]))
 
 
+def test_a_longer_ft_window_adds_ft_tokens_and_keeps_the_frames_at_its_end():
+    policy = _policy(ft_window_s=0.3)
+    c = policy.config
+    assert c.n_ft == 61 and c.n_obs_tokens == 2 * 4 * 2 + 61
+    with torch.no_grad():
+        assert policy.observation_tokens(_obs(c)).shape == (2, c.n_obs_tokens, 32)
+        # The two frames get the frequency embedding of the window's last 8 samples (the 33 ms
+        # they span), not of its whole 0.3 s.
+        embedding = policy.fusion.embedding
+        frames = embedding.image_embedding()[0, :, 0] - embedding.spatial[0, 0] - embedding.modality[0]
+        expected = resample_frequency_embedding(embedding.frequency[-8:], 2, align_corners=True)
+        torch.testing.assert_close(frames, expected)
+        torch.testing.assert_close(frames[0], embedding.frequency[-8])
+
+
 def test_gradient_reaches_every_trainable_parameter():
     policy = _policy().train()
     batch = _obs(policy.config, batch=3)

@@ -7,7 +7,7 @@ from manipforce_lite.geometry import rotation_about_axis, rotation_angle
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.model import FMTConfig, FMTPolicy
 from manipforce_lite.sim.collect import Collector, RecorderSpec
-from manipforce_lite.sim.rollout import RolloutSpec, rollout
+from manipforce_lite.sim.rollout import RolloutSpec, event_observed, rollout
 from manipforce_lite.sim.tasks import get_task
 from manipforce_lite.windowing import Normalizer
 
@@ -88,6 +88,26 @@ def test_a_random_fmt_policy_runs_and_evaluation_summarizes():
     assert summary["trials"] == 2 and summary["success_rate"] == 0.0
     assert summary["time_to_success_s"] is None
     assert (summary["ci95_low"], summary["ci95_high"]) == pytest.approx(wilson_interval(0, 2))
+
+
+def test_an_event_is_observed_only_inside_a_window_the_policy_was_shown():
+    plans = [0.0, 0.2667, 0.5333]
+    assert event_observed(None, plans, 0.0333) is None
+    assert event_observed(0.25, plans, 0.0333) is True       # 17 ms before the second call
+    assert event_observed(0.10, plans, 0.0333) is False      # between two short windows
+    assert event_observed(0.10, plans, 0.2667) is True       # a window covering the chunk
+    assert event_observed(0.60, plans, 0.2667) is False      # after the last call
+
+
+def test_the_policy_is_called_every_n_action_steps_frames(collector):
+    policy = ConstantPolicy(HOLD)
+    r = rollout(policy, collector.task, 50_000, TOOL, RolloutSpec(max_duration_s=1.0, n_action_steps=4),
+                collector=collector)
+    frame_s = np.diff(r.log["t"])
+    np.testing.assert_allclose(np.diff(r.log["plan_t"]), 4 * frame_s[0], atol=1e-9)
+    assert frame_s[0] == pytest.approx(1 / 30, abs=0.001)  # the physics step rounds the camera period
+    assert len(policy.observations) == len(r.log["plan_t"]) == 8
+    assert r.event_observed is None  # holding still, the gear never drops
 
 
 def test_the_target_never_runs_far_ahead_of_the_tcp(collector):

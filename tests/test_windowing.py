@@ -53,6 +53,21 @@ def test_windows_never_use_future_samples(seed, rate, antialias):
     assert np.array_equal(repeated, (anchors[:, None] + [-1, 0]) < 0)
 
 
+@pytest.mark.parametrize("rate", [30.0, 200.0])
+def test_a_longer_ft_window_reaches_back_before_the_frames(rate):
+    arrays = _episode(3)
+    paper, long = WindowSpec(ft_rate_hz=rate), WindowSpec(ft_rate_hz=rate, ft_window_s=0.3)
+    assert long.n_ft == int(round(0.3 * rate)) + 1 and long.n_ft_frames == paper.n_ft == paper.n_ft_frames
+    anchors = arrays.image_time_s[[15, 20, 25]]
+    window, padded = select_ft(arrays, anchors, long)
+    assert not padded.any()
+    # Its last samples are the paper's window; its first is about 0.3 s before the anchor.
+    np.testing.assert_array_equal(window[:, -paper.n_ft:], select_ft(arrays, anchors, paper)[0])
+    assert np.all(np.abs(window[:, 0, 0] - (anchors - 0.3)) < 1 / rate + 0.006)
+    with pytest.raises(ValueError, match="at least the observed frames' span"):
+        WindowSpec(ft_window_s=0.01)
+
+
 def test_decimation_and_antialiasing_differ_only_below_the_native_rate():
     arrays = _episode(1)
     anchors = arrays.image_time_s[10:20]
@@ -224,3 +239,5 @@ def test_event_answers_measure_the_reply_against_the_window():
     rows = event_answers(metas)
     assert [r["seed"] for r in rows] == [1, 2] and [r["in_window"] for r in rows] == [False, True]
     assert np.isclose(rows[0]["delay_s"], 0.2) and rows[0]["answer_s"] == 2.2
+    # A window reaching 0.3 s back still holds the event when the 200 ms late answer comes.
+    assert [r["in_window"] for r in event_answers(metas, WindowSpec(ft_window_s=0.3))] == [True, True]

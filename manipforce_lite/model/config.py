@@ -22,6 +22,9 @@ class FMTConfig:
         freeze_backbone: keep the image backbone's weights fixed (the paper freezes DINOv2).
         n_cameras, n_obs_frames: cameras (wide, close) and T_img.
         ft_rate_hz: F/T rate of the windows (30/60/120/200); T_ft = round(r / 30) + 1 for T_img = 2.
+        ft_window_s: the F/T window's span W (s); None: the observed frames' span (1/30 s for
+            T_img = 2, the paper's). Longer: T_ft = round(r W) + 1, the F/T history before the
+            frames too (windowing.WindowSpec).
         ft_channels: 6 (force, torque).
         d_model: token width d. n_heads: attention heads of the fusion. cross_attention_blocks: depth.
         decoder_layers, decoder_heads, dropout: the transformer diffusion head.
@@ -47,6 +50,7 @@ class FMTConfig:
     n_obs_frames: int = 2
     image_rate_hz: float = 30.0
     ft_rate_hz: float = 200.0
+    ft_window_s: float | None = None
     ft_channels: int = 6
     d_model: int = 128
     n_heads: int = 4
@@ -90,11 +94,12 @@ class FMTConfig:
         from ..windowing import WindowSpec
 
         return WindowSpec(**{"n_obs_frames": self.n_obs_frames, "image_rate_hz": self.image_rate_hz,
-                             "ft_rate_hz": self.ft_rate_hz, "horizon": self.horizon, **overrides})
+                             "ft_rate_hz": self.ft_rate_hz, "horizon": self.horizon, "ft_window_s": self.ft_window_s,
+                             **overrides})
 
     @property
     def n_ft(self) -> int:
-        """T_ft = round(r S) + 1 with S the span of the observed frames (windowing's rule)."""
+        """T_ft = round(r W) + 1 with W the F/T window's span (windowing's rule)."""
         return self.window_spec().n_ft
 
     @property

@@ -2,8 +2,9 @@
 
 Image tokens T_cam (T_img x L x d per camera) and F/T tokens T_ft (T_ft x d) get three learned
 embeddings: spatial E_spatial (L x d, one per camera), frequency-aware E_freq (T_ft x d; the
-images use it linearly resampled to T_img, endpoints aligned to the frame times) and modality
-(cam1, cam2, ft). Then
+images use it linearly resampled to T_img, endpoints aligned to the frame times; with an F/T
+window longer than the frames' span, the rows that span the frames) and modality (cam1, cam2,
+ft). Then
 
     T''_img = CA_img<-ft(Q = T'_img, K = V = T'_ft),   T''_ft = CA_ft<-img(Q = T'_ft, K = V = T'_img),
     T_obs = LN(FC(Cat(T''_img, T''_ft)))  in R^((2 L T_img + T_ft) x d).
@@ -41,7 +42,9 @@ class MultimodalEmbedding(nn.Module):
     def image_embedding(self) -> torch.Tensor:
         """(cameras, T_img, L, d): spatial + resampled frequency + modality."""
         c = self.config
-        freq = resample_frequency_embedding(self.frequency, c.n_obs_frames, c.freq_align_corners)
+        # The frames sit at the end of the F/T window: they share the last samples' times.
+        frames = self.frequency[-c.window_spec().n_ft_frames:]
+        freq = resample_frequency_embedding(frames, c.n_obs_frames, c.freq_align_corners)
         return self.spatial[:, None] + freq[None, :, None] + self.modality[:c.n_cameras, None, None]
 
     def ft_embedding(self) -> torch.Tensor:

@@ -31,7 +31,7 @@ from .collect import Collector, RecorderSpec, check_stable
 from .sensors import FTSensorSpec, IMUSpec
 from .tasks import Task
 
-__all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "FT_SOURCES", "rollout"]
+__all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "FT_SOURCES", "rollout", "event_observed"]
 
 
 @dataclass(frozen=True)
@@ -96,9 +96,11 @@ class RolloutResult:
     """One execution: strict success (the task's :meth:`success`), time to it (s, or None),
     lenient success (the end state only), contact force statistics (N, from the compensated
     F/T), when the gripper let go of the object (s, or None), the task's ``events`` (damage,
-    peak loads against their limits) and the log: per frame ``t``, ``target_tcp`` and ``tcp``
-    positions (m, world), ``width`` (m); per F/T sample ``ft_t`` and the compensated
-    ``contact_wrench`` (N, Nm, sensor frame)."""
+    peak loads against their limits, ``event_s``), whether the decisive event fell inside an F/T
+    window the policy was shown (``event_observed``; None without an event or for a policy that
+    observes nothing) and the log: per frame ``t``, ``target_tcp`` and ``tcp`` positions (m,
+    world), ``width`` (m); per policy call ``plan_t`` (s); per F/T sample ``ft_t`` and the
+    compensated ``contact_wrench`` (N, Nm, sensor frame)."""
 
     success: bool
     time_to_success_s: float | None
@@ -109,6 +111,17 @@ class RolloutResult:
     lenient_success: bool = False
     events: dict = field(default_factory=dict)
     log: dict = field(default_factory=dict)
+    event_observed: bool | None = None
+
+
+def event_observed(event_s: float | None, plan_times_s, window_s: float) -> bool | None:
+    """Whether an event at ``event_s`` lies in one of the F/T windows ``(p - window_s, p]`` that
+    ended at the policy calls ``plan_times_s`` (s); None without an event. A policy that replans
+    every n frames with a window shorter than n frames misses events between its windows."""
+    if event_s is None:
+        return None
+    p = np.asarray(plan_times_s, dtype=np.float64)
+    return bool(np.any((p - window_s < event_s) & (event_s <= p)))
 
 
 class ReplayPolicy:
@@ -193,6 +206,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
     target_tcp = device.target_pose() @ T_ft_tcp
     queue: list[np.ndarray] = []
     log = {"t": [], "target_tcp": [], "tcp": [], "width": []}
+    plan_t: list[float] = []
     success_t = released_t = decided_t = None
     forces = []
     width = device.gripper_width()
@@ -219,6 +233,7 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
                 if observes:
                     history = _History(frames, poses, frame_t, ft_t, ft_raw, imu_t, imu_raw)
                     queue = list(_plan(policy, history, tool, R_ft_imu, spec, rng, ft_donor))
+                    plan_t.append(t)
                 else:
                     queue = list(policy.predict_action({})[0].cpu().numpy().astype(np.float64)[:spec.n_action_steps])
             action = queue.pop(0)
@@ -259,11 +274,15 @@ def _run(policy, collector: Collector, seed: int, tool: ToolParams, spec: Rollou
         forces = np.linalg.norm(contact[:, :3], axis=1)
     log = {k: np.array(v) for k, v in log.items()}
     log["ft_t"] = np.array(ft_t)
+    log["plan_t"] = np.array(plan_t)
     log["contact_wrench"] = contact if ft_raw else np.zeros((0, 6))
     success = success_t is not None or task.success()
+    events = task.events()
+    seen = event_observed(events.get("event_s"), plan_t, config.window_spec().window_s) \
+        if observes and getattr(config, "use_ft", False) else None
     return RolloutResult(success, success_t, float(np.mean(forces)) if len(forces) else 0.0,
                          float(np.max(forces)) if len(forces) else 0.0, step * dt, released_t,
-                         task.lenient_success(), task.events(), log)
+                         task.lenient_success(), events, log, seen)
 
 
 def _limit_rotation(R_tcp: np.ndarray, R_target: np.ndarray, max_angle_rad: float) -> np.ndarray:
