@@ -47,7 +47,7 @@ def test_expert_seats_the_cell_without_breaking_anything(collector):
 
 def test_the_click_is_a_short_transient_in_the_200_hz_ft():
     """Recorded at 200 Hz with the sensor's noise, the click is a drop of the moment that resists
-    the swing many times the noise, over within 25 ms (5 samples above half its depth)."""
+    the swing many times the noise, over within 20 ms (4 samples above half its depth)."""
     recorder = RecorderSpec(wrist_px=16)
     noise = recorder.ft.torque_noise_std_nm
     with Collector(get_task("battery_insertion"), recorder) as c:
@@ -59,7 +59,7 @@ def test_the_click_is_a_short_transient_in_the_200_hz_ft():
             before = np.median(moment[(t > -0.05) & (t < 0.0)])
             jump = before - moment[(t >= 0.0) & (t < 0.06)]  # the ribs give
             assert jump.max() > 20 * noise, jump
-            assert np.sum(jump > 0.5 * jump.max()) <= 5, jump
+            assert np.sum(jump > 0.5 * jump.max()) <= 4, jump
 
 
 def test_failure_modes_are_not_success(collector, run_blind):

@@ -10,7 +10,7 @@ space between the spring and the terminal's face by the compression the spring m
 rim (real contact; forced down on the rim, the cell is wedged back into the spring, as real
 holders' ramped terminals do). Swung down, the cell meets two retaining ribs at the cradle's
 floor, which give with a force rising to their snap force (hidden) and let it through onto the
-floor (the click, 0.05 deg above it); then they hold it down. Let go, the spring presses the
+floor (the click, 0.03 deg above it); then they hold it down. Let go, the spring presses the
 cell against the terminal.
 
 The cell rides two joints of the holder, as in the cradle it can only slide along its axis and
@@ -31,8 +31,8 @@ spring rate, preload   0.8-2 N/mm,     the axial load rises with the press: the 
 coil crush force       that + 1.5-3 N  the axial load (the demonstrator stops raising its
                                        press once the cell swings)
 rib snap force         2-6 N (at the   the click: the ribs let go, the moment the hand
-                       positive end)   pressed down with drops for 10-25 ms until the floor
-                                       takes it (0.15-0.2 N m, measured in the tests)
+                       positive end)   pressed down with drops for 5-15 ms until the floor
+                                       takes it (0.07-0.3 N m, measured in the tests)
 floor crack force      ribs + 2.5-4 N  not before it is reached: the demonstrator stops
                                        pressing down once it has felt the click
 start tilt, pose       18-24 deg,      not needed (seen)
@@ -50,7 +50,7 @@ must press the ribs past their hidden snap moment but the floor below its crack 
 the hand's stiffness about the cell's end (41 N m/rad) the target's overshoot past the floor
 has a window 0.17-0.28 deg wide, against a spread of 0.28 deg in where it opens (the ribs) and
 of 6 deg in the start tilt. The cameras see the cell swing, but
-not how hard the spring or the ribs push back, nor the click's 0.05 deg.
+not how hard the spring or the ribs push back, nor the click's 0.03 deg.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ class BatteryConfig:
     terminal_rim_m: float = 0.0135          # the terminal cup's rim above the floor
     spring_travel_m: float = 0.008          # to solid
     rib_tilt_deg: float = 1.5               # the ribs meet the cell below this tilt...
-    rib_travel_deg: float = 1.45            # ...and let it through this much lower, onto the floor
+    rib_travel_deg: float = 1.47            # ...and let it through this much lower, onto the floor
     retention_n_m_per_rad: float = 20.0     # the ribs holding the cell down once it is through
     eject_n_m: float = 0.05                 # the spring throwing out a cell let go unclicked
     holder_xy_range_m: float = 0.02
@@ -201,6 +201,10 @@ class BatteryInsertion:
 
     # --- scene ---
     def build(self, spec: mujoco.MjSpec) -> None:
+        # The cell, its cap, the coil and the plate are cylinders filling much of the close
+        # camera's view: 16 facets instead of MuJoCo's 28 render 20 % faster on a CPU and look the
+        # same at 96 px (recording 4.8x -> 5.9x real time, benchmarks/bench_collect.py).
+        spec.visual.quality.numslices = 16
         c = self.config
         r, length = c.radius_m, c.length_m
         dark, grey, metal, cell_rgba = [0.25, 0.25, 0.27, 1], [0.7, 0.7, 0.72, 1], [0.8, 0.8, 0.75, 1], [0.15, 0.5, 0.3, 1]
