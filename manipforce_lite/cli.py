@@ -51,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--ft-window-s", type=float, default=None,
                     help="the F/T window's span W in seconds (default: the observed frames' span, 1/30 s, the "
                          "paper's); longer shows the F/T history before the frames too")
+    tr.add_argument("--image-encoder-from", default=None,
+                    help="a policy folder (e.g. the task's RGB-only policy) whose image encoder is kept frozen; "
+                         "its features of the store are computed once and only the rest trains (much faster)")
     tr.add_argument("--steps", type=int, required=True)
     tr.add_argument("--batch", type=int, default=64)
     tr.add_argument("--lr", type=float, default=1e-4)
@@ -138,6 +141,7 @@ def _train(args) -> None:
     px = args.image_px or int(store.stream(0, "cam_wide").data.shape[1])
     _, history = train_variant(store, args.variant, args.out, spec, preset=args.preset, actions=args.actions,
                                val_fraction=args.val_fraction, ft_window_s=args.ft_window_s,
+                               image_encoder_from=args.image_encoder_from,
                                **image_size_overrides(px, args.preset))
     print(f"{args.out}: {len(history['loss'])} steps, loss {np.mean(history['loss'][-50:]):.4f} (last 50), "
           f"validation {history['val_loss'][-1] if history['val_loss'] else float('nan'):.4f}, "

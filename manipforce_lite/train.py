@@ -93,7 +93,11 @@ def _batches(dataset, batch_size: int, seed: int, epoch: int, skip: int = 0):
     order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed * 100_003 + epoch))
     n_batches = max(1, len(dataset) // batch_size)
     for b in range(skip, n_batches):
-        yield torch.utils.data.default_collate([dataset[int(i)] for i in order[b * batch_size:(b + 1) * batch_size]])
+        indices = order[b * batch_size:(b + 1) * batch_size]
+        if hasattr(dataset, "batch"):  # a dataset that assembles a batch at once (model.FeatureWindowDataset)
+            yield dataset.batch(indices)
+        else:
+            yield torch.utils.data.default_collate([dataset[int(i)] for i in indices])
 
 
 def _to(batch: dict, device: str) -> dict:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from .model import FMTConfig, FMTPolicy, load_policy
+from .model import FeatureWindowDataset, FMTConfig, FMTPolicy, copy_image_encoder, load_policy
 from .recording import RecordingStore
 from .train import TrainSpec, checkpoint_key, run_key, train
 from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
@@ -104,26 +104,55 @@ def profile_train_spec(profile, ablation: bool = False) -> TrainSpec:
 
 def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec: TrainSpec, *,
                   preset: str = "lite", actions: str = "commanded", val_fraction: float = 0.1,
-                  fresh_if_changed: bool = False, progress: bool = True, **config_overrides) -> tuple[FMTPolicy, dict]:
+                  fresh_if_changed: bool = False, progress: bool = True, image_encoder_from: str | Path | None = None,
+                  n_shifted_copies: int = 3, **config_overrides) -> tuple[FMTPolicy, dict]:
     """Train ``variant`` on ``store`` into ``out_dir`` (resuming a run there with the same data
     and settings); returns the EMA policy and the history.
 
     The episodes are split into training and validation by ``split_episodes(val_fraction,
     spec.seed)``; the normalizer is fitted on the training episodes. ``fresh_if_changed``
     deletes a run in ``out_dir`` trained on other data or settings (otherwise: ValueError).
+
+    ``image_encoder_from``: a policy folder (e.g. the task's RGB-only policy) whose image encoder
+    this variant keeps frozen; the encoder's features of every frame (and of
+    ``n_shifted_copies`` shifted copies, the augmentation) are computed once, and training runs
+    the F/T encoder, the fusion and the head only (``model.feature_cache``). The saved policy
+    holds the encoder, so it runs on images as any other.
     """
     episodes = load_episodes(store, actions)
+    if image_encoder_from is not None:
+        config_overrides = {**config_overrides, "freeze_backbone": True}
     config = variant_config(variant, preset, **config_overrides)
     train_ids, val_ids = split_episodes(len(episodes), val_fraction, spec.seed)
     normalizer = Normalizer.fit([episodes[i] for i in train_ids])
-    windows = lambda ids, training: WindowDataset([episodes[i] for i in ids], config.window_spec(), normalizer,  # noqa: E731
-                                                  image_px=config.image_px, train=training)
-    train_set = windows(train_ids, True)
     torch.manual_seed(spec.seed)
     policy = FMTPolicy(config, normalizer)
     data_id = f"{store.fingerprint()}:{actions}:{sorted(train_ids)}"
+    if image_encoder_from is not None:
+        copy_image_encoder(policy, load_policy(image_encoder_from))
+        data_id += f":encoder {_weights_digest(policy.image_encoder)}:copies {n_shifted_copies}"
+
+    def windows(ids, training):
+        data = WindowDataset([episodes[i] for i in ids], config.window_spec(), normalizer, image_px=config.image_px,
+                             train=training)
+        if image_encoder_from is None:
+            return data
+        return FeatureWindowDataset(data, policy.image_encoder, n_shifted_copies=n_shifted_copies, seed=spec.seed)
+
+    train_set = windows(train_ids, True)
     if fresh_if_changed and checkpoint_key(out_dir) not in (None, run_key(policy, train_set, spec, data_id)):
         shutil.rmtree(out_dir)
     history = train(policy, train_set, spec, out_dir, val_set=windows(val_ids, False) if val_ids else None,
                     progress=progress, data_id=data_id)
     return load_policy(Path(out_dir) / "policy"), history
+
+
+def _weights_digest(module: torch.nn.Module) -> str:
+    """A short hash of a module's weights: which encoder a run was trained on."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for name, tensor in sorted(module.state_dict().items()):
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()[:12]

@@ -36,7 +36,7 @@ from .files import write_json_atomic
 from .recording import Episode, RecordingStore
 
 __all__ = ["WindowSpec", "EpisodeArrays", "ft_sample_times", "select_ft", "image_indices", "action_chunk",
-           "Normalizer", "split_episodes", "window_index", "WindowDataset", "HOLD_ACTION", "event_answers"]
+           "Normalizer", "split_episodes", "window_index", "WindowDataset", "HOLD_ACTION", "event_answers", "shift_frames"]
 
 # rotation_6d of the identity (first two columns), the "no rotation" of a hold action.
 HOLD_ACTION = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, np.nan])
@@ -389,6 +389,11 @@ class WindowDataset:
         return out
 
     def __getitem__(self, i: int) -> dict:
+        return self.item(i)
+
+    def item(self, i: int, images: bool = True) -> dict:
+        """Item ``i`` (the class docstring); without ``images``, everything but the images (a
+        dataset of cached image features adds its own)."""
         import torch
 
         w = self.window(i)
@@ -398,7 +403,7 @@ class WindowDataset:
                 "image_is_pad": torch.from_numpy(w["image_is_pad"])}
         if "pose" in w:
             item["pose"] = torch.from_numpy(self.normalizer.normalize_pose(w["pose"]).astype(np.float32))
-        for key in self.images[self.index[i][0]]:
+        for key in self.images[self.index[i][0]] if images else ():
             frames = w[key]
             if self.train and self.shift_px:
                 frames = self._shift(frames)
@@ -410,11 +415,17 @@ class WindowDataset:
         Drawn from torch's generator, so a resumed training run replays the same shifts."""
         import torch
 
-        s = self.shift_px
-        dy, dx = (int(v) for v in torch.randint(0, 2 * s + 1, (2,)))
-        padded = np.pad(frames, ((0, 0), (s, s), (s, s), (0, 0)), mode="edge")
-        h, w = frames.shape[1:3]
-        return padded[:, dy:dy + h, dx:dx + w]
+        dy, dx = (int(v) for v in torch.randint(0, 2 * self.shift_px + 1, (2,)))
+        return shift_frames(frames, dy, dx, self.shift_px)
+
+
+def shift_frames(frames: np.ndarray, dy: int, dx: int, shift_px: int) -> np.ndarray:
+    """(N, H, W, 3) frames translated by (dy - shift_px, dx - shift_px) pixels, edge-padded: the
+    augmentation of :class:`WindowDataset` for one draw of (dy, dx) in [0, 2 shift_px]."""
+    s = shift_px
+    padded = np.pad(frames, ((0, 0), (s, s), (s, s), (0, 0)), mode="edge")
+    h, w = frames.shape[1:3]
+    return padded[:, dy:dy + h, dx:dx + w]
 
 
 def event_answers(metas, spec: WindowSpec = WindowSpec()) -> list[dict]:

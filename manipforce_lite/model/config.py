@@ -19,7 +19,10 @@ class FMTConfig:
         lite_grid: the lite CNN's token grid side (6 at 96 px: L = 36).
         patch_px: DINOv2 patch size (the paper resamples the 14-px patches to 16: L = 256 at 256 px).
         dinov2_weights: a local folder or file with DINOv2 weights; None: random weights.
-        freeze_backbone: keep the image backbone's weights fixed (the paper freezes DINOv2).
+        freeze_backbone: keep the image backbone's weights fixed (the paper freezes DINOv2; the
+            lite CNN freezes whole, e.g. with the weights of another policy of the task, see
+            ``model.copy_image_encoder``). A frozen backbone's features of a store can be
+            computed once and cached for training (``model.FeatureWindowDataset``).
         n_cameras, n_obs_frames: cameras (wide, close) and T_img.
         ft_rate_hz: F/T rate of the windows (30/60/120/200); T_ft = round(r / 30) + 1 for T_img = 2.
         ft_window_s: the F/T window's span W (s); None: the observed frames' span (1/30 s for

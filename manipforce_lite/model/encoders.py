@@ -16,10 +16,17 @@ __all__ = ["LiteImageEncoder", "Dinov2ImageEncoder", "FTEncoder", "PoseEncoder",
 
 class LiteImageEncoder(nn.Module):
     """(B, 3, S, S) in [0, 1] -> (B, L, d): four strided conv blocks, then adaptive pooling to an
-    ``lite_grid`` x ``lite_grid`` map (6 x 6 = 36 tokens at 96 px), trained end to end."""
+    ``lite_grid`` x ``lite_grid`` map (6 x 6 = 36 tokens at 96 px), trained end to end, or
+    frozen whole with ``freeze_backbone`` (weights from another policy: ``copy_image_encoder``).
+
+    Every image encoder splits into :meth:`features` (what a frozen backbone computes, the same
+    every time, so it can be computed once per store: ``model.feature_cache``) and
+    :meth:`from_features` (what trains on top of it; here nothing).
+    """
 
     def __init__(self, config: FMTConfig):
         super().__init__()
+        self.config = config
         widths = [3, 16, 32, 64, config.d_model]
         layers = []
         for c_in, c_out in zip(widths[:-1], widths[1:]):
@@ -28,10 +35,24 @@ class LiteImageEncoder(nn.Module):
         self.pool = nn.AdaptiveAvgPool2d(config.lite_grid)
         self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1), persistent=False)
+        if config.freeze_backbone:
+            self.requires_grad_(False)
+
+    @property
+    def feature_width(self) -> int:
+        return self.config.d_model
+
+    def features(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, S, S) -> (B, L, d)."""
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.config.freeze_backbone):
+            x = self.pool(self.net((images - self.mean) / self.std))
+        return x.flatten(2).transpose(1, 2)
+
+    def from_features(self, features: torch.Tensor) -> torch.Tensor:
+        return features
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        x = self.pool(self.net((images - self.mean) / self.std))
-        return x.flatten(2).transpose(1, 2)
+        return self.from_features(self.features(images))
 
 
 def resample_patch_embedding(weight: torch.Tensor, patch_px: int) -> torch.Tensor:
@@ -46,7 +67,8 @@ def resample_patch_embedding(weight: torch.Tensor, patch_px: int) -> torch.Tenso
 
 class Dinov2ImageEncoder(nn.Module):
     """DINOv2-B from ``transformers`` at ``image_px`` with ``patch_px`` patches: (B, 3, S, S) ->
-    (B, L, d) patch tokens (CLS dropped), projected to d_model.
+    (B, L, d) patch tokens (CLS dropped), projected to d_model (:meth:`features`: the backbone's
+    tokens; :meth:`from_features`: the projection, trained even with ``freeze_backbone``).
 
     Weights come from ``config.dinov2_weights`` (a local folder saved by ``save_pretrained`` or a
     ``.safetensors``/``.bin`` state dict) when given: the 14-px patch embedding is resampled to
@@ -107,11 +129,22 @@ class Dinov2ImageEncoder(nn.Module):
             self.backbone.eval()  # frozen: no dropout, fixed statistics
         return self
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    @property
+    def feature_width(self) -> int:
+        return self.backbone.config.hidden_size
+
+    def features(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, 3, S, S) -> (B, L, 768): the backbone's patch tokens."""
         x = (images - self.mean) / self.std
         with torch.set_grad_enabled(torch.is_grad_enabled() and not self.config.freeze_backbone):
-            tokens = self.backbone(pixel_values=x).last_hidden_state[:, 1:]
-        return self.project(tokens)
+            return self.backbone(pixel_values=x).last_hidden_state[:, 1:]
+
+    def from_features(self, features: torch.Tensor) -> torch.Tensor:
+        """(B, L, 768) -> (B, L, d): the trained projection."""
+        return self.project(features)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.from_features(self.features(images))
 
 
 def build_image_encoder(config: FMTConfig) -> nn.Module:

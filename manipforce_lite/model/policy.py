@@ -12,7 +12,7 @@ from .encoders import FTEncoder, PoseEncoder, build_image_encoder
 from .fusion import Fusion
 from .head import DiffusionHead
 
-__all__ = ["FMTPolicy", "CAMERAS", "save_policy", "load_policy"]
+__all__ = ["FMTPolicy", "CAMERAS", "save_policy", "load_policy", "copy_image_encoder"]
 
 CAMERAS = ("cam_wide", "cam_close")
 NORMALIZER_FIELDS = ("action_offset", "action_scale", "ft_mean", "ft_std", "pose_mean", "pose_std")
@@ -47,13 +47,16 @@ class FMTPolicy(nn.Module):
     def check_observation(self, obs: dict) -> None:
         """ValueError naming the config's and the batch's sizes when they disagree."""
         c = self.config
-        for camera in CAMERAS[:c.n_cameras]:
-            if camera not in obs:
-                raise ValueError(f"observation has no {camera!r} images")
-            shape = tuple(obs[camera].shape)
-            if len(shape) != 5 or shape[1:] != (c.n_obs_frames, 3, c.image_px, c.image_px):
-                raise ValueError(f"{camera}: batch images are {shape}, the config expects "
-                                 f"(B, {c.n_obs_frames}, 3, {c.image_px}, {c.image_px}) (image_px={c.image_px})")
+        if "image_features" in obs:
+            self._check_image_features(tuple(obs["image_features"].shape))
+        else:
+            for camera in CAMERAS[:c.n_cameras]:
+                if camera not in obs:
+                    raise ValueError(f"observation has no {camera!r} images")
+                shape = tuple(obs[camera].shape)
+                if len(shape) != 5 or shape[1:] != (c.n_obs_frames, 3, c.image_px, c.image_px):
+                    raise ValueError(f"{camera}: batch images are {shape}, the config expects "
+                                     f"(B, {c.n_obs_frames}, 3, {c.image_px}, {c.image_px}) (image_px={c.image_px})")
         if c.use_ft:
             shape = tuple(obs["ft"].shape) if "ft" in obs else None
             if shape is None or len(shape) != 3 or shape[1:] != (c.n_ft, c.ft_channels):
@@ -65,14 +68,30 @@ class FMTPolicy(nn.Module):
                 raise ValueError(f"pose: batch has shape {shape}, the config expects (B, {c.n_obs_frames}, 9) "
                                  f"(use_proprio: the tracked TCP pose of each observed frame)")
 
+    def _check_image_features(self, shape: tuple) -> None:
+        c = self.config
+        if not c.freeze_backbone:
+            raise ValueError("image_features stand for images only with a frozen backbone (freeze_backbone=True)")
+        expected = (c.n_cameras, c.n_obs_frames, c.n_image_tokens, self.image_encoder.feature_width)
+        if len(shape) != 5 or shape[1:] != expected:
+            raise ValueError(f"image_features: batch has shape {shape}, the config expects "
+                             f"(B, {', '.join(map(str, expected))})")
+
     def observation_tokens(self, obs: dict, *, return_attention: bool = False):
-        """(B, N_obs, d) observation tokens; F/T and pose in ``obs`` must already be normalized."""
+        """(B, N_obs, d) observation tokens; F/T and pose in ``obs`` must already be normalized.
+        With a frozen backbone, ``obs["image_features"]`` (B, cameras, T_img, L, F), the
+        backbone's :meth:`features` of the images computed beforehand, may replace the images."""
         self.check_observation(obs)
         c = self.config
-        images = torch.stack([obs[camera] for camera in CAMERAS[:c.n_cameras]], dim=1)  # B, cams, T, 3, S, S
-        B = images.shape[0]
-        # Every image of the batch through the backbone at once (both cameras, all frames).
-        tokens = self.image_encoder(images.flatten(0, 2)).reshape(B, c.n_cameras, c.n_obs_frames, c.n_image_tokens, -1)
+        if "image_features" in obs:
+            B = obs["image_features"].shape[0]
+            features = obs["image_features"].float().flatten(0, 2)
+        else:
+            images = torch.stack([obs[camera] for camera in CAMERAS[:c.n_cameras]], dim=1)  # B, cams, T, 3, S, S
+            B = images.shape[0]
+            # Every image of the batch through the backbone at once (both cameras, all frames).
+            features = self.image_encoder.features(images.flatten(0, 2))
+        tokens = self.image_encoder.from_features(features).reshape(B, c.n_cameras, c.n_obs_frames, c.n_image_tokens, -1)
         ft_tokens = self.ft_encoder(obs["ft"]) if c.use_ft else None
         pose_tokens = self.pose_encoder(obs["pose"]) if c.use_proprio else None
         return self.fusion(tokens, ft_tokens, pose_tokens=pose_tokens, return_attention=return_attention)
@@ -171,3 +190,15 @@ def load_policy(folder, map_location: str = "cpu") -> FMTPolicy:
     policy = FMTPolicy(config, Normalizer.load(folder / "normalizer.json"))
     policy.load_state_dict(torch.load(folder / "weights.pt", map_location=map_location, weights_only=True))
     return policy
+
+
+def copy_image_encoder(policy: FMTPolicy, source: FMTPolicy) -> None:
+    """Give ``policy`` the image encoder of ``source`` (e.g. the task's RGB-only policy), to keep
+    frozen (``policy.config.freeze_backbone``): every variant trained on it sees the images
+    through the same features, as the paper's variants all see them through DINOv2. ValueError
+    when the two encoders differ in kind or size."""
+    keys = ("image_encoder", "image_px", "lite_grid", "patch_px", "d_model")
+    mine, theirs = ({k: getattr(p.config, k) for k in keys} for p in (policy, source))
+    if mine != theirs:
+        raise ValueError(f"the source's image encoder does not fit: {theirs} against this policy's {mine}")
+    policy.image_encoder.load_state_dict(source.image_encoder.state_dict())
