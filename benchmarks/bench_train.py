@@ -1,7 +1,7 @@
 """Training speed: end to end against a frozen, cached image encoder, side by side; prints JSON.
 
     .venv/bin/python benchmarks/bench_train.py [--store runs/quick/03_gear_train.zarr] [--steps 30]
-        [--batches 32,64] [--threads 2] [--out FILE]
+        [--batches 32,64] [--threads 2] [--lighter] [--out FILE]
 
 On a training store (default: quick's gear store; without one, a synthetic store of 20
 episodes of 8 s at 64 px), for the lite FMT at the store's image size: seconds per optimizer
@@ -9,7 +9,8 @@ step and windows per second, (a) end to end (images through the CNN, forward and
 ``train_variant`` trains by default) and (b) on the cached features of a frozen CNN
 (``train_variant(image_encoder_from=...)``), each at every batch size asked for; the time to
 build the cache (the CNN over every frame and its shifted copies, once per store); and the
-seconds-to-trained-policy both imply for quick's recipe (4000 steps at batch 32).
+seconds-to-trained-policy both imply for quick's recipe (4000 steps at batch 32). With
+``--lighter``, (c): the cached run again without dropout and with a 2-layer diffusion decoder.
 """
 
 from __future__ import annotations
@@ -78,6 +79,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--batches", default="32,64")
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--lighter", action="store_true", help="also: cached, dropout 0, 2 decoder layers")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -88,9 +90,14 @@ def main() -> None:
         normalizer = Normalizer.fit(episodes)
         result = {"machine": platform.machine(), "threads": args.threads, "store": str(store.path),
                   "episodes": len(episodes), "image_px": px, "end_to_end": {}, "cached": {}}
-        for frozen in (False, True):
+        runs = [("end_to_end", {}), ("cached", {"freeze_backbone": True})]
+        if args.lighter:
+            runs.append(("cached_lighter", {"freeze_backbone": True, "dropout": 0.0, "decoder_layers": 2}))
+            result["cached_lighter"] = {}
+        for name, overrides in runs:
+            frozen = overrides.get("freeze_backbone", False)
             torch.manual_seed(0)
-            config = variant_config("fmt", freeze_backbone=frozen, **image_size_overrides(px))
+            config = variant_config("fmt", **overrides, **image_size_overrides(px))
             policy = FMTPolicy(config, normalizer)
             windows = WindowDataset(episodes, config.window_spec(), normalizer, image_px=px, train=True)
             dataset = windows
@@ -102,7 +109,7 @@ def main() -> None:
             result["windows"] = len(dataset)
             for batch_size in (int(b) for b in args.batches.split(",")):
                 s = _seconds_per_step(policy, dataset, batch_size, args.steps)
-                result["cached" if frozen else "end_to_end"][str(batch_size)] = {
+                result[name][str(batch_size)] = {
                     "s_per_step": s, "windows_per_s": batch_size / s}
     e2e, cached = result["end_to_end"]["32"]["s_per_step"], result["cached"]["32"]["s_per_step"]
     result["quick_recipe_s"] = {"end_to_end": 4000 * e2e, "cached": 4000 * cached + result["cache_build_s"]}
