@@ -61,9 +61,7 @@ def _seconds_per_step(policy: FMTPolicy, dataset, batch_size: int, steps: int) -
     times = []
     for k in range(steps + 2):
         start = time.perf_counter()
-        indices = order[k * batch_size:(k + 1) * batch_size]
-        batch = dataset.batch(indices) if hasattr(dataset, "batch") else \
-            torch.utils.data.default_collate([dataset[int(i)] for i in indices])  # as train() assembles them
+        batch = dataset.batch(order[k * batch_size:(k + 1) * batch_size])  # as train() assembles them
         loss = policy.compute_loss(batch)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -89,21 +87,19 @@ def main() -> None:
         px = int(episodes[0].images["cam_wide"].shape[1])
         normalizer = Normalizer.fit(episodes)
         result = {"machine": platform.machine(), "threads": args.threads, "store": str(store.path),
-                  "episodes": len(episodes), "image_px": px, "end_to_end": {}, "cached": {}}
+                  "episodes": len(episodes), "image_px": px}
         runs = [("end_to_end", {}), ("cached", {"freeze_backbone": True})]
         if args.lighter:
             runs.append(("cached_lighter", {"freeze_backbone": True, "dropout": 0.0, "decoder_layers": 2}))
-            result["cached_lighter"] = {}
         for name, overrides in runs:
-            frozen = overrides.get("freeze_backbone", False)
+            result[name] = {}
             torch.manual_seed(0)
             config = variant_config("fmt", **overrides, **image_size_overrides(px))
             policy = FMTPolicy(config, normalizer)
-            windows = WindowDataset(episodes, config.window_spec(), normalizer, image_px=px, train=True)
-            dataset = windows
-            if frozen:
+            dataset = WindowDataset(episodes, config.window_spec(), normalizer, image_px=px, train=True)
+            if config.freeze_backbone:
                 start = time.perf_counter()
-                dataset = FeatureWindowDataset(windows, policy.image_encoder, n_shifted_copies=3)
+                dataset = FeatureWindowDataset(dataset, policy.image_encoder, n_shifted_copies=3)
                 result["cache_build_s"] = time.perf_counter() - start
                 result["cache_mb"] = dataset.nbytes() / 2 ** 20
             result["windows"] = len(dataset)

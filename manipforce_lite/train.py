@@ -93,11 +93,7 @@ def _batches(dataset, batch_size: int, seed: int, epoch: int, skip: int = 0):
     order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed * 100_003 + epoch))
     n_batches = max(1, len(dataset) // batch_size)
     for b in range(skip, n_batches):
-        indices = order[b * batch_size:(b + 1) * batch_size]
-        if hasattr(dataset, "batch"):  # a dataset that assembles a batch at once (model.FeatureWindowDataset)
-            yield dataset.batch(indices)
-        else:
-            yield torch.utils.data.default_collate([dataset[int(i)] for i in indices])
+        yield dataset.batch(order[b * batch_size:(b + 1) * batch_size])
 
 
 def _to(batch: dict, device: str) -> dict:
@@ -148,7 +144,8 @@ def checkpoint_key(out_dir: str | Path) -> str | None:
 
 def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *, val_set=None,
           resume: bool = True, progress: bool = True, stop_after: int | None = None, data_id: str = "") -> dict:
-    """Train ``policy`` on ``train_set`` (a WindowDataset) for ``spec.steps`` steps.
+    """Train ``policy`` on ``train_set`` (a WindowDataset or FeatureWindowDataset: anything with
+    ``len`` and ``batch(indices)``) for ``spec.steps`` steps.
 
     Args:
         out_dir: the run's folder (see the module docstring); with ``resume`` and a ``last.pt``

@@ -36,7 +36,8 @@ from .files import write_json_atomic
 from .recording import Episode, RecordingStore
 
 __all__ = ["WindowSpec", "EpisodeArrays", "ft_sample_times", "select_ft", "image_indices", "action_chunk",
-           "Normalizer", "split_episodes", "window_index", "WindowDataset", "HOLD_ACTION", "event_answers", "shift_frames"]
+           "Normalizer", "split_episodes", "window_index", "WindowDataset", "HOLD_ACTION", "event_observed", "event_answers",
+           "shift_frames"]
 
 # rotation_6d of the identity (first two columns), the "no rotation" of a hold action.
 HOLD_ACTION = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, np.nan])
@@ -391,6 +392,12 @@ class WindowDataset:
     def __getitem__(self, i: int) -> dict:
         return self.item(i)
 
+    def batch(self, indices) -> dict:
+        """The items ``indices`` collated into one batch (what ``train`` asks every dataset for)."""
+        import torch
+
+        return torch.utils.data.default_collate([self.item(int(i)) for i in indices])
+
     def item(self, i: int, images: bool = True) -> dict:
         """Item ``i`` (the class docstring); without ``images``, everything but the images (a
         dataset of cached image features adds its own)."""
@@ -428,6 +435,17 @@ def shift_frames(frames: np.ndarray, dy: int, dx: int, shift_px: int) -> np.ndar
     return padded[:, dy:dy + h, dx:dx + w]
 
 
+def event_observed(event_s: float | None, window_ends_s, window_s: float) -> bool | None:
+    """Whether an event at ``event_s`` lies in one of the F/T windows ``(p - window_s, p]`` ending
+    at the times ``window_ends_s`` (s; e.g. a rollout's policy calls); None without an event. A
+    policy that replans every n frames with a window shorter than n frames misses events between
+    its windows."""
+    if event_s is None:
+        return None
+    p = np.asarray(window_ends_s, dtype=np.float64)
+    return bool(np.any((p - window_s < event_s) & (event_s <= p)))
+
+
 def event_answers(metas, spec: WindowSpec = WindowSpec()) -> list[dict]:
     """How each demonstration answered its decisive event, against the F/T window a decision
     sees: from recorded episodes' metadata (``RecordingStore.meta``: ``events["event_s"]`` and
@@ -445,5 +463,5 @@ def event_answers(metas, spec: WindowSpec = WindowSpec()) -> list[dict]:
         if answer_s is None:
             continue
         rows.append({"seed": meta["seed"], "event_s": event_s, "answer_s": answer_s, "delay_s": answer_s - event_s,
-                     "in_window": bool(answer_s - window_s <= event_s)})
+                     "in_window": event_observed(event_s, [answer_s], window_s)})
     return rows

@@ -7,9 +7,9 @@ from manipforce_lite.geometry import rotation_about_axis, rotation_angle
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.model import FMTConfig, FMTPolicy
 from manipforce_lite.sim.collect import Collector, RecorderSpec
-from manipforce_lite.sim.rollout import RolloutSpec, event_observed, rollout
+from manipforce_lite.sim.rollout import RolloutSpec, rollout
 from manipforce_lite.sim.tasks import get_task
-from manipforce_lite.windowing import Normalizer
+from manipforce_lite.windowing import Normalizer, event_observed
 
 TOOL = ToolParams(0.7, np.array([0.01, 0.01, 0.03]), np.array([0.8, -0.6, 1.1]), np.array([0.16, -0.12, 0.04]))
 HOLD = np.array([0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0.04])  # no motion, gripper on the gear

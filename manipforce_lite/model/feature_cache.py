@@ -72,10 +72,8 @@ class FeatureWindowDataset:
         # Everything else of every window, once: a batch is then a few index operations.
         items = [windows.item(i, images=False) for i in range(len(windows))]
         self.numeric = {key: torch.stack([item[key] for item in items]) for key in (items[0] if items else {})}
-        anchors = windows.index
-        frames = image_indices(anchors[:, 1], windows.spec)[0] if len(anchors) else np.zeros((0, 1), int)
-        self.frame_rows = torch.from_numpy(self.first_frame[anchors[:, 0]][:, None] + frames) if len(anchors) \
-            else torch.zeros((0, windows.spec.n_obs_frames), dtype=torch.long)
+        episode, anchor = windows.index[:, 0], windows.index[:, 1]
+        self.frame_rows = torch.from_numpy(self.first_frame[episode][:, None] + image_indices(anchor, windows.spec)[0])
 
     def __len__(self) -> int:
         return len(self.windows)

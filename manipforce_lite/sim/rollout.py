@@ -26,12 +26,12 @@ from scipy.spatial.transform import Rotation
 from ..geometry import decode_pose_delta, make_transform, pose9_from_transform
 from ..gravity import ToolParams, compensate_with_imu
 from ..model import FMTConfig
-from ..windowing import EpisodeArrays, select_ft
+from ..windowing import EpisodeArrays, event_observed, select_ft
 from .collect import Collector, RecorderSpec, check_stable
 from .sensors import FTSensorSpec, IMUSpec
 from .tasks import Task
 
-__all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "FT_SOURCES", "rollout", "event_observed"]
+__all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "FT_SOURCES", "rollout"]
 
 
 @dataclass(frozen=True)
@@ -112,16 +112,6 @@ class RolloutResult:
     events: dict = field(default_factory=dict)
     log: dict = field(default_factory=dict)
     event_observed: bool | None = None
-
-
-def event_observed(event_s: float | None, plan_times_s, window_s: float) -> bool | None:
-    """Whether an event at ``event_s`` lies in one of the F/T windows ``(p - window_s, p]`` that
-    ended at the policy calls ``plan_times_s`` (s); None without an event. A policy that replans
-    every n frames with a window shorter than n frames misses events between its windows."""
-    if event_s is None:
-        return None
-    p = np.asarray(plan_times_s, dtype=np.float64)
-    return bool(np.any((p - window_s < event_s) & (event_s <= p)))
 
 
 class ReplayPolicy:
