@@ -54,6 +54,10 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--image-encoder-from", default=None,
                     help="a policy folder (e.g. the task's RGB-only policy) whose image encoder is kept frozen; "
                          "its features of the store are computed once and only the rest trains (much faster)")
+    tr.add_argument("--dropout", type=float, default=None, help="the transformers' dropout (default: the preset's)")
+    tr.add_argument("--decoder-layers", type=int, default=None,
+                    help="layers of the diffusion head's decoder (default: the preset's); with cached image features, "
+                         "--dropout 0 --decoder-layers 2 trains about 3x faster than end to end")
     tr.add_argument("--steps", type=int, required=True)
     tr.add_argument("--batch", type=int, default=64)
     tr.add_argument("--lr", type=float, default=1e-4)
@@ -139,10 +143,12 @@ def _train(args) -> None:
                      device=args.device)
     store = RecordingStore.open(args.data)
     px = args.image_px or int(store.stream(0, "cam_wide").data.shape[1])
+    head = {name: value for name, value in (("dropout", args.dropout), ("decoder_layers", args.decoder_layers))
+            if value is not None}
     _, history = train_variant(store, args.variant, args.out, spec, preset=args.preset, actions=args.actions,
                                val_fraction=args.val_fraction, ft_window_s=args.ft_window_s,
                                image_encoder_from=args.image_encoder_from,
-                               **image_size_overrides(px, args.preset))
+                               **head, **image_size_overrides(px, args.preset))
     print(f"{args.out}: {len(history['loss'])} steps, loss {np.mean(history['loss'][-50:]):.4f} (last 50), "
           f"validation {history['val_loss'][-1] if history['val_loss'] else float('nan'):.4f}, "
           f"{history['seconds']:.0f} s")

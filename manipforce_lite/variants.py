@@ -83,10 +83,19 @@ def image_size_overrides(image_px: int, preset: str = "lite") -> dict:
     return {"image_px": image_px, "lite_grid": max(image_px // 16, 1)} if preset == "lite" else {"image_px": image_px}
 
 
-def profile_model(profile) -> dict:
-    """FMTConfig overrides for a profile: the lite model sees the wrist images at the size they
-    were recorded (``DemoSizes.wrist_px``)."""
-    return image_size_overrides(profile.demos.wrist_px)
+def profile_model(profile, task: str | None = None) -> dict:
+    """FMTConfig overrides for a profile's policies of ``task`` (a name; None: gear assembly's):
+    the lite model sees the wrist images at the size they were recorded (``DemoSizes.wrist_px``)
+    and the F/T window is the task's (``Task.ft_window_s``; None: the paper's)."""
+    from .sim.tasks import TASKS
+
+    overrides = image_size_overrides(profile.demos.wrist_px)
+    if task is not None:
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}; available: {sorted(TASKS)}")
+        if TASKS[task].ft_window_s is not None:
+            overrides["ft_window_s"] = TASKS[task].ft_window_s
+    return overrides
 
 
 def profile_train_spec(profile, ablation: bool = False) -> TrainSpec:

@@ -450,18 +450,22 @@ def event_answers(metas, spec: WindowSpec = WindowSpec()) -> list[dict]:
     """How each demonstration answered its decisive event, against the F/T window a decision
     sees: from recorded episodes' metadata (``RecordingStore.meta``: ``events["event_s"]`` and
     ``phases``), one row per successful demonstration that has an event: its seed, the event's
-    time, the start of the first phase after it (the answer, s), the delay (s) and whether the
-    event lies inside the answering frame's F/T window (the ``spec.window_s`` before it, and at
-    least one frame at ``spec.image_rate_hz``)."""
+    time, the start of the first phase after it (``answer_s``) and of the last (``done_s``, the
+    answer's end: letting go), their delays after the event (``delay_s``, ``done_delay_s``; s),
+    and whether the event lies inside the F/T window (the ``spec.window_s`` before a decision,
+    and at least one frame at ``spec.image_rate_hz``) of every decision of the answer, its last
+    one included (``in_window``). A policy without memory can take a step of the answer only
+    from a window that still holds the event."""
     window_s = max(spec.window_s, 1.0 / spec.image_rate_hz)
     rows = []
     for meta in metas:
         event_s = (meta.get("events") or {}).get("event_s")
         if meta.get("kind") != "demonstration" or not meta.get("success") or event_s is None:
             continue
-        answer_s = next((start for _, start in meta["phases"] if start > event_s), None)
-        if answer_s is None:
+        after = [start for _, start in meta["phases"] if start > event_s]
+        if not after:
             continue
-        rows.append({"seed": meta["seed"], "event_s": event_s, "answer_s": answer_s, "delay_s": answer_s - event_s,
-                     "in_window": event_observed(event_s, [answer_s], window_s)})
+        rows.append({"seed": meta["seed"], "event_s": event_s, "answer_s": after[0], "done_s": after[-1],
+                     "delay_s": after[0] - event_s, "done_delay_s": after[-1] - event_s,
+                     "in_window": event_observed(event_s, [after[-1]], window_s)})
     return rows

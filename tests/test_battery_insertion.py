@@ -3,6 +3,7 @@ import pytest
 
 from manipforce_lite.sim.collect import Collector, RecorderSpec
 from manipforce_lite.sim.tasks import get_task
+from manipforce_lite.sim.tasks.battery_insertion import BatteryExpert
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +40,9 @@ def test_expert_seats_the_cell_without_breaking_anything(collector):
         task, events = collector.task, collector.task.events()
         assert result.success and result.lenient_success and events["damage"] is None, (result.phases, events)
         assert [p for p, _ in result.phases] == ["press", "swing", "snap", "ease", "release"]
+        # Its whole answer, from the event to the fingers opening, fits the policy's F/T window.
+        answer_s = dict(result.phases)["release"] - events["event_s"]
+        assert 0.05 < answer_s <= BatteryExpert.answer_latency_s + 0.01, answer_s
         assert events["peak_spring_n"] < events["crush_force_n"] and events["peak_floor_n"] < events["floor_limit_n"]
         # Seated: on the floor, the spring pressing the cell against the terminal's face.
         assert task.tilt_rad() < task.config.rib_click_rad

@@ -41,16 +41,20 @@ def test_train_then_evaluate_from_the_command_line(tmp_path, capsys):
     assert "gear_assembly: 0/1" in capsys.readouterr().out
 
 
-def test_train_on_a_frozen_encoder_with_a_longer_ft_window(tmp_path):
+def test_train_on_a_frozen_encoder_with_a_longer_ft_window_and_a_lighter_head(tmp_path):
     import json
 
     _training_store(tmp_path / "train.zarr", px=32)
     assert main(["train", "--data", str(tmp_path / "train.zarr"), "--out", str(tmp_path / "rgb"), "--steps", "2",
                  "--batch", "8", "--variant", "rgb_only"]) == 0
     assert main(["train", "--data", str(tmp_path / "train.zarr"), "--out", str(tmp_path / "fmt"), "--steps", "2",
-                 "--batch", "8", "--image-encoder-from", str(tmp_path / "rgb" / "policy"), "--ft-window-s", "0.1"]) == 0
+                 "--batch", "8", "--image-encoder-from", str(tmp_path / "rgb" / "policy"), "--ft-window-s", "0.1",
+                 "--dropout", "0", "--decoder-layers", "2"]) == 0
     config = json.loads((tmp_path / "fmt" / "policy" / "config.json").read_text())
     assert config["freeze_backbone"] and config["ft_window_s"] == 0.1 and config["use_ft"]
+    assert config["dropout"] == 0.0 and config["decoder_layers"] == 2
+    rgb = json.loads((tmp_path / "rgb" / "policy" / "config.json").read_text())
+    assert rgb["dropout"] == 0.1 and rgb["decoder_layers"] == 4  # the preset's, when not asked
 
 
 def test_blind_search_and_the_baselines_from_the_command_line(tmp_path, capsys):

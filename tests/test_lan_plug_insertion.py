@@ -5,6 +5,7 @@ from manipforce_lite.gravity import ToolParams
 from manipforce_lite.sim.collect import Collector, RecorderSpec
 from manipforce_lite.sim.rollout import ReplayPolicy, RolloutSpec, rollout
 from manipforce_lite.sim.tasks import get_task
+from manipforce_lite.sim.tasks.lan_plug_insertion import LanPlugExpert
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +38,10 @@ def test_expert_succeeds_without_damage(collector):
         result = collector.run(seed)
         events = collector.task.events()
         assert result.success and result.lenient_success and events["damage"] is None, (result.phases, events)
-        assert [p for p, _ in result.phases] == ["slide", "push", "ease", "tug", "release"]
+        assert [p for p, _ in result.phases] == ["slide", "push", "ease", "release"]
+        # Its whole answer, from the event to the fingers opening, fits the policy's F/T window.
+        answer_s = dict(result.phases)["release"] - events["event_s"]
+        assert 0.05 < answer_s <= LanPlugExpert.answer_latency_s + 0.01, answer_s
         # It stops pushing soon after the click: the stop never carries much over the snap force.
         assert events["event_s"] is not None and events["peak_stop_n"] < events["snap_force_n"] + 1.2 < events["damage_force_n"]
 

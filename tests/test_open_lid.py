@@ -5,6 +5,7 @@ from manipforce_lite.gravity import ToolParams
 from manipforce_lite.sim.collect import Collector, RecorderSpec
 from manipforce_lite.sim.rollout import ReplayPolicy, RolloutSpec, rollout
 from manipforce_lite.sim.tasks import get_task
+from manipforce_lite.sim.tasks.open_lid import OpenLidExpert
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +40,9 @@ def test_expert_pops_the_lid_without_tearing_the_handle(collector):
         task, events = collector.task, collector.task.events()
         assert result.success and result.lenient_success and events["damage"] is None, (result.phases, events)
         assert [p for p, _ in result.phases] == ["take_up", "pull", "ease", "release"]
+        # Its whole answer, from the event to the fingers opening, fits the policy's F/T window.
+        answer_s = dict(result.phases)["release"] - events["event_s"]
+        assert 0.05 < answer_s <= OpenLidExpert.answer_latency_s + 0.01, answer_s
         # It stops pulling soon after the pop, below the tear force; the lid stays open on its stay.
         assert events["event_s"] is not None and events["peak_ring_pull_n"] < events["tear_force_n"] - 0.5
         assert task.front_lift_m() > task.config.ramp_m

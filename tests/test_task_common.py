@@ -51,6 +51,9 @@ def test_every_task_keeps_the_interface(name):
         assert not task.success() and not task.decided() and task.payload_kg() > 0
         signal = task.event_signal(np.zeros((4, 6)))
         assert signal.shape == (4,) and np.all(signal == 0) and task.event_signal_label.endswith("]")
+        # A policy's F/T window holds the event through the demonstrator's whole answer to it.
+        answer_s = getattr(type(task.expert(3)), "answer_latency_s", None)
+        assert task.ft_window_s is None if answer_s is None else task.ft_window_s >= answer_s
         # The decisive event moves the part, however little.
         task.show_event(after=False)
         before = task.object_pose()

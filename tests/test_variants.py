@@ -36,6 +36,20 @@ def test_profile_model_matches_the_recorded_images():
         assert config.image_px == profile.demos.wrist_px and config.n_image_tokens == (config.image_px // 16) ** 2
 
 
+def test_profile_model_takes_the_task_s_ft_window():
+    """A task whose demonstrator answers its event over longer than the paper's 33 ms trains its
+    policies with a window that holds the event through the whole answer."""
+    from manipforce_lite.sim.tasks.open_lid import OpenLidExpert
+
+    quick = get_profile("quick")
+    assert "ft_window_s" not in profile_model(quick) and "ft_window_s" not in profile_model(quick, "gear_assembly")
+    lid = variant_config("ft_30hz", **profile_model(quick, "open_lid"))
+    assert lid.ft_window_s == 0.5 >= OpenLidExpert.answer_latency_s and lid.n_ft == 16  # round(30 x 0.5) + 1
+    assert variant_config("fmt", **profile_model(quick, "open_lid")).n_ft == 101
+    with pytest.raises(ValueError, match="unknown task 'lid'"):
+        profile_model(quick, "lid")
+
+
 def test_profile_train_specs():
     quick, smoke = get_profile("quick"), get_profile("smoke")
     assert profile_train_spec(quick).steps == quick.training.steps

@@ -232,12 +232,15 @@ def test_event_answers_measure_the_reply_against_the_window():
     def meta(seed, event_s, phases, success=True, kind="demonstration"):
         return {"seed": seed, "kind": kind, "success": success, "events": {"event_s": event_s}, "phases": phases}
 
-    metas = [meta(1, 2.0, [("push", 0.0), ("ease", 2.2), ("release", 3.0)]),  # 200 ms later: outside
-             meta(2, 2.0, [("push", 0.0), ("ease", 2.02)]),                     # 20 ms: inside 33 ms
+    metas = [meta(1, 2.0, [("push", 0.0), ("ease", 2.2), ("release", 2.25)]),  # 200-250 ms later: outside
+             meta(2, 2.0, [("push", 0.0), ("ease", 2.02)]),                      # 20 ms: inside 33 ms
              meta(3, None, [("push", 0.0)]), meta(4, 1.0, [("push", 0.0)]),     # no event / no answer
              meta(5, 1.0, [("ease", 1.1)], success=False), meta(6, 1.0, [("ease", 1.1)], kind="calibration")]
     rows = event_answers(metas)
     assert [r["seed"] for r in rows] == [1, 2] and [r["in_window"] for r in rows] == [False, True]
-    assert np.isclose(rows[0]["delay_s"], 0.2) and rows[0]["answer_s"] == 2.2
-    # A window reaching 0.3 s back still holds the event when the 200 ms late answer comes.
+    assert np.isclose(rows[0]["delay_s"], 0.2) and rows[0]["answer_s"] == 2.2 and rows[0]["done_s"] == 2.25
+    assert np.isclose(rows[0]["done_delay_s"], 0.25) and rows[1]["done_s"] == rows[1]["answer_s"] == 2.02
+    # A window reaching 0.3 s back still holds the event when the answer ends, 250 ms late; one
+    # of 0.22 s holds it at the answer's first step and not at its last.
     assert [r["in_window"] for r in event_answers(metas, WindowSpec(ft_window_s=0.3))] == [True, True]
+    assert [r["in_window"] for r in event_answers(metas, WindowSpec(ft_window_s=0.22))] == [False, True]

@@ -43,6 +43,10 @@ class Task(Protocol):
     event_signal_label: str  # what event_signal returns, with its unit
     limits: dict[str, str]  # events() key of each peak load -> key of the episode's limit for it
     blind_family: type  # a BlindScript dataclass: the task's family of open-loop scripts
+    # The F/T window its policies are trained with (s; FMTConfig.ft_window_s), None: the paper's.
+    # A policy has no memory beyond its window: a task whose demonstrator answers an event over
+    # a longer time than the paper's 33 ms needs a window holding the event through the answer.
+    ft_window_s: float | None
 
     def build(self, spec: mujoco.MjSpec) -> None:
         """Add the task's objects to a scene that holds the device (prefix ``device/``)."""

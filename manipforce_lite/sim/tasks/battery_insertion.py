@@ -195,6 +195,9 @@ class BatteryInsertion:
     event_signal_label = "moment about the negative end [N m]"
     limits = {"peak_spring_n": "crush_force_n", "peak_floor_n": "floor_limit_n"}
     blind_family = BatteryBlindScript
+    # The F/T window (s) its policies are trained with: the demonstrator's whole answer to the
+    # click, BatteryExpert.answer_latency_s (0.45 s), in view at every decision of it.
+    ft_window_s = 0.5
 
     def __init__(self, config: BatteryConfig = BatteryConfig()):
         self.config = config
@@ -461,16 +464,24 @@ class BatteryExpert(PressingHand):
              in either phase, below a tilt of 2 deg (the ribs it can see), it watches for the
              click: the moment, come up to its effort on the ribs, falling below 60 % of its
              highest value over the last 50 ms. Like a person it reacts late (50-300 ms) and presses on meanwhile;
-    ease     relaxes the press to 0.3-0.6 N and stops swinging for 0.2-0.5 s (the spring seats
-             the cell against the terminal);
+    ease     relaxes the press toward 0.3-0.6 N and stops swinging for 0.1-0.15 s, a person's
+             one motion of stopping and letting go;
     release  opens the weld ("the fingers") and the jaws and holds still for 0.5 s;
     give_up  pressed 15 N, or with 0.6 N m, without getting through (does not happen with the
              task's ranges).
 
     It never reads the cell's or the holder's state, nor the episode's hidden parameters.
+
+    So the whole answer to the click, from the click to the fingers opening, takes at most
+    ``answer_latency_s`` (0.45 s): a policy whose F/T window is that long has the click in view
+    at every decision of the answer. (An earlier version held the eased press for 0.4-0.7 s,
+    after which the cell held on its floor felt and looked like the cell held on its ribs.)
     """
 
     give_up_n = 15.0
+    reaction_range_s = (0.05, 0.3)
+    ease_range_s = (0.1, 0.15)
+    answer_latency_s = reaction_range_s[1] + ease_range_s[1]
     give_up_n_m = 0.6
     rim_clear_rad = np.deg2rad(8.0)
     slow_below_rad = np.deg2rad(5.0)
@@ -484,9 +495,9 @@ class BatteryExpert(PressingHand):
         self.fast_effort_n_m = rng.uniform(0.25, 0.35)
         self.effort_n_m = rng.uniform(0.03, 0.05)  # half what the weakest ribs take: it stops on them
         self.snap_ramp_n_m_per_s = rng.uniform(0.05, 0.1)
-        self.reaction_s = rng.uniform(0.05, 0.3)
+        self.reaction_s = rng.uniform(*self.reaction_range_s)
         self.ease_n = rng.uniform(0.3, 0.6)
-        self.pause_s = rng.uniform(0.2, 0.5)
+        self.ease_s = rng.uniform(*self.ease_range_s)
         self._start("press", ("stopped",))
         self._press_t = 0.0  # how long the press has been raised
         self._felt_give = GiveDetector()
@@ -564,7 +575,7 @@ class BatteryExpert(PressingHand):
                 self._enter("give_up", t)
         elif self.phase == "ease":
             self._step(axial, self.ease_n, 0.0)
-            if elapsed > 0.2 + self.pause_s:
+            if elapsed > self.ease_s:
                 self.task.release()
                 self._enter("release", t)
         elif self.phase == "release":

@@ -215,6 +215,9 @@ class GearAssembly:
     event_signal_label = "axial load [N]"
     limits = {"peak_twist_nm": "strip_torque_nm", "peak_axial_n": "crack_force_n"}
     blind_family = GearBlindScript  # the open-loop scripts of the blind baseline
+    # The F/T window of its policies: None, the paper's (the frames' span, 1/30 s). Its cue, the
+    # drop, lasts about 0.15 s and leaves the gear lower; a 0.27 s window did no better.
+    ft_window_s = None
 
     def __init__(self, config: GearAssemblyConfig = GearAssemblyConfig()):
         self.config = config

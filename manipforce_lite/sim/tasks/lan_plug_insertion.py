@@ -153,6 +153,9 @@ class LanPlugInsertion:
     event_signal_label = "axial load [N]"
     limits = {"peak_stop_n": "damage_force_n"}
     blind_family = LanPlugBlindScript
+    # The F/T window (s) its policies are trained with: the demonstrator's whole answer to the
+    # click, LanPlugExpert.answer_latency_s (0.45 s), in view at every decision of it.
+    ft_window_s = 0.5
 
     def __init__(self, config: LanPlugConfig = LanPlugConfig()):
         self.config = config
@@ -388,26 +391,30 @@ class LanPlugExpert(PressingHand):
              click: the axial load falling below 60 % of its highest value over the last 50 ms
              (a hand feels the give). Like a person it reacts late (50-300 ms) and pushes on
              meanwhile;
-    ease     relaxes its press to 0.8-1.5 N and holds it for 0.2-0.5 s;
-    tug      pulls gently (1-2 N) to check that the latch holds, as people do with a network
-             plug, until it has felt the pull held for 0.15 s (a latched plug resists; an
-             unlatched one would slide out: then it gives up). The pull is also what tells a
-             policy that the plug is in and may be let go: without it the end of a
-             demonstration (the plug in the jack, no load) feels and looks like its start;
+    ease     relaxes its press toward 0.8-1.5 N for 0.1-0.15 s, a person's one motion of
+             stopping and letting go;
     release  opens the weld ("the fingers") and the jaws and holds still for 0.5 s: the
              demonstration ends there;
-    give_up  pressed 25 N without a click, or pulled 1 s without feeling the latch (neither
-             happens with the task's ranges).
+    give_up  pressed 25 N without a click (does not happen with the task's ranges).
+
+    So the whole answer to the click, from the click to the fingers opening, takes at most
+    ``answer_latency_s`` (0.45 s): a policy whose F/T window is that long has the click in view
+    at every decision of the answer. (An earlier version held the eased press 0.4-0.7 s and
+    then tugged at the plug before letting go, as people check a network plug; every one of
+    those steps came after the click had left any window short of a second, in a state that
+    feels and looks like the push before it.)
 
     What it reads besides the felt wrench: its own hand's pose (the TCP, as proprioception), to
     start its target there and to draw its x-y toward it while pressing (the jack guides the
     plug). It never reads the plug's or the jack's state, nor the episode's hidden parameters.
     Variation between demonstrations comes from the seed: the forces, the ramp rate, the
-    reaction time and the pause before letting go.
+    reaction time and how long it eases before letting go.
     """
 
     give_up_n = 25.0
     reaction_range_s = (0.05, 0.3)  # a person's; shorter, it is a reflex no person has
+    ease_range_s = (0.1, 0.15)
+    answer_latency_s = reaction_range_s[1] + ease_range_s[1]
 
     def __init__(self, task: LanPlugInsertion, seed: int):
         self.task = task
@@ -416,9 +423,8 @@ class LanPlugExpert(PressingHand):
         self.ramp_n_per_s = rng.uniform(2.5, 4.0)
         self.reaction_s = rng.uniform(*self.reaction_range_s)
         self.ease_n = rng.uniform(0.8, 1.5)
-        self.pause_s = rng.uniform(0.2, 0.5)
-        self.tug_n = rng.uniform(1.0, 2.0)
-        self._start("slide", ("met", "taut"))
+        self.ease_s = rng.uniform(*self.ease_range_s)
+        self._start("slide", ("met",))
         self._felt_click = GiveDetector()
         self.clicked_t: float | None = None
 
@@ -443,15 +449,9 @@ class LanPlugExpert(PressingHand):
                 self._enter("give_up", t)
         elif self.phase == "ease":
             self._target = self._pressed(load, self.ease_n)
-            if elapsed > 0.2 + self.pause_s:
-                self._enter("tug", t)
-        elif self.phase == "tug":
-            self._target = self._pressed(load, -self.tug_n)
-            if self._held("taut", load < -0.7 * self.tug_n, t, 0.15):
+            if elapsed > self.ease_s:
                 self.task.release()
                 self._enter("release", t)
-            elif elapsed > 1.0:
-                self._enter("give_up", t)
         elif self.phase == "release":
             width = 0.02
             if elapsed > 0.5:

@@ -155,6 +155,9 @@ class OpenLid:
     event_signal_label = "pull on the ring [N]"
     limits = {"peak_ring_pull_n": "tear_force_n"}
     blind_family = OpenLidBlindScript
+    # The F/T window (s) its policies are trained with: the demonstrator's whole answer to the
+    # pop, OpenLidExpert.answer_latency_s (0.45 s), in view at every decision of it.
+    ft_window_s = 0.5
 
     def __init__(self, config: OpenLidConfig = OpenLidConfig()):
         self.config = config
@@ -380,28 +383,38 @@ class OpenLidExpert(PressingHand):
              the pop: the pull falling below 60 % of its highest value over the last 50 ms (a
              hand feels the give). Like a person it reacts late (50-300 ms) and pulls on
              meanwhile;
-    ease     relaxes its pull to 0.2-0.5 N and holds it for 0.2-0.5 s;
+    ease     relaxes its pull toward 0.2-0.5 N for 0.1-0.15 s, a person's one motion of
+             stopping and letting go;
     release  opens the weld ("the fingers") and the jaws and holds still for 0.5 s: the
-             demonstration ends there;
+             demonstration ends there.
+
+    So the whole answer to the pop, from the pop to the fingers opening, takes at most
+    ``answer_latency_s`` (0.45 s): a policy whose F/T window is that long has the pop in view
+    at every decision of the answer. (Holding the eased pull longer, as an earlier version did
+    for 0.4-0.7 s, made the moment of letting go look like the episode's start to any
+    policy without memory: the lid is shut-looking and the pull low in both.)
     give_up  pulled 25 N without a pop (does not happen with the task's ranges).
 
     What it reads besides the felt wrench: its own hand's pose (the TCP, as proprioception), to
     start its target there. It never reads the lid's or the catch's state, nor the episode's
     hidden parameters. Variation between demonstrations comes from the seed: the forces, the
-    ramp rate, the reaction time and the pause before letting go.
+    ramp rate, the reaction time and how long it eases before letting go.
     """
 
     give_up_n = 25.0
-    ease_range_n = (0.2, 0.5)  # the pull it eases to and lets go at
+    ease_range_n = (0.2, 0.5)  # the pull it eases toward before letting go
+    ease_range_s = (0.1, 0.15)
+    reaction_range_s = (0.05, 0.3)
+    answer_latency_s = reaction_range_s[1] + ease_range_s[1]
 
     def __init__(self, task: OpenLid, seed: int):
         self.task = task
         rng = np.random.default_rng(seed + 10_000)
         self.take_up_n = rng.uniform(0.5, 1.0)
         self.ramp_n_per_s = rng.uniform(2.5, 4.0)
-        self.reaction_s = rng.uniform(0.05, 0.3)
+        self.reaction_s = rng.uniform(*self.reaction_range_s)
         self.ease_n = rng.uniform(*self.ease_range_n)
-        self.pause_s = rng.uniform(0.2, 0.5)
+        self.ease_s = rng.uniform(*self.ease_range_s)
         self._start("take_up", ("tight",))
         self._felt_pop = GiveDetector()
         self.popped_t: float | None = None
@@ -427,7 +440,7 @@ class OpenLidExpert(PressingHand):
                 self._enter("give_up", t)
         elif self.phase == "ease":
             self._target = self._pressed(-pull, -self.ease_n)
-            if elapsed > 0.2 + self.pause_s:
+            if elapsed > self.ease_s:
                 self.task.release()
                 self._enter("release", t)
         elif self.phase == "release":
