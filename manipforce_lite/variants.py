@@ -87,15 +87,11 @@ def profile_model(profile, task: str | None = None) -> dict:
     """FMTConfig overrides for a profile's policies of ``task`` (a name; None: gear assembly's):
     the lite model sees the wrist images at the size they were recorded (``DemoSizes.wrist_px``)
     and the F/T window is the task's (``Task.ft_window_s``; None: the paper's)."""
-    from .sim.tasks import TASKS
+    from .sim.tasks import get_task
 
     overrides = image_size_overrides(profile.demos.wrist_px)
-    if task is not None:
-        if task not in TASKS:
-            raise ValueError(f"unknown task {task!r}; available: {sorted(TASKS)}")
-        if TASKS[task].ft_window_s is not None:
-            overrides["ft_window_s"] = TASKS[task].ft_window_s
-    return overrides
+    window_s = get_task(task).ft_window_s if task is not None else None
+    return overrides if window_s is None else {**overrides, "ft_window_s": window_s}
 
 
 def profile_train_spec(profile, ablation: bool = False) -> TrainSpec:
