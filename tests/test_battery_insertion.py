@@ -118,3 +118,22 @@ def test_a_blind_swing_must_match_the_start_and_the_ribs(collector, run_blind):
     outcomes = [run_blind(collector, seed, **fitted) for seed in range(50_010, 50_020)]
     assert sum(r.success for r in outcomes) <= 4
     assert any(r.events["damage"] not in (None, "ejected") or r.events["event_s"] is None for r in outcomes)
+
+
+def test_the_cameras_see_the_swing_but_not_the_click():
+    """The wrist cameras turn with the cell about its negative end; the work mat's grid shows
+    the swing from the rim (16 deg) to the ribs (1 deg) in a fifth of each 64 px view (without
+    the mat, at most 600 and 500 pixels), and the click (0.03 deg) in almost none."""
+    from manipforce_lite.sim.collect import event_pixels
+
+    with Collector(get_task("battery_insertion"), RecorderSpec(wrist_px=64)) as c:
+        for seed in (50_000, 50_001):
+            c.task.reset(seed)
+            compressed = c.task.config.swing_compression_m(c.task.params.compression_m)
+            grey = []
+            for tilt_deg in (16.0, 1.0):
+                c.task.set_cell(np.deg2rad(tilt_deg), compressed)
+                grey.append({k: c.render_wrist(k).astype(float).mean(axis=2) for k in ("cam_wide", "cam_close")})
+            changed = {k: int((np.abs(grey[0][k] - grey[1][k]) > 30).sum()) for k in grey[0]}
+            assert changed["cam_wide"] > 800 and changed["cam_close"] > 600, changed
+    assert max(max(v) for v in event_pixels("battery_insertion", 64, [50_000, 50_001]).values()) <= 4

@@ -49,8 +49,10 @@ stroke fits about half the episodes, :meth:`BatteryInsertion.stroke_window_m`), 
 must press the ribs past their hidden snap moment but the floor below its crack moment: through
 the hand's stiffness about the cell's end (41 N m/rad) the target's overshoot past the floor
 has a window 0.17-0.28 deg wide, against a spread of 0.28 deg in where it opens (the ribs) and
-of 6 deg in the start tilt. The cameras see the cell swing, but
-not how hard the spring or the ribs push back, nor the click's 0.03 deg.
+of 6 deg in the start tilt. The wrist cameras turn with the cell about its negative end and see
+the holder only behind it, so they see the swing as the work mat's grid under the fixture turns
+and slides in view (without the mat, the frames at the rim and on the ribs look alike); they do
+not see how hard the spring or the ribs push back, nor the click's 0.03 deg.
 """
 
 from __future__ import annotations
@@ -211,14 +213,28 @@ class BatteryInsertion:
         c = self.config
         r, length = c.radius_m, c.length_m
         dark, grey, metal, cell_rgba = [0.25, 0.25, 0.27, 1], [0.7, 0.7, 0.72, 1], [0.8, 0.8, 0.75, 1], [0.15, 0.5, 0.3, 1]
+        fixture_rgba = [0.75, 0.5, 0.25, 1]
         # The holder: a mocap body on the seated cell's axis at its negative end, so each
-        # episode can move it without recompiling; it reaches into the table at every height.
+        # episode can move it without recompiling.
         holder = spec.worldbody.add_body(name="holder", mocap=True, pos=[*c.nominal_xy_m, 0.0])
         cradle = holder.add_geom(name="cradle", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -r - 0.006],
                                  size=[length / 2 + 0.006, r + 0.002, 0.006], rgba=dark)
         spring = holder.add_geom(name="spring", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[-0.004, 0, 0],
                                  quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[0.8 * r, 0.004], rgba=metal)
-        for geom in (cradle, spring):
+        # The fixture the cradle stands on (reaching into the table at every height), on a work
+        # mat with a 2 cm grid. The wrist cameras turn with the cell about its negative end, so
+        # the cradle, hidden behind the cell, barely moves in view; the mat fills their view
+        # around the jaws, and its grid turning and sliding shows the hand's tilt as a person
+        # sees it (the rim passed at 8 deg, the ribs reached near 0 deg).
+        fixture = holder.add_geom(name="fixture", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -r - 0.022],
+                                  size=[length / 2 + 0.025, 0.035, 0.010], rgba=fixture_rgba)
+        spec.add_texture(name="work_mat", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                         width=64, height=64, rgb1=[0.28, 0.36, 0.44], rgb2=[0.5, 0.58, 0.64])
+        mat = spec.add_material(name="work_mat", texrepeat=[25.0, 25.0], texuniform=True)
+        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "work_mat"
+        work_mat = spec.worldbody.add_geom(name="work_mat", type=mujoco.mjtGeom.mjGEOM_PLANE, material="work_mat",
+                                           pos=[*c.nominal_xy_m, 0.0005], size=[0.15, 0.15, 0.01])
+        for geom in (cradle, spring, fixture, work_mat):
             geom.contype = geom.conaffinity = 0
         # The positive terminal's cup: real contact, on its own mocap body (its face moves with
         # the episode's compression).
