@@ -89,6 +89,13 @@ def main(argv: list[str] | None = None) -> int:
     sb.add_argument("--seeds", type=int, default=16, help="development seeds the kept points rerun on")
     sb.add_argument("--max-duration", type=float, default=15.0, help="seconds per trial")
     sb.add_argument("--workers", type=int, default=2)
+    gr = commands.add_parser("grid", help="the paper's experiments (Table I, Fig. 7, Fig. 8) as one resumable grid "
+                                          "of cells: demonstrations, blind search, trainings, trials; rerun to continue")
+    gr.add_argument("--profile", default="quick", choices=sorted(PROFILES))
+    gr.add_argument("--root", default=None, help="default: runs/grid/<profile>/")
+    gr.add_argument("--only", default=None, help="run only the cells whose name contains this (and what they need), "
+                                                 "e.g. 'gear_assembly/' or 'trials'")
+    gr.add_argument("--status", action="store_true", help="list the cells, done or not, and the time left; run nothing")
     args = parser.parse_args(argv)
 
     if args.command == "reproduce":
@@ -123,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
         _evaluate(args)
     elif args.command == "search-blind":
         _search_blind(args)
+    elif args.command == "grid":
+        _grid(args)
     elif args.command == "markers":
         from .markers import write_print_sheets
 
@@ -152,6 +161,30 @@ def _train(args) -> None:
     print(f"{args.out}: {len(history['loss'])} steps, loss {np.mean(history['loss'][-50:]):.4f} (last 50), "
           f"validation {history['val_loss'][-1] if history['val_loss'] else float('nan'):.4f}, "
           f"{history['seconds']:.0f} s")
+
+
+def _grid(args) -> None:
+    from pathlib import Path
+
+    from .config import get_profile, repo_root
+    from .grid import Grid, GridSpec
+
+    grid = Grid(GridSpec.from_profile(get_profile(args.profile)), args.root or repo_root() / "runs" / "grid" / args.profile)
+    if args.status:
+        status = grid.status()
+        rates = grid.seconds_per_unit()
+        for cell, done in status:
+            print(f"{'done' if done else '    '}  {cell.name}")
+        left = grid.pending(args.only)
+        print(f"{len(status) - len(left)} of {len(status)} cells done; about "
+              f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
+        return
+    grid.run(only=args.only)
+    paths = grid.write_tables()
+    for name, table in grid.tables().items():
+        if len(table):
+            print(f"\n{name} ({Path(paths[name]).name}):")
+            print(table.drop(columns=["damage"]).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
 
 
 def _tool(store_path: str):

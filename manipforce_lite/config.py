@@ -93,6 +93,9 @@ class TrainSizes:
         warmup_steps: linear warm-up before the cosine decay.
         n_training_seeds: how many times FMT and RGB-only are trained, from different seeds, so
             their spread across training runs can be reported (1: no spread).
+        head_steps, head_batch_size: the experiment grid's policies other than RGB-only, trained
+            on the frozen image encoder of an RGB-only run (its features cached): the fusion, the
+            F/T encoder and a lighter head only (``manipforce_lite.grid``).
     """
 
     steps: int
@@ -101,10 +104,12 @@ class TrainSizes:
     lr: float
     warmup_steps: int
     n_training_seeds: int = 1
+    head_steps: int = 2000
+    head_batch_size: int = 64
 
     def __post_init__(self) -> None:
-        if min(self.steps, self.batch_size, self.n_training_seeds) < 1 or self.ablation_steps < 0 or self.lr <= 0 \
-                or self.warmup_steps < 0:
+        if min(self.steps, self.batch_size, self.n_training_seeds, self.head_steps, self.head_batch_size) < 1 \
+                or self.ablation_steps < 0 or self.lr <= 0 or self.warmup_steps < 0:
             raise ValueError(f"invalid training sizes: {self}")
 
 
@@ -154,6 +159,10 @@ class Profile:
     training: TrainSizes
     evaluation: EvalSizes
     tasks: tuple[str, ...] = (MAIN_TASK,)  # what `reproduce` runs: every chapter on the first, 03-08 on the rest
+    # The experiment grid (manipforce_lite.grid): Table I on ``tasks``, the ablations of Fig. 7
+    # on ``ablation_tasks`` and the F/T rates of Fig. 8 on ``rate_tasks``.
+    ablation_tasks: tuple[str, ...] = ()
+    rate_tasks: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -164,7 +173,8 @@ PROFILES: dict[str, Profile] = {
                      gravity=GravitySizes(n_calibration_poses=4, hold_s=0.6, move_s=0.8),
                      tracking=TrackingSizes(n_calibration_views=8, duration_s=2.0, n_waypoints=3),
                      demos=DemoSizes(n_demos=2, n_success_seeds=4, wrist_px=64),
-                     training=TrainSizes(steps=4, ablation_steps=2, batch_size=4, lr=3e-4, warmup_steps=1),
+                     training=TrainSizes(steps=4, ablation_steps=2, batch_size=4, lr=3e-4, warmup_steps=1,
+                                         head_steps=2, head_batch_size=4),
                      evaluation=EvalSizes(n_trials=1, n_ablation_trials=1, n_diagnostic_trials=1, max_duration_s=0.5,
                                           n_blind_points=2, n_blind_first_seeds=1, n_blind_keep=1, n_blind_seeds=1)),
     "quick": Profile("quick", seed=0,
@@ -172,7 +182,8 @@ PROFILES: dict[str, Profile] = {
                      tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
                      demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
                      training=TrainSizes(steps=4000, ablation_steps=0, batch_size=32, lr=3e-4, warmup_steps=200),
-                     evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, n_diagnostic_trials=20, max_duration_s=12.0)),
+                     evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, n_diagnostic_trials=20, max_duration_s=12.0),
+                     ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
     "full": Profile("full", seed=0,
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),
                     tracking=TrackingSizes(n_calibration_views=60, duration_s=40.0, n_waypoints=24),
@@ -181,7 +192,8 @@ PROFILES: dict[str, Profile] = {
                                         n_training_seeds=3),
                     evaluation=EvalSizes(n_trials=40, n_ablation_trials=40, n_diagnostic_trials=40, max_duration_s=15.0,
                                          n_blind_points=256, n_blind_seeds=32),
-                    tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion")),
+                    tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion"),
+                    ablation_tasks=(MAIN_TASK, "open_lid"), rate_tasks=(MAIN_TASK, "open_lid", "lan_plug_insertion")),
 }
 
 

@@ -1,0 +1,465 @@
+"""The paper's three experiments as one grid of cells, run in pieces and resumed across days.
+
+Table I (each task: FMT, the RGB-only baseline, the ``rgb_proprio`` check, the blind script and
+the privileged expert), the ablations of Fig. 7 (30 Hz F/T, no embeddings, no cross-attention)
+and the F/T-rate study of Fig. 8 (30/60/120/200 Hz) are cells of four kinds, per task:
+
+=========  =========================================================  ==========================
+kind       what it does                                               what it writes
+=========  =========================================================  ==========================
+demos      records the demonstrations and processes them              ``demos.zarr``, ``train.zarr``
+blind      searches the task's blind script family (development       ``blind.json``, ``blind_search.csv``
+           seeds)
+train      trains one policy: ``rgb_only`` end to end (its image       ``<variant>_seed<k>/``
+           encoder is then frozen), every other variant on the
+           frozen encoder of the RGB-only run with the same
+           training seed, from its cached features (the paper
+           freezes DINOv2; :mod:`manipforce_lite.model.feature_cache`)
+trials     runs one method on the report seeds                        ``trials/<method>.csv``
+=========  =========================================================  ==========================
+
+A cell is done when its marker (``done/<cell>.json``: its settings, the stamps of the cells it
+needs, its run time) is there and its settings match; a cell whose settings or inputs changed
+runs again, and so does everything downstream of it. Every output is written atomically (stores
+commit episode by episode, training checkpoints and swaps its policy folder, CSVs are replaced
+whole), so an interrupted grid continues where it stopped: run the same command again.
+
+Every method of a task runs on the same report seeds, so each contrast with FMT is paired
+(McNemar, :func:`manipforce_lite.evaluate.paired_contrast`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS
+from .files import write_bytes_atomic, write_json_atomic
+from .train import TrainSpec
+
+__all__ = ["BlindSearchSizes", "GridSpec", "Cell", "Grid", "GRID_KINDS", "RATE_VARIANTS_HZ"]
+
+GRID_KINDS = ("demos", "blind", "train", "trials")
+# Fig. 8's variants and their F/T rates; FMT itself is the 200 Hz point.
+RATE_VARIANTS_HZ = {"ft_30hz": 30.0, "ft_60hz": 60.0, "ft_120hz": 120.0, "fmt": 200.0}
+FMT_REFERENCE = "fmt_seed0"  # the policy every contrast of a task is paired with
+
+
+@dataclass(frozen=True)
+class BlindSearchSizes:
+    """The blind search of each task (:func:`manipforce_lite.baselines.search_blind_scripts`) on
+    development seeds ``DEVELOPMENT_SEEDS.seeds(n_seeds, offset=1000)``."""
+
+    n_points: int = 128
+    first_seeds: int = 4
+    keep: int = 16
+    n_seeds: int = 16
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """What the grid measures, and at what scale.
+
+    Attributes:
+        tasks: the tasks of Table I (every cell kind runs on each).
+        ablation_tasks: the tasks of Fig. 7 (a subset of ``tasks``), with ``ablations``.
+        rate_tasks: the tasks of Fig. 8 (a subset of ``tasks``), with ``rates`` (FMT is 200 Hz).
+        n_training_seeds: FMT and RGB-only are trained from seeds ``seed`` .. ``seed + n - 1``;
+            the ablations, the rates and ``rgb_proprio`` from ``seed`` only.
+        n_demos: demonstrations recorded per task (seeds 0 ..), at ``wrist_px``.
+        encoder: the RGB-only runs, end to end.
+        head: every other variant, on a frozen encoder's cached features, with ``head_dropout``
+            and ``head_decoder_layers`` (the lighter head measured in ``benchmarks/bench_train.py``).
+        n_trials: report seeds per method, the same for every method of a task.
+        max_duration_s: a trial's time limit.
+        blind: the blind search's sizes.
+        seed: the grid's seed (training seeds, the blind search's Sobol points).
+    """
+
+    tasks: tuple[str, ...]
+    ablation_tasks: tuple[str, ...] = ()
+    ablations: tuple[str, ...] = ("ft_30hz", "no_embeddings", "no_cross_attention")
+    rate_tasks: tuple[str, ...] = ()
+    rates: tuple[str, ...] = ("ft_30hz", "ft_60hz", "ft_120hz")
+    n_training_seeds: int = 3
+    n_demos: int = 60
+    wrist_px: int = 64
+    encoder: TrainSpec = TrainSpec(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200, val_every=400,
+                                   checkpoint_every=400)
+    head: TrainSpec = TrainSpec(steps=2000, batch_size=64, lr=3e-4, warmup_steps=200, val_every=200,
+                                checkpoint_every=200)
+    head_dropout: float = 0.0
+    head_decoder_layers: int = 2
+    n_trials: int = 20
+    max_duration_s: float = 15.0
+    blind: BlindSearchSizes = BlindSearchSizes()
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        from .sim.tasks import TASKS
+        from .variants import VARIANTS
+
+        unknown = [t for t in (*self.tasks, *self.ablation_tasks, *self.rate_tasks) if t not in TASKS]
+        if unknown or not self.tasks:
+            raise ValueError(f"grid tasks must be some of {sorted(TASKS)}, got unknown {unknown} (tasks {self.tasks})")
+        for name, subset in (("ablation_tasks", self.ablation_tasks), ("rate_tasks", self.rate_tasks)):
+            if not set(subset) <= set(self.tasks):
+                raise ValueError(f"{name} {subset} must be among the Table I tasks {self.tasks}")
+        bad = [v for v in (*self.ablations, *self.rates) if v not in VARIANTS]
+        if bad or not set(self.rates) <= set(RATE_VARIANTS_HZ):
+            raise ValueError(f"unknown variants {bad} or rates {self.rates} (rates: {sorted(RATE_VARIANTS_HZ)})")
+        if min(self.n_training_seeds, self.n_demos, self.n_trials) < 1 or self.max_duration_s <= 0:
+            raise ValueError(f"invalid grid sizes: {self}")
+
+    @classmethod
+    def from_profile(cls, profile) -> "GridSpec":
+        """The grid of a :class:`~manipforce_lite.config.Profile`: its tasks, ablation and rate
+        tasks, demonstrations, training sizes (``steps`` / ``batch_size`` for the RGB-only runs,
+        ``head_steps`` / ``head_batch_size`` for the rest), training seeds, report trials and
+        blind search."""
+        t, e = profile.training, profile.evaluation
+        every = lambda steps: max(steps // 10, 1)  # noqa: E731  (validation and checkpoints ten times a run)
+        return cls(tasks=profile.tasks, ablation_tasks=profile.ablation_tasks, rate_tasks=profile.rate_tasks,
+                   n_training_seeds=t.n_training_seeds, n_demos=profile.demos.n_demos, wrist_px=profile.demos.wrist_px,
+                   encoder=TrainSpec(steps=t.steps, batch_size=t.batch_size, lr=t.lr, warmup_steps=t.warmup_steps,
+                                     val_every=every(t.steps), checkpoint_every=every(t.steps)),
+                   head=TrainSpec(steps=t.head_steps, batch_size=t.head_batch_size, lr=t.lr,
+                                  warmup_steps=min(t.warmup_steps, t.head_steps // 4),
+                                  val_every=every(t.head_steps), checkpoint_every=every(t.head_steps)),
+                   n_trials=e.n_trials, max_duration_s=e.max_duration_s,
+                   blind=BlindSearchSizes(e.n_blind_points, e.n_blind_first_seeds, e.n_blind_keep, e.n_blind_seeds),
+                   seed=profile.seed)
+
+    def policies(self, task: str) -> list[tuple[str, int]]:
+        """(variant, training seed) of every policy trained on ``task``, RGB-only runs first."""
+        seeds = [self.seed + k for k in range(self.n_training_seeds)]
+        runs = [("rgb_only", s) for s in seeds] + [("fmt", s) for s in seeds] + [("rgb_proprio", self.seed)]
+        extra = (self.ablations if task in self.ablation_tasks else ()) + (self.rates if task in self.rate_tasks else ())
+        return runs + [(v, self.seed) for v in dict.fromkeys(extra) if v != "fmt"]
+
+    def report_seeds(self) -> list[int]:
+        return REPORT_SEEDS.seeds(self.n_trials)
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One piece of the grid: ``kind`` (GRID_KINDS) on ``task``; ``method`` names the policy of
+    a train or trials cell (``<variant>_seed<k>``, or ``blind`` / ``expert`` for trials)."""
+
+    kind: str
+    task: str
+    method: str = ""
+    variant: str = ""
+    training_seed: int = 0
+    needs: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        return "/".join(p for p in (self.task, self.kind, self.method) if p)
+
+
+def _method(variant: str, seed: int) -> str:
+    return f"{variant}_seed{seed}"
+
+
+# Seconds per unit of work on 2 CPU cores (a recorded demonstration, a blind trial, a training
+# window end to end or on cached features, a policy's trial), measured on the quick gear store
+# and the transient tasks: the progress line's estimate until the grid has finished cells of its own.
+_PRIOR_S = {"demo": 6.0, "blind_trial": 0.8, "encoder_window": 0.17 / 32,
+            "head_window": 0.11 / 32, "trial": 10.0}
+
+
+class Grid:
+    """The cells of ``spec`` under ``root`` (one folder per task), their state and their run.
+
+    >>> grid = Grid(spec, "runs/grid/quick")      # doctest: +SKIP
+    >>> grid.run()                                 # doctest: +SKIP
+    >>> grid.tables()["table_i"]                   # doctest: +SKIP
+    """
+
+    def __init__(self, spec: GridSpec, root: str | Path):
+        self.spec, self.root = spec, Path(root)
+
+    # --- the plan ---
+    def cells(self) -> list[Cell]:
+        """Every cell, each after the cells it needs."""
+        cells = []
+        for task in self.spec.tasks:
+            demos = Cell("demos", task)
+            blind = Cell("blind", task, needs=(demos.name,))
+            cells += [demos, blind]
+            trained = {}
+            for variant, seed in self.spec.policies(task):
+                method = _method(variant, seed)
+                encoder = () if variant == "rgb_only" else (trained[_method("rgb_only", seed)],)
+                cell = Cell("train", task, method, variant, seed, needs=(demos.name, *encoder))
+                trained[method] = cell.name
+                cells.append(cell)
+            cells.append(Cell("trials", task, "expert", needs=()))
+            cells.append(Cell("trials", task, "blind", needs=(demos.name, blind.name)))
+            cells += [Cell("trials", task, m, needs=(demos.name, n)) for m, n in trained.items()]
+        return cells
+
+    def task_dir(self, task: str) -> Path:
+        return self.root / task
+
+    def trials_path(self, task: str, method: str) -> Path:
+        return self.task_dir(task) / "trials" / f"{method}.csv"
+
+    def _marker(self, name: str) -> Path:
+        """The marker of the cell called ``name`` (``task/kind[/method]``)."""
+        task, *rest = name.split("/")
+        return self.task_dir(task) / "done" / f"{'_'.join(rest)}.json"
+
+    def settings(self, cell: Cell) -> dict:
+        """What a cell's result depends on: its own sizes and the stamps of the cells it needs."""
+        s = self.spec
+        if cell.kind == "demos":
+            own = {"n_demos": s.n_demos, "wrist_px": s.wrist_px}
+        elif cell.kind == "blind":
+            own = {**dataclasses.asdict(s.blind), "max_duration_s": s.max_duration_s, "seed": s.seed}
+        elif cell.kind == "train":
+            train = s.encoder if cell.variant == "rgb_only" else s.head
+            own = {"variant": cell.variant, "train": dataclasses.asdict(dataclasses.replace(train, seed=cell.training_seed)),
+                   **self._model_overrides(cell)}
+        else:
+            own = {"n_trials": s.n_trials, "max_duration_s": s.max_duration_s}
+        stamps = {}
+        for name in cell.needs:
+            marker = self._read_marker(name)
+            stamps[name] = marker["stamp"] if marker else None
+        # As the marker holds them (JSON: tuples become lists), so the two compare equal.
+        return json.loads(json.dumps({"cell": cell.name, **own, "needs": stamps}))
+
+    def _model_overrides(self, cell: Cell) -> dict:
+        from .sim.tasks import get_task
+        from .variants import VARIANTS, image_size_overrides
+
+        overrides = image_size_overrides(self.spec.wrist_px)
+        window_s = get_task(cell.task).ft_window_s
+        if window_s is not None and VARIANTS[cell.variant].get("use_ft", True):
+            overrides["ft_window_s"] = window_s
+        if cell.variant != "rgb_only":
+            overrides.update(dropout=self.spec.head_dropout, decoder_layers=self.spec.head_decoder_layers)
+        return overrides
+
+    def _read_marker(self, name: str) -> dict | None:
+        path = self._marker(name)
+        if not path.exists():
+            return None
+        try:
+            return json.loads(path.read_text())
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{path}: unreadable marker of cell {name} ({error}); delete it to rerun the cell") from None
+
+    def is_done(self, cell: Cell) -> bool:
+        marker = self._read_marker(cell.name)
+        return marker is not None and marker["settings"] == self.settings(cell)
+
+    def status(self) -> list[tuple[Cell, bool]]:
+        """(cell, done) for every cell, in plan order."""
+        return [(cell, self.is_done(cell)) for cell in self.cells()]
+
+    # --- running ---
+    def pending(self, only: str | None = None) -> list[Cell]:
+        """The cells a :meth:`run` would run, in plan order: those whose name contains ``only``
+        (all without it) and what they need, transitively; of those, the ones not done and the
+        ones downstream of a cell that will run (its new result changes their inputs)."""
+        cells = self.cells()
+        by_name = {c.name: c for c in cells}
+        wanted = {c.name for c in cells if only is None or only in c.name}
+        stack = list(wanted)
+        while stack:
+            for need in by_name[stack.pop()].needs:
+                if need not in wanted:
+                    wanted.add(need)
+                    stack.append(need)
+        pending: list[Cell] = []
+        will_run: set[str] = set()
+        for cell in cells:
+            if cell.name in wanted and (not self.is_done(cell) or will_run.intersection(cell.needs)):
+                pending.append(cell)
+                will_run.add(cell.name)
+        return pending
+
+    def run(self, only: str | None = None, log: Callable[[str], None] = print) -> list[Cell]:
+        """Run the :meth:`pending` cells; returns them. Each finished cell's marker is written at
+        once, so an interruption loses at most the cell that was running (and not its training
+        checkpoints)."""
+        todo = self.pending(only)
+        ran = []
+        for k, cell in enumerate(todo):
+            rates = self.seconds_per_unit()
+            left_s = sum(self.estimate_s(c, rates) for c in todo[k:])
+            log(f"[{k + 1}/{len(todo)}] {cell.name} (about {self.estimate_s(cell, rates) / 60:.0f} min; "
+                f"{left_s / 3600:.1f} h left with it)")
+            settings = self.settings(cell)
+            started = time.perf_counter()
+            detail = self._run_cell(cell)
+            seconds = time.perf_counter() - started
+            units, unit = self._work(cell)
+            write_json_atomic(self._marker(cell.name), {"settings": settings, "seconds": seconds, "stamp": time.time_ns(),
+                                                   "work": {"units": units, "unit": unit}, "result": detail})
+            log(f"    done in {seconds:.0f} s: {detail}")
+            ran.append(cell)
+        return ran
+
+    def seconds_per_unit(self) -> dict[str, float]:
+        """Seconds per unit of work (a demonstration, a trial, a training window) of the finished
+        cells, per kind of work, falling back to a prior measured on this CPU."""
+        measured: dict[str, list[float]] = {}
+        for cell in self.cells():
+            marker = self._read_marker(cell.name)
+            if marker is not None and marker.get("work", {}).get("units"):
+                measured.setdefault(marker["work"]["unit"], []).append(marker["seconds"] / marker["work"]["units"])
+        return {unit: sum(measured[unit]) / len(measured[unit]) if unit in measured else prior
+                for unit, prior in _PRIOR_S.items()}
+
+    def estimate_s(self, cell: Cell, rates: dict[str, float] | None = None) -> float:
+        """A cell's expected run time (s): its work times :meth:`seconds_per_unit`."""
+        units, unit = self._work(cell)
+        return units * (rates or self.seconds_per_unit())[unit]
+
+    def _work(self, cell: Cell) -> tuple[float, str]:
+        s = self.spec
+        if cell.kind == "demos":
+            return s.n_demos, "demo"
+        if cell.kind == "blind":
+            return s.blind.n_points * s.blind.first_seeds + s.blind.keep * s.blind.n_seeds, "blind_trial"
+        if cell.kind == "train":
+            train, prior = (s.encoder, "encoder_window") if cell.variant == "rgb_only" else (s.head, "head_window")
+            return train.steps * train.batch_size, prior
+        return s.n_trials, "trial"
+
+    def _run_cell(self, cell: Cell) -> str:
+        """Run one cell; a line saying what came out."""
+        return getattr(self, f"_run_{cell.kind}")(cell)
+
+    def _store(self, task: str):
+        from .recording import RecordingStore
+
+        return RecordingStore.open(self.task_dir(task) / "train.zarr")
+
+    def _tool(self, task: str):
+        from .gravity import ToolParams
+
+        return ToolParams.from_dict(self._store(task).meta(0)["tool"])
+
+    def _run_demos(self, cell: Cell) -> str:
+        from .hardware import load_hardware
+        from .processing import process_store
+        from .sim.collect import RecorderSpec, collect_demonstrations
+
+        folder = self.task_dir(cell.task)
+        sizes = {"n_demos": self.spec.n_demos, "wrist_px": self.spec.wrist_px}
+        recording = folder / "demos_sizes.json"
+        # An interrupted recording of the same sizes continues (collect skips the seeds it has);
+        # one of other sizes starts again. The processed store is always made afresh.
+        if not recording.exists() or json.loads(recording.read_text()) != sizes:
+            shutil.rmtree(folder / "demos.zarr", ignore_errors=True)
+            write_json_atomic(recording, sizes)
+        shutil.rmtree(folder / "train.zarr", ignore_errors=True)
+        raw = collect_demonstrations(cell.task, self.spec.n_demos, folder / "demos.zarr",
+                                     recorder=RecorderSpec(wrist_px=self.spec.wrist_px), progress=False)
+        store = process_store(raw, folder / "train.zarr", load_hardware())
+        return f"{len(store)} successful of {self.spec.n_demos} demonstrations"
+
+    def _run_blind(self, cell: Cell) -> str:
+        from .baselines import search_blind_scripts
+
+        b = self.spec.blind
+        best, table = search_blind_scripts(cell.task, DEVELOPMENT_SEEDS.seeds(b.n_seeds, offset=1000),
+                                           self._tool(cell.task), n_points=b.n_points, first_seeds=b.first_seeds,
+                                           keep=b.keep, max_duration_s=self.spec.max_duration_s, seed=self.spec.seed,
+                                           workers=2)
+        folder = self.task_dir(cell.task)
+        write_bytes_atomic(folder / "blind_search.csv", table.to_csv(index=False).encode())
+        write_json_atomic(folder / "blind.json", dataclasses.asdict(best))
+        kept = table.dropna(subset=["successes"])
+        return f"best {int(kept['successes'].max())}/{b.n_seeds} development seeds"
+
+    def _run_train(self, cell: Cell) -> str:
+        from .variants import train_variant
+
+        train = self.spec.encoder if cell.variant == "rgb_only" else self.spec.head
+        encoder = None if cell.variant == "rgb_only" else self.task_dir(cell.task) / _method("rgb_only", cell.training_seed) / "policy"
+        overrides = self._model_overrides(cell)
+        _, history = train_variant(self._store(cell.task), cell.variant, self.task_dir(cell.task) / cell.method,
+                                   dataclasses.replace(train, seed=cell.training_seed), fresh_if_changed=True,
+                                   progress=False, image_encoder_from=encoder, **overrides)
+        val = history["val_loss"][-1] if history["val_loss"] else None
+        return f"{len(history['loss'])} steps, {history['seconds']:.0f} s" + (f", validation loss {val:.4f}" if val else "")
+
+    def _run_trials(self, cell: Cell) -> str:
+        from .baselines import blind_policy, load_blind_script
+        from .evaluate import evaluate_expert, evaluate_policy, summarize
+        from .model import load_policy
+        from .sim.rollout import RolloutSpec
+
+        seeds, spec = self.spec.report_seeds(), RolloutSpec(max_duration_s=self.spec.max_duration_s)
+        if cell.method == "expert":
+            trials = evaluate_expert(cell.task, seeds)
+        else:
+            folder = self.task_dir(cell.task)
+            policy = blind_policy(load_blind_script(cell.task, folder / "blind.json")) if cell.method == "blind" \
+                else load_policy(folder / cell.method / "policy").eval()
+            trials = evaluate_policy(policy, cell.task, seeds, self._tool(cell.task), spec)
+        write_bytes_atomic(self.trials_path(cell.task, cell.method), trials.to_csv(index=False).encode())
+        s = summarize(trials)
+        return f"{s['successes']}/{s['trials']}" + (f", damage {s['damage']}" if s["damage"] else "")
+
+    # --- results ---
+    def trials(self, task: str, method: str):
+        """The trials table of a finished trials cell (None if it has not run)."""
+        import pandas as pd
+
+        path = self.trials_path(task, method)
+        return pd.read_csv(path) if path.exists() else None
+
+    def tables(self) -> dict:
+        """Table I, Fig. 7 and Fig. 8 from the trials CSVs there are (pandas DataFrames): one row
+        per task and method with successes, the rate, its Wilson 95 % interval and the paired
+        McNemar p-value against the task's FMT of the grid's seed (``fmt_seed0`` for seed 0)."""
+        import pandas as pd
+
+        from .evaluate import paired_contrast, summarize
+
+        rows = {"table_i": [], "fig_7": [], "fig_8": []}
+        for task in self.spec.tasks:
+            reference = self.trials(task, _method("fmt", self.spec.seed))
+            groups = {"table_i": ["expert", "blind"] + [_method(v, s) for v, s in self.spec.policies(task)
+                                                         if v in ("fmt", "rgb_only", "rgb_proprio")]}
+            if task in self.spec.ablation_tasks:
+                groups["fig_7"] = [_method(v, self.spec.seed) for v in ("fmt", *self.spec.ablations)]
+            if task in self.spec.rate_tasks:
+                groups["fig_8"] = [_method(v, self.spec.seed) for v in ("fmt", *self.spec.rates)]
+            for table, methods in groups.items():
+                for method in methods:
+                    trials = self.trials(task, method)
+                    if trials is None:
+                        continue
+                    s = summarize(trials)
+                    p = paired_contrast(reference, trials)["p_value"] \
+                        if reference is not None and method != _method("fmt", self.spec.seed) else None
+                    row = {"task": task, "method": method, "successes": s["successes"], "trials": s["trials"],
+                           "success_rate": s["success_rate"], "ci95_low": s["ci95_low"], "ci95_high": s["ci95_high"],
+                           "lenient_rate": s["lenient_rate"], "mcnemar_p_vs_fmt": p,
+                           "damage": ", ".join(f"{k}: {n}" for k, n in s["damage"].items())}
+                    if table == "fig_8":
+                        row["ft_rate_hz"] = RATE_VARIANTS_HZ[method.rsplit("_seed", 1)[0]]
+                    rows[table].append(row)
+        return {name: pd.DataFrame(r) for name, r in rows.items()}
+
+    def write_tables(self, out_dir: str | Path | None = None) -> dict[str, Path]:
+        """The three tables as CSVs (``table_i.csv``, ``fig_7.csv``, ``fig_8.csv``) in ``out_dir``
+        (default: the grid's root); their paths."""
+        out = Path(out_dir) if out_dir is not None else self.root
+        paths = {}
+        for name, table in self.tables().items():
+            paths[name] = write_bytes_atomic(out / f"{name}.csv", table.to_csv(index=False).encode())
+        return paths

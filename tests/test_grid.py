@@ -1,0 +1,169 @@
+import dataclasses
+import pytest
+
+from manipforce_lite.config import PROFILES, REPORT_SEEDS
+from manipforce_lite.grid import BlindSearchSizes, Grid, GridSpec
+from manipforce_lite.train import TrainSpec
+
+TINY = GridSpec(tasks=("gear_assembly",), ablation_tasks=("gear_assembly",), ablations=("no_embeddings",),
+                rate_tasks=("gear_assembly",), rates=("ft_30hz",), n_training_seeds=1, n_demos=2, wrist_px=64,
+                encoder=TrainSpec(steps=2, batch_size=4, warmup_steps=0, val_every=1, checkpoint_every=1),
+                head=TrainSpec(steps=2, batch_size=4, warmup_steps=0, val_every=1, checkpoint_every=1),
+                n_trials=2, max_duration_s=0.2, blind=BlindSearchSizes(n_points=2, first_seeds=1, keep=1, n_seeds=1))
+
+
+def test_every_cell_comes_after_what_it_needs():
+    spec = dataclasses.replace(TINY, n_training_seeds=2, tasks=("gear_assembly", "open_lid"))
+    cells = Grid(spec, "unused").cells()
+    names = [c.name for c in cells]
+    assert len(set(names)) == len(names)
+    for k, cell in enumerate(cells):
+        assert all(names.index(need) < k for need in cell.needs), cell
+    trained = {c.method for c in cells if c.kind == "train" and c.task == "gear_assembly"}
+    # FMT and RGB-only per training seed; the check, the ablation and the rate from the first seed.
+    assert trained == {"rgb_only_seed0", "rgb_only_seed1", "fmt_seed0", "fmt_seed1", "rgb_proprio_seed0",
+                       "no_embeddings_seed0", "ft_30hz_seed0"}
+    assert {c.method for c in cells if c.kind == "train" and c.task == "open_lid"} == \
+        {"rgb_only_seed0", "rgb_only_seed1", "fmt_seed0", "fmt_seed1", "rgb_proprio_seed0"}
+    fmt1 = next(c for c in cells if c.name == "gear_assembly/train/fmt_seed1")
+    assert "gear_assembly/train/rgb_only_seed1" in fmt1.needs  # the frozen encoder of its own seed
+
+
+def test_grid_spec_refuses_what_it_cannot_run():
+    with pytest.raises(ValueError, match="unknown"):
+        dataclasses.replace(TINY, tasks=("gear_assembly", "juggling"))
+    with pytest.raises(ValueError, match="ablation_tasks"):
+        dataclasses.replace(TINY, ablation_tasks=("open_lid",))
+    with pytest.raises(ValueError, match="rates"):
+        dataclasses.replace(TINY, rates=("no_embeddings",))
+
+
+def test_profiles_give_grids():
+    quick = GridSpec.from_profile(PROFILES["quick"])
+    assert quick.tasks == quick.ablation_tasks == quick.rate_tasks == ("gear_assembly",)
+    assert (quick.encoder.steps, quick.encoder.batch_size) == (PROFILES["quick"].training.steps,
+                                                               PROFILES["quick"].training.batch_size)
+    assert (quick.head.steps, quick.head.batch_size) == (2000, 64)
+    full = GridSpec.from_profile(PROFILES["full"])
+    assert set(full.rate_tasks) <= set(full.tasks) and full.n_training_seeds == 3
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    root = tmp_path_factory.mktemp("grid")
+    grid = Grid(TINY, root)
+    lines = []
+    ran = grid.run(log=lines.append)
+    return grid, ran, lines
+
+
+def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
+    grid, ran, lines = finished
+    assert [c.name for c in ran] == [c.name for c in grid.cells()]
+    assert all(done for _, done in grid.status())
+    assert lines[0].startswith(f"[1/{len(ran)}] gear_assembly/demos (about") and "h left with it" in lines[0]
+    for cell in grid.cells():
+        if cell.kind == "trials":
+            trials = grid.trials(cell.task, cell.method)
+            assert list(trials["seed"]) == REPORT_SEEDS.seeds(2)  # every method on the same report seeds
+    tables = grid.tables()
+    assert list(tables["table_i"]["method"]) == ["expert", "blind", "rgb_only_seed0", "fmt_seed0", "rgb_proprio_seed0"]
+    assert list(tables["fig_7"]["method"]) == ["fmt_seed0", "no_embeddings_seed0"]
+    assert list(tables["fig_8"]["ft_rate_hz"]) == [200.0, 30.0]
+    reference = tables["table_i"].set_index("method")
+    assert reference.loc["fmt_seed0", "mcnemar_p_vs_fmt"] is None or \
+        reference["mcnemar_p_vs_fmt"].isna()["fmt_seed0"]  # FMT is not contrasted with itself
+    assert 0 <= reference.loc["rgb_only_seed0", "mcnemar_p_vs_fmt"] <= 1
+    paths = grid.write_tables()
+    assert sorted(p.name for p in paths.values()) == ["fig_7.csv", "fig_8.csv", "table_i.csv"]
+    # The policies trained on the frozen encoder hold the RGB-only run's encoder.
+    from manipforce_lite.model import load_policy
+
+    rgb = load_policy(grid.task_dir("gear_assembly") / "rgb_only_seed0" / "policy")
+    fmt = load_policy(grid.task_dir("gear_assembly") / "fmt_seed0" / "policy")
+    for (name, a), b in zip(rgb.image_encoder.state_dict().items(), fmt.image_encoder.state_dict().values()):
+        assert a.equal(b), name
+
+
+def test_a_finished_grid_runs_nothing(finished):
+    grid, _, _ = finished
+    assert grid.pending() == [] and Grid(TINY, grid.root).run(log=lambda line: None) == []
+
+
+@pytest.fixture
+def fake(tmp_path, monkeypatch):
+    """A grid whose cells run instantly (they only count): for the bookkeeping of what runs."""
+    calls = []
+    monkeypatch.setattr(Grid, "_run_cell", lambda self, cell: calls.append(cell.name) or "ok")
+    grid = Grid(TINY, tmp_path)
+    grid.run(log=lambda line: None)
+    calls.clear()
+    return grid, calls
+
+
+def test_a_changed_setting_reruns_the_cell_and_everything_downstream(fake):
+    grid, calls = fake
+    longer_heads = dataclasses.replace(TINY, head=dataclasses.replace(TINY.head, steps=3))
+    heads = ["fmt_seed0", "rgb_proprio_seed0", "no_embeddings_seed0", "ft_30hz_seed0"]
+    expected = [f"gear_assembly/train/{m}" for m in heads] + [f"gear_assembly/trials/{m}" for m in heads]
+    assert [c.name for c in Grid(longer_heads, grid.root).pending()] == expected
+    Grid(longer_heads, grid.root).run(log=lambda line: None)
+    assert calls == expected
+    calls.clear()
+    more_trials = dataclasses.replace(longer_heads, n_trials=3)
+    Grid(more_trials, grid.root).run(log=lambda line: None)
+    assert calls == [c.name for c in grid.cells() if c.kind == "trials"]
+    calls.clear()
+    Grid(dataclasses.replace(more_trials, n_demos=3), grid.root).run(log=lambda line: None)
+    assert calls == [c.name for c in grid.cells() if c.kind != "trials" or c.method != "expert"]
+
+
+def test_an_interrupted_grid_continues_where_it_stopped(fake, monkeypatch):
+    grid, calls = fake
+    for name in ("trials_expert", "trials_blind", "trials_fmt_seed0"):
+        (grid.task_dir("gear_assembly") / "done" / f"{name}.json").unlink()
+
+    def power_cut(self, cell):
+        if cell.method == "blind":
+            raise RuntimeError("power cut")
+        calls.append(cell.name)
+        return "ok"
+
+    monkeypatch.setattr(Grid, "_run_cell", power_cut)
+    with pytest.raises(RuntimeError, match="power cut"):
+        grid.run(log=lambda line: None)
+    assert calls == ["gear_assembly/trials/expert"]  # finished before the cut, kept
+    monkeypatch.setattr(Grid, "_run_cell", lambda self, cell: calls.append(cell.name) or "ok")
+    calls.clear()
+    grid.run(log=lambda line: None)
+    assert calls == ["gear_assembly/trials/blind", "gear_assembly/trials/fmt_seed0"]
+
+
+def test_only_runs_the_cells_asked_for_and_what_they_need(fake):
+    grid, calls = fake
+    for name in ("demos", "trials_expert"):
+        (grid.task_dir("gear_assembly") / "done" / f"{name}.json").unlink()
+    grid.run(only="trials/expert", log=lambda line: None)
+    assert calls == ["gear_assembly/trials/expert"]  # the expert needs no demonstrations
+    calls.clear()
+    grid.run(only="train/fmt_seed0", log=lambda line: None)
+    assert calls == ["gear_assembly/demos", "gear_assembly/train/rgb_only_seed0", "gear_assembly/train/fmt_seed0"]
+
+
+def test_progress_estimates_from_the_finished_cells(fake):
+    grid, _ = fake
+    rates = grid.seconds_per_unit()
+    assert set(rates) == {"demo", "blind_trial", "encoder_window", "head_window", "trial"}
+    assert all(0 <= r < 1e-2 for r in rates.values())  # the instant fake cells, not the priors
+    lines = []
+    (grid.task_dir("gear_assembly") / "done" / "trials_expert.json").unlink()
+    grid.run(log=lines.append)
+    assert lines[0].startswith("[1/1] gear_assembly/trials/expert (about 0 min; 0.0 h left")
+
+
+def test_a_broken_marker_is_named(fake):
+    grid, _ = fake
+    marker = grid.task_dir("gear_assembly") / "done" / "blind.json"
+    marker.write_text(marker.read_text()[:10])
+    with pytest.raises(ValueError, match="blind.json"):
+        grid.status()
