@@ -181,6 +181,14 @@ def _grid(args) -> None:
         return
     grid.run(only=args.only)
     paths = grid.write_tables()
+    import io
+
+    from .files import write_bytes_atomic
+    from .viz import plot_grid_tables
+
+    png = io.BytesIO()
+    plot_grid_tables(grid.tables()).savefig(png, format="png", dpi=100)
+    write_bytes_atomic(grid.root / "grid.png", png.getvalue())
     for name, table in grid.tables().items():
         if len(table):
             print(f"\n{name} ({Path(paths[name]).name}):")

@@ -8,7 +8,7 @@ import matplotlib.pyplot as plt
 import mujoco
 import numpy as np
 
-__all__ = ["render_cameras", "show_images", "plot_compensation", "draw_tracking", "frames_html"]
+__all__ = ["render_cameras", "show_images", "plot_compensation", "draw_tracking", "frames_html", "plot_grid_tables"]
 
 _AXIS_COLORS = ("tab:red", "tab:green", "tab:blue")
 
@@ -132,3 +132,65 @@ def frames_html(frames: dict[str, np.ndarray], *, scale_m: float = 0.05, boxes: 
         if server is not None:
             server.kill()
             server.wait()
+
+
+def plot_grid_tables(tables: dict):
+    """Table I, Fig. 7 and Fig. 8 of an experiment grid (``Grid.tables()``: DataFrames with
+    ``task``, ``method``, ``success_rate``, ``ci95_low``, ``ci95_high``; Fig. 8's with
+    ``ft_rate_hz``) as one figure of three panels, each rate with its Wilson 95 % interval, the
+    paper's real-robot numbers beside them (black squares). Returns the figure."""
+    from .paper import FIG_8_GEAR_SUCCESS_BY_RATE_HZ, TABLE_I
+
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.2), gridspec_kw={"width_ratios": [1.6, 1, 1]})
+
+    def bars(ax, table, group: str, members: str) -> dict[str, float]:
+        """Grouped bars; the offset of each member's bar from its group's centre."""
+        groups = list(dict.fromkeys(table[group]))
+        names = list(dict.fromkeys(table[members]))
+        width = 0.8 / max(len(names), 1)
+        offsets = {name: (j - (len(names) - 1) / 2) * width for j, name in enumerate(names)}
+        for j, name in enumerate(names):
+            rows = table[table[members] == name].set_index(group).reindex(groups)
+            x = np.arange(len(groups)) + offsets[name]
+            rate = rows["success_rate"].to_numpy(float)
+            err = [rate - rows["ci95_low"].to_numpy(float), rows["ci95_high"].to_numpy(float) - rate]
+            ax.bar(x, rate, width, yerr=err, capsize=3, color=f"C{j}", label=name)
+        ax.set_xticks(range(len(groups)), groups, rotation=10)
+        ax.set_ylim(0, 1.05)
+        ax.set_ylabel("success rate (95 % CI)")
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7)
+        return offsets
+
+    table_i = tables["table_i"]
+    if len(table_i):
+        offsets = bars(axes[0], table_i, "task", "method")
+        for k, task in enumerate(dict.fromkeys(table_i["task"])):
+            for variant, value in TABLE_I.get(task, {}).items():
+                # Over the bar of the variant's first training seed.
+                name = next((m for m in offsets if m.startswith(f"{variant}_seed")), None)
+                if name is not None:
+                    axes[0].plot(k + offsets[name], value, "ks", ms=6)
+    axes[0].set_title("Table I (black: the paper's FMT and RGB-only)")
+    if len(tables["fig_7"]):
+        bars(axes[1], tables["fig_7"], "task", "method")
+    axes[1].set_title("Fig. 7: ablations")
+    fig_8 = tables["fig_8"]
+    for j, task in enumerate(dict.fromkeys(fig_8["task"]) if len(fig_8) else ()):
+        rows = fig_8[fig_8["task"] == task].sort_values("ft_rate_hz")
+        rate = rows["success_rate"].to_numpy(float)
+        axes[2].errorbar(rows["ft_rate_hz"], rate, yerr=[rate - rows["ci95_low"].to_numpy(float),
+                                                         rows["ci95_high"].to_numpy(float) - rate],
+                         fmt="o-", capsize=3, color=f"C{j}", label=task)
+    axes[2].plot(list(FIG_8_GEAR_SUCCESS_BY_RATE_HZ), list(FIG_8_GEAR_SUCCESS_BY_RATE_HZ.values()), "ks",
+                 label="paper, gear assembly")
+    axes[2].set_xscale("log")
+    axes[2].set_xticks([30, 60, 120, 200], ["30", "60", "120", "200"])
+    axes[2].xaxis.set_minor_formatter(plt.NullFormatter())
+    axes[2].set_xlabel("F/T rate [Hz]")
+    axes[2].set_ylim(0, 1.05)
+    axes[2].grid(alpha=0.3)
+    axes[2].legend(fontsize=7)
+    axes[2].set_title("Fig. 8: F/T rate")
+    fig.tight_layout()
+    return fig

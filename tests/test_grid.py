@@ -76,6 +76,14 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
     assert 0 <= reference.loc["rgb_only_seed0", "mcnemar_p_vs_fmt"] <= 1
     paths = grid.write_tables()
     assert sorted(p.name for p in paths.values()) == ["fig_7.csv", "fig_8.csv", "table_i.csv"]
+    from manipforce_lite.viz import plot_grid_tables
+
+    figure = plot_grid_tables(tables)
+    table_ax, fig7_ax, fig8_ax = figure.axes
+    assert len(table_ax.patches) == 5 and len(fig7_ax.patches) == 2  # one bar per method (one task)
+    heights = sorted(p.get_height() for p in table_ax.patches)
+    assert heights == sorted(tables["table_i"]["success_rate"])
+    assert [t.get_text() for t in table_ax.get_xticklabels()] == ["gear_assembly"]
     # The policies trained on the frozen encoder hold the RGB-only run's encoder.
     from manipforce_lite.model import load_policy
 
