@@ -47,7 +47,6 @@ __all__ = ["BlindSearchSizes", "GridSpec", "Cell", "Grid", "GRID_KINDS", "RATE_V
 GRID_KINDS = ("demos", "blind", "train", "trials")
 # Fig. 8's variants and their F/T rates; FMT itself is the 200 Hz point.
 RATE_VARIANTS_HZ = {"ft_30hz": 30.0, "ft_60hz": 60.0, "ft_120hz": 120.0, "fmt": 200.0}
-FMT_REFERENCE = "fmt_seed0"  # the policy every contrast of a task is paired with
 
 
 @dataclass(frozen=True)
