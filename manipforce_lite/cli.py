@@ -179,17 +179,18 @@ def _grid(args) -> None:
         print(f"{len(status) - len(left)} of {len(status)} cells done; about "
               f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
         return
-    grid.run(only=args.only)
-    paths = grid.write_tables()
     import io
 
     from .files import write_bytes_atomic
     from .viz import plot_grid_tables
 
+    grid.run(only=args.only)
+    tables = grid.tables()
+    paths = grid.write_tables(tables=tables)
     png = io.BytesIO()
-    plot_grid_tables(grid.tables()).savefig(png, format="png", dpi=100)
+    plot_grid_tables(tables).savefig(png, format="png", dpi=100)
     write_bytes_atomic(grid.root / "grid.png", png.getvalue())
-    for name, table in grid.tables().items():
+    for name, table in tables.items():
         if len(table):
             print(f"\n{name} ({Path(paths[name]).name}):")
             print(table.drop(columns=["damage"]).to_string(index=False, float_format=lambda v: f"{v:.3g}"))

@@ -42,9 +42,8 @@ from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS
 from .files import write_bytes_atomic, write_json_atomic
 from .train import TrainSpec
 
-__all__ = ["BlindSearchSizes", "GridSpec", "Cell", "Grid", "GRID_KINDS", "RATE_VARIANTS_HZ"]
+__all__ = ["BlindSearchSizes", "GridSpec", "Cell", "Grid", "RATE_VARIANTS_HZ"]
 
-GRID_KINDS = ("demos", "blind", "train", "trials")
 # Fig. 8's variants and their F/T rates; FMT itself is the 200 Hz point.
 RATE_VARIANTS_HZ = {"ft_30hz": 30.0, "ft_60hz": 60.0, "ft_120hz": 120.0, "fmt": 200.0}
 
@@ -147,7 +146,7 @@ class GridSpec:
 
 @dataclass(frozen=True)
 class Cell:
-    """One piece of the grid: ``kind`` (GRID_KINDS) on ``task``; ``method`` names the policy of
+    """One piece of the grid: ``kind`` (demos, blind, train or trials) on ``task``; ``method`` names the policy of
     a train or trials cell (``<variant>_seed<k>``, or ``blind`` / ``expert`` for trials)."""
 
     kind: str
@@ -236,13 +235,11 @@ class Grid:
         return json.loads(json.dumps({"cell": cell.name, **own, "needs": stamps}))
 
     def _model_overrides(self, cell: Cell) -> dict:
-        from .sim.tasks import get_task
-        from .variants import VARIANTS, image_size_overrides
+        """The FMTConfig overrides of a train cell: the task's (:func:`~manipforce_lite.variants.task_model`)
+        and, but for RGB-only end to end, the lighter head."""
+        from .variants import task_model
 
-        overrides = image_size_overrides(self.spec.wrist_px)
-        window_s = get_task(cell.task).ft_window_s
-        if window_s is not None and VARIANTS[cell.variant].get("use_ft", True):
-            overrides["ft_window_s"] = window_s
+        overrides = task_model(self.spec.wrist_px, cell.task)
         if cell.variant != "rgb_only":
             overrides.update(dropout=self.spec.head_dropout, decoder_layers=self.spec.head_decoder_layers)
         return overrides
@@ -454,11 +451,11 @@ class Grid:
                     rows[table].append(row)
         return {name: pd.DataFrame(r) for name, r in rows.items()}
 
-    def write_tables(self, out_dir: str | Path | None = None) -> dict[str, Path]:
-        """The three tables as CSVs (``table_i.csv``, ``fig_7.csv``, ``fig_8.csv``) in ``out_dir``
-        (default: the grid's root); their paths."""
+    def write_tables(self, out_dir: str | Path | None = None, tables: dict | None = None) -> dict[str, Path]:
+        """The three tables (``tables``, default :meth:`tables`) as CSVs (``table_i.csv``,
+        ``fig_7.csv``, ``fig_8.csv``) in ``out_dir`` (default: the grid's root); their paths."""
         out = Path(out_dir) if out_dir is not None else self.root
         paths = {}
-        for name, table in self.tables().items():
+        for name, table in (tables if tables is not None else self.tables()).items():
             paths[name] = write_bytes_atomic(out / f"{name}.csv", table.to_csv(index=False).encode())
         return paths

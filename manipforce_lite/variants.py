@@ -16,7 +16,7 @@ from .train import TrainSpec, checkpoint_key, run_key, train
 from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
 
 __all__ = ["VARIANTS", "ACTION_SOURCES", "TABLE_I_VARIANTS", "TrainingRun", "table_i_runs", "variant_config",
-           "load_episodes", "image_size_overrides", "profile_model", "profile_train_spec", "train_variant"]
+           "load_episodes", "image_size_overrides", "task_model", "profile_model", "profile_train_spec", "train_variant"]
 
 # Switches on FMTConfig: Table I (fmt, rgb_only, and the rgb_proprio check), Fig. 7 (the ablations),
 # Fig. 8 (the F/T rates).
@@ -83,15 +83,21 @@ def image_size_overrides(image_px: int, preset: str = "lite") -> dict:
     return {"image_px": image_px, "lite_grid": max(image_px // 16, 1)} if preset == "lite" else {"image_px": image_px}
 
 
-def profile_model(profile, task: str | None = None) -> dict:
-    """FMTConfig overrides for a profile's policies of ``task`` (a name; None: gear assembly's):
-    the lite model sees the wrist images at the size they were recorded (``DemoSizes.wrist_px``)
-    and the F/T window is the task's (``Task.ft_window_s``; None: the paper's)."""
+def task_model(wrist_px: int, task: str | None = None) -> dict:
+    """FMTConfig overrides for policies of ``task`` (a name; None: gear assembly's) on wrist
+    images of ``wrist_px``: the lite model's token grid for that size, and the task's F/T window
+    (``Task.ft_window_s``; None: the paper's)."""
     from .sim.tasks import get_task
 
-    overrides = image_size_overrides(profile.demos.wrist_px)
+    overrides = image_size_overrides(wrist_px)
     window_s = get_task(task).ft_window_s if task is not None else None
     return overrides if window_s is None else {**overrides, "ft_window_s": window_s}
+
+
+def profile_model(profile, task: str | None = None) -> dict:
+    """:func:`task_model` for a profile's policies: the wrist images at the size they were
+    recorded (``DemoSizes.wrist_px``)."""
+    return task_model(profile.demos.wrist_px, task)
 
 
 def profile_train_spec(profile, ablation: bool = False) -> TrainSpec:
