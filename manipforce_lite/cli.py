@@ -93,6 +93,10 @@ def main(argv: list[str] | None = None) -> int:
                                           "of cells: demonstrations, blind search, trainings, trials; rerun to continue")
     gr.add_argument("--profile", default="quick", choices=sorted(PROFILES))
     gr.add_argument("--root", default=None, help="default: runs/grid/<profile>/")
+    gr.add_argument("--results", default=None, help="where each finished cell's summary goes, and where cells count "
+                                                    "as done from (default: data/results/<profile>/; 'none': nowhere)")
+    gr.add_argument("--hours", type=float, default=None, help="start no cell that would end past this many hours; "
+                                                             "run again to continue")
     gr.add_argument("--only", default=None, help="run only the cells whose name contains this (and what they need), "
                                                  "e.g. 'gear_assembly/' or 'trials'")
     gr.add_argument("--status", action="store_true", help="list the cells, done or not, and the time left; run nothing")
@@ -164,19 +168,26 @@ def _train(args) -> None:
 
 
 def _grid(args) -> None:
+    import shlex
     from pathlib import Path
 
     from .config import get_profile, repo_root
     from .grid import Grid, GridSpec
 
-    grid = Grid(GridSpec.from_profile(get_profile(args.profile)), args.root or repo_root() / "runs" / "grid" / args.profile)
+    results = None if args.results == "none" else \
+        Path(args.results) if args.results else repo_root() / "data" / "results" / args.profile
+    options = {"--profile": args.profile, "--root": args.root, "--results": args.results, "--only": args.only,
+               "--hours": args.hours}
+    command = shlex.join(["manipforce-lite", "grid", *(f"{k}={v}" for k, v in options.items() if v is not None)])
+    grid = Grid(GridSpec.from_profile(get_profile(args.profile)), args.root or repo_root() / "runs" / "grid" / args.profile,
+                results_dir=results, about={"profile": args.profile, "command": command})
     if args.status:
         status = grid.status()
         rates = grid.seconds_per_unit()
         for cell, done in status:
             print(f"{'done' if done else '    '}  {cell.name}")
         left = grid.pending(args.only)
-        print(f"{len(status) - len(left)} of {len(status)} cells done; about "
+        print(f"{sum(done for _, done in status)} of {len(status)} cells done; about "
               f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
         return
     import io
@@ -184,15 +195,15 @@ def _grid(args) -> None:
     from .files import write_bytes_atomic
     from .viz import plot_grid_tables
 
-    grid.run(only=args.only)
+    grid.run(only=args.only, budget_s=None if args.hours is None else args.hours * 3600)
     tables = grid.tables()
     paths = grid.write_tables(tables=tables)
     png = io.BytesIO()
     plot_grid_tables(tables).savefig(png, format="png", dpi=100)
-    write_bytes_atomic(grid.root / "grid.png", png.getvalue())
+    write_bytes_atomic(Path(paths["table_i"]).parent / "grid.png", png.getvalue())
     for name, table in tables.items():
         if len(table):
-            print(f"\n{name} ({Path(paths[name]).name}):")
+            print(f"\n{name} ({paths[name]}):")
             print(table.drop(columns=["damage"]).to_string(index=False, float_format=lambda v: f"{v:.3g}"))
 
 

@@ -93,9 +93,10 @@ class TrainSizes:
         warmup_steps: linear warm-up before the cosine decay.
         n_training_seeds: how many times FMT and RGB-only are trained, from different seeds, so
             their spread across training runs can be reported (1: no spread).
-        head_steps, head_batch_size: the experiment grid's policies other than RGB-only, trained
-            on the frozen image encoder of an RGB-only run (its features cached): the fusion, the
-            F/T encoder and a lighter head only (``manipforce_lite.grid``).
+        head_steps, head_batch_size: the experiment grid's policies (RGB-only among them), each
+            trained on the frozen image encoder of the task's one end-to-end RGB-only run of
+            ``steps`` at ``batch_size`` (its features cached): the fusion, the F/T encoder and a
+            lighter head only (``manipforce_lite.grid``).
     """
 
     steps: int
@@ -184,14 +185,16 @@ PROFILES: dict[str, Profile] = {
                      training=TrainSizes(steps=4000, ablation_steps=0, batch_size=32, lr=3e-4, warmup_steps=200),
                      evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, n_diagnostic_trials=20, max_duration_s=12.0),
                      ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
+    # The whole grid in about 4 hours on 2 cores: quick's sizes on every task, FMT and RGB-only from three
+    # training seeds (their spread), which is what a CPU affords; the paper's 100 demonstrations and
+    # 8000-step end-to-end runs of every variant would take days here.
     "full": Profile("full", seed=0,
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),
                     tracking=TrackingSizes(n_calibration_views=60, duration_s=40.0, n_waypoints=24),
-                    demos=DemoSizes(n_demos=100, n_success_seeds=200, wrist_px=96),
-                    training=TrainSizes(steps=8000, ablation_steps=8000, batch_size=64, lr=1e-4, warmup_steps=500,
+                    demos=DemoSizes(n_demos=60, n_success_seeds=200, wrist_px=64),
+                    training=TrainSizes(steps=4000, ablation_steps=0, batch_size=32, lr=3e-4, warmup_steps=200,
                                         n_training_seeds=3),
-                    evaluation=EvalSizes(n_trials=40, n_ablation_trials=40, n_diagnostic_trials=40, max_duration_s=15.0,
-                                         n_blind_points=256, n_blind_seeds=32),
+                    evaluation=EvalSizes(n_trials=20, n_ablation_trials=20, n_diagnostic_trials=20, max_duration_s=15.0),
                     tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion"),
                     ablation_tasks=(MAIN_TASK, "open_lid"), rate_tasks=(MAIN_TASK, "open_lid", "lan_plug_insertion")),
 }

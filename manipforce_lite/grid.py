@@ -2,7 +2,7 @@
 
 Table I (each task: FMT, the RGB-only baseline, the ``rgb_proprio`` check, the blind script and
 the privileged expert), the ablations of Fig. 7 (30 Hz F/T, no embeddings, no cross-attention)
-and the F/T-rate study of Fig. 8 (30/60/120/200 Hz) are cells of four kinds, per task:
+and the F/T-rate study of Fig. 8 (30/60/120/200 Hz) are cells of five kinds, per task:
 
 =========  =========================================================  ==========================
 kind       what it does                                               what it writes
@@ -10,11 +10,12 @@ kind       what it does                                               what it wr
 demos      records the demonstrations and processes them              ``demos.zarr``, ``train.zarr``
 blind      searches the task's blind script family (development       ``blind.json``, ``blind_search.csv``
            seeds)
-train      trains one policy: ``rgb_only`` end to end (its image       ``<variant>_seed<k>/``
-           encoder is then frozen), every other variant on the
-           frozen encoder of the RGB-only run with the same
-           training seed, from its cached features (the paper
-           freezes DINOv2; :mod:`manipforce_lite.model.feature_cache`)
+encoder    trains RGB-only end to end once; its image encoder is      ``encoder/``
+           then frozen for every policy of the task (the paper
+           freezes DINOv2)
+train      trains one policy (``<variant>_seed<k>``, RGB-only          ``<variant>_seed<k>/``
+           included) on the frozen encoder's cached features
+           (:mod:`manipforce_lite.model.feature_cache`)
 trials     runs one method on the report seeds                        ``trials/<method>.csv``
 =========  =========================================================  ==========================
 
@@ -23,6 +24,16 @@ needs, its run time) is there and its settings match; a cell whose settings or i
 runs again, and so does everything downstream of it. Every output is written atomically (stores
 commit episode by episode, training checkpoints and swaps its policy folder, CSVs are replaced
 whole), so an interrupted grid continues where it stopped: run the same command again.
+
+With a ``results_dir`` (the CLI's default: ``data/results/<profile>/``), each finished cell's
+small summary (its marker, and the blind script, the training history or the trials CSV) is
+copied there as it completes, with a ``manifest.json`` (commit, command, machine, seeds). A
+grid on a fresh machine with those summaries (a checkout where they were committed) counts
+their cells as done and recomputes only what a cell still to run needs: blind scripts and
+trials are restored from the summary, demonstrations and policies are recorded or trained
+again with the same settings and seeds (and keep their stamp, so what was measured on them
+stays valid). ``Grid.run(budget_s=...)`` stops before a cell that would not finish within the
+budget, so a long grid runs in pieces of a few hours.
 
 Every method of a task runs on the same report seeds, so each contrast with FMT is paired
 (McNemar, :func:`manipforce_lite.evaluate.paired_contrast`).
@@ -67,12 +78,15 @@ class GridSpec:
         tasks: the tasks of Table I (every cell kind runs on each).
         ablation_tasks: the tasks of Fig. 7 (a subset of ``tasks``), with ``ablations``.
         rate_tasks: the tasks of Fig. 8 (a subset of ``tasks``), with ``rates`` (FMT is 200 Hz).
-        n_training_seeds: FMT and RGB-only are trained from seeds ``seed`` .. ``seed + n - 1``;
-            the ablations, the rates and ``rgb_proprio`` from ``seed`` only.
+        n_training_seeds: FMT and RGB-only heads are trained from seeds ``seed`` .. ``seed + n - 1``
+            (the seed draws the validation split, the head's weights and its noise), on the same
+            frozen encoder; the ablations, the rates and ``rgb_proprio`` from ``seed`` only.
         n_demos: demonstrations recorded per task (seeds 0 ..), at ``wrist_px``.
-        encoder: the RGB-only runs, end to end.
-        head: every other variant, on a frozen encoder's cached features, with ``head_dropout``
-            and ``head_decoder_layers`` (the lighter head measured in ``benchmarks/bench_train.py``).
+        encoder: the task's one end-to-end RGB-only run (seed ``seed``), whose image encoder every
+            policy of the task keeps frozen.
+        head: every policy (RGB-only included), on the frozen encoder's cached features, with
+            ``head_dropout`` and ``head_decoder_layers`` (the lighter head measured in
+            ``benchmarks/bench_train.py``).
         n_trials: report seeds per method, the same for every method of a task.
         max_duration_s: a trial's time limit.
         blind: the blind search's sizes.
@@ -134,7 +148,8 @@ class GridSpec:
                    seed=profile.seed)
 
     def policies(self, task: str) -> list[tuple[str, int]]:
-        """(variant, training seed) of every policy trained on ``task``, RGB-only runs first."""
+        """(variant, training seed) of every policy trained on ``task`` (each a head on the task's
+        frozen encoder)."""
         seeds = [self.seed + k for k in range(self.n_training_seeds)]
         runs = [("rgb_only", s) for s in seeds] + [("fmt", s) for s in seeds] + [("rgb_proprio", self.seed)]
         extra = (self.ablations if task in self.ablation_tasks else ()) + (self.rates if task in self.rate_tasks else ())
@@ -146,7 +161,7 @@ class GridSpec:
 
 @dataclass(frozen=True)
 class Cell:
-    """One piece of the grid: ``kind`` (demos, blind, train or trials) on ``task``; ``method`` names the policy of
+    """One piece of the grid: ``kind`` (demos, blind, encoder, train or trials) on ``task``; ``method`` names the policy of
     a train or trials cell (``<variant>_seed<k>``, or ``blind`` / ``expert`` for trials)."""
 
     kind: str
@@ -166,22 +181,35 @@ def _method(variant: str, seed: int) -> str:
 
 
 # Seconds per unit of work on 2 CPU cores (a recorded demonstration, a blind trial, a training
-# window end to end or on cached features, a policy's trial), measured on the quick gear store
-# and the transient tasks: the progress line's estimate until the grid has finished cells of its own.
-_PRIOR_S = {"demo": 6.0, "blind_trial": 0.8, "encoder_window": 0.17 / 32,
-            "head_window": 0.11 / 32, "trial": 10.0}
+# window end to end or on cached features, a policy's trial), measured on the quick gear grid:
+# the progress line's estimate until the grid has finished cells of its own.
+_PRIOR_S = {"demo": 2.0, "blind_trial": 0.35, "encoder_window": 0.14 / 32, "head_window": 0.11 / 64, "trial": 2.0}
+
+# The small outputs of each kind of cell (paths under the task's folder) that go to the summary;
+# the kinds whose summary is all they write are restored from it instead of being run again.
+_SUMMARY_FILES = {"demos": (), "blind": ("blind.json", "blind_search.csv"), "encoder": ("encoder/history.json",),
+                  "train": ("{method}/history.json",), "trials": ("trials/{method}.csv",)}
+_RESTORABLE = ("blind", "trials")
 
 
 class Grid:
     """The cells of ``spec`` under ``root`` (one folder per task), their state and their run.
 
-    >>> grid = Grid(spec, "runs/grid/quick")      # doctest: +SKIP
-    >>> grid.run()                                 # doctest: +SKIP
-    >>> grid.tables()["table_i"]                   # doctest: +SKIP
+    ``results_dir``: where each finished cell's summary goes (see the module's docstring), and
+    where cells count as done from when their outputs are not under ``root``; ``about``: what
+    the manifest there says of the run besides its commit and machine (e.g. the profile and
+    the command).
+
+    >>> grid = Grid(spec, "runs/grid/quick", results_dir="data/results/quick")  # doctest: +SKIP
+    >>> grid.run(budget_s=2.5 * 3600)                                             # doctest: +SKIP
+    >>> grid.tables()["table_i"]                                                  # doctest: +SKIP
     """
 
-    def __init__(self, spec: GridSpec, root: str | Path):
+    def __init__(self, spec: GridSpec, root: str | Path, results_dir: str | Path | None = None,
+                 about: dict | None = None):
         self.spec, self.root = spec, Path(root)
+        self.results_dir = Path(results_dir) if results_dir is not None else None
+        self.about = dict(about or {})
 
     # --- the plan ---
     def cells(self) -> list[Cell]:
@@ -190,13 +218,12 @@ class Grid:
         for task in self.spec.tasks:
             demos = Cell("demos", task)
             blind = Cell("blind", task, needs=(demos.name,))
-            cells += [demos, blind]
+            encoder = Cell("encoder", task, variant="rgb_only", training_seed=self.spec.seed, needs=(demos.name,))
+            cells += [demos, blind, encoder]
             trained = {}
             for variant, seed in self.spec.policies(task):
-                method = _method(variant, seed)
-                encoder = () if variant == "rgb_only" else (trained[_method("rgb_only", seed)],)
-                cell = Cell("train", task, method, variant, seed, needs=(demos.name, *encoder))
-                trained[method] = cell.name
+                cell = Cell("train", task, _method(variant, seed), variant, seed, needs=(demos.name, encoder.name))
+                trained[cell.method] = cell.name
                 cells.append(cell)
             cells.append(Cell("trials", task, "expert", needs=()))
             cells.append(Cell("trials", task, "blind", needs=(demos.name, blind.name)))
@@ -209,10 +236,11 @@ class Grid:
     def trials_path(self, task: str, method: str) -> Path:
         return self.task_dir(task) / "trials" / f"{method}.csv"
 
-    def _marker(self, name: str) -> Path:
-        """The marker of the cell called ``name`` (``task/kind[/method]``)."""
+    @staticmethod
+    def _marker_name(name: str) -> str:
+        """The marker file of the cell called ``name`` (``task/kind[/method]``), under its task."""
         task, *rest = name.split("/")
-        return self.task_dir(task) / "done" / f"{'_'.join(rest)}.json"
+        return f"{task}/done/{'_'.join(rest)}.json"
 
     def settings(self, cell: Cell) -> dict:
         """What a cell's result depends on: its own sizes and the stamps of the cells it needs."""
@@ -221,8 +249,8 @@ class Grid:
             own = {"n_demos": s.n_demos, "wrist_px": s.wrist_px}
         elif cell.kind == "blind":
             own = {**dataclasses.asdict(s.blind), "max_duration_s": s.max_duration_s, "seed": s.seed}
-        elif cell.kind == "train":
-            train = s.encoder if cell.variant == "rgb_only" else s.head
+        elif cell.kind in ("encoder", "train"):
+            train = s.encoder if cell.kind == "encoder" else s.head
             own = {"variant": cell.variant, "train": dataclasses.asdict(dataclasses.replace(train, seed=cell.training_seed)),
                    **self._model_overrides(cell)}
         else:
@@ -235,17 +263,16 @@ class Grid:
         return json.loads(json.dumps({"cell": cell.name, **own, "needs": stamps}))
 
     def _model_overrides(self, cell: Cell) -> dict:
-        """The FMTConfig overrides of a train cell: the task's (:func:`~manipforce_lite.variants.task_model`)
-        and, but for RGB-only end to end, the lighter head."""
+        """The FMTConfig overrides of an encoder or train cell: the task's
+        (:func:`~manipforce_lite.variants.task_model`) and, for the heads, the lighter head."""
         from .variants import task_model
 
         overrides = task_model(self.spec.wrist_px, cell.task)
-        if cell.variant != "rgb_only":
+        if cell.kind == "train":
             overrides.update(dropout=self.spec.head_dropout, decoder_layers=self.spec.head_decoder_layers)
         return overrides
 
-    def _read_marker(self, name: str) -> dict | None:
-        path = self._marker(name)
+    def _read(self, path: Path, name: str) -> dict | None:
         if not path.exists():
             return None
         try:
@@ -253,19 +280,38 @@ class Grid:
         except json.JSONDecodeError as error:
             raise ValueError(f"{path}: unreadable marker of cell {name} ({error}); delete it to rerun the cell") from None
 
+    def _local_marker(self, name: str) -> dict | None:
+        return self._read(self.root / self._marker_name(name), name)
+
+    def _summary_marker(self, name: str) -> dict | None:
+        return None if self.results_dir is None else self._read(self.results_dir / self._marker_name(name), name)
+
+    def _read_marker(self, name: str) -> dict | None:
+        """The marker that counts: the summary's where there is one (what was measured), else the local one."""
+        return self._summary_marker(name) or self._local_marker(name)
+
     def is_done(self, cell: Cell) -> bool:
+        """Whether the cell's result, with its current settings, is there (under ``root`` or summarized)."""
         marker = self._read_marker(cell.name)
         return marker is not None and marker["settings"] == self.settings(cell)
+
+    def is_local(self, cell: Cell) -> bool:
+        """Whether the cell's outputs, with its current settings, are under ``root`` (what a cell that needs it reads)."""
+        local, summary = self._local_marker(cell.name), self._summary_marker(cell.name)
+        return local is not None and local["settings"] == self.settings(cell) and \
+            (summary is None or summary["stamp"] == local["stamp"])
 
     def status(self) -> list[tuple[Cell, bool]]:
         """(cell, done) for every cell, in plan order."""
         return [(cell, self.is_done(cell)) for cell in self.cells()]
 
     # --- running ---
-    def pending(self, only: str | None = None) -> list[Cell]:
-        """The cells a :meth:`run` would run, in plan order: those whose name contains ``only``
-        (all without it) and what they need, transitively; of those, the ones not done and the
-        ones downstream of a cell that will run (its new result changes their inputs)."""
+    def _plan(self, only: str | None = None) -> list[tuple[Cell, bool]]:
+        """(cell, fresh) for each cell a :meth:`run` would run, in plan order. Fresh cells are
+        those whose name contains ``only`` (all without it) or that they need, transitively,
+        and are not done, and those downstream of a fresh cell (its new result changes their
+        inputs). The others rebuild, under ``root``, the outputs of a done cell that a fresh
+        cell reads, keeping its stamp."""
         cells = self.cells()
         by_name = {c.name: c for c in cells}
         wanted = {c.name for c in cells if only is None or only in c.name}
@@ -275,35 +321,110 @@ class Grid:
                 if need not in wanted:
                     wanted.add(need)
                     stack.append(need)
-        pending: list[Cell] = []
-        will_run: set[str] = set()
+        fresh: set[str] = set()
         for cell in cells:
-            if cell.name in wanted and (not self.is_done(cell) or will_run.intersection(cell.needs)):
-                pending.append(cell)
-                will_run.add(cell.name)
-        return pending
+            if cell.name in wanted and (not self.is_done(cell) or fresh.intersection(cell.needs)):
+                fresh.add(cell.name)
+        rebuild: set[str] = set()
+        stack = [need for name in fresh for need in by_name[name].needs]
+        while stack:
+            name = stack.pop()
+            if name in fresh or name in rebuild or self.is_local(by_name[name]):
+                continue
+            rebuild.add(name)
+            stack.extend(by_name[name].needs)
+        return [(c, c.name in fresh) for c in cells if c.name in fresh or c.name in rebuild]
 
-    def run(self, only: str | None = None, log: Callable[[str], None] = print) -> list[Cell]:
-        """Run the :meth:`pending` cells; returns them. Each finished cell's marker is written at
-        once, so an interruption loses at most the cell that was running (and not its training
-        checkpoints)."""
-        todo = self.pending(only)
+    def pending(self, only: str | None = None) -> list[Cell]:
+        """The cells a :meth:`run` would run, in plan order (see :meth:`_plan`)."""
+        return [cell for cell, _ in self._plan(only)]
+
+    def run(self, only: str | None = None, log: Callable[[str], None] = print,
+            budget_s: float | None = None) -> list[Cell]:
+        """Run the :meth:`pending` cells; returns those that ran. Each finished cell's marker is
+        written at once (and its summary, with a ``results_dir``), so an interruption loses at
+        most the cell that was running (and not its training checkpoints). With ``budget_s``, a
+        cell whose estimate would end past the budget is not started (the first always is)."""
+        todo = self._plan(only)
         ran = []
-        for k, cell in enumerate(todo):
+        started_run = time.perf_counter()
+        for k, (cell, fresh) in enumerate(todo):
             rates = self.seconds_per_unit()
-            left_s = sum(self.estimate_s(c, rates) for c in todo[k:])
-            log(f"[{k + 1}/{len(todo)}] {cell.name} (about {self.estimate_s(cell, rates) / 60:.0f} min; "
-                f"{left_s / 3600:.1f} h left with it)")
+            cost = lambda c, f: 0.0 if not f and c.kind in _RESTORABLE else self.estimate_s(c, rates)  # noqa: E731
+            estimate_s = cost(cell, fresh)
+            if budget_s is not None and ran and time.perf_counter() - started_run + estimate_s > budget_s:
+                log(f"stopping before {cell.name}: about {estimate_s / 60:.0f} min would pass the budget of "
+                    f"{budget_s / 3600:.1f} h; run again to continue")
+                break
+            left_s = sum(cost(c, f) for c, f in todo[k:])
+            how = "" if fresh else ", rebuilt from its summary's settings"
+            log(f"[{k + 1}/{len(todo)}] {cell.name} (about {estimate_s / 60:.0f} min; "
+                f"{left_s / 3600:.1f} h left with it{how})")
             settings = self.settings(cell)
+            if not fresh and cell.kind in _RESTORABLE:
+                self._restore(cell)
+                log("    restored from the summary")
+                ran.append(cell)
+                continue
             started = time.perf_counter()
             detail = self._run_cell(cell)
             seconds = time.perf_counter() - started
             units, unit = self._work(cell)
-            write_json_atomic(self._marker(cell.name), {"settings": settings, "seconds": seconds, "stamp": time.time_ns(),
-                                                   "work": {"units": units, "unit": unit}, "result": detail})
+            stamp = time.time_ns() if fresh else self._summary_marker(cell.name)["stamp"]
+            marker = {"settings": settings, "seconds": seconds, "stamp": stamp,
+                      "work": {"units": units, "unit": unit}, "result": detail}
+            write_json_atomic(self.root / self._marker_name(cell.name), marker)
+            if fresh:
+                self._summarize(cell, marker)
             log(f"    done in {seconds:.0f} s: {detail}")
             ran.append(cell)
         return ran
+
+    def _summary_files(self, cell: Cell) -> list[str]:
+        return [f"{cell.task}/{f.format(method=cell.method)}" for f in _SUMMARY_FILES[cell.kind]]
+
+    def _summarize(self, cell: Cell, marker: dict) -> None:
+        """Copy a finished cell's small outputs and marker to ``results_dir`` (the marker last:
+        a summary counts only once its files are there) and update the manifest."""
+        if self.results_dir is None:
+            return
+        for name in self._summary_files(cell):
+            write_bytes_atomic(self.results_dir / name, (self.root / name).read_bytes())
+        write_json_atomic(self.results_dir / self._marker_name(cell.name), marker)
+        self._write_manifest()
+
+    def _restore(self, cell: Cell) -> None:
+        for name in self._summary_files(cell):
+            write_bytes_atomic(self.root / name, (self.results_dir / name).read_bytes())
+        write_json_atomic(self.root / self._marker_name(cell.name), self._summary_marker(cell.name))
+
+    def _write_manifest(self) -> None:
+        """``results_dir/manifest.json``: the commit, the machine, the grid's sizes and seeds, and
+        each summarized cell's run time and result."""
+        import os
+        import platform
+        import subprocess
+
+        import torch
+
+        try:
+            commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                                    cwd=Path(__file__).parent).stdout.strip()
+        except (OSError, subprocess.CalledProcessError):
+            commit = None
+        cells = {}
+        for cell in self.cells():
+            marker = self._summary_marker(cell.name)
+            if marker is not None:
+                cells[cell.name] = {"seconds": round(marker["seconds"], 1), "result": marker["result"]}
+        report = self.spec.report_seeds()
+        blind = DEVELOPMENT_SEEDS.seeds(self.spec.blind.n_seeds, offset=1000)
+        write_json_atomic(self.results_dir / "manifest.json", {
+            **self.about, "commit": commit,
+            "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
+                        "cpu_count": os.cpu_count(), "python": platform.python_version(), "torch": torch.__version__},
+            "report_seeds": [report[0], report[-1]], "blind_search_seeds": [blind[0], blind[-1]],
+            "spec": json.loads(json.dumps(dataclasses.asdict(self.spec))), "cells": cells})
 
     def seconds_per_unit(self) -> dict[str, float]:
         """Seconds per unit of work (a demonstration, a trial, a training window) of the finished
@@ -317,7 +438,7 @@ class Grid:
                 for unit, prior in _PRIOR_S.items()}
 
     def estimate_s(self, cell: Cell, rates: dict[str, float] | None = None) -> float:
-        """A cell's expected run time (s): its work times :meth:`seconds_per_unit`."""
+        """A cell's expected run time (s): its work times :meth:`seconds_per_unit` (none to restore a summary)."""
         units, unit = self._work(cell)
         return units * (rates or self.seconds_per_unit())[unit]
 
@@ -327,9 +448,10 @@ class Grid:
             return s.n_demos, "demo"
         if cell.kind == "blind":
             return s.blind.n_points * s.blind.first_seeds + s.blind.keep * s.blind.n_seeds, "blind_trial"
+        if cell.kind == "encoder":
+            return s.encoder.steps * s.encoder.batch_size, "encoder_window"
         if cell.kind == "train":
-            train, prior = (s.encoder, "encoder_window") if cell.variant == "rgb_only" else (s.head, "head_window")
-            return train.steps * train.batch_size, prior
+            return s.head.steps * s.head.batch_size, "head_window"
         return s.n_trials, "trial"
 
     def _run_cell(self, cell: Cell) -> str:
@@ -379,17 +501,21 @@ class Grid:
         kept = table.dropna(subset=["successes"])
         return f"best {int(kept['successes'].max())}/{b.n_seeds} development seeds"
 
-    def _run_train(self, cell: Cell) -> str:
+    def _train(self, cell: Cell, folder: Path, train: TrainSpec, encoder: Path | None) -> str:
         from .variants import train_variant
 
-        train = self.spec.encoder if cell.variant == "rgb_only" else self.spec.head
-        encoder = None if cell.variant == "rgb_only" else self.task_dir(cell.task) / _method("rgb_only", cell.training_seed) / "policy"
-        overrides = self._model_overrides(cell)
-        _, history = train_variant(self._store(cell.task), cell.variant, self.task_dir(cell.task) / cell.method,
+        _, history = train_variant(self._store(cell.task), cell.variant, folder,
                                    dataclasses.replace(train, seed=cell.training_seed), fresh_if_changed=True,
-                                   progress=False, image_encoder_from=encoder, **overrides)
+                                   progress=False, image_encoder_from=encoder, **self._model_overrides(cell))
         val = history["val_loss"][-1] if history["val_loss"] else None
         return f"{len(history['loss'])} steps, {history['seconds']:.0f} s" + (f", validation loss {val:.4f}" if val else "")
+
+    def _run_encoder(self, cell: Cell) -> str:
+        return self._train(cell, self.task_dir(cell.task) / "encoder", self.spec.encoder, None)
+
+    def _run_train(self, cell: Cell) -> str:
+        folder = self.task_dir(cell.task)
+        return self._train(cell, folder / cell.method, self.spec.head, folder / "encoder" / "policy")
 
     def _run_trials(self, cell: Cell) -> str:
         from .baselines import blind_policy, load_blind_script
@@ -411,11 +537,14 @@ class Grid:
 
     # --- results ---
     def trials(self, task: str, method: str):
-        """The trials table of a finished trials cell (None if it has not run)."""
+        """The trials table of a finished trials cell, from the summary or else ``root`` (None if it has not run)."""
         import pandas as pd
 
-        path = self.trials_path(task, method)
-        return pd.read_csv(path) if path.exists() else None
+        name = Path(task) / "trials" / f"{method}.csv"
+        for folder in (self.results_dir, self.root):
+            if folder is not None and (folder / name).exists():
+                return pd.read_csv(folder / name)
+        return None
 
     def tables(self) -> dict:
         """Table I, Fig. 7 and Fig. 8 from the trials CSVs there are (pandas DataFrames): one row
@@ -453,8 +582,9 @@ class Grid:
 
     def write_tables(self, out_dir: str | Path | None = None, tables: dict | None = None) -> dict[str, Path]:
         """The three tables (``tables``, default :meth:`tables`) as CSVs (``table_i.csv``,
-        ``fig_7.csv``, ``fig_8.csv``) in ``out_dir`` (default: the grid's root); their paths."""
-        out = Path(out_dir) if out_dir is not None else self.root
+        ``fig_7.csv``, ``fig_8.csv``) in ``out_dir`` (default: ``results_dir``, else the grid's
+        root); their paths."""
+        out = Path(out_dir) if out_dir is not None else (self.results_dir or self.root)
         paths = {}
         for name, table in (tables if tables is not None else self.tables()).items():
             paths[name] = write_bytes_atomic(out / f"{name}.csv", table.to_csv(index=False).encode())

@@ -1,4 +1,6 @@
 import dataclasses
+import json
+
 import pytest
 
 from manipforce_lite.config import PROFILES, REPORT_SEEDS
@@ -25,8 +27,11 @@ def test_every_cell_comes_after_what_it_needs():
                        "no_embeddings_seed0", "ft_30hz_seed0"}
     assert {c.method for c in cells if c.kind == "train" and c.task == "open_lid"} == \
         {"rgb_only_seed0", "rgb_only_seed1", "fmt_seed0", "fmt_seed1", "rgb_proprio_seed0"}
-    fmt1 = next(c for c in cells if c.name == "gear_assembly/train/fmt_seed1")
-    assert "gear_assembly/train/rgb_only_seed1" in fmt1.needs  # the frozen encoder of its own seed
+    # One end-to-end run per task, whose frozen encoder every policy of the task trains on.
+    assert [c.name for c in cells if c.kind == "encoder"] == ["gear_assembly/encoder", "open_lid/encoder"]
+    for cell in cells:
+        if cell.kind == "train":
+            assert cell.needs == (f"{cell.task}/demos", f"{cell.task}/encoder"), cell
 
 
 def test_grid_spec_refuses_what_it_cannot_run():
@@ -84,13 +89,14 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
     heights = sorted(p.get_height() for p in table_ax.patches)
     assert heights == sorted(tables["table_i"]["success_rate"])
     assert [t.get_text() for t in table_ax.get_xticklabels()] == ["gear_assembly"]
-    # The policies trained on the frozen encoder hold the RGB-only run's encoder.
+    # Every policy holds the frozen encoder of the task's end-to-end run.
     from manipforce_lite.model import load_policy
 
-    rgb = load_policy(grid.task_dir("gear_assembly") / "rgb_only_seed0" / "policy")
-    fmt = load_policy(grid.task_dir("gear_assembly") / "fmt_seed0" / "policy")
-    for (name, a), b in zip(rgb.image_encoder.state_dict().items(), fmt.image_encoder.state_dict().values()):
-        assert a.equal(b), name
+    encoder = load_policy(grid.task_dir("gear_assembly") / "encoder" / "policy").image_encoder.state_dict()
+    for method in ("rgb_only_seed0", "fmt_seed0"):
+        held = load_policy(grid.task_dir("gear_assembly") / method / "policy").image_encoder.state_dict()
+        for (name, a), b in zip(encoder.items(), held.values()):
+            assert a.equal(b), (method, name)
 
 
 def test_a_finished_grid_runs_nothing(finished):
@@ -98,12 +104,23 @@ def test_a_finished_grid_runs_nothing(finished):
     assert grid.pending() == [] and Grid(TINY, grid.root).run(log=lambda line: None) == []
 
 
+def _fake_run(calls):
+    """A cell that only counts, and writes the small files its summary holds."""
+    def run(self, cell):
+        calls.append(cell.name)
+        for name in self._summary_files(cell):
+            (self.root / name).parent.mkdir(parents=True, exist_ok=True)
+            (self.root / name).write_text(f"{cell.name}\n")
+        return "ok"
+    return run
+
+
 @pytest.fixture
 def fake(tmp_path, monkeypatch):
     """A grid whose cells run instantly (they only count): for the bookkeeping of what runs."""
     calls = []
-    monkeypatch.setattr(Grid, "_run_cell", lambda self, cell: calls.append(cell.name) or "ok")
-    grid = Grid(TINY, tmp_path)
+    monkeypatch.setattr(Grid, "_run_cell", _fake_run(calls))
+    grid = Grid(TINY, tmp_path / "runs", results_dir=tmp_path / "results", about={"profile": "tiny"})
     grid.run(log=lambda line: None)
     calls.clear()
     return grid, calls
@@ -112,36 +129,36 @@ def fake(tmp_path, monkeypatch):
 def test_a_changed_setting_reruns_the_cell_and_everything_downstream(fake):
     grid, calls = fake
     longer_heads = dataclasses.replace(TINY, head=dataclasses.replace(TINY.head, steps=3))
-    heads = ["fmt_seed0", "rgb_proprio_seed0", "no_embeddings_seed0", "ft_30hz_seed0"]
+    heads = ["rgb_only_seed0", "fmt_seed0", "rgb_proprio_seed0", "no_embeddings_seed0", "ft_30hz_seed0"]
     expected = [f"gear_assembly/train/{m}" for m in heads] + [f"gear_assembly/trials/{m}" for m in heads]
-    assert [c.name for c in Grid(longer_heads, grid.root).pending()] == expected
-    Grid(longer_heads, grid.root).run(log=lambda line: None)
+    assert [c.name for c in Grid(longer_heads, grid.root, grid.results_dir).pending()] == expected
+    Grid(longer_heads, grid.root, grid.results_dir).run(log=lambda line: None)
     assert calls == expected
     calls.clear()
     more_trials = dataclasses.replace(longer_heads, n_trials=3)
-    Grid(more_trials, grid.root).run(log=lambda line: None)
+    Grid(more_trials, grid.root, grid.results_dir).run(log=lambda line: None)
     assert calls == [c.name for c in grid.cells() if c.kind == "trials"]
     calls.clear()
-    Grid(dataclasses.replace(more_trials, n_demos=3), grid.root).run(log=lambda line: None)
+    Grid(dataclasses.replace(more_trials, n_demos=3), grid.root, grid.results_dir).run(log=lambda line: None)
     assert calls == [c.name for c in grid.cells() if c.kind != "trials" or c.method != "expert"]
 
 
 def test_an_interrupted_grid_continues_where_it_stopped(fake, monkeypatch):
     grid, calls = fake
     for name in ("trials_expert", "trials_blind", "trials_fmt_seed0"):
-        (grid.task_dir("gear_assembly") / "done" / f"{name}.json").unlink()
+        for folder in (grid.root, grid.results_dir):
+            (folder / "gear_assembly" / "done" / f"{name}.json").unlink()
 
     def power_cut(self, cell):
         if cell.method == "blind":
             raise RuntimeError("power cut")
-        calls.append(cell.name)
-        return "ok"
+        return _fake_run(calls)(self, cell)
 
     monkeypatch.setattr(Grid, "_run_cell", power_cut)
     with pytest.raises(RuntimeError, match="power cut"):
         grid.run(log=lambda line: None)
     assert calls == ["gear_assembly/trials/expert"]  # finished before the cut, kept
-    monkeypatch.setattr(Grid, "_run_cell", lambda self, cell: calls.append(cell.name) or "ok")
+    monkeypatch.setattr(Grid, "_run_cell", _fake_run(calls))
     calls.clear()
     grid.run(log=lambda line: None)
     assert calls == ["gear_assembly/trials/blind", "gear_assembly/trials/fmt_seed0"]
@@ -149,13 +166,14 @@ def test_an_interrupted_grid_continues_where_it_stopped(fake, monkeypatch):
 
 def test_only_runs_the_cells_asked_for_and_what_they_need(fake):
     grid, calls = fake
+    grid = Grid(TINY, grid.root)  # no summaries: what is under root is all there is
     for name in ("demos", "trials_expert"):
         (grid.task_dir("gear_assembly") / "done" / f"{name}.json").unlink()
     grid.run(only="trials/expert", log=lambda line: None)
     assert calls == ["gear_assembly/trials/expert"]  # the expert needs no demonstrations
     calls.clear()
     grid.run(only="train/fmt_seed0", log=lambda line: None)
-    assert calls == ["gear_assembly/demos", "gear_assembly/train/rgb_only_seed0", "gear_assembly/train/fmt_seed0"]
+    assert calls == ["gear_assembly/demos", "gear_assembly/encoder", "gear_assembly/train/fmt_seed0"]
 
 
 def test_progress_estimates_from_the_finished_cells(fake):
@@ -164,14 +182,55 @@ def test_progress_estimates_from_the_finished_cells(fake):
     assert set(rates) == {"demo", "blind_trial", "encoder_window", "head_window", "trial"}
     assert all(0 <= r < 1e-2 for r in rates.values())  # the instant fake cells, not the priors
     lines = []
-    (grid.task_dir("gear_assembly") / "done" / "trials_expert.json").unlink()
+    for folder in (grid.root, grid.results_dir):
+        (folder / "gear_assembly" / "done" / "trials_expert.json").unlink()
     grid.run(log=lines.append)
     assert lines[0].startswith("[1/1] gear_assembly/trials/expert (about 0 min; 0.0 h left")
 
 
 def test_a_broken_marker_is_named(fake):
     grid, _ = fake
-    marker = grid.task_dir("gear_assembly") / "done" / "blind.json"
+    marker = grid.results_dir / "gear_assembly" / "done" / "blind.json"
     marker.write_text(marker.read_text()[:10])
     with pytest.raises(ValueError, match="blind.json"):
         grid.status()
+
+
+def test_summaries_carry_a_grid_to_a_fresh_machine(fake, tmp_path):
+    grid, calls = fake
+    # Each finished cell left its summary: marker, blind script, histories, trials; and a manifest.
+    summary = grid.results_dir / "gear_assembly"
+    assert {p.name for p in (summary / "trials").iterdir()} == {f"{c.method}.csv" for c in grid.cells() if c.kind == "trials"}
+    assert (summary / "blind.json").exists() and (summary / "encoder" / "history.json").exists()
+    assert (summary / "fmt_seed0" / "history.json").exists() and not (summary / "demos.zarr").exists()
+    manifest = json.loads((grid.results_dir / "manifest.json").read_text())
+    assert manifest["profile"] == "tiny" and manifest["report_seeds"] == [REPORT_SEEDS.start, REPORT_SEEDS.start + 1]
+    assert set(manifest["cells"]) == {c.name for c in grid.cells()} and manifest["machine"]["cpu_count"] >= 1
+    # A fresh checkout with the summaries: everything is done, nothing runs, the tables are there.
+    fresh = Grid(TINY, tmp_path / "fresh", results_dir=grid.results_dir)
+    assert all(done for _, done in fresh.status()) and fresh.pending() == []
+    assert fresh.trials("gear_assembly", "fmt_seed0") is not None
+    # More trials: the trials run again, on the policies trained again with the same settings
+    # (they keep their stamps, so the summaries stay valid); the blind script is restored.
+    more = Grid(dataclasses.replace(TINY, n_trials=3), tmp_path / "fresh", results_dir=grid.results_dir)
+    lines = []
+    ran = more.run(log=lines.append)
+    trials = [c.name for c in grid.cells() if c.kind == "trials"]
+    rebuilt = [c.name for c in grid.cells() if c.kind in ("demos", "encoder", "train")]
+    assert calls == rebuilt + trials and [c.name for c in ran] == [c.name for c in grid.cells()]
+    assert (tmp_path / "fresh" / "gear_assembly" / "blind.json").read_text() == "gear_assembly/blind\n"
+    assert any("rebuilt from its summary" in line for line in lines)
+    before = json.loads((summary / "done" / "encoder.json").read_text())
+    assert before["settings"] == more.settings(next(c for c in more.cells() if c.kind == "encoder"))
+    assert all(done for _, done in more.status()) and more.pending() == []
+
+
+def test_a_budget_stops_before_a_cell_that_would_not_fit(fake, monkeypatch):
+    grid, calls = fake
+    slow = Grid(dataclasses.replace(TINY, n_demos=3), grid.root, grid.results_dir)
+    monkeypatch.setattr(Grid, "estimate_s", lambda self, cell, rates=None: 3600.0)  # an hour each
+    lines = []
+    ran = slow.run(log=lines.append, budget_s=0.5 * 3600)
+    assert [c.name for c in ran] == ["gear_assembly/demos"]  # the first always runs; the second would end past 0.5 h
+    assert lines[-1].startswith("stopping before gear_assembly/blind")
+    assert slow.pending()[0].name == "gear_assembly/blind"

@@ -54,10 +54,9 @@ def test_profile_train_specs():
     quick, smoke = get_profile("quick"), get_profile("smoke")
     assert profile_train_spec(quick).steps == quick.training.steps
     assert profile_train_spec(smoke, ablation=True).steps == smoke.training.ablation_steps == 2
-    with pytest.raises(ValueError, match="profile 'quick' trains no ablations"):
-        profile_train_spec(quick, ablation=True)
-    full = get_profile("full")
-    assert profile_train_spec(full) == profile_train_spec(full, ablation=True)  # full: ablations at full scale
+    for name in ("quick", "full"):  # their ablations are the experiment grid's heads (manipforce_lite.grid)
+        with pytest.raises(ValueError, match=f"profile '{name}' trains no ablations"):
+            profile_train_spec(get_profile(name), ablation=True)
 
 
 def test_train_variant_resumes_or_starts_fresh(tmp_path):
