@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     gr = commands.add_parser("grid", help="the paper's experiments (Table I, Fig. 7, Fig. 8) as one resumable grid "
                                           "of cells: demonstrations, blind search, trainings, trials; rerun to continue")
     gr.add_argument("--profile", default="quick", choices=sorted(PROFILES))
-    gr.add_argument("--root", default=None, help="default: runs/grid/<profile>/")
+    gr.add_argument("--root", default=None, help="default: runs/<profile>/grid/ (where `reproduce` runs it too)")
     gr.add_argument("--results", default=None, help="where each finished cell's summary goes, and where cells count "
                                                     "as done from (default: data/results/<profile>/; 'none': nowhere)")
     gr.add_argument("--hours", type=float, default=None, help="start no cell that would end past this many hours; "
@@ -171,7 +171,7 @@ def _grid(args) -> None:
     import shlex
     from pathlib import Path
 
-    from .config import get_profile, repo_root
+    from .config import get_profile, repo_root, runs_dir
     from .grid import Grid, GridSpec
 
     results = None if args.results == "none" else \
@@ -179,7 +179,7 @@ def _grid(args) -> None:
     options = {"--profile": args.profile, "--root": args.root, "--results": args.results, "--only": args.only,
                "--hours": args.hours}
     command = shlex.join(["manipforce-lite", "grid", *(f"{k}={v}" for k, v in options.items() if v is not None)])
-    grid = Grid(GridSpec.from_profile(get_profile(args.profile)), args.root or repo_root() / "runs" / "grid" / args.profile,
+    grid = Grid(GridSpec.from_profile(get_profile(args.profile)), args.root or runs_dir(args.profile) / "grid",
                 results_dir=results, about={"profile": args.profile, "command": command})
     if args.status:
         status = grid.status()

@@ -45,7 +45,7 @@ import dataclasses
 import json
 import shutil
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -155,6 +155,13 @@ class GridSpec:
         extra = (self.ablations if task in self.ablation_tasks else ()) + (self.rates if task in self.rate_tasks else ())
         return runs + [(v, self.seed) for v in dict.fromkeys(extra) if v != "fmt"]
 
+    def for_task(self, task: str) -> "GridSpec":
+        """The cells of ``task`` alone, with the same sizes (for a task outside ``tasks``: its
+        Table I cells, no ablations or rates); their settings, so their results, are those of
+        the whole grid's."""
+        return dataclasses.replace(self, tasks=(task,), ablation_tasks=tuple(t for t in self.ablation_tasks if t == task),
+                                   rate_tasks=tuple(t for t in self.rate_tasks if t == task))
+
     def report_seeds(self) -> list[int]:
         return REPORT_SEEDS.seeds(self.n_trials)
 
@@ -233,6 +240,10 @@ class Grid:
     def task_dir(self, task: str) -> Path:
         return self.root / task
 
+    def stores(self, task: str) -> tuple[Path, Path]:
+        """(raw, training) store of ``task``'s demonstrations (what the demos cell writes)."""
+        return self.task_dir(task) / "demos.zarr", self.task_dir(task) / "train.zarr"
+
     def trials_path(self, task: str, method: str) -> Path:
         return self.task_dir(task) / "trials" / f"{method}.csv"
 
@@ -257,7 +268,7 @@ class Grid:
             own = {"n_trials": s.n_trials, "max_duration_s": s.max_duration_s}
         stamps = {}
         for name in cell.needs:
-            marker = self._read_marker(name)
+            marker = self.marker(name)
             stamps[name] = marker["stamp"] if marker else None
         # As the marker holds them (JSON: tuples become lists), so the two compare equal.
         return json.loads(json.dumps({"cell": cell.name, **own, "needs": stamps}))
@@ -286,13 +297,15 @@ class Grid:
     def _summary_marker(self, name: str) -> dict | None:
         return None if self.results_dir is None else self._read(self.results_dir / self._marker_name(name), name)
 
-    def _read_marker(self, name: str) -> dict | None:
-        """The marker that counts: the summary's where there is one (what was measured), else the local one."""
+    def marker(self, name: str) -> dict | None:
+        """The marker of the cell called ``name`` that counts (its settings, run time in
+        ``seconds``, ``result`` line and stamp): the summary's where there is one (what was
+        measured), else the one under ``root``; None if the cell has not run."""
         return self._summary_marker(name) or self._local_marker(name)
 
     def is_done(self, cell: Cell) -> bool:
         """Whether the cell's result, with its current settings, is there (under ``root`` or summarized)."""
-        marker = self._read_marker(cell.name)
+        marker = self.marker(cell.name)
         return marker is not None and marker["settings"] == self.settings(cell)
 
     def is_local(self, cell: Cell) -> bool:
@@ -306,15 +319,20 @@ class Grid:
         return [(cell, self.is_done(cell)) for cell in self.cells()]
 
     # --- running ---
-    def _plan(self, only: str | None = None) -> list[tuple[Cell, bool]]:
+    def _plan(self, only: str | Collection[str] | None = None) -> list[tuple[Cell, bool]]:
         """(cell, fresh) for each cell a :meth:`run` would run, in plan order. Fresh cells are
-        those whose name contains ``only`` (all without it) or that they need, transitively,
-        and are not done, and those downstream of a fresh cell (its new result changes their
-        inputs). The others rebuild, under ``root``, the outputs of a done cell that a fresh
-        cell reads, keeping its stamp."""
+        those asked for (``only``: the cells whose name contains it, or those it names, a
+        collection of names; all without it) or that they need, transitively, and are not
+        done, and those downstream of a fresh cell (its new result changes their inputs). The
+        others rebuild, under ``root``, the outputs of a done cell that a fresh cell reads,
+        keeping its stamp."""
         cells = self.cells()
         by_name = {c.name: c for c in cells}
-        wanted = {c.name for c in cells if only is None or only in c.name}
+        if only is not None and not isinstance(only, str):
+            unknown = set(only) - set(by_name)
+            if unknown:
+                raise ValueError(f"no cells called {sorted(unknown)} in this grid (its cells: Grid.cells())")
+        wanted = {c.name for c in cells if only is None or (only in c.name if isinstance(only, str) else c.name in only)}
         stack = list(wanted)
         while stack:
             for need in by_name[stack.pop()].needs:
@@ -335,11 +353,11 @@ class Grid:
             stack.extend(by_name[name].needs)
         return [(c, c.name in fresh) for c in cells if c.name in fresh or c.name in rebuild]
 
-    def pending(self, only: str | None = None) -> list[Cell]:
+    def pending(self, only: str | Collection[str] | None = None) -> list[Cell]:
         """The cells a :meth:`run` would run, in plan order (see :meth:`_plan`)."""
         return [cell for cell, _ in self._plan(only)]
 
-    def run(self, only: str | None = None, log: Callable[[str], None] = print,
+    def run(self, only: str | Collection[str] | None = None, log: Callable[[str], None] = print,
             budget_s: float | None = None) -> list[Cell]:
         """Run the :meth:`pending` cells; returns those that ran. Each finished cell's marker is
         written at once (and its summary, with a ``results_dir``), so an interruption loses at
@@ -431,7 +449,7 @@ class Grid:
         cells, per kind of work, falling back to a prior measured on this CPU."""
         measured: dict[str, list[float]] = {}
         for cell in self.cells():
-            marker = self._read_marker(cell.name)
+            marker = self.marker(cell.name)
             if marker is not None and marker.get("work", {}).get("units"):
                 measured.setdefault(marker["work"]["unit"], []).append(marker["seconds"] / marker["work"]["units"])
         return {unit: sum(measured[unit]) / len(measured[unit]) if unit in measured else prior
@@ -461,7 +479,7 @@ class Grid:
     def _store(self, task: str):
         from .recording import RecordingStore
 
-        return RecordingStore.open(self.task_dir(task) / "train.zarr")
+        return RecordingStore.open(self.stores(task)[1])
 
     def _tool(self, task: str):
         from .gravity import ToolParams
@@ -482,9 +500,10 @@ class Grid:
             shutil.rmtree(folder / "demos.zarr", ignore_errors=True)
             write_json_atomic(recording, sizes)
         shutil.rmtree(folder / "train.zarr", ignore_errors=True)
-        raw = collect_demonstrations(cell.task, self.spec.n_demos, folder / "demos.zarr",
+        raw_path, train_path = self.stores(cell.task)
+        raw = collect_demonstrations(cell.task, self.spec.n_demos, raw_path,
                                      recorder=RecorderSpec(wrist_px=self.spec.wrist_px), progress=False)
-        store = process_store(raw, folder / "train.zarr", load_hardware())
+        store = process_store(raw, train_path, load_hardware())
         return f"{len(store)} successful of {self.spec.n_demos} demonstrations"
 
     def _run_blind(self, cell: Cell) -> str:

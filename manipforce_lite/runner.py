@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .config import MAIN_TASK, PROFILES, repo_root, runs_dir
 
-__all__ = ["notebook_paths", "run_notebook", "run_all", "store_paths", "training_store", "results_table"]
+__all__ = ["notebook_paths", "run_notebook", "run_all", "notebook_grid", "training_store", "results_table"]
 
 FIRST_TASK_CHAPTER = "03_"  # chapters from here on take a ``task`` parameter; 01-02 calibrate the rig
 
@@ -74,28 +74,26 @@ def run_all(profile: str, output_dir: str | Path | None = None, *, seed: int | N
     return results
 
 
-def store_paths(out_dir: str | Path, task: str = MAIN_TASK) -> tuple[Path, Path]:
-    """(raw, training) store paths of notebook 03 in ``out_dir``: 03_gear_demos.zarr and
-    03_gear_train.zarr for gear assembly, 03_<task>_demos.zarr and 03_<task>_train.zarr otherwise."""
-    name = "gear" if task == "gear_assembly" else task
-    return Path(out_dir) / f"03_{name}_demos.zarr", Path(out_dir) / f"03_{name}_train.zarr"
+def notebook_grid(profile, output_dir: str | Path | None = None, task: str = MAIN_TASK):
+    """The experiment grid's cells of ``task`` (:class:`~manipforce_lite.grid.Grid`), which
+    chapters 03-08 run one part at a time: demonstrations (03), trainings (06, 07), trials (08).
+    Under ``runs/<profile>/grid/``, where ``manipforce-lite grid`` runs the whole grid, so each
+    reuses what the other did; under ``<output_dir>/grid/`` with ``output_dir``."""
+    from .grid import Grid, GridSpec
+
+    root = (Path(output_dir) if output_dir is not None else runs_dir(profile)) / "grid"
+    return Grid(GridSpec.from_profile(profile).for_task(task), root)
 
 
-def training_store(profile, out_dir: str | Path, task: str = MAIN_TASK):
-    """Notebook 03's processed store of ``task`` in ``out_dir`` (:func:`store_paths`); when a
-    later chapter runs standalone and it is missing, the profile's demonstrations are recorded
-    and processed first (as notebook 03 does, without its checks)."""
-    from .hardware import load_hardware
-    from .processing import process_store
+def training_store(profile, output_dir: str | Path | None = None, task: str = MAIN_TASK):
+    """The processed store of ``task``'s demonstrations in the profile's grid
+    (:func:`notebook_grid`); recorded and processed first (the grid's demos cell, as notebook
+    03 runs it) when a later chapter runs alone."""
     from .recording import RecordingStore
-    from .sim.collect import RecorderSpec, collect_demonstrations
 
-    raw_path, train_path = store_paths(out_dir, task)
-    if not (train_path / "index.json").exists():
-        raw = collect_demonstrations(task, profile.demos.n_demos, raw_path,
-                                     recorder=RecorderSpec(wrist_px=profile.demos.wrist_px), progress=False)
-        process_store(raw, train_path, load_hardware())
-    return RecordingStore.open(train_path)
+    grid = notebook_grid(profile, output_dir, task)
+    grid.run(only=[f"{task}/demos"])
+    return RecordingStore.open(grid.stores(task)[1])
 
 
 def results_table(out_dir: str | Path) -> str:

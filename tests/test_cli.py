@@ -86,5 +86,5 @@ def test_grid_status_lists_the_cells_and_runs_nothing(tmp_path, capsys):
     assert main(["grid", "--profile", "smoke", "--root", str(tmp_path), "--results", "none", "--status"]) == 0
     out = capsys.readouterr().out
     assert "      gear_assembly/demos\n" in out and "      gear_assembly/trials/fmt_seed0\n" in out
-    assert "0 of 11 cells done; about" in out
+    assert "0 of 21 cells done; about" in out
     assert not any(tmp_path.iterdir())  # nothing recorded, trained or written

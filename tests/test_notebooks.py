@@ -80,7 +80,7 @@ def test_03_demonstrations_smoke(tmp_path):
     assert abs(results["tool_mass_kg"] - 0.7) / 0.7 < 0.02
     for name in ("03_streams.png", "03_demo.gif", "03_actions.png", "03_event_ft.png"):
         assert (tmp_path / name).stat().st_size > 0
-    store = RecordingStore.open(tmp_path / "03_gear_demos.zarr")
+    store = RecordingStore.open(tmp_path / "grid" / "gear_assembly" / "demos.zarr")  # the experiment grid's demos cell
     assert store.validate() == [] and [store.meta(i)["kind"] for i in range(len(store))][0] == "calibration"
 
 
@@ -120,13 +120,18 @@ def chapters_dir(tmp_path_factory):
 def test_06_training_smoke(chapters_dir):
     run_notebook(NOTEBOOKS[5], "smoke", chapters_dir)
     results = json.loads((chapters_dir / "06_training.json").read_text())
-    assert set(results["models"]) == {"FMT", "RGB-only", "RGB + tracked pose"} and results["actions"] == "commanded"
+    encoder = "RGB-only end to end (the encoder)"
+    assert set(results["models"]) == {encoder, "FMT", "RGB-only", "RGB + tracked pose"} and results["actions"] == "commanded"
+    assert results["models"][encoder]["steps"] == 4  # TrainSizes.steps; the heads: head_steps
     for model in results["models"].values():
-        assert model["steps"] == 4 and np.isfinite(model["val_loss"]) and model["reloaded predicts the same"]
-        assert model["last.pt [MB]"] > model["policy/ [MB]"] > 0
+        assert model["steps"] in (2, 4) and np.isfinite(model["val_loss"]) and model["reloaded predicts the same"]
+        assert model["holds the encoder"] and model["last.pt [MB]"] > 0 and model["policy/ [MB]"] > 0
+    heads = {k: v for k, v in results["models"].items() if k != encoder}
+    assert all(v["steps"] == 2 and v["trained [M]"] < v["parameters [M]"] for v in heads.values())  # the encoder is frozen
     assert results["models"]["RGB-only"]["parameters [M]"] < results["models"]["FMT"]["parameters [M]"]
     assert results["models"]["RGB-only"]["parameters [M]"] < results["models"]["RGB + tracked pose"]["parameters [M]"]
-    for name in ("06_loss_curves.png", "06_fmt/policy/weights.pt", "06_rgb_only/last.pt", "06_rgb_proprio/policy/config.json"):
+    for name in ("06_loss_curves.png", "grid/gear_assembly/fmt_seed0/policy/weights.pt", "grid/gear_assembly/encoder/last.pt",
+                 "grid/gear_assembly/rgb_proprio_seed0/policy/config.json"):
         assert (chapters_dir / name).stat().st_size > 0
 
 
@@ -135,10 +140,12 @@ def test_07_ablations_smoke(chapters_dir):
     run_notebook(NOTEBOOKS[6], "smoke", chapters_dir)
     results = json.loads((chapters_dir / "07_ablations.json").read_text())
     assert results["t_ft_per_rate"] == {"30 Hz": 2, "60 Hz": 3, "120 Hz": 5, "200 Hz": 8}
+    assert results["in_fig_7"] and results["in_fig_8"]  # smoke runs both on gear, as quick does
     variants = results["variants"]
     assert [variants[k]["T_ft"] for k in ("F/T 30 Hz", "F/T 60 Hz", "F/T 120 Hz", "FMT")] == [2, 3, 5, 8]
-    assert all(v["steps"] == 2 and np.isfinite(v["validation loss"]) for v in variants.values())
-    assert (chapters_dir / "07_fmt_tracked" / "policy" / "config.json").exists()
+    assert len(variants) == 6 and all(v["steps"] == 2 and np.isfinite(v["validation loss"]) for v in variants.values())
+    assert results["folders"]["FMT"] == "fmt_seed0"  # notebook 06's FMT is the reference
+    assert (chapters_dir / "grid" / "gear_assembly" / "no_cross_attention_seed0" / "policy" / "config.json").exists()
 
 
 @pytest.mark.notebook
@@ -154,21 +161,23 @@ def test_08_mujoco_evaluation_smoke(chapters_dir):
         assert summary["lenient_rate"] is not None
     assert set(results["table_1_contrasts"]) == set(methods) - {"FMT"}
     assert all(0.0 <= c["p_value"] <= 1.0 and c["pairs"] == 1 for c in results["table_1_contrasts"].values())
-    for name in ("fmt", "rgb_only", "rgb_proprio", "blind", "expert"):
-        assert (chapters_dir / f"08_trials_{name}.csv").stat().st_size > 0
+    trials = chapters_dir / "grid" / "gear_assembly" / "trials"  # one grid cell per method
+    for name in ("fmt_seed0", "rgb_only_seed0", "rgb_proprio_seed0", "blind", "expert", "ft_30hz_seed0"):
+        assert (trials / f"{name}.csv").stat().st_size > 0
     # The blind baseline: searched on development seeds, its best script kept with the search's table.
     assert results["blind_search"]["seeds"][0] >= 50_000 and results["blind_search"]["seeds"][1] < 100_000
     assert set(results["blind_search"]["script"]) == {"slide_mm", "slide_s", "turn_deg", "turn_rate_deg_s", "press_mm",
                                                       "hold_s"}
-    assert (chapters_dir / "08_blind_search.csv").stat().st_size > 0
-    # the ablations' FMT reference has its own file; it must not replace Table I's
-    assert (chapters_dir / "08_trials_07_fmt.csv").stat().st_size > 0
-    assert len(results["ablations"]) == 7 and set(results["ablation_contrasts"]) == set(results["ablations"]) - {"FMT"}
+    assert (chapters_dir / "grid" / "gear_assembly" / "blind_search.csv").stat().st_size > 0
+    assert len(results["ablations"]) == 6 and set(results["ablation_contrasts"]) == set(results["ablations"]) - {"FMT"}
     assert set(results["diagnostics"]) == {"measured", "zeroed", "shuffled", "other_trial"}  # RolloutSpec.ft_source
     assert set(results["diagnostic_contrasts"]) == {"zeroed", "shuffled", "other_trial"}
     assert set(results["replays"]) == {"tracked TCP", "commanded target"}
     assert all((chapters_dir / v["gif"]).stat().st_size > 0 for v in results["videos"].values())
     assert results["videos"]  # at least one rollout to watch
+    # The whole grid's tables: smoke has no shipped results, so this machine's, over the task it ran.
+    assert results["grid_tables_source"].startswith("this machine's grid")
+    assert (chapters_dir / "08_grid.png").stat().st_size > 0
 
 
 @pytest.mark.notebook
@@ -181,7 +190,7 @@ def test_chapters_03_to_08_run_on_another_task(tmp_path):
     assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
     # The 0.3 mm click inside the jack is all but invisible to the wrist cameras.
     assert max(demos["event_pixels_over_30_grey_levels"]["64_px"]["cam_close"]) < 10
-    store = RecordingStore.open(tmp_path / "03_lan_plug_insertion_train.zarr")
+    store = RecordingStore.open(tmp_path / "grid" / "lan_plug_insertion" / "train.zarr")
     assert {store.meta(i)["task"] for i in range(len(store))} == {"lan_plug_insertion"}
     evaluation = json.loads((tmp_path / "08_mujoco_evaluation.json").read_text())
     assert evaluation["task"] == "lan_plug_insertion" and evaluation["table_1"]["expert (privileged)"]["success_rate"] == 1.0

@@ -3,7 +3,7 @@ import json
 import pytest
 
 from manipforce_lite.evaluate import wilson_interval
-from manipforce_lite.runner import notebook_paths, results_table, run_notebook, store_paths
+from manipforce_lite.runner import notebook_grid, notebook_paths, results_table, run_notebook
 
 
 def _summary(k, n, force, lenient=None):
@@ -47,9 +47,17 @@ def test_task_chapters_and_their_stores(tmp_path):
     paths = notebook_paths()
     with pytest.raises(ValueError, match="takes no task"):
         run_notebook(paths[0], "smoke", tmp_path, task="lan_plug_insertion")  # 01 calibrates the rig
-    assert [p.name for p in store_paths(tmp_path)] == ["03_gear_demos.zarr", "03_gear_train.zarr"]
-    assert [p.name for p in store_paths(tmp_path, "lan_plug_insertion")] == [
-        "03_lan_plug_insertion_demos.zarr", "03_lan_plug_insertion_train.zarr"]
+    # The chapters run the cells of their task in the profile's grid, where `manipforce-lite grid` runs them all.
+    from manipforce_lite.config import get_profile, runs_dir
+
+    quick = get_profile("quick")
+    grid = notebook_grid(quick, None, "lan_plug_insertion")
+    assert grid.root == runs_dir("quick") / "grid" and grid.spec.tasks == ("lan_plug_insertion",)
+    assert grid.spec.ablation_tasks == grid.spec.rate_tasks == ()  # quick runs them on gear only
+    assert grid.stores("lan_plug_insertion") == (grid.root / "lan_plug_insertion" / "demos.zarr",
+                                                  grid.root / "lan_plug_insertion" / "train.zarr")
+    gear = notebook_grid(quick, tmp_path, "gear_assembly")
+    assert gear.root == tmp_path / "grid" and gear.spec.rate_tasks == ("gear_assembly",)
 
 
 def test_reproduce_runs_every_chapter_on_the_first_task_and_the_task_chapters_on_the_rest(monkeypatch, tmp_path):
