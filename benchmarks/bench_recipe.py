@@ -14,7 +14,8 @@ One run, one store, one training seed (0), every policy on the same development 
 - ``head_<steps>x<batch>``: FMT trained on the frozen encoder's cached features with the grid's
   lighter head (dropout 0, 2 decoder layers), for each size in ``--heads``.
 
-Printed: each training's seconds (from its history, so a resumed run counts only its training),
+Printed: each training's wall-clock seconds (the feature cache and validation included; a run
+interrupted and resumed counts only its last call),
 the head's time as a fraction of end to end (the target: at most a quarter), the encoder's cost
 shared over the grid's policies of a task, and each policy's successes on the development seeds
 with its Wilson 95 % interval and the exact McNemar p-value against end to end. Trainings and
@@ -24,8 +25,10 @@ trials are kept under ``--out-dir``: a rerun resumes or reuses them.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
+import time
 from pathlib import Path
 
 import pandas as pd
@@ -76,12 +79,19 @@ def main() -> None:
     end_to_end = _end_to_end_spec(args.steps)
     runs = {"end_to_end": ("fmt", end_to_end, None, {}), "encoder": ("rgb_only", end_to_end, None, {})}
     runs |= {f"head_{size}": ("fmt", _head_spec(size), out / "encoder" / "policy", light) for size in args.heads.split(",")}
-    seconds = {}
+    seconds = {}  # wall time of each training call: the feature cache and validation included
     for name, (variant, spec, encoder, overrides) in runs.items():
-        _, history = train_variant(store, variant, out / name, spec, progress=False, image_encoder_from=encoder,
-                                   **model, **overrides)
-        seconds[name] = history["seconds"]
-        print(f"{name}: {len(history['loss'])} steps, {history['seconds']:.0f} s", flush=True)
+        timing, settings = out / name / "bench_seconds.json", json.loads(json.dumps(dataclasses.asdict(spec)))
+        if timing.exists() and json.loads(timing.read_text())["spec"] == settings:
+            seconds[name] = json.loads(timing.read_text())["seconds"]  # trained by an earlier run of this bench
+        else:
+            started = time.perf_counter()
+            _, history = train_variant(store, variant, out / name, spec, progress=False, image_encoder_from=encoder,
+                                       fresh_if_changed=True, **model, **overrides)
+            seconds[name] = time.perf_counter() - started
+            write_json_atomic(timing, {"spec": settings, "seconds": seconds[name],
+                                       "training_steps_s": history["seconds"]})
+        print(f"{name}: {seconds[name]:.0f} s", flush=True)
 
     seeds = DEVELOPMENT_SEEDS.seeds(args.trials)
     tool = ToolParams.from_dict(store.meta(0)["tool"])

@@ -1,6 +1,6 @@
 """Training speed: end to end against a frozen, cached image encoder, side by side; prints JSON.
 
-    .venv/bin/python benchmarks/bench_train.py [--store runs/quick/03_gear_train.zarr] [--steps 30]
+    .venv/bin/python benchmarks/bench_train.py [--store runs/quick/grid/gear_assembly/train.zarr] [--steps 30]
         [--batches 32,64] [--threads 2] [--lighter] [--out FILE]
 
 On a training store (default: quick's gear store; without one, a synthetic store of 20
@@ -73,7 +73,7 @@ def _seconds_per_step(policy: FMTPolicy, dataset, batch_size: int, steps: int) -
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--store", default="runs/quick/03_gear_train.zarr")
+    parser.add_argument("--store", default="runs/quick/grid/gear_assembly/train.zarr")
     parser.add_argument("--steps", type=int, default=30)
     parser.add_argument("--batches", default="32,64")
     parser.add_argument("--threads", type=int, default=2)

@@ -1,6 +1,6 @@
 """Windowing speed, on one core; prints JSON.
 
-    .venv/bin/python benchmarks/bench_windowing.py [--store runs/quick/03_gear_train.zarr] [--out FILE]
+    .venv/bin/python benchmarks/bench_windowing.py [--store runs/quick/grid/gear_assembly/train.zarr] [--out FILE]
 
 Without a training store it builds synthetic episodes (30 Hz images, 200 Hz F/T, 96 px frames).
 Measures: windows/s from in-memory arrays without images, one window at a time

@@ -80,27 +80,21 @@ class DemoSizes:
 
 @dataclass(frozen=True)
 class TrainSizes:
-    """Sizes of chapters 06-07 (training, ablations).
+    """Sizes of chapters 06-07 (training, ablations), the experiment grid's trainings.
 
     Attributes:
-        steps: optimizer steps of FMT and the RGB-only baseline.
-        ablation_steps: steps of each ablation (no embeddings, no cross-attention, 30/60/120 Hz);
-            0: the profile trains none (``quick``: at the steps a CPU affords in minutes every
-            variant, the FMT reference included, scored 0-1 of 10, so they bought nothing but
-            time; ``full`` trains them as long as FMT).
-        batch_size: windows per step (the paper: 64).
+        steps, batch_size: optimizer steps and windows per step (the paper: 64) of each task's
+            one end-to-end RGB-only run, whose image encoder every policy keeps frozen.
         lr: peak learning rate (the paper: 1e-4 over far more steps).
         warmup_steps: linear warm-up before the cosine decay.
         n_training_seeds: how many times FMT and RGB-only are trained, from different seeds, so
             their spread across training runs can be reported (1: no spread).
-        head_steps, head_batch_size: the experiment grid's policies (RGB-only among them), each
-            trained on the frozen image encoder of the task's one end-to-end RGB-only run of
-            ``steps`` at ``batch_size`` (its features cached): the fusion, the F/T encoder and a
-            lighter head only (``manipforce_lite.grid``).
+        head_steps, head_batch_size: every policy (FMT, RGB-only, the checks and the ablations),
+            trained on that frozen encoder (its features cached): the fusion, the F/T encoder and
+            a lighter head only (``manipforce_lite.grid``).
     """
 
     steps: int
-    ablation_steps: int
     batch_size: int
     lr: float
     warmup_steps: int
@@ -110,7 +104,7 @@ class TrainSizes:
 
     def __post_init__(self) -> None:
         if min(self.steps, self.batch_size, self.n_training_seeds, self.head_steps, self.head_batch_size) < 1 \
-                or self.ablation_steps < 0 or self.lr <= 0 or self.warmup_steps < 0:
+                or self.lr <= 0 or self.warmup_steps < 0:
             raise ValueError(f"invalid training sizes: {self}")
 
 
@@ -119,9 +113,8 @@ class EvalSizes:
     """Sizes of chapter 08 (evaluation in MuJoCo).
 
     Attributes:
-        n_trials: report seeds of Table I: every method (FMT, RGB-only, rgb_proprio, the blind
-            script, the expert) on the same ones, so contrasts are paired (the paper: 20 per task).
-        n_ablation_trials: report seeds of each ablation (the first of Table I's).
+        n_trials: report seeds of every method of the grid (Table I's, the ablations, the rates, the
+            blind script, the expert), the same ones, so contrasts are paired (the paper: 20 per task).
         n_diagnostic_trials: report seeds of each force-use diagnostic (the first of Table I's).
         max_duration_s: time limit of a trial, seconds.
         n_blind_points: open-loop scripts the blind search tries (Sobol points of the family).
@@ -130,7 +123,6 @@ class EvalSizes:
     """
 
     n_trials: int
-    n_ablation_trials: int
     n_diagnostic_trials: int
     max_duration_s: float
     n_blind_points: int = 128
@@ -139,7 +131,7 @@ class EvalSizes:
     n_blind_seeds: int = 16
 
     def __post_init__(self) -> None:
-        if min(self.n_trials, self.n_ablation_trials, self.n_diagnostic_trials, self.n_blind_points,
+        if min(self.n_trials, self.n_diagnostic_trials, self.n_blind_points,
                self.n_blind_first_seeds, self.n_blind_keep) < 1 or self.max_duration_s <= 0 \
                 or self.n_blind_seeds < self.n_blind_first_seeds:
             raise ValueError(f"invalid evaluation sizes: {self}")
@@ -174,17 +166,17 @@ PROFILES: dict[str, Profile] = {
                      gravity=GravitySizes(n_calibration_poses=4, hold_s=0.6, move_s=0.8),
                      tracking=TrackingSizes(n_calibration_views=8, duration_s=2.0, n_waypoints=3),
                      demos=DemoSizes(n_demos=2, n_success_seeds=4, wrist_px=64),
-                     training=TrainSizes(steps=4, ablation_steps=2, batch_size=4, lr=3e-4, warmup_steps=1,
+                     training=TrainSizes(steps=4, batch_size=4, lr=3e-4, warmup_steps=1,
                                          head_steps=2, head_batch_size=4),
-                     evaluation=EvalSizes(n_trials=1, n_ablation_trials=1, n_diagnostic_trials=1, max_duration_s=0.5,
+                     evaluation=EvalSizes(n_trials=1, n_diagnostic_trials=1, max_duration_s=0.5,
                                           n_blind_points=2, n_blind_first_seeds=1, n_blind_keep=1, n_blind_seeds=1),
                      ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
     "quick": Profile("quick", seed=0,
                      gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
                      tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
                      demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
-                     training=TrainSizes(steps=4000, ablation_steps=0, batch_size=32, lr=3e-4, warmup_steps=200),
-                     evaluation=EvalSizes(n_trials=20, n_ablation_trials=10, n_diagnostic_trials=20, max_duration_s=12.0),
+                     training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200),
+                     evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=12.0),
                      ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
     # The whole grid in about 4 hours on 2 cores: quick's sizes on every task, FMT and RGB-only from three
     # training seeds (their spread), which is what a CPU affords; the paper's 100 demonstrations and
@@ -193,9 +185,9 @@ PROFILES: dict[str, Profile] = {
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),
                     tracking=TrackingSizes(n_calibration_views=60, duration_s=40.0, n_waypoints=24),
                     demos=DemoSizes(n_demos=60, n_success_seeds=200, wrist_px=64),
-                    training=TrainSizes(steps=4000, ablation_steps=0, batch_size=32, lr=3e-4, warmup_steps=200,
+                    training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200,
                                         n_training_seeds=3),
-                    evaluation=EvalSizes(n_trials=20, n_ablation_trials=20, n_diagnostic_trials=20, max_duration_s=15.0),
+                    evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=15.0),
                     tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion"),
                     ablation_tasks=(MAIN_TASK, "open_lid"), rate_tasks=(MAIN_TASK, "open_lid", "lan_plug_insertion")),
 }

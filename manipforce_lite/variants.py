@@ -15,8 +15,8 @@ from .recording import RecordingStore
 from .train import TrainSpec, checkpoint_key, run_key, train
 from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
 
-__all__ = ["VARIANTS", "ACTION_SOURCES", "TABLE_I_VARIANTS", "TrainingRun", "table_i_runs", "variant_config",
-           "load_episodes", "image_size_overrides", "task_model", "profile_model", "profile_train_spec", "train_variant"]
+__all__ = ["VARIANTS", "ACTION_SOURCES", "TABLE_I_VARIANTS", "variant_config", "load_episodes", "image_size_overrides",
+           "task_model", "profile_model", "train_variant"]
 
 # Switches on FMTConfig: Table I (fmt, rgb_only, and the rgb_proprio check), Fig. 7 (the ablations),
 # Fig. 8 (the F/T rates).
@@ -39,28 +39,6 @@ ACTION_SOURCES = {"tracked": "action", "commanded": "target_action"}
 # The trained methods of Table I: FMT, the paper's RGB-only baseline, and the skeptic's check
 # (RGB plus the tracked TCP pose: is it force, or state the camera misses, that helps?).
 TABLE_I_VARIANTS = ("fmt", "rgb_only", "rgb_proprio")
-SEEDED_VARIANTS = ("fmt", "rgb_only")  # trained ``n_training_seeds`` times (their spread is reported)
-
-
-@dataclass(frozen=True)
-class TrainingRun:
-    """One trained policy of a profile: its ``folder`` under runs/<profile>/, the ``variant`` and
-    the training seed (data split, initial weights, batches and noise all derive from it)."""
-
-    folder: str
-    variant: str
-    seed: int
-
-
-def table_i_runs(profile) -> list[TrainingRun]:
-    """The policies notebook 06 trains and notebook 08 evaluates for Table I: each of
-    TABLE_I_VARIANTS from the profile's seed (``06_<variant>``) and, for FMT and RGB-only,
-    ``n_training_seeds - 1`` more (``06_<variant>_seed<k>``, training seed profile.seed + k)."""
-    runs = []
-    for variant in TABLE_I_VARIANTS:
-        n = profile.training.n_training_seeds if variant in SEEDED_VARIANTS else 1
-        runs += [TrainingRun(f"06_{variant}" + (f"_seed{k}" if k else ""), variant, profile.seed + k) for k in range(n)]
-    return runs
 
 
 def variant_config(variant: str, preset: str = "lite", **overrides) -> FMTConfig:
@@ -98,19 +76,6 @@ def profile_model(profile, task: str | None = None) -> dict:
     """:func:`task_model` for a profile's policies: the wrist images at the size they were
     recorded (``DemoSizes.wrist_px``)."""
     return task_model(profile.demos.wrist_px, task)
-
-
-def profile_train_spec(profile, ablation: bool = False) -> TrainSpec:
-    """The TrainSpec of a profile's main models (notebook 06) or of its ablations (notebook 07,
-    ``TrainSizes.ablation_steps``); validation and checkpoints ten times per run."""
-    sizes = profile.training
-    steps = sizes.ablation_steps if ablation else sizes.steps
-    if steps < 1:
-        raise ValueError(f"profile {profile.name!r} trains no ablations (TrainSizes.ablation_steps = 0)")
-    every = max(steps // 10, 1)
-    return TrainSpec(steps=steps, batch_size=sizes.batch_size, lr=sizes.lr,
-                     warmup_steps=min(sizes.warmup_steps, steps // 4) if ablation else sizes.warmup_steps,
-                     val_every=every, checkpoint_every=every, seed=profile.seed)
 
 
 def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec: TrainSpec, *,

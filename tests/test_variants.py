@@ -3,8 +3,7 @@ import pytest
 
 from manipforce_lite.config import get_profile
 from manipforce_lite.recording import RecordingStore
-from manipforce_lite.variants import (VARIANTS, load_episodes, profile_model, profile_train_spec, train_variant,
-                                     variant_config)
+from manipforce_lite.variants import VARIANTS, load_episodes, profile_model, train_variant, variant_config
 
 from test_cli import _training_store
 
@@ -50,15 +49,6 @@ def test_profile_model_takes_the_task_s_ft_window():
         profile_model(quick, "lid")
 
 
-def test_profile_train_specs():
-    quick, smoke = get_profile("quick"), get_profile("smoke")
-    assert profile_train_spec(quick).steps == quick.training.steps
-    assert profile_train_spec(smoke, ablation=True).steps == smoke.training.ablation_steps == 2
-    for name in ("quick", "full"):  # their ablations are the experiment grid's heads (manipforce_lite.grid)
-        with pytest.raises(ValueError, match=f"profile '{name}' trains no ablations"):
-            profile_train_spec(get_profile(name), ablation=True)
-
-
 def test_train_variant_resumes_or_starts_fresh(tmp_path):
     from manipforce_lite.train import TrainSpec
 
@@ -83,18 +73,3 @@ def test_image_size_overrides():
     assert variant_config("fmt", **image_size_overrides(96)).n_image_tokens == 36
 
 
-def test_table_i_runs_name_each_training_seed():
-    import dataclasses
-
-    from manipforce_lite.config import get_profile
-    from manipforce_lite.variants import table_i_runs
-
-    quick = get_profile("quick", seed=3)
-    assert [(r.folder, r.variant, r.seed) for r in table_i_runs(quick)] == [
-        ("06_fmt", "fmt", 3), ("06_rgb_only", "rgb_only", 3), ("06_rgb_proprio", "rgb_proprio", 3)]
-    three = dataclasses.replace(quick, training=dataclasses.replace(quick.training, n_training_seeds=3))
-    folders = [r.folder for r in table_i_runs(three)]
-    assert folders == ["06_fmt", "06_fmt_seed1", "06_fmt_seed2", "06_rgb_only", "06_rgb_only_seed1",
-                       "06_rgb_only_seed2", "06_rgb_proprio"]
-    assert [r.seed for r in table_i_runs(three)][:3] == [3, 4, 5]
-    assert get_profile("full").training.n_training_seeds == 3
