@@ -446,19 +446,26 @@ class Grid:
 
     def seconds_per_unit(self) -> dict[str, float]:
         """Seconds per unit of work (a demonstration, a trial, a training window) of the finished
-        cells, per kind of work, falling back to a prior measured on this CPU."""
+        cells, per kind of work, falling back to a prior measured on this CPU; for the heads
+        also per variant (``head_window/<variant>``: an RGB-only head costs half of FMT's)."""
         measured: dict[str, list[float]] = {}
         for cell in self.cells():
             marker = self.marker(cell.name)
             if marker is not None and marker.get("work", {}).get("units"):
-                measured.setdefault(marker["work"]["unit"], []).append(marker["seconds"] / marker["work"]["units"])
-        return {unit: sum(measured[unit]) / len(measured[unit]) if unit in measured else prior
-                for unit, prior in _PRIOR_S.items()}
+                rate, unit = marker["seconds"] / marker["work"]["units"], marker["work"]["unit"]
+                measured.setdefault(unit, []).append(rate)
+                if cell.kind == "train":
+                    measured.setdefault(f"{unit}/{cell.variant}", []).append(rate)
+        mean = lambda rates: sum(rates) / len(rates)  # noqa: E731
+        return {**{unit: mean(measured[unit]) if unit in measured else prior for unit, prior in _PRIOR_S.items()},
+                **{unit: mean(rates) for unit, rates in measured.items() if "/" in unit}}
 
     def estimate_s(self, cell: Cell, rates: dict[str, float] | None = None) -> float:
-        """A cell's expected run time (s): its work times :meth:`seconds_per_unit` (none to restore a summary)."""
+        """A cell's expected run time (s): its work times :meth:`seconds_per_unit` (a head's, its
+        variant's where one has finished)."""
         units, unit = self._work(cell)
-        return units * (rates or self.seconds_per_unit())[unit]
+        rates = rates or self.seconds_per_unit()
+        return units * rates.get(f"{unit}/{cell.variant}", rates[unit])
 
     def _work(self, cell: Cell) -> tuple[float, str]:
         s = self.spec

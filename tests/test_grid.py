@@ -179,8 +179,11 @@ def test_only_runs_the_cells_asked_for_and_what_they_need(fake):
 def test_progress_estimates_from_the_finished_cells(fake):
     grid, _ = fake
     rates = grid.seconds_per_unit()
-    assert set(rates) == {"demo", "blind_trial", "encoder_window", "head_window", "trial"}
+    heads = {f"head_window/{v}" for v in ("rgb_only", "fmt", "rgb_proprio", "no_embeddings", "ft_30hz")}
+    assert set(rates) == {"demo", "blind_trial", "encoder_window", "head_window", "trial"} | heads
     assert all(0 <= r < 1e-2 for r in rates.values())  # the instant fake cells, not the priors
+    fmt = next(c for c in grid.cells() if c.method == "fmt_seed0")
+    assert grid.estimate_s(fmt, {**rates, "head_window/fmt": 1.0}) == TINY.head.steps * TINY.head.batch_size
     lines = []
     for folder in (grid.root, grid.results_dir):
         (folder / "gear_assembly" / "done" / "trials_expert.json").unlink()
