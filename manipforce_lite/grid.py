@@ -403,13 +403,16 @@ class Grid:
 
     def _summarize(self, cell: Cell, marker: dict) -> None:
         """Copy a finished cell's small outputs and marker to ``results_dir`` (the marker last:
-        a summary counts only once its files are there) and update the manifest."""
+        a summary counts only once its files are there) and update the manifest and, after
+        trials, the tables."""
         if self.results_dir is None:
             return
         for name in self._summary_files(cell):
             write_bytes_atomic(self.results_dir / name, (self.root / name).read_bytes())
         write_json_atomic(self.results_dir / self._marker_name(cell.name), marker)
         self._write_manifest()
+        if cell.kind == "trials":  # the three tables, as far as the grid has got
+            self.write_tables()
 
     def _restore(self, cell: Cell) -> None:
         for name in self._summary_files(cell):
@@ -563,13 +566,15 @@ class Grid:
 
     # --- results ---
     def trials(self, task: str, method: str):
-        """The trials table of a finished trials cell, from the summary or else ``root`` (None if it has not run)."""
+        """The trials table of a finished trials cell, from the summary or else ``root``; None if it
+        has not run on this grid's report seeds (a table of another size is not this grid's)."""
         import pandas as pd
 
         name = Path(task) / "trials" / f"{method}.csv"
         for folder in (self.results_dir, self.root):
             if folder is not None and (folder / name).exists():
-                return pd.read_csv(folder / name)
+                table = pd.read_csv(folder / name)
+                return table if list(table["seed"]) == self.spec.report_seeds() else None
         return None
 
     def tables(self) -> dict:

@@ -105,12 +105,17 @@ def test_a_finished_grid_runs_nothing(finished):
 
 
 def _fake_run(calls):
-    """A cell that only counts, and writes the small files its summary holds."""
+    """A cell that only counts, and writes the small files its summary holds (a trials cell: one
+    failed trial per report seed)."""
     def run(self, cell):
         calls.append(cell.name)
         for name in self._summary_files(cell):
             (self.root / name).parent.mkdir(parents=True, exist_ok=True)
-            (self.root / name).write_text(f"{cell.name}\n")
+            text = f"{cell.name}\n"
+            if cell.kind == "trials":
+                text = "seed,success,lenient_success,damage,mean_force_n,peak_force_n,time_to_success_s\n" + "".join(
+                    f"{seed},False,False,,0.0,0.0,\n" for seed in self.spec.report_seeds())
+            (self.root / name).write_text(text)
         return "ok"
     return run
 
@@ -209,6 +214,7 @@ def test_summaries_carry_a_grid_to_a_fresh_machine(fake, tmp_path):
     manifest = json.loads((grid.results_dir / "manifest.json").read_text())
     assert manifest["profile"] == "tiny" and manifest["report_seeds"] == [REPORT_SEEDS.start, REPORT_SEEDS.start + 1]
     assert set(manifest["cells"]) == {c.name for c in grid.cells()} and manifest["machine"]["cpu_count"] >= 1
+    assert (grid.results_dir / "table_i.csv").exists()  # the tables, rewritten after every trials cell
     # A fresh checkout with the summaries: everything is done, nothing runs, the tables are there.
     fresh = Grid(TINY, tmp_path / "fresh", results_dir=grid.results_dir)
     assert all(done for _, done in fresh.status()) and fresh.pending() == []
