@@ -580,14 +580,26 @@ class Grid:
     def tables(self) -> dict:
         """Table I, Fig. 7 and Fig. 8 from the trials CSVs there are (pandas DataFrames): one row
         per task and method with successes, the rate, its Wilson 95 % interval and the paired
-        McNemar p-value against the task's FMT of the grid's seed (``fmt_seed0`` for seed 0)."""
+        McNemar p-value against the task's FMT of the grid's seed (``fmt_seed0`` for seed 0).
+        With several training seeds, Table I also pools each of FMT and RGB-only over them
+        (``fmt_all_seeds``, ``rgb_only_all_seeds``: every trial of every seed), RGB-only's
+        contrast paired with FMT's trial of the same training seed and report seed."""
         import pandas as pd
 
         from .evaluate import paired_contrast, summarize
 
+        def row(task: str, method: str, trials, reference) -> dict:
+            s = summarize(trials)
+            p = paired_contrast(reference, trials)["p_value"] if reference is not None else None
+            return {"task": task, "method": method, "successes": s["successes"], "trials": s["trials"],
+                    "success_rate": s["success_rate"], "ci95_low": s["ci95_low"], "ci95_high": s["ci95_high"],
+                    "lenient_rate": s["lenient_rate"], "mcnemar_p_vs_fmt": p,
+                    "damage": ", ".join(f"{k}: {n}" for k, n in s["damage"].items())}
+
         rows = {"table_i": [], "fig_7": [], "fig_8": []}
+        fmt = _method("fmt", self.spec.seed)
         for task in self.spec.tasks:
-            reference = self.trials(task, _method("fmt", self.spec.seed))
+            reference = self.trials(task, fmt)
             groups = {"table_i": ["expert", "blind"] + [_method(v, s) for v, s in self.spec.policies(task)
                                                          if v in ("fmt", "rgb_only", "rgb_proprio")]}
             if task in self.spec.ablation_tasks:
@@ -597,19 +609,28 @@ class Grid:
             for table, methods in groups.items():
                 for method in methods:
                     trials = self.trials(task, method)
-                    if trials is None:
-                        continue
-                    s = summarize(trials)
-                    p = paired_contrast(reference, trials)["p_value"] \
-                        if reference is not None and method != _method("fmt", self.spec.seed) else None
-                    row = {"task": task, "method": method, "successes": s["successes"], "trials": s["trials"],
-                           "success_rate": s["success_rate"], "ci95_low": s["ci95_low"], "ci95_high": s["ci95_high"],
-                           "lenient_rate": s["lenient_rate"], "mcnemar_p_vs_fmt": p,
-                           "damage": ", ".join(f"{k}: {n}" for k, n in s["damage"].items())}
-                    if table == "fig_8":
-                        row["ft_rate_hz"] = RATE_VARIANTS_HZ[method.rsplit("_seed", 1)[0]]
-                    rows[table].append(row)
+                    if trials is not None:
+                        rows[table].append(row(task, method, trials, reference if method != fmt else None))
+                        if table == "fig_8":
+                            rows[table][-1]["ft_rate_hz"] = RATE_VARIANTS_HZ[method.rsplit("_seed", 1)[0]]
+            if self.spec.n_training_seeds > 1:
+                pooled = {v: self._pooled_trials(task, v) for v in ("rgb_only", "fmt")}
+                for variant, trials in pooled.items():
+                    if trials is not None:
+                        rows["table_i"].append(row(task, f"{variant}_all_seeds", trials,
+                                                   pooled["fmt"] if variant != "fmt" else None))
         return {name: pd.DataFrame(r) for name, r in rows.items()}
+
+    def _pooled_trials(self, task: str, variant: str):
+        """The trials of ``variant`` from every training seed in one table (None until all have
+        run); its ``seed`` column names the pair (``seed + 10**7 * k`` for the k-th training
+        seed) so that two variants pool into paired tables."""
+        import pandas as pd
+
+        tables = [self.trials(task, _method(variant, self.spec.seed + k)) for k in range(self.spec.n_training_seeds)]
+        if any(t is None for t in tables):
+            return None
+        return pd.concat([t.assign(seed=t["seed"] + 10 ** 7 * k) for k, t in enumerate(tables)], ignore_index=True)
 
     def write_tables(self, out_dir: str | Path | None = None, tables: dict | None = None) -> dict[str, Path]:
         """The three tables (``tables``, default :meth:`tables`) as CSVs (``table_i.csv``,

@@ -243,3 +243,28 @@ def test_a_budget_stops_before_a_cell_that_would_not_fit(fake, monkeypatch):
     assert [c.name for c in ran] == ["gear_assembly/demos"]  # the first always runs; the second would end past 0.5 h
     assert lines[-1].startswith("stopping before gear_assembly/blind")
     assert slow.pending()[0].name == "gear_assembly/blind"
+
+
+def test_table_i_pools_the_training_seeds(tmp_path, monkeypatch):
+    import pandas as pd
+
+    monkeypatch.setattr(Grid, "_run_cell", _fake_run([]))
+    spec = dataclasses.replace(TINY, n_training_seeds=2, n_trials=4)
+    grid = Grid(spec, tmp_path)
+    grid.run(log=lambda line: None)
+
+    def trials(method, successes):
+        pd.DataFrame({"seed": spec.report_seeds(), "success": successes, "lenient_success": successes, "damage": "",
+                      "mean_force_n": 0.0, "peak_force_n": 0.0, "time_to_success_s": None}).to_csv(
+            grid.trials_path("gear_assembly", method), index=False)
+
+    trials("fmt_seed0", [True] * 4)
+    trials("fmt_seed1", [True, True, True, False])
+    trials("rgb_only_seed0", [False] * 4)
+    trials("rgb_only_seed1", [False, False, False, True])
+    table = grid.tables()["table_i"].set_index("method")
+    assert table.loc["fmt_all_seeds", ["successes", "trials"]].tolist() == [7, 8]
+    assert table.loc["rgb_only_all_seeds", ["successes", "trials"]].tolist() == [1, 8]
+    # Paired by training seed and report seed: 7 pairs only FMT succeeds, 1 only RGB-only.
+    assert table.loc["rgb_only_all_seeds", "mcnemar_p_vs_fmt"] == pytest.approx(2 * 9 / 256)
+    assert pd.isna(table.loc["fmt_all_seeds", "mcnemar_p_vs_fmt"]) and pd.isna(table.loc["fmt_seed0", "mcnemar_p_vs_fmt"])
