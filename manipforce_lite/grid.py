@@ -408,7 +408,10 @@ class Grid:
         if self.results_dir is None:
             return
         for name in self._summary_files(cell):
-            write_bytes_atomic(self.results_dir / name, (self.root / name).read_bytes())
+            payload = (self.root / name).read_bytes()
+            if name.endswith("history.json"):  # one value per step: compact, a third of the indented size
+                payload = json.dumps(json.loads(payload), separators=(",", ":")).encode()
+            write_bytes_atomic(self.results_dir / name, payload)
         write_json_atomic(self.results_dir / self._marker_name(cell.name), marker)
         self._write_manifest()
         if cell.kind == "trials":  # the three tables, as far as the grid has got

@@ -111,7 +111,7 @@ def _fake_run(calls):
         calls.append(cell.name)
         for name in self._summary_files(cell):
             (self.root / name).parent.mkdir(parents=True, exist_ok=True)
-            text = f"{cell.name}\n"
+            text = json.dumps({"cell": cell.name}) if name.endswith(".json") else f"{cell.name}\n"
             if cell.kind == "trials":
                 text = "seed,success,lenient_success,damage,mean_force_n,peak_force_n,time_to_success_s\n" + "".join(
                     f"{seed},False,False,,0.0,0.0,\n" for seed in self.spec.report_seeds())
@@ -227,7 +227,7 @@ def test_summaries_carry_a_grid_to_a_fresh_machine(fake, tmp_path):
     trials = [c.name for c in grid.cells() if c.kind == "trials"]
     rebuilt = [c.name for c in grid.cells() if c.kind in ("demos", "encoder", "train")]
     assert calls == rebuilt + trials and [c.name for c in ran] == [c.name for c in grid.cells()]
-    assert (tmp_path / "fresh" / "gear_assembly" / "blind.json").read_text() == "gear_assembly/blind\n"
+    assert json.loads((tmp_path / "fresh" / "gear_assembly" / "blind.json").read_text()) == {"cell": "gear_assembly/blind"}
     assert any("rebuilt from its summary" in line for line in lines)
     before = json.loads((summary / "done" / "encoder.json").read_text())
     assert before["settings"] == more.settings(next(c for c in more.cells() if c.kind == "encoder"))
