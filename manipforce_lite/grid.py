@@ -368,7 +368,10 @@ class Grid:
         started_run = time.perf_counter()
         for k, (cell, fresh) in enumerate(todo):
             rates = self.seconds_per_unit()
-            cost = lambda c, f: 0.0 if not f and c.kind in _RESTORABLE else self.estimate_s(c, rates)  # noqa: E731
+
+            def cost(c: Cell, fresh_: bool) -> float:  # restoring a summary costs nothing
+                return 0.0 if not fresh_ and c.kind in _RESTORABLE else self.estimate_s(c, rates)
+
             estimate_s = cost(cell, fresh)
             if budget_s is not None and ran and time.perf_counter() - started_run + estimate_s > budget_s:
                 log(f"stopping before {cell.name}: about {estimate_s / 60:.0f} min would pass the budget of "
