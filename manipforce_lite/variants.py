@@ -5,7 +5,6 @@ and one function that trains any of them on a training store, shared by notebook
 from __future__ import annotations
 
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
