@@ -7,7 +7,7 @@ One run, one store, one training seed (0), every policy on the same development 
 (50000-...), so the contrasts are paired:
 
 - ``end_to_end``: FMT trained as the kit trained every policy before it froze an encoder
-  (``train_variant(store, "fmt", ...)``: ``--steps`` 4000 at batch 32, lr 3e-4, 200 warm-up steps,
+  (``train_variant(store, "fmt", ...)``: quick's encoder recipe, ``--steps`` 4000 at batch 32,
   its own CNN, the 4-layer diffusion decoder with dropout);
 - ``encoder``: RGB-only trained the same way, whose image encoder is then frozen (the grid's
   ``encoder`` cell, shared by every policy of a task, as the paper shares DINOv2);
@@ -46,17 +46,12 @@ from manipforce_lite.train import TrainSpec
 from manipforce_lite.variants import task_model, train_variant
 
 
-def _end_to_end_spec(steps: int) -> TrainSpec:
-    """The end-to-end recipe (quick's: 4000 steps at batch 32)."""
-    return TrainSpec(steps=steps, batch_size=32, lr=3e-4, warmup_steps=min(200, steps // 4),
-                     val_every=max(steps // 10, 1), checkpoint_every=max(steps // 10, 1))
-
-
-def _head_spec(size: str) -> TrainSpec:
-    """'2000x64' -> the grid's head recipe at 2000 steps of batch 64."""
-    steps, batch = (int(v) for v in size.split("x"))
-    return TrainSpec(steps=steps, batch_size=batch, lr=3e-4, warmup_steps=min(200, steps // 4),
-                     val_every=max(steps // 10, 1), checkpoint_every=max(steps // 10, 1))
+def _sized(recipe: TrainSpec, steps: int, batch_size: int) -> TrainSpec:
+    """``recipe`` (one of quick's grid: ``encoder`` end to end, ``head`` on the frozen encoder) at
+    another size, validated and checkpointed ten times a run as the grid does."""
+    every = max(steps // 10, 1)
+    return dataclasses.replace(recipe, steps=steps, batch_size=batch_size, warmup_steps=min(recipe.warmup_steps, steps // 4),
+                               val_every=every, checkpoint_every=every)
 
 
 def main() -> None:
@@ -76,9 +71,12 @@ def main() -> None:
     model = task_model(int(store.stream(0, "cam_wide").data.shape[1]), task)
     light = {"dropout": GridSpec.head_dropout, "decoder_layers": GridSpec.head_decoder_layers}
 
-    end_to_end = _end_to_end_spec(args.steps)
+    quick = GridSpec.from_profile(get_profile("quick")).for_task(task)
+    end_to_end = _sized(quick.encoder, args.steps, quick.encoder.batch_size)
     runs = {"end_to_end": ("fmt", end_to_end, None, {}), "encoder": ("rgb_only", end_to_end, None, {})}
-    runs |= {f"head_{size}": ("fmt", _head_spec(size), out / "encoder" / "policy", light) for size in args.heads.split(",")}
+    for size in args.heads.split(","):  # '2000x64': 2000 steps at batch 64
+        steps, batch_size = (int(v) for v in size.split("x"))
+        runs[f"head_{size}"] = ("fmt", _sized(quick.head, steps, batch_size), out / "encoder" / "policy", light)
     seconds = {}  # wall time of each training call: the feature cache and validation included
     for name, (variant, spec, encoder, overrides) in runs.items():
         timing, settings = out / name / "bench_seconds.json", json.loads(json.dumps(dataclasses.asdict(spec)))
@@ -105,7 +103,7 @@ def main() -> None:
         trials[name] = pd.read_csv(path)
 
     # The policies of one task that share the encoder in the grid (quick's: Table I, Fig. 7, Fig. 8).
-    n_policies = len(GridSpec.from_profile(get_profile("quick")).for_task(task).policies(task))
+    n_policies = len(quick.policies(task))
 
     def row(name: str) -> dict:
         s = summarize(trials[name])

@@ -5,9 +5,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from .config import MAIN_TASK, PROFILES, repo_root, runs_dir
+from .config import MAIN_TASK, PROFILES, data_dir, repo_root, runs_dir
 
-__all__ = ["notebook_paths", "run_notebook", "run_all", "notebook_grid", "training_store", "results_table"]
+__all__ = ["notebook_paths", "run_notebook", "run_all", "notebook_grid", "training_store", "grid_tables",
+           "results_table"]
 
 FIRST_TASK_CHAPTER = "03_"  # chapters from here on take a ``task`` parameter; 01-02 calibrate the rig
 
@@ -94,6 +95,31 @@ def training_store(profile, output_dir: str | Path | None = None, task: str = MA
     grid = notebook_grid(profile, output_dir, task)
     grid.run(only=[f"{task}/demos"])
     return RecordingStore.open(grid.stores(task)[1])
+
+
+def grid_tables(profile, root: str | Path, shipped_dir: str | Path | None = None) -> tuple[dict, str]:
+    """The whole grid's tables (:meth:`~manipforce_lite.grid.Grid.tables` over every task of the
+    profile) and a line saying where they come from.
+
+    The grid in ``root`` once it has Table I results for every task of the profile; until then the
+    kit's shipped results (``shipped_dir``, default ``data/results/<profile>/``, written by
+    ``manipforce-lite grid`` with their ``manifest.json``), labelled as not computed here; the
+    partial grid of ``root`` where nothing is shipped."""
+    import json
+
+    from .grid import Grid, GridSpec
+
+    spec = GridSpec.from_profile(profile)
+    own = Grid(spec, root)
+    tables = own.tables()
+    shipped = Path(shipped_dir) if shipped_dir is not None else data_dir() / "results" / profile.name
+    tasks_run = set(tables["table_i"]["task"]) if len(tables["table_i"]) else set()
+    if tasks_run >= set(spec.tasks) or not (shipped / "manifest.json").exists():
+        return tables, f"this machine's grid ({own.root})"
+    manifest = json.loads((shipped / "manifest.json").read_text())
+    source = (f"SHIPPED results ({shipped}, commit {str(manifest.get('commit'))[:10]}, "
+              f"{manifest['machine']['cpu_count']} CPUs): not computed here")
+    return Grid(spec, shipped, results_dir=shipped).tables(), source
 
 
 def results_table(out_dir: str | Path) -> str:
