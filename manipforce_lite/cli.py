@@ -100,6 +100,8 @@ def main(argv: list[str] | None = None) -> int:
     gr.add_argument("--only", default=None, help="run only the cells whose name contains this (and what they need), "
                                                  "e.g. 'gear_assembly/' or 'trials'")
     gr.add_argument("--status", action="store_true", help="list the cells, done or not, and the time left; run nothing")
+    gr.add_argument("--tables", action="store_true", help="print Table I, Fig. 7 and Fig. 8 as markdown, the paper's "
+                                                         "numbers beside them (as in tables.md); run nothing")
     args = parser.parse_args(argv)
 
     if args.command == "reproduce":
@@ -181,6 +183,11 @@ def _grid(args) -> None:
     command = shlex.join(["manipforce-lite", "grid", *(f"{k}={v}" for k, v in options.items() if v is not None)])
     grid = Grid(GridSpec.from_profile(get_profile(args.profile)), args.root or runs_dir(args.profile) / "grid",
                 results_dir=results, about={"profile": args.profile, "command": command})
+    if args.tables:
+        from .report import markdown_tables
+
+        print(markdown_tables(grid.tables()), end="")
+        return
     if args.status:
         status = grid.status()
         rates = grid.seconds_per_unit()

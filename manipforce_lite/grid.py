@@ -586,7 +586,9 @@ class Grid:
     def tables(self) -> dict:
         """Table I, Fig. 7 and Fig. 8 from the trials CSVs there are (pandas DataFrames): one row
         per task and method with successes, the rate, its Wilson 95 % interval and the paired
-        McNemar p-value against the task's FMT of the grid's seed (``fmt_seed0`` for seed 0).
+        McNemar p-value against the task's FMT of the grid's seed (``fmt_seed0`` for seed 0), and
+        ``events_observed``: the fraction of the trials with a decisive event in which the event
+        fell inside an F/T window the policy was shown (None for a method without one).
         With several training seeds, Table I also pools each of FMT and RGB-only over them
         (``fmt_all_seeds``, ``rgb_only_all_seeds``: every trial of every seed), RGB-only's
         contrast paired with FMT's trial of the same training seed and report seed."""
@@ -600,7 +602,8 @@ class Grid:
             return {"task": task, "method": method, "successes": s["successes"], "trials": s["trials"],
                     "success_rate": s["success_rate"], "ci95_low": s["ci95_low"], "ci95_high": s["ci95_high"],
                     "lenient_rate": s["lenient_rate"], "mcnemar_p_vs_fmt": p,
-                    "damage": ", ".join(f"{k}: {n}" for k, n in s["damage"].items())}
+                    "damage": ", ".join(f"{k}: {n}" for k, n in s["damage"].items()),
+                    "events_observed": s["events_observed"]}
 
         rows = {"table_i": [], "fig_7": [], "fig_8": []}
         fmt = _method("fmt", self.spec.seed)
@@ -640,10 +643,15 @@ class Grid:
 
     def write_tables(self, out_dir: str | Path | None = None, tables: dict | None = None) -> dict[str, Path]:
         """The three tables (``tables``, default :meth:`tables`) as CSVs (``table_i.csv``,
-        ``fig_7.csv``, ``fig_8.csv``) in ``out_dir`` (default: ``results_dir``, else the grid's
-        root); their paths."""
+        ``fig_7.csv``, ``fig_8.csv``) and as markdown with the paper's numbers beside them
+        (``tables.md``, :func:`manipforce_lite.report.markdown_tables`) in ``out_dir`` (default:
+        ``results_dir``, else the grid's root); their paths, by table name and ``markdown``."""
+        from .report import markdown_tables
+
         out = Path(out_dir) if out_dir is not None else (self.results_dir or self.root)
+        tables = tables if tables is not None else self.tables()
         paths = {}
-        for name, table in (tables if tables is not None else self.tables()).items():
+        for name, table in tables.items():
             paths[name] = write_bytes_atomic(out / f"{name}.csv", table.to_csv(index=False).encode())
+        paths["markdown"] = write_bytes_atomic(out / "tables.md", markdown_tables(tables).encode())
         return paths

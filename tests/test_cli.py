@@ -88,3 +88,21 @@ def test_grid_status_lists_the_cells_and_runs_nothing(tmp_path, capsys):
     assert "      gear_assembly/demos\n" in out and "      gear_assembly/trials/fmt_seed0\n" in out
     assert "0 of 21 cells done; about" in out
     assert not any(tmp_path.iterdir())  # nothing recorded, trained or written
+
+
+def test_grid_tables_prints_the_shipped_summaries_as_markdown(tmp_path, capsys):
+    import pandas as pd
+
+    from manipforce_lite.config import get_profile
+    from manipforce_lite.grid import Grid, GridSpec
+
+    spec = GridSpec.from_profile(get_profile("smoke"))
+    path = Grid(spec, tmp_path).trials_path("gear_assembly", "fmt_seed0")
+    path.parent.mkdir(parents=True)
+    pd.DataFrame({"seed": spec.report_seeds(), "success": True, "lenient_success": True, "damage": "",
+                  "mean_force_n": 0.0, "peak_force_n": 0.0, "time_to_success_s": 1.0}).to_csv(path, index=False)
+    assert main(["grid", "--profile", "smoke", "--root", str(tmp_path / "own"), "--results", str(tmp_path),
+                 "--tables"]) == 0
+    out = capsys.readouterr().out
+    assert f"| gear_assembly |  |  |  |  | {spec.n_trials}/{spec.n_trials} (" in out
+    assert not (tmp_path / "own").exists()  # nothing ran

@@ -80,7 +80,8 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
         reference["mcnemar_p_vs_fmt"].isna()["fmt_seed0"]  # FMT is not contrasted with itself
     assert 0 <= reference.loc["rgb_only_seed0", "mcnemar_p_vs_fmt"] <= 1
     paths = grid.write_tables()
-    assert sorted(p.name for p in paths.values()) == ["fig_7.csv", "fig_8.csv", "table_i.csv"]
+    assert sorted(p.name for p in paths.values()) == ["fig_7.csv", "fig_8.csv", "table_i.csv", "tables.md"]
+    assert "| gear_assembly |" in paths["markdown"].read_text()
     from manipforce_lite.viz import plot_grid_tables
 
     figure = plot_grid_tables(tables)
@@ -253,10 +254,10 @@ def test_table_i_pools_the_training_seeds(tmp_path, monkeypatch):
     grid = Grid(spec, tmp_path)
     grid.run(log=lambda line: None)
 
-    def trials(method, successes):
+    def trials(method, successes, observed=(True, True, None, False)):
         pd.DataFrame({"seed": spec.report_seeds(), "success": successes, "lenient_success": successes, "damage": "",
-                      "mean_force_n": 0.0, "peak_force_n": 0.0, "time_to_success_s": None}).to_csv(
-            grid.trials_path("gear_assembly", method), index=False)
+                      "mean_force_n": 0.0, "peak_force_n": 0.0, "time_to_success_s": None,
+                      "event_observed": observed}).to_csv(grid.trials_path("gear_assembly", method), index=False)
 
     trials("fmt_seed0", [True] * 4)
     trials("fmt_seed1", [True, True, True, False])
@@ -264,6 +265,7 @@ def test_table_i_pools_the_training_seeds(tmp_path, monkeypatch):
     trials("rgb_only_seed1", [False, False, False, True])
     table = grid.tables()["table_i"].set_index("method")
     assert table.loc["fmt_all_seeds", ["successes", "trials"]].tolist() == [7, 8]
+    assert table.loc["fmt_seed0", "events_observed"] == pytest.approx(2 / 3)  # a trial without an event counts not
     assert table.loc["rgb_only_all_seeds", ["successes", "trials"]].tolist() == [1, 8]
     # Paired by training seed and report seed: 7 pairs only FMT succeeds, 1 only RGB-only.
     assert table.loc["rgb_only_all_seeds", "mcnemar_p_vs_fmt"] == pytest.approx(2 * 9 / 256)
