@@ -107,6 +107,15 @@ def test_bad_batches_name_both_sizes():
         policy.observation_tokens(dict(obs, cam_wide=obs["cam_wide"][..., :16, :16]))
 
 
+@pytest.mark.parametrize("name, index, value", [("ft", (1, 4, 2), float("nan")), ("cam_close", (0, 1, 2, 3, 5), float("inf"))])
+def test_predict_action_refuses_a_non_finite_input_by_name_and_index(name, index, value):
+    policy = _policy()
+    obs = _obs(policy.config)
+    obs[name][index] = value
+    with pytest.raises(ValueError, match=rf"{name}: {value} at index \({', '.join(map(str, index))}\) of a batch of shape"):
+        policy.predict_action(obs)
+
+
 def test_dinov2_weights_load_from_a_local_folder_with_resampled_patches(tmp_path):
     from transformers import Dinov2Config, Dinov2Model
 

@@ -117,7 +117,11 @@ class FMTPolicy(nn.Module):
     def predict_action(self, obs: dict, generator: torch.Generator | None = None) -> torch.Tensor:
         """(B, H, 10) actions in real units (metres, rotation_6d, gripper width) by DDIM sampling
         with ``num_inference_steps`` steps. ``obs['ft']`` is in N and Nm, ``obs['pose']`` in m and
-        rotation_6d."""
+        rotation_6d. A NaN or infinite input (one would turn the whole chunk into NaN) is a
+        ValueError naming the input and the index of its first such value."""
+        for name in (*CAMERAS, "image_features", "ft", "pose"):
+            if name in obs:
+                _check_finite(name, obs[name])
         obs = dict(obs)
         if self.config.use_ft:
             obs["ft"] = self.normalize_ft(obs["ft"])
@@ -144,6 +148,15 @@ class FMTPolicy(nn.Module):
             out[name] = {"trainable": sum(p.numel() for p in params if p.requires_grad),
                          "frozen": sum(p.numel() for p in params if not p.requires_grad)}
         return out
+
+
+def _check_finite(name: str, values: torch.Tensor) -> None:
+    if values.is_floating_point():
+        bad = ~torch.isfinite(values)
+        if bad.any():
+            index = tuple(int(i) for i in bad.nonzero()[0])
+            raise ValueError(f"{name}: {values[index].item()} at index {index} of a batch of shape "
+                             f"{tuple(values.shape)}; the policy's inputs must be finite")
 
 
 def save_policy(policy: FMTPolicy, folder) -> None:
