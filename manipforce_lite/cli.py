@@ -7,10 +7,51 @@ policy (``train``), search a task's blind scripts
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 
 from .config import MAIN_TASK, PROFILES, hardware_dir, runs_dir
+from .sim.tasks import TASKS
 from .variants import ACTION_SOURCES, VARIANTS
+
+
+# Argument types: a bad value is refused before any work starts, with the argument's name.
+def _at_least(minimum, kind=int):
+    def parse(text: str):
+        value = kind(text)
+        if not value >= minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {text}")
+        return value
+    return parse
+
+
+def _positive_float(text: str) -> float:
+    value = float(text)
+    if not value > 0:  # NaN too
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return value
+
+
+def _fraction(text: str) -> float:
+    value = float(text)
+    if not 0 <= value < 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {text}")
+    return value
+
+
+def _writable_file(text: str) -> str:
+    """A file path whose folder exists or can be made, and can be written: checked before a
+    run whose results would otherwise be lost at the end."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder, not a file")
+    folder = path.absolute().parent
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {folder} is not a writable folder")
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,15 +67,15 @@ def main(argv: list[str] | None = None) -> int:
     reproduce.add_argument("--output-dir", default=None, help="default: runs/<profile>/")
     markers = commands.add_parser("markers", help="write printable marker and ChArUco sheets (PDF + PNG)")
     markers.add_argument("--out", default=None, help="default: hardware/print/")
-    markers.add_argument("--dpi", type=int, default=300)
+    markers.add_argument("--dpi", type=_at_least(72), default=300)
     collect = commands.add_parser("collect", help="record simulated demonstrations into a zarr store")
-    collect.add_argument("--task", default="gear_assembly")
-    collect.add_argument("--episodes", type=int, required=True)
+    collect.add_argument("--task", default="gear_assembly", choices=sorted(TASKS))
+    collect.add_argument("--episodes", type=_at_least(1), required=True)
     collect.add_argument("--out", required=True, help="store path (created or appended to)")
-    collect.add_argument("--first-seed", type=int, default=0)
+    collect.add_argument("--first-seed", type=_at_least(0), default=0)
     collect.add_argument("--tracker", choices=["truth", "rendered"], default="truth",
                          help="tracker from ground truth + noise (fast) or from rendered 1280x720 frames")
-    collect.add_argument("--wrist-px", type=int, default=96)
+    collect.add_argument("--wrist-px", type=_at_least(16), default=96)
     pr = commands.add_parser("process", help="process a raw store's successful demonstrations into a training store "
                                              "(gravity-compensated F/T, actions, tool identified from its calibration)")
     pr.add_argument("--raw", required=True, help="raw store (collect's OUT)")
@@ -46,23 +87,26 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--variant", choices=sorted(VARIANTS), default="fmt")
     tr.add_argument("--actions", choices=sorted(ACTION_SOURCES), default="commanded",
                     help="deltas of the commanded target (default) or of the tracked TCP (the paper's)")
-    tr.add_argument("--image-px", type=int, default=None,
+    tr.add_argument("--image-px", type=_at_least(16), default=None,
                     help="model input size (default: the store's wrist images; one token per 16 px)")
-    tr.add_argument("--ft-window-s", type=float, default=None,
+    tr.add_argument("--ft-window-s", type=_positive_float, default=None,
                     help="the F/T window's span W in seconds (default: the observed frames' span, 1/30 s, the "
                          "paper's); longer shows the F/T history before the frames too")
     tr.add_argument("--image-encoder-from", default=None,
                     help="a policy folder (e.g. the task's RGB-only policy) whose image encoder is kept frozen; "
                          "its features of the store are computed once and only the rest trains (much faster)")
-    tr.add_argument("--dropout", type=float, default=None, help="the transformers' dropout (default: the preset's)")
-    tr.add_argument("--decoder-layers", type=int, default=None,
+    tr.add_argument("--dropout", type=_fraction, default=None, help="the transformers' dropout (default: the preset's)")
+    tr.add_argument("--decoder-layers", type=_at_least(1), default=None,
                     help="layers of the diffusion head's decoder (default: the preset's); with cached image features, "
                          "--dropout 0 --decoder-layers 2 trains about 3x faster than end to end")
-    tr.add_argument("--steps", type=int, required=True)
-    tr.add_argument("--batch", type=int, default=64)
-    tr.add_argument("--lr", type=float, default=1e-4)
-    tr.add_argument("--warmup", type=int, default=500, help="warm-up steps")
-    tr.add_argument("--val-fraction", type=float, default=0.1)
+    tr.add_argument("--steps", type=_at_least(1), required=True)
+    tr.add_argument("--batch", type=_at_least(1), default=64)
+    tr.add_argument("--lr", type=_positive_float, default=1e-4)
+    tr.add_argument("--warmup", type=_at_least(0), default=500, help="warm-up steps")
+    tr.add_argument("--checkpoint-every", type=_at_least(1), default=100,
+                    help="steps between checkpoints (last.pt; the one before is kept as previous.pt)")
+    tr.add_argument("--val-every", type=_at_least(1), default=100, help="steps between validations")
+    tr.add_argument("--val-fraction", type=_fraction, default=0.1)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--device", default="cpu")
     ev = commands.add_parser("evaluate", help="run a trained policy, a blind script or the expert in simulation; "
@@ -71,31 +115,31 @@ def main(argv: list[str] | None = None) -> int:
     who.add_argument("--policy", help="a policy folder (train's OUT/policy)")
     who.add_argument("--blind", help="a blind script's parameters (search-blind's OUT)")
     who.add_argument("--expert", action="store_true", help="the task's scripted demonstrator (privileged)")
-    ev.add_argument("--task", default="gear_assembly")
-    ev.add_argument("--trials", type=int, default=20)
+    ev.add_argument("--task", default="gear_assembly", choices=sorted(TASKS))
+    ev.add_argument("--trials", type=_at_least(1), default=20)
     ev.add_argument("--tool-from", required=True, help="training store whose episodes carry the identified tool")
-    ev.add_argument("--out", required=True, help="CSV path")
-    ev.add_argument("--max-duration", type=float, default=15.0, help="seconds per trial")
+    ev.add_argument("--out", required=True, type=_writable_file, help="CSV path")
+    ev.add_argument("--max-duration", type=_positive_float, default=15.0, help="seconds per trial")
     ev.add_argument("--seeds", choices=["development", "report"], default="development",
                     help="development seeds while tuning; report seeds only for a final table")
     sb = commands.add_parser("search-blind", help="search a task's open-loop scripts on development seeds; writes "
                                                   "the best script (JSON) and the search table (CSV beside it)")
-    sb.add_argument("--task", default="gear_assembly")
-    sb.add_argument("--out", required=True, help="JSON path of the best script")
+    sb.add_argument("--task", default="gear_assembly", choices=sorted(TASKS))
+    sb.add_argument("--out", required=True, type=_writable_file, help="JSON path of the best script")
     sb.add_argument("--tool-from", required=True, help="training store whose episodes carry the identified tool")
-    sb.add_argument("--points", type=int, default=128)
-    sb.add_argument("--first-seeds", type=int, default=4)
-    sb.add_argument("--keep", type=int, default=16)
-    sb.add_argument("--seeds", type=int, default=16, help="development seeds the kept points rerun on")
-    sb.add_argument("--max-duration", type=float, default=15.0, help="seconds per trial")
-    sb.add_argument("--workers", type=int, default=2)
+    sb.add_argument("--points", type=_at_least(1), default=128)
+    sb.add_argument("--first-seeds", type=_at_least(1), default=4)
+    sb.add_argument("--keep", type=_at_least(1), default=16)
+    sb.add_argument("--seeds", type=_at_least(1), default=16, help="development seeds the kept points rerun on")
+    sb.add_argument("--max-duration", type=_positive_float, default=15.0, help="seconds per trial")
+    sb.add_argument("--workers", type=_at_least(1), default=2)
     gr = commands.add_parser("grid", help="the paper's experiments (Table I, Fig. 7, Fig. 8) as one resumable grid "
                                           "of cells: demonstrations, blind search, trainings, trials; rerun to continue")
     gr.add_argument("--profile", default="quick", choices=sorted(PROFILES))
     gr.add_argument("--root", default=None, help="default: runs/<profile>/grid/ (where `reproduce` runs it too)")
     gr.add_argument("--results", default=None, help="where each finished cell's summary goes, and where cells count "
                                                     "as done from (default: data/results/<profile>/; 'none': nowhere)")
-    gr.add_argument("--hours", type=float, default=None, help="start no cell that would end past this many hours; "
+    gr.add_argument("--hours", type=_positive_float, default=None, help="start no cell that would end past this many hours; "
                                                              "run again to continue")
     gr.add_argument("--only", default=None, help="run only the cells whose name contains this (and what they need), "
                                                  "e.g. 'gear_assembly/' or 'trials'")
@@ -155,7 +199,7 @@ def _train(args) -> None:
     from .variants import image_size_overrides, train_variant
 
     spec = TrainSpec(steps=args.steps, batch_size=args.batch, lr=args.lr, warmup_steps=args.warmup, seed=args.seed,
-                     device=args.device)
+                     device=args.device, checkpoint_every=args.checkpoint_every, val_every=args.val_every)
     store = RecordingStore.open(args.data)
     px = args.image_px or int(store.stream(0, "cam_wide").data.shape[1])
     head = {name: value for name, value in (("dropout", args.dropout), ("decoder_layers", args.decoder_layers))
@@ -171,7 +215,6 @@ def _train(args) -> None:
 
 def _grid(args) -> None:
     import shlex
-    from pathlib import Path
 
     from .config import get_profile, repo_root, runs_dir
     from .grid import Grid, GridSpec
@@ -245,7 +288,6 @@ def _evaluate(args) -> None:
 
 def _search_blind(args) -> None:
     import dataclasses
-    from pathlib import Path
 
     from .baselines import search_blind_scripts
     from .config import DEVELOPMENT_SEEDS

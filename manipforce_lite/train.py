@@ -7,6 +7,8 @@ folder:
 
     last.pt     the resumable state: weights, EMA weights, optimizer, step, RNG, history
                 (written atomically every ``checkpoint_every`` steps and at the end)
+    previous.pt the checkpoint before it, resumed from when ``last.pt`` cannot be read (a copy
+                cut short, a full disk outside the kit's atomic writes)
     policy/     the EMA policy for inference (model.save_policy: config, normalizer, weights)
     history.json  losses per step, validation losses, learning rates, seconds
 
@@ -23,6 +25,7 @@ import math
 import os
 import tempfile
 import time
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -31,7 +34,9 @@ import torch
 from .files import write_json_atomic
 from .model import FMTPolicy, save_policy
 
-__all__ = ["TrainSpec", "EMA", "lr_factor", "run_key", "checkpoint_key", "train"]
+__all__ = ["TrainSpec", "EMA", "lr_factor", "run_key", "checkpoint_key", "read_checkpoint", "train"]
+
+CHECKPOINT, PREVIOUS_CHECKPOINT = "last.pt", "previous.pt"
 
 
 @dataclass(frozen=True)
@@ -134,12 +139,36 @@ def run_key(policy: FMTPolicy, train_set, spec: TrainSpec, data_id: str = "") ->
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def read_checkpoint(out_dir: str | Path, device: str = "cpu") -> tuple[Path, dict] | None:
+    """The newest readable checkpoint of a run folder and its state: ``last.pt``, else (with a
+    warning naming what was wrong with it) ``previous.pt``; None without either. ValueError
+    naming each file and its error if none can be read."""
+    out_dir = Path(out_dir)
+    errors = []
+    for path in (out_dir / CHECKPOINT, out_dir / PREVIOUS_CHECKPOINT):
+        if not path.exists():
+            continue
+        try:
+            state = torch.load(path, map_location=device, weights_only=True)
+        except Exception as error:  # torn or foreign: zip, pickle, EOF or unpickling errors
+            first_line = (str(error).splitlines() or [""])[0][:100]
+            errors.append(f"{path}: unreadable ({type(error).__name__}: {first_line})")
+            continue
+        if not isinstance(state, dict) or "run_key" not in state:
+            errors.append(f"{path}: not a training checkpoint (no run key)")
+            continue
+        if errors:
+            warnings.warn(f"{errors[0]}; resuming from {path}", stacklevel=2)
+        return path, state
+    if errors:
+        raise ValueError("no readable checkpoint: " + "; ".join(errors) + "; delete them to train afresh")
+    return None
+
+
 def checkpoint_key(out_dir: str | Path) -> str | None:
     """The run key of the checkpoint in ``out_dir`` (None without one)."""
-    checkpoint = Path(out_dir) / "last.pt"
-    if not checkpoint.exists():
-        return None
-    return torch.load(checkpoint, map_location="cpu", weights_only=True).get("run_key")
+    found = read_checkpoint(out_dir)
+    return None if found is None else found[1]["run_key"]
 
 
 def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *, val_set=None,
@@ -148,8 +177,9 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
     ``len`` and ``batch(indices)``) for ``spec.steps`` steps.
 
     Args:
-        out_dir: the run's folder (see the module docstring); with ``resume`` and a ``last.pt``
-            there, training continues from it, if it was trained on the same config, spec, data
+        out_dir: the run's folder (see the module docstring); with ``resume`` and a checkpoint
+            there (:func:`read_checkpoint`: ``last.pt``, or ``previous.pt`` if that is torn),
+            training continues from it, if it was trained on the same config, spec, data
             (:func:`run_key`); otherwise ValueError, so no other run is overwritten.
         data_id: identifies the training data in the run key (``RecordingStore.fingerprint()``).
         val_set: validation windows, evaluated with the EMA weights every ``val_every`` steps.
@@ -171,12 +201,14 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
     history = {"step": [], "loss": [], "lr": [], "val_step": [], "val_loss": [], "seconds": 0.0}
     step = 0
     torch.manual_seed(spec.seed)
-    checkpoint = out_dir / "last.pt"
+    checkpoint, previous = out_dir / CHECKPOINT, out_dir / PREVIOUS_CHECKPOINT
     key = run_key(policy, train_set, spec, data_id)
-    if resume and checkpoint.exists():
-        state = torch.load(checkpoint, map_location=device, weights_only=True)
-        if state.get("run_key") != key:
-            raise ValueError(f"{checkpoint}: a run on other data or settings (run key {state.get('run_key')}, "
+    found = read_checkpoint(out_dir, device) if resume else None
+    last_readable = found is None or found[0] == checkpoint  # else keep previous.pt until last.pt is rewritten
+    if found is not None:
+        path, state = found
+        if state["run_key"] != key:
+            raise ValueError(f"{path}: a run on other data or settings (run key {state['run_key']}, "
                              f"this run {key}); delete it or train into another folder")
         policy.load_state_dict(state["model"])
         ema.model.load_state_dict(state["ema"])
@@ -191,11 +223,15 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
     bar = tqdm(total=spec.steps, initial=step, disable=not progress, desc="training", unit="step")
 
     def save() -> None:
+        nonlocal last_readable
+        if checkpoint.exists() and last_readable:
+            os.replace(checkpoint, previous)
         _save_state(checkpoint, {"model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
                                  "optimizer": optimizer.state_dict(), "step": step,
                                  "history": json.dumps(history), "torch_rng": torch.get_rng_state(),
                                  "config": policy.config.to_json(), "train_spec": json.dumps(asdict(spec)),
                                  "run_key": key})
+        last_readable = True
         write_json_atomic(out_dir / "history.json", history)
 
     while step < spec.steps and (stop_after is None or ran < stop_after):

@@ -1,5 +1,6 @@
 import numpy as np
 import pandas as pd
+import pytest
 
 from manipforce_lite.cli import main
 from manipforce_lite.gravity import ToolParams
@@ -50,6 +51,9 @@ def test_train_on_a_frozen_encoder_with_a_longer_ft_window_and_a_lighter_head(tm
     assert main(["train", "--data", str(tmp_path / "train.zarr"), "--out", str(tmp_path / "fmt"), "--steps", "2",
                  "--batch", "8", "--image-encoder-from", str(tmp_path / "rgb" / "policy"), "--ft-window-s", "0.1",
                  "--dropout", "0", "--decoder-layers", "2"]) == 0
+    import torch
+
+    assert json.loads(torch.load(tmp_path / "fmt" / "last.pt", weights_only=True)["train_spec"])["checkpoint_every"] == 100
     config = json.loads((tmp_path / "fmt" / "policy" / "config.json").read_text())
     assert config["freeze_backbone"] and config["ft_window_s"] == 0.1 and config["use_ft"]
     assert config["dropout"] == 0.0 and config["decoder_layers"] == 2
@@ -106,3 +110,29 @@ def test_grid_tables_prints_the_shipped_summaries_as_markdown(tmp_path, capsys):
     out = capsys.readouterr().out
     assert f"| gear_assembly |  |  |  |  | {spec.n_trials}/{spec.n_trials} (" in out
     assert not (tmp_path / "own").exists()  # nothing ran
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["collect", "--episodes", "0", "--out", "{tmp}/s.zarr"], "argument --episodes: must be at least 1, got 0"),
+    (["collect", "--episodes", "2", "--task", "gear", "--out", "{tmp}/s.zarr"], "argument --task: invalid choice: 'gear'"),
+    (["collect", "--episodes", "2", "--wrist-px", "0", "--out", "{tmp}/s.zarr"], "argument --wrist-px: must be at least 16"),
+    (["evaluate", "--expert", "--trials", "0", "--tool-from", "{tmp}/t.zarr", "--out", "{tmp}/e.csv"],
+     "argument --trials: must be at least 1, got 0"),
+    (["evaluate", "--expert", "--max-duration", "0", "--tool-from", "{tmp}/t.zarr", "--out", "{tmp}/e.csv"],
+     "argument --max-duration: must be positive, got 0"),
+    (["evaluate", "--expert", "--tool-from", "{tmp}/t.zarr", "--out", "{tmp}"], "is a folder, not a file"),
+    (["evaluate", "--expert", "--tool-from", "{tmp}/t.zarr", "--out", "{tmp}/notes.txt/sub/e.csv"],
+     "notes.txt is not a writable folder"),
+    (["train", "--data", "{tmp}/t.zarr", "--out", "{tmp}/run", "--steps", "10", "--val-fraction", "1"],
+     "argument --val-fraction: must be in [0, 1), got 1"),
+    (["train", "--data", "{tmp}/t.zarr", "--out", "{tmp}/run", "--steps", "10", "--checkpoint-every", "0"],
+     "argument --checkpoint-every: must be at least 1, got 0"),
+    (["search-blind", "--out", "{tmp}/b.json", "--tool-from", "{tmp}/t.zarr", "--points", "0"],
+     "argument --points: must be at least 1, got 0"),
+])
+def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys, argv, message):
+    (tmp_path / "notes.txt").write_text("a file where a folder would be")
+    with pytest.raises(SystemExit) as exit_info:
+        main([a.replace("{tmp}", str(tmp_path)) for a in argv])
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]  # nothing created

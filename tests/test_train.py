@@ -1,6 +1,7 @@
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from manipforce_lite.model import FMTConfig, FMTPolicy, load_policy
@@ -68,6 +69,28 @@ def test_resume_after_an_interruption_gives_the_same_weights(tmp_path):
     assert history["step"] == list(range(12))
     for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
         assert torch.allclose(a, b, atol=1e-6), name
+
+
+def test_a_torn_last_checkpoint_resumes_from_the_previous_one(tmp_path):
+    dataset, norm = _dataset()
+    spec = TrainSpec(steps=12, batch_size=8, warmup_steps=2, checkpoint_every=4, val_every=100)
+    straight = _policy(norm)
+    train(straight, dataset, spec, tmp_path / "straight", progress=False)
+    run = tmp_path / "torn"
+    train(_policy(norm), dataset, spec, run, progress=False, stop_after=9)  # checkpoints at 4, 8 and 9
+    last = run / "last.pt"
+    last.write_bytes(last.read_bytes()[:1000])  # a copy cut short
+    resumed = _policy(norm)
+    with pytest.warns(UserWarning, match=rf"{last}: .*resuming from {run / 'previous.pt'}"):
+        history = train(resumed, dataset, spec, run, progress=False)
+    assert history["step"] == list(range(12))  # from step 8 on again: the same batches
+    for (name, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
+        assert torch.allclose(a, b, atol=1e-6), name
+    assert torch.load(last, weights_only=True)["step"] == 12
+    for path in (last, run / "previous.pt"):
+        path.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match=rf"no readable checkpoint: {last}: .*; {run / 'previous.pt'}: "):
+        train(_policy(norm), dataset, spec, run, progress=False)
 
 
 def test_a_checkpoint_from_other_settings_is_never_resumed(tmp_path):
