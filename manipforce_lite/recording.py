@@ -14,11 +14,14 @@ Every stream has its own timestamps and its own episode boundaries: a 30 Hz came
 times). Appending an episode writes its rows past the committed end, then replaces index.json
 atomically; a crash mid-episode leaves rows no index entry points to, which the next append
 overwrites. So a crash loses that episode only, never the store. Readers touch only the rows
-and streams they ask for.
+and streams they ask for. Writers take an exclusive lock (``.lock``, POSIX) for each append and
+read the committed index again under it, so two writers on one store (two processes, or two
+handles opened at different times) never overwrite each other's episodes.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 from dataclasses import dataclass, field
@@ -108,14 +111,19 @@ class Episode:
 def validate_episode(episode: Episode, schema: dict[str, StreamSpec], where: str = "episode") -> None:
     """Raise RecordingError naming the stream and index of the first problem: an unknown stream,
     mismatched lengths, wrong dtype or sample shape, timestamps not strictly increasing or not
-    finite, or non-finite samples in a stream that does not allow NaN."""
+    finite, or non-finite samples in a stream that does not allow NaN; an episode without
+    streams or with an empty one."""
+    if not episode.streams:
+        raise RecordingError(f"{where}: the episode has no streams")
     for name, stream in episode.streams.items():
         if name not in schema:
             raise RecordingError(f"{where}: unknown stream {name!r} (known: {sorted(schema)})")
         spec = schema[name]
         t, x = np.asarray(stream.time_s), np.asarray(stream.data)
-        if t.ndim != 1 or len(t) != len(x):
-            raise RecordingError(f"{where}, stream {name!r}: {len(t)} timestamps for {len(x)} samples")
+        if t.ndim != 1 or x.ndim == 0 or len(t) != len(x):
+            raise RecordingError(f"{where}, stream {name!r}: {t.size} timestamps for {len(x) if x.ndim else 0} samples")
+        if len(t) == 0:
+            raise RecordingError(f"{where}, stream {name!r}: no samples (leave an empty stream out)")
         if spec.shape is not None and x.shape[1:] != spec.shape:
             raise RecordingError(f"{where}, stream {name!r}: samples of shape {x.shape[1:]}, expected {spec.shape}")
         if x.dtype != np.dtype(spec.dtype):
@@ -193,10 +201,36 @@ class RecordingStore:
     def _committed_rows(self, name: str) -> int:
         return max((e["streams"][name][1] for e in self._index if name in e["streams"]), default=0)
 
+    @contextlib.contextmanager
+    def _writing(self):
+        """Hold the store's write lock and bring the index up to what is committed on disk
+        (another writer may have appended since this handle read it)."""
+        try:
+            import fcntl
+        except ImportError:  # not POSIX: no lock between processes
+            fcntl = None
+        with open(self.path / ".lock", "a") as lock:
+            if fcntl is not None:
+                fcntl.flock(lock, fcntl.LOCK_EX)
+            try:
+                index_file = self.path / "index.json"
+                try:
+                    self._index = json.loads(index_file.read_text())["episodes"]
+                except (OSError, json.JSONDecodeError, KeyError) as e:
+                    raise RecordingError(f"{index_file}: cannot read the committed index ({e})") from None
+                yield
+            finally:
+                if fcntl is not None:
+                    fcntl.flock(lock, fcntl.LOCK_UN)
+
     def append(self, episode: Episode) -> int:
         """Validate and append one episode atomically; returns its index."""
+        validate_episode(episode, self.schema, f"{self.path}, new episode")
+        with self._writing():
+            return self._append(episode)
+
+    def _append(self, episode: Episode) -> int:
         where = f"{self.path}, new episode {len(self._index)}"
-        validate_episode(episode, self.schema, where)
         ranges = {}
         for name, stream in episode.streams.items():
             data = np.asarray(stream.data)

@@ -51,10 +51,26 @@ def test_validation_names_stream_and_index(tmp_path):
         store.append(Episode({"ft_raw": Stream(ep["ft_raw"].time_s, ep["ft_raw"].data[:49])}))
     with pytest.raises(RecordingError, match=r"stream 'imu': samples of shape \(3,\), expected \(6,\)"):
         store.append(Episode({"imu": Stream(np.arange(3.0), np.zeros((3, 3)))}))
+    with pytest.raises(RecordingError, match="new episode: the episode has no streams"):
+        store.append(Episode({}))
+    with pytest.raises(RecordingError, match=r"stream 'imu': no samples"):
+        store.append(Episode({**ep.streams, "imu": Stream(np.zeros(0), np.zeros((0, 6)))}))
     assert len(store) == 0  # nothing half-written was committed
     store.append(ep)
     with pytest.raises(RecordingError, match=r"samples of shape \(4, 4, 3\), the store holds \(8, 8, 3\)"):
         store.append(Episode({"cam_wide": Stream(np.arange(2.0), np.zeros((2, 4, 4, 3), np.uint8))}))
+
+
+def test_two_writers_never_lose_each_others_episodes(tmp_path):
+    RecordingStore.create(tmp_path / "s.zarr")
+    early, late = RecordingStore.open(tmp_path / "s.zarr"), RecordingStore.open(tmp_path / "s.zarr")
+    assert early.append(_episode(0)) == 0
+    assert late.append(_episode(1, n_ft=30, n_cam=5)) == 1  # its index was stale: it reads the committed one first
+    assert early.append(_episode(2)) == 2
+    store = RecordingStore.open(tmp_path / "s.zarr")
+    assert [store.meta(i)["seed"] for i in range(3)] == [0, 1, 2] and store.validate() == []
+    for i, n_ft in enumerate((50, 30, 50)):
+        assert np.array_equal(store.stream(i, "ft_raw").data, _episode(i, n_ft=n_ft, n_cam=8 if n_ft == 50 else 5)["ft_raw"].data)
 
 
 def test_a_crash_mid_append_loses_that_episode_only(tmp_path, monkeypatch):
