@@ -181,13 +181,26 @@ def ft_sample_times(anchor_time_s: np.ndarray, spec: WindowSpec) -> np.ndarray:
     return np.asarray(anchor_time_s, dtype=np.float64)[:, None] + offsets[None, :]
 
 
+# A window slot whose latest F/T sample is older than this many native periods is padded: the
+# sensor's clock jitters by a fraction of a period, a dropped sample or a gap shows as more.
+MAX_FT_AGE_PERIODS = 2.5
+
+
 def select_ft(arrays: EpisodeArrays, anchor_time_s: np.ndarray, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
     """F/T windows (A, T_ft, 6) for (A,) anchor times, and (A, T_ft) bool "padded" flags.
 
-    Raises ValueError if an anchor precedes the first F/T sample (an empty window).
+    A slot is padded (its value the first sample's, or the last one before it) where no sample
+    is at or before it, or where the last one is older than ``MAX_FT_AGE_PERIODS`` native
+    periods: across a gap in the stream, or past its end.
+
+    Raises ValueError if an anchor is not finite or precedes the first F/T sample (an empty
+    window).
     """
     t, x = arrays.ft_time_s, arrays.ft
     anchors = np.asarray(anchor_time_s, dtype=np.float64)
+    bad = ~np.isfinite(anchors)
+    if bad.any():
+        raise ValueError(f"{arrays.name}: anchor time {int(np.argmax(bad))} is {anchors[bad][0]}")
     if len(t) == 0 or np.any(anchors < t[0]):
         first = t[0] if len(t) else float("nan")
         raise ValueError(f"{arrays.name}: empty F/T window: anchor at {anchors.min():.4f} s, first F/T sample "
@@ -196,6 +209,7 @@ def select_ft(arrays: EpisodeArrays, anchor_time_s: np.ndarray, spec: WindowSpec
     latest = np.searchsorted(t, tau, side="right") - 1  # last sample at or before tau
     padded = latest < 0
     latest = np.maximum(latest, 0)
+    padded |= tau - t[latest] > MAX_FT_AGE_PERIODS / spec.ft_native_rate_hz  # stale: a gap, or past the end
     if spec.antialias and spec.ft_rate_hz < spec.ft_native_rate_hz:
         earliest = np.searchsorted(t, tau - 1.0 / spec.ft_rate_hz, side="right")  # first sample after tau - 1/r
         earliest = np.minimum(earliest, latest)

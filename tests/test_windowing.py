@@ -104,6 +104,22 @@ def test_action_chunks_pad_with_hold_actions():
     assert np.allclose(chunk[1, 2], [0, 0, 0, 1, 0, 0, 0, 1, 0, 0.02])
 
 
+def test_ft_across_a_gap_or_past_the_end_is_padded_not_passed_off_as_measured():
+    arrays = _episode(3)
+    t, ft = arrays.ft_time_s, arrays.ft
+    keep = (t < 0.5) | (t > 0.6)  # a 100 ms gap in the stream
+    gappy = EpisodeArrays(arrays.image_time_s, {}, t[keep], ft[keep], arrays.action, "gappy")
+    spec = WindowSpec()  # 200 Hz, 8 samples over 35 ms
+    inside, after, before = 0.58, 0.6225, 0.45
+    window, padded = select_ft(gappy, np.array([before, inside, after]), spec)
+    assert not padded[0].any() and padded[1].all()  # every slot inside the gap is stale
+    assert padded[2].tolist() == [True] * 4 + [False] * 4  # the window reaching back into it
+    ends_early = EpisodeArrays(arrays.image_time_s, {}, t[t < 0.5], ft[t < 0.5], arrays.action, "short")
+    assert select_ft(ends_early, np.array([0.8]), spec)[1].all()
+    with pytest.raises(ValueError, match="gappy: anchor time 1 is nan"):
+        select_ft(gappy, np.array([0.3, np.nan]), spec)
+
+
 def test_bad_episodes_give_clear_errors():
     arrays = _episode(2)
     t = arrays.ft_time_s.copy()
