@@ -35,6 +35,11 @@ __all__ = ["STANDARD_GRAVITY_MPS2", "ToolParams", "identify_tool", "gravity_wren
 
 # MuJoCo's default |g|; use your site's value on a real rig.
 STANDARD_GRAVITY_MPS2 = 9.81
+# Plausibility of an identified hand-held tool (the rig's: 0.7 kg, its centre of mass 5 cm out).
+MASS_RANGE_KG = (0.01, 20.0)
+MAX_COM_DISTANCE_M = 0.5
+# How far F/T stamps may lie outside the IMU's clock (its gravity is held constant out there).
+MAX_IMU_EXTRAPOLATION_S = 0.1
 
 
 def _rows(name: str, array, width: int) -> np.ndarray:
@@ -47,6 +52,18 @@ def _rows(name: str, array, width: int) -> np.ndarray:
         row = int(np.argmin(finite))
         raise ValueError(f"{name} has a NaN or infinite value at row {row}: {array[row]}")
     return array
+
+
+def _check_gravity_norms(G: np.ndarray, tolerance: float, what: str) -> np.ndarray:
+    """|g| of each row, ValueError naming the first row off STANDARD_GRAVITY_MPS2 by more than
+    ``tolerance`` (a fraction): gravity in g or mm/s^2, or a shaking tool's specific force."""
+    norms = np.linalg.norm(G, axis=1)
+    off = np.abs(norms / STANDARD_GRAVITY_MPS2 - 1) > tolerance
+    if off.any():
+        row = int(np.argmax(off))
+        raise ValueError(f"gravity_sensor row {row} has norm {norms[row]:.3f}; expected "
+                         f"{STANDARD_GRAVITY_MPS2} m/s^2 within {100 * tolerance:.0f} % (pass gravity in m/s^2, {what})")
+    return norms
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -121,12 +138,7 @@ def identify_tool(gravity_sensor: np.ndarray, wrench: np.ndarray, *, min_spread:
         raise ValueError(f"gravity_sensor and wrench must have the same number of poses, got {n} and {len(W)}")
     if n < 3:
         raise ValueError(f"need at least 3 static poses to identify the tool, got {n}")
-    norms = np.linalg.norm(G, axis=1)
-    off = np.abs(norms / STANDARD_GRAVITY_MPS2 - 1) > 0.2
-    if off.any():
-        row = int(np.argmax(off))
-        raise ValueError(f"gravity_sensor row {row} has norm {norms[row]:.3f}; expected about "
-                         f"{STANDARD_GRAVITY_MPS2} m/s^2 (pass gravity in m/s^2, measured at rest)")
+    norms = _check_gravity_norms(G, 0.1, "measured at rest")
     spreads = np.linalg.svd((G - G.mean(axis=0)) / norms.mean(), compute_uv=False) / np.sqrt(n)
     if spreads[1] < min_spread:
         raise ValueError(f"the {n} poses do not excite all axes: gravity directions spread "
@@ -146,9 +158,23 @@ def identify_tool(gravity_sensor: np.ndarray, wrench: np.ndarray, *, min_spread:
                          f"is the wrench sign convention reversed?")
     res_force = A_force @ x_force - W[:, :3].reshape(-1)
     res_torque = A_torque @ x_torque - W[:, 3:].reshape(-1)
-    return ToolParams(mass_kg=mass, com_m=x_torque[:3] / mass, force_bias_n=x_force[1:],
+    com = x_torque[:3] / mass
+    # What a hand-held tool can be: a unit or column mistake gives masses and lever arms far off.
+    if not MASS_RANGE_KG[0] <= mass <= MASS_RANGE_KG[1]:
+        raise ValueError(f"identified mass is {mass:.4g} kg, outside {MASS_RANGE_KG} kg for a hand-held tool: is "
+                         f"the wrench in N and Nm (not mN, N mm or lbf)?")
+    if np.linalg.norm(com) > MAX_COM_DISTANCE_M:
+        raise ValueError(f"identified centre of mass {np.round(com, 4).tolist()} m is {np.linalg.norm(com):.3g} m "
+                         f"from the sensor (at most {MAX_COM_DISTANCE_M} m): are the columns force (N) then "
+                         f"torque (Nm), and the torque in Nm (not N mm)?")
+    force_rms = float(np.sqrt(np.mean(res_force ** 2)))
+    if force_rms > 0.2 * mass * STANDARD_GRAVITY_MPS2:
+        raise ValueError(f"the force fit leaves {force_rms:.3g} N RMS, over a fifth of the tool's weight "
+                         f"({mass * STANDARD_GRAVITY_MPS2:.3g} N): were the poses static, and the rows of "
+                         f"gravity_sensor and wrench taken at the same poses?")
+    return ToolParams(mass_kg=mass, com_m=com, force_bias_n=x_force[1:],
                       torque_bias_nm=x_torque[3:],
-                      force_residual_rms_n=float(np.sqrt(np.mean(res_force ** 2))),
+                      force_residual_rms_n=force_rms,
                       torque_residual_rms_nm=float(np.sqrt(np.mean(res_torque ** 2))), n_poses=n)
 
 
@@ -169,6 +195,7 @@ def compensate(wrench: np.ndarray, gravity_sensor: np.ndarray, tool: ToolParams)
     G = _rows("gravity_sensor", gravity_sensor, 3)
     if len(W) != len(G):
         raise ValueError(f"wrench and gravity_sensor must have the same length, got {len(W)} and {len(G)}")
+    _check_gravity_norms(G, 0.2, "an estimate of gravity, not the raw specific force of a moving tool")
     bias = np.concatenate([tool.force_bias_n, tool.torque_bias_nm])
     return W - gravity_wrench(G, tool) - bias
 
@@ -254,6 +281,16 @@ def compensate_with_imu(ft_times_s: np.ndarray, wrench: np.ndarray, imu_times_s:
     (renormalized to |g|), :func:`to_sensor_frame`, :func:`compensate`."""
     g_imu = estimate_gravity(imu_times_s, specific_force, angular_velocity, time_constant_s=time_constant_s)
     t = np.asarray(ft_times_s, dtype=np.float64)
+    imu_t = np.asarray(imu_times_s, dtype=np.float64)
+    if len(t) and len(imu_t):
+        outside = (t < imu_t[0] - MAX_IMU_EXTRAPOLATION_S) | (t > imu_t[-1] + MAX_IMU_EXTRAPOLATION_S)
+        if outside.any():
+            i = int(np.argmax(outside))
+            raise ValueError(f"F/T sample {i} at {t[i]:.3f} s lies outside the IMU's clock ({imu_t[0]:.3f}-"
+                             f"{imu_t[-1]:.3f} s) by more than {MAX_IMU_EXTRAPOLATION_S} s: the two streams must "
+                             f"cover the same time, on the same clock")
+    elif len(t):
+        raise ValueError("no IMU samples to compensate the F/T with")
     g = np.stack([np.interp(t, imu_times_s, g_imu[:, k]) for k in range(3)], axis=1)
     g = g / np.linalg.norm(g, axis=1, keepdims=True) * STANDARD_GRAVITY_MPS2
     return compensate(wrench, to_sensor_frame(g, R_ft_imu), tool)

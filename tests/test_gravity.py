@@ -79,6 +79,26 @@ def test_identify_rejects_bad_inputs():
         gravity.identify_tool(g_sensor / 9.81, wrench)
     with pytest.raises(ValueError, match="sign convention"):
         gravity.identify_tool(g_sensor, -wrench)
+    with pytest.raises(ValueError, match="row 0 has norm 11.772; expected 9.81 m/s.2 within 10 %"):
+        gravity.identify_tool(g_sensor * 1.2, wrench)
+
+
+@pytest.mark.parametrize("scale, columns, message", [
+    ((1000.0, 1000.0), slice(None), "mass is 700 kg, outside"),  # mN and mN m
+    ((1.0, 1000.0), slice(None), "from the sensor (at most 0.5 m)"),  # torque in N mm
+    ((1.0, 1.0), [3, 4, 5, 0, 1, 2], ""),  # torque and force swapped
+])
+def test_identify_refuses_a_tool_no_hand_holds(scale, columns, message):
+    g_sensor, wrench = static_readings(random_orientations(6))
+    bad = (wrench * np.repeat(scale, 3))[:, columns]
+    with pytest.raises(ValueError, match=f"identified .*{message.replace('(', '[(]').replace(')', '[)]')}"):
+        gravity.identify_tool(g_sensor, bad)
+
+
+def test_compensate_refuses_gravity_off_its_norm():
+    g_sensor, wrench = static_readings(random_orientations(3))
+    with pytest.raises(ValueError, match="row 0 has norm 1.000"):
+        gravity.compensate(wrench, g_sensor / 9.81, TOOL)  # gravity in units of g
 
 
 def test_identify_rejects_poses_with_two_gravity_directions():
@@ -173,3 +193,6 @@ def test_compensate_with_imu_across_clocks():
     wrench = np.tile(static_readings(R[None])[1][0], (len(ft_t), 1))
     contact = gravity.compensate_with_imu(ft_t, wrench, imu_t, accel, gyro, np.eye(3), TOOL)
     assert contact.shape == (len(ft_t), 6) and np.allclose(contact, 0.0, atol=1e-9)
+
+    with pytest.raises(ValueError, match=r"F/T sample 0 at -99.996 s lies outside the IMU's clock \(0.003-0.993 s\)"):
+        gravity.compensate_with_imu(ft_t - 100.0, wrench, imu_t, accel, gyro, np.eye(3), TOOL)
