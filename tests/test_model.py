@@ -171,6 +171,29 @@ def test_save_and_load_round_trip(tmp_path):
     a = policy.predict_action(obs, generator=torch.Generator().manual_seed(0))
     b = loaded.predict_action(obs, generator=torch.Generator().manual_seed(0))
     assert torch.equal(a, b)
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == ["config.json", "model.safetensors", "normalizer.json"]
+    from safetensors.torch import load_file
+
+    stored = load_file(tmp_path / "ckpt" / "model.safetensors")  # readable by any safetensors user
+    assert torch.equal(stored["ft_std"], policy.ft_std) and len(stored) <= len(policy.state_dict())
+    # A folder of the kit's earlier format (weights.pt) loads the same policy.
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    for name in ("config.json", "normalizer.json"):
+        (legacy / name).write_bytes((tmp_path / "ckpt" / name).read_bytes())
+    torch.save(policy.state_dict(), legacy / "weights.pt")
+    c = load_policy(legacy).eval().predict_action(obs, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a, c)
+    with pytest.raises(FileNotFoundError, match="no model.safetensors"):
+        load_policy(_without_weights(tmp_path))
+
+
+def _without_weights(tmp_path):
+    folder = tmp_path / "empty"
+    folder.mkdir()
+    for name in ("config.json", "normalizer.json"):
+        (folder / name).write_bytes((tmp_path / "ckpt" / name).read_bytes())
+    return folder
 
 
 def test_rgb_proprio_reads_the_tracked_pose_in_real_units(tmp_path):

@@ -130,7 +130,7 @@ def test_06_training_smoke(chapters_dir):
     assert all(v["steps"] == 2 and v["trained [M]"] < v["parameters [M]"] for v in heads.values())  # the encoder is frozen
     assert results["models"]["RGB-only"]["parameters [M]"] < results["models"]["FMT"]["parameters [M]"]
     assert results["models"]["RGB-only"]["parameters [M]"] < results["models"]["RGB + tracked pose"]["parameters [M]"]
-    for name in ("06_loss_curves.png", "grid/gear_assembly/fmt_seed0/policy/weights.pt", "grid/gear_assembly/encoder/last.pt",
+    for name in ("06_loss_curves.png", "grid/gear_assembly/fmt_seed0/policy/model.safetensors", "grid/gear_assembly/encoder/last.pt",
                  "grid/gear_assembly/rgb_proprio_seed0/policy/config.json"):
         assert (chapters_dir / name).stat().st_size > 0
 

@@ -15,6 +15,7 @@ from .head import DiffusionHead
 __all__ = ["FMTPolicy", "CAMERAS", "save_policy", "load_policy", "copy_image_encoder"]
 
 CAMERAS = ("cam_wide", "cam_close")
+WEIGHTS_FILE, LEGACY_WEIGHTS_FILE = "model.safetensors", "weights.pt"
 NORMALIZER_FIELDS = ("action_offset", "action_scale", "ft_mean", "ft_std", "pose_mean", "pose_std")
 
 
@@ -160,8 +161,9 @@ def _check_finite(name: str, values: torch.Tensor) -> None:
 
 
 def save_policy(policy: FMTPolicy, folder) -> None:
-    """Write ``config.json``, ``normalizer.json`` and ``weights.pt`` into ``folder``, atomically
-    (a new folder is built beside it and renamed over the old one)."""
+    """Write ``config.json``, ``normalizer.json`` and ``model.safetensors`` (the weights, which
+    load without unpickling anything) into ``folder``, atomically (a new folder is built beside
+    it and renamed over the old one)."""
     import os
     import shutil
     import tempfile
@@ -177,7 +179,9 @@ def save_policy(policy: FMTPolicy, folder) -> None:
         normalizer = Normalizer(**{k: getattr(policy, k).cpu().double().numpy() for k in NORMALIZER_FIELDS
                                    if hasattr(policy, k)})
         normalizer.save(tmp / "normalizer.json")
-        torch.save(policy.state_dict(), tmp / "weights.pt")
+        from safetensors.torch import save_model
+
+        save_model(policy, str(tmp / WEIGHTS_FILE))
         if folder.exists():
             old = folder.with_name(f".{folder.name}.old")
             os.replace(folder, old)
@@ -191,7 +195,8 @@ def save_policy(policy: FMTPolicy, folder) -> None:
 
 
 def load_policy(folder, map_location: str = "cpu") -> FMTPolicy:
-    """The policy saved by :func:`save_policy` (weights loaded with ``weights_only=True``)."""
+    """The policy saved by :func:`save_policy`; a folder of an earlier version of the kit, with
+    ``weights.pt`` instead of ``model.safetensors``, loads too (``weights_only=True``)."""
     from pathlib import Path
 
     folder = Path(folder)
@@ -201,7 +206,14 @@ def load_policy(folder, map_location: str = "cpu") -> FMTPolicy:
 
         config = dataclasses.replace(config, dinov2_weights=None)
     policy = FMTPolicy(config, Normalizer.load(folder / "normalizer.json"))
-    policy.load_state_dict(torch.load(folder / "weights.pt", map_location=map_location, weights_only=True))
+    if (folder / WEIGHTS_FILE).exists():
+        from safetensors.torch import load_model
+
+        load_model(policy, str(folder / WEIGHTS_FILE), device=map_location)
+    elif (folder / LEGACY_WEIGHTS_FILE).exists():
+        policy.load_state_dict(torch.load(folder / LEGACY_WEIGHTS_FILE, map_location=map_location, weights_only=True))
+    else:
+        raise FileNotFoundError(f"{folder}: no {WEIGHTS_FILE} (nor {LEGACY_WEIGHTS_FILE}) to load the policy's weights from")
     return policy
 
 
