@@ -152,7 +152,7 @@ def test_the_target_never_turns_far_from_the_tcp(collector):
     spec = RolloutSpec(max_duration_s=1.0)
     result = rollout(ConstantPolicy(spin), collector.task, 8, TOOL, spec, collector=collector)
     assert result.peak_force_n < 40.0
-    from manipforce_lite.sim.rollout import _limit_rotation
+    from manipforce_lite.sim.env import _limit_rotation
 
     R = _limit_rotation(np.eye(3), rotation_about_axis(np.array([0.0, 0, 1]), 0.5), 0.1)
     assert np.isclose(rotation_angle(R), 0.1) and np.allclose(R, rotation_about_axis(np.array([0.0, 0, 1]), 0.1))

@@ -1,0 +1,416 @@
+"""The kit's tasks as Gymnasium environments: a policy drives the same device, under the same
+compliance controller, with the same sensors as the demonstrations.
+
+One ``step`` is one frame of the wrist cameras (1/30 s): the 10-D TCP-frame delta action is
+accumulated onto the controller's **target** (as the official evaluation does), not onto the
+measured pose, within safety limits on the target's offset and rotation (a robot's force and
+torque limits); the physics then runs to the next frame, the F/T sensor and the IMU sampling at
+their own rates. The observation is the policy's window, as training windows are built: the
+last ``n_obs_frames`` frames of both wrist cameras (H, W, 3 uint8), the F/T window ending now,
+gravity-compensated exactly as the demonstrations were (the IMU's gravity filter and the
+identified tool), and, for a policy that reads it, the tracked TCP pose with the tracker's noise.
+
+Registered ids (after ``import manipforce_lite.sim.env``): ``manipforce/GearAssembly-v0``,
+``manipforce/LanPlugInsertion-v0``, ``manipforce/OpenLid-v0``, ``manipforce/BatteryInsertion-v0``
+(``gymnasium.make(id, observation=FMTConfig(...))`` sets the window's layout). The reward is 1
+on the step the task succeeds (strictly) and 0 otherwise; an episode terminates on success or
+once it is decided without it (a part broke, or the object was let go unplaced) and has settled,
+and is truncated at ``RolloutSpec.max_duration_s`` (the ``rollout_spec`` argument). ``info`` carries the time, strict and lenient
+success and the task's events (damage, peak loads beside their limits, when the decisive event
+happened). :func:`manipforce_lite.sim.rollout.rollout` runs the kit's policies on this class.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from scipy.spatial.transform import Rotation
+
+from ..config import DEVELOPMENT_SEEDS
+from ..geometry import decode_pose_delta, make_transform, pose9_from_transform
+from ..gravity import ToolParams, compensate_with_imu
+from ..model import FMTConfig
+from ..windowing import EpisodeArrays, event_observed, select_ft
+from .collect import Collector, RecorderSpec, check_stable
+from .sensors import FTSensorSpec, IMUSpec
+from .tasks import TASKS, Task, get_task
+
+__all__ = ["RolloutSpec", "RolloutResult", "FT_SOURCES", "ManipForceEnv", "ENV_IDS"]
+
+FT_SOURCES = ("measured", "zeroed", "shuffled", "other_trial")
+
+
+@dataclass(frozen=True)
+class RolloutSpec:
+    """How a policy is executed.
+
+    Attributes:
+        n_action_steps: actions of each chunk executed before re-planning (``rollout``).
+        max_duration_s: episode time limit.
+        release_width_m: a commanded opening above this releases a grasped object; None: the
+            task's ``release_width_m`` (half way from the part's holding width to the opening
+            the demonstrator lets go with, e.g. the gear's 40 mm to 70 mm).
+        gripper_time_constant_s: the jaws follow the commanded width with this first-order lag,
+            as a real gripper does; a single noisy sample of the policy's width does not open
+            them, a sustained command does within a few frames (0: no lag).
+        max_target_offset_m: safety limit, as a robot's force limit: the accumulated target is
+            kept within this distance of the measured TCP (10 mm x 1500 N/m = 15 N at most);
+            a drifting policy presses hard, never through the table.
+        max_target_rotation_rad: the same for the orientation, as a torque limit (0.1 rad x
+            40 Nm/rad = 4 Nm): rotation deltas accumulate too, and a policy's small bias would
+            otherwise wind the target round and slam the tool into the table.
+        ft, imu: sensor models (the demonstrations').
+        ft_source: what the policy is shown as its F/T window, the diagnostics of force use
+            (:data:`FT_SOURCES`): ``"measured"`` (the window ending now), ``"zeroed"`` (zeros),
+            ``"shuffled"`` (a whole window taken from another, earlier moment of the same trial,
+            at least ``shuffle_min_lag_s`` before now when the trial is that old) or
+            ``"other_trial"`` (the window at the same time since the start of another trial,
+            the environment's ``ft_donor``).
+        settle_after_decided_s: a trial whose outcome is decided without success (the task's
+            ``decided()``: a part broke, or the object was let go unplaced) ends this long after,
+            once what was let go has settled (the lenient count is read then).
+        tracker_noise_m, tracker_noise_deg: noise of the tracked TCP pose shown to a policy that
+            observes it (``rgb_proprio``), the truth-based tracker's of the demonstrations.
+    """
+
+    n_action_steps: int = 8
+    max_duration_s: float = 15.0
+    release_width_m: float | None = None
+    gripper_time_constant_s: float = 0.1
+    max_target_offset_m: float = 0.01
+    max_target_rotation_rad: float = 0.1
+    ft: FTSensorSpec = FTSensorSpec()
+    imu: IMUSpec = IMUSpec()
+    ft_source: str = "measured"
+    shuffle_min_lag_s: float = 1.0
+    settle_after_decided_s: float = 1.0
+    tracker_noise_m: float = 0.0004
+    tracker_noise_deg: float = 0.08
+
+    def __post_init__(self) -> None:
+        if self.ft_source not in FT_SOURCES:
+            raise ValueError(f"ft_source must be one of {FT_SOURCES}, got {self.ft_source!r}")
+        if self.n_action_steps < 1 or self.max_duration_s <= 0:
+            raise ValueError(f"need n_action_steps >= 1 and max_duration_s > 0: {self}")
+
+
+@dataclass
+class RolloutResult:
+    """One execution: strict success (the task's :meth:`success`), time to it (s, or None),
+    lenient success (the end state only), contact force statistics (N, from the compensated
+    F/T), when the gripper let go of the object (s, or None), the task's ``events`` (damage,
+    peak loads against their limits, ``event_s``), whether the decisive event fell inside an F/T
+    window the policy was shown (``event_observed``; None without an event or for a policy that
+    observes no F/T) and the log: per frame ``t``, ``target_tcp`` and ``tcp`` positions (m,
+    world), ``width`` (m); per observation shown ``plan_t`` (s); per F/T sample ``ft_t`` and the
+    compensated ``contact_wrench`` (N, Nm, sensor frame)."""
+
+    success: bool
+    time_to_success_s: float | None
+    mean_force_n: float
+    peak_force_n: float
+    duration_s: float
+    released_s: float | None = None
+    lenient_success: bool = False
+    events: dict = field(default_factory=dict)
+    log: dict = field(default_factory=dict)
+    event_observed: bool | None = None
+
+
+# One action step's bounds for the action space: a frame's TCP-frame step (m), rotation_6d, the
+# opening (m). Demonstrations move at most a few millimetres a frame.
+_STEP_M, _MAX_WIDTH_M = 0.02, 0.08
+
+
+class ManipForceEnv(gym.Env):
+    """One task of the kit as a Gymnasium environment (see the module docstring).
+
+    Args:
+        task: a task name (:data:`~manipforce_lite.sim.tasks.TASKS`) or object.
+        observation: the observation's layout, an :class:`~manipforce_lite.model.FMTConfig`
+            (image size, frames, F/T rate and window, ``use_ft``, ``use_proprio``); default: the
+            lite preset at 96 px.
+        tool: the identified tool the F/T is compensated with (from a training store's
+            calibration); default: the device's true tool.
+        rollout_spec: the executor's settings (limits, sensors, time limit, ``ft_source``).
+        observes: False renders no images and returns empty observations (open-loop scripts).
+        collector: a compiled scene to reuse (its recorder sets the image size); the
+            environment then leaves it open on :meth:`close`.
+        ft_donor: another trial's compensated F/T, for ``rollout_spec.ft_source == "other_trial"``.
+        on_frame: called as ``on_frame(t, frames, collector)`` after each action is applied.
+        render_mode: ``"rgb_array"``: :meth:`render` returns the wide wrist camera's last frame.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 30}
+
+    def __init__(self, task: str | Task = "gear_assembly", *, observation: FMTConfig | None = None,
+                 tool: ToolParams | None = None, rollout_spec: RolloutSpec = RolloutSpec(), observes: bool = True,
+                 collector: Collector | None = None, ft_donor: EpisodeArrays | None = None,
+                 on_frame: Callable | None = None, render_mode: str | None = None):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        spec = rollout_spec
+        if spec.ft_source == "other_trial" and ft_donor is None:
+            raise ValueError("ft_source 'other_trial' needs an ft_donor (another trial's F/T)")
+        self.config = observation if observation is not None else FMTConfig()
+        self.rollout_spec, self.observes, self.ft_donor, self.on_frame = spec, observes, ft_donor, on_frame
+        self.render_mode = render_mode
+        self._own_collector = collector is None
+        if collector is None:
+            task = get_task(task) if isinstance(task, str) else task
+            collector = Collector(task, RecorderSpec(wrist_px=self.config.image_px) if observes else None)
+        elif observes and (collector.recorder is None or collector.recorder.wrist_px != self.config.image_px):
+            raise ValueError(f"wrist images are {getattr(collector.recorder, 'wrist_px', None)} px, the "
+                             f"observation's are {self.config.image_px} px")
+        self.collector, self.task, self.device = collector, collector.task, collector.device
+        if tool is None:
+            truth = self.device.tool_inertia()
+            tool = ToolParams(truth.mass_kg, truth.com_m)
+        self.tool = tool
+        hw = collector.hardware
+        self._R_ft_imu = hw.rotation("ft", "imu")
+        self._T_ft_tcp = hw.transform("ft", "tcp")
+        self._T_tcp_ft = np.linalg.inv(self._T_ft_tcp)
+        self._T_tracker_world = np.linalg.inv(collector.camera.T_world_cam)
+        dt = float(collector.model.opt.timestep)
+        self._dt = dt
+        self._frame_every = int(round(1.0 / (self.config.image_rate_hz * dt)))
+        self._ft_every = int(round(1.0 / (spec.ft.rate_hz * dt)))
+        self.action_space = spaces.Box(np.array([-_STEP_M] * 3 + [-1.0] * 6 + [0.0], np.float32),
+                                       np.array([_STEP_M] * 3 + [1.0] * 6 + [_MAX_WIDTH_M], np.float32))
+        self.observation_space = spaces.Dict(self._observation_spaces())
+        self._seed: int | None = None
+
+    def _observation_spaces(self) -> dict:
+        if not self.observes:
+            return {}
+        c = self.config
+        image = spaces.Box(0, 255, (c.n_obs_frames, c.image_px, c.image_px, 3), np.uint8)
+        out = {"cam_wide": image, "cam_close": image}
+        if c.use_ft:
+            out["ft"] = spaces.Box(-np.inf, np.inf, (c.n_ft, c.ft_channels), np.float32)
+        if c.use_proprio:
+            out["pose"] = spaces.Box(-np.inf, np.inf, (c.n_obs_frames, 9), np.float32)
+        return out
+
+    # --- Gymnasium API ---
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        """Start an episode of the task from ``seed`` (its randomization, hidden parameters and
+        sensor noise all derive from it; default: a development seed drawn from the
+        environment's generator); returns the first observation and ``info``."""
+        super().reset(seed=seed)
+        if seed is None:
+            block = DEVELOPMENT_SEEDS
+            seed = int(self.np_random.integers(block.start, block.start + block.size))
+        self.begin(seed)
+        return self._observation_or_empty(), self._info()
+
+    def begin(self, seed: int) -> None:
+        """Start an episode from ``seed`` as :meth:`reset` does, without building an observation
+        (:func:`~manipforce_lite.sim.rollout.rollout` builds one when its policy plans: every
+        observation shown counts for ``event_observed``)."""
+        task, device = self.task, self.device
+        task.reset(seed)
+        self._seed = seed
+        self._rng = np.random.default_rng(seed + 40_000)
+        self._frames = {"cam_wide": [], "cam_close": []}
+        self._poses: list[np.ndarray] = []
+        self._frame_t: list[float] = []
+        self._ft_t, self._ft_raw, self._imu_t, self._imu_raw = [], [], [], []
+        self._target_tcp = device.target_pose() @ self._T_ft_tcp
+        self._log = {"t": [], "target_tcp": [], "tcp": [], "width": []}
+        self._observed_t: list[float] = []
+        self._success_t = self._released_t = self._decided_t = None
+        self._width = device.gripper_width()
+        self._release_width_m = task.release_width_m if self.rollout_spec.release_width_m is None else self.rollout_spec.release_width_m
+        gripper_s = self.rollout_spec.gripper_time_constant_s
+        self._gripper_gain = 1.0 - np.exp(-1.0 / (self.config.image_rate_hz * gripper_s)) if gripper_s > 0 else 1.0
+        self._step = 0
+        self._done = False
+        self._sample()
+
+    def step(self, action) -> tuple[dict, float, bool, bool, dict]:
+        """Apply one action at this frame and run the physics to the next one."""
+        if self._seed is None:
+            raise RuntimeError("call reset() before step()")
+        if self._done:
+            raise RuntimeError("the episode has ended: call reset()")
+        terminated = self.act(np.asarray(action, dtype=np.float64))
+        truncated = False
+        if not terminated:
+            truncated = not self.advance()
+        self._done = terminated or truncated
+        reward = 1.0 if self._success_t is not None and terminated else 0.0
+        return self._observation_or_empty(), reward, terminated, truncated, self._info()
+
+    def render(self):
+        """The wide wrist camera's last frame (H, W, 3 uint8), in ``rgb_array`` mode."""
+        if self.render_mode != "rgb_array":
+            return None
+        if self._frames["cam_wide"]:
+            return self._frames["cam_wide"][-1]
+        return self.collector.render_wrist("cam_wide") if self.collector.recorder is not None else None
+
+    def close(self) -> None:
+        if self._own_collector:
+            self.collector.close()
+
+    # --- the executor, one frame at a time ---
+    def act(self, action: np.ndarray) -> bool:
+        """Apply a (10,) action at the current frame: accumulate it onto the target within the
+        limits, command the jaws (releasing a grasped part above the release width), log;
+        returns True when the episode ends here (success, or decided and settled)."""
+        spec, device, task = self.rollout_spec, self.device, self.task
+        t = self._step * self._dt
+        dp, dR = decode_pose_delta(action[:9])
+        target = self._target_tcp @ make_transform(dR, dp)
+        offset = target[:3, 3] - device.tcp_pose()[:3, 3]
+        distance = np.linalg.norm(offset)
+        if distance > spec.max_target_offset_m:
+            target[:3, 3] -= offset * (1 - spec.max_target_offset_m / distance)
+        target[:3, :3] = _limit_rotation(device.tcp_pose()[:3, :3], target[:3, :3], spec.max_target_rotation_rad)
+        self._target_tcp = target
+        # The gripper follows its command with a first-order lag (a real gripper's bandwidth).
+        self._width += self._gripper_gain * (float(np.clip(action[9], 0.0, 0.08)) - self._width)
+        device.set_target(target @ self._T_tcp_ft)
+        device.set_gripper_width(self._width)
+        if self._width > self._release_width_m and getattr(task, "grasped", False):
+            task.release()
+            self._released_t = t
+        self._log["t"].append(t)
+        self._log["target_tcp"].append(target[:3, 3].copy())
+        self._log["tcp"].append(device.tcp_pose()[:3, 3].copy())
+        self._log["width"].append(self._width)
+        if self.on_frame is not None:
+            self.on_frame(t, self._frames, self.collector)
+        if self._success_t is None and task.success():
+            self._success_t = t
+            return True
+        if self._decided_t is None and task.decided():
+            self._decided_t = t
+        return self._decided_t is not None and t - self._decided_t >= spec.settle_after_decided_s
+
+    def advance(self) -> bool:
+        """Run the physics to the next frame (sampling the sensors on their clocks, rendering the
+        frame); False when the time limit came first."""
+        while True:
+            self.device.step()
+            self.task.after_step()
+            self._step += 1
+            if self._step * self._dt >= self.rollout_spec.max_duration_s:
+                return False
+            if self._sample():
+                return True
+
+    def _sample(self) -> bool:
+        """The sensors whose clocks tick at this physics step; True at a frame."""
+        device, spec, rng = self.device, self.rollout_spec, self._rng
+        t = self._step * self._dt
+        if self._step % self._ft_every == 0:
+            self._ft_t.append(t)
+            self._ft_raw.append(spec.ft.measure(device.wrench()[None], rng)[0][0])
+            self._imu_t.append(t)
+            a, g = spec.imu.measure(device.specific_force()[None], device.angular_velocity()[None], rng)
+            self._imu_raw.append(np.concatenate([a[0], g[0]]))
+        if self._step % self._frame_every:
+            return False
+        self._frame_t.append(t)
+        if self.observes:
+            for name in self._frames:
+                self._frames[name].append(self.collector.render_wrist(name))
+            if getattr(self.config, "use_proprio", False):
+                self._poses.append(_tracked_pose(self._T_tracker_world @ device.tcp_pose(), spec, rng))
+        return True
+
+    # --- what the policy is shown ---
+    def observation(self) -> dict:
+        """The observation window ending at the latest frame (numpy; see the module docstring):
+        the first frame repeated before the episode's start; the F/T by ``rollout_spec.ft_source``."""
+        c = self.config
+        idx = [max(len(self._frame_t) - 1 - k, 0) for k in reversed(range(c.n_obs_frames))]
+        obs = {name: np.stack([images[i] for i in idx]) for name, images in self._frames.items()}
+        if getattr(c, "use_proprio", False):
+            obs["pose"] = np.stack([self._poses[i] for i in idx]).astype(np.float32)
+        if c.use_ft:
+            obs["ft"] = self._ft_window()[0].astype(np.float32)
+        self._observed_t.append(self._frame_t[-1])
+        return obs
+
+    def _observation_or_empty(self) -> dict:
+        return self.observation() if self.observes else {}
+
+    def _ft_window(self) -> np.ndarray:
+        """(1, T_ft, 6) F/T window shown to the policy now, by ``rollout_spec.ft_source``."""
+        config, spec = self.config, self.rollout_spec
+        now = self._frame_t[-1]
+        if spec.ft_source == "other_trial":
+            donor = self.ft_donor
+            anchor = min(now, donor.ft_time_s[-1])
+            return select_ft(donor, np.array([max(anchor, donor.ft_time_s[0])]), config.window_spec())[0]
+        t, raw = np.array(self._ft_t), np.array(self._ft_raw)
+        contact = self._compensated(t, raw)
+        arrays = EpisodeArrays(np.array([now]), {}, t, contact, np.zeros((0, 10)), "rollout")
+        anchor = now
+        if spec.ft_source == "shuffled":
+            # A whole window from another moment of this trial: the F/T is real and self-consistent,
+            # only its timing relative to the images is broken. The earliest anchor with a full window:
+            earliest = min(t[0] + (config.n_ft - 1) / config.ft_rate_hz, now)
+            latest = now - spec.shuffle_min_lag_s if now - spec.shuffle_min_lag_s > earliest else now
+            anchor = float(self._rng.uniform(earliest, latest))
+        window, _ = select_ft(arrays, np.array([anchor]), config.window_spec())
+        return np.zeros_like(window) if spec.ft_source == "zeroed" else window
+
+    def _compensated(self, t: np.ndarray, raw: np.ndarray) -> np.ndarray:
+        return compensate_with_imu(t, raw, np.array(self._imu_t), np.array(self._imu_raw)[:, :3],
+                                   np.array(self._imu_raw)[:, 3:], self._R_ft_imu, self.tool)
+
+    def _info(self) -> dict:
+        return {"seed": self._seed, "t": self._step * self._dt, "success": self._success_t is not None,
+                "lenient_success": bool(self.task.lenient_success()), "events": self.task.events()}
+
+    def result(self) -> RolloutResult:
+        """The episode so far as a :class:`RolloutResult` (raises if the simulation went
+        unstable); ``plan_t`` holds the times of the observations shown."""
+        task = self.task
+        check_stable(self.collector.data, f"{task.name} seed {self._seed}, rollout")
+        contact = np.zeros((0, 6))
+        if self._ft_raw:
+            contact = self._compensated(np.array(self._ft_t), np.array(self._ft_raw))
+        forces = np.linalg.norm(contact[:, :3], axis=1)
+        log = {k: np.array(v) for k, v in self._log.items()}
+        log.update(ft_t=np.array(self._ft_t), plan_t=np.array(self._observed_t), contact_wrench=contact)
+        success = self._success_t is not None or task.success()
+        events = task.events()
+        seen = event_observed(events.get("event_s"), self._observed_t, self.config.window_spec().window_s) \
+            if self.observes and getattr(self.config, "use_ft", False) else None
+        return RolloutResult(success, self._success_t, float(np.mean(forces)) if len(forces) else 0.0,
+                             float(np.max(forces)) if len(forces) else 0.0, self._step * self._dt, self._released_t,
+                             task.lenient_success(), events, log, seen)
+
+
+def _limit_rotation(R_tcp: np.ndarray, R_target: np.ndarray, max_angle_rad: float) -> np.ndarray:
+    """R_target moved toward R_tcp until their relative angle is at most ``max_angle_rad``."""
+    rotvec = Rotation.from_matrix(R_tcp.T @ R_target).as_rotvec()
+    angle = np.linalg.norm(rotvec)
+    if angle <= max_angle_rad:
+        return R_target
+    return R_tcp @ Rotation.from_rotvec(rotvec * (max_angle_rad / angle)).as_matrix()
+
+
+def _tracked_pose(T_tracker_tcp: np.ndarray, spec: RolloutSpec, rng: np.random.Generator) -> np.ndarray:
+    """(9,) position + rotation_6d of the TCP as the external tracker would report it (tracker
+    frame, with the demonstrations' tracker noise)."""
+    noise = make_transform(Rotation.from_rotvec(rng.normal(size=3) * np.deg2rad(spec.tracker_noise_deg)
+                                                / np.sqrt(3)).as_matrix(),
+                           rng.normal(size=3) * spec.tracker_noise_m / np.sqrt(3))
+    return pose9_from_transform(T_tracker_tcp @ noise)
+
+
+ENV_IDS = {name: f"manipforce/{''.join(part.title() for part in name.split('_'))}-v0" for name in TASKS}
+for _name, _id in ENV_IDS.items():
+    if _id not in gym.registry:
+        gym.register(id=_id, entry_point="manipforce_lite.sim.env:ManipForceEnv", kwargs={"task": _name})
