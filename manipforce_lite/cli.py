@@ -2,7 +2,8 @@
 record demonstrations (``collect``), process them into a training store (``process``), train a
 policy (``train``), search a task's blind scripts
 (``search-blind``), evaluate a policy, a blind script or the expert in simulation
-(``evaluate``), print the device's marker sheets (``markers``)."""
+(``evaluate``), export a store as a LeRobot dataset (``export-lerobot``), run the paper's
+experiments (``grid``), print the device's marker sheets (``markers``)."""
 
 from __future__ import annotations
 
@@ -109,6 +110,14 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--val-fraction", type=_fraction, default=0.1)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--device", default="cpu")
+    ex = commands.add_parser("export-lerobot", help="write a training store as a LeRobot v3.0 dataset (parquet + mp4), "
+                                                    "each frame with its F/T window (needs the 'lerobot' extra)")
+    ex.add_argument("store", help="training store (process's OUT)")
+    ex.add_argument("out", help="dataset folder (must not exist)")
+    ex.add_argument("--ft-rate-hz", type=_positive_float, default=200.0)
+    ex.add_argument("--ft-window-s", type=_positive_float, default=None,
+                    help="the F/T window's span (default: the observed frames', 1/30 s)")
+    ex.add_argument("--task-text", default=None, help="the task's description (default: from its name)")
     ev = commands.add_parser("evaluate", help="run a trained policy, a blind script or the expert in simulation; "
                                               "writes a CSV of trials")
     who = ev.add_mutually_exclusive_group(required=True)
@@ -174,6 +183,12 @@ def main(argv: list[str] | None = None) -> int:
 
         store = process_store(RecordingStore.open(args.raw), args.out, load_hardware())
         print(f"{store.path}: {len(store)} training episodes")
+    elif args.command == "export-lerobot":
+        from .export import export_lerobot
+
+        out = export_lerobot(args.store, args.out, ft_rate_hz=args.ft_rate_hz, ft_window_s=args.ft_window_s,
+                             task_text=args.task_text)
+        print(f"{out}: LeRobot v3.0 dataset of {args.store}")
     elif args.command == "train":
         _train(args)
     elif args.command == "evaluate":

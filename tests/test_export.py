@@ -1,0 +1,75 @@
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from manipforce_lite.export import export_lerobot, read_video
+from manipforce_lite.recording import Episode, RecordingStore, Stream
+from manipforce_lite.windowing import EpisodeArrays, WindowSpec, select_ft
+from test_cli import _training_store
+
+
+def _with_numbered_frames(store_path, out_path):
+    """The store again, each frame a smooth image whose brightness says its index (8 k + 20),
+    so a decoded video shows which frame it holds."""
+    source = RecordingStore.open(store_path)
+    out = RecordingStore.create(out_path, source.schema, name="training")
+    for e in range(len(source)):
+        episode = source.episode(e)
+        n, px = episode["cam_wide"].data.shape[:2]
+        ramp = np.linspace(0, 30, px)[None, :, None, None]
+        frames = (np.arange(n)[:, None, None, None] * 8 + 20 + ramp + np.zeros((1, px, px, 3))).astype(np.uint8)
+        streams = dict(episode.streams)
+        streams.update({camera: Stream(episode[camera].time_s, frames) for camera in ("cam_wide", "cam_close")})
+        out.append(Episode(streams, episode.meta))
+    return out
+
+
+def test_a_store_round_trips_through_a_lerobot_dataset(tmp_path):
+    _training_store(tmp_path / "noise.zarr", n_episodes=2, px=32)
+    store = _with_numbered_frames(tmp_path / "noise.zarr", tmp_path / "train.zarr")
+    out = export_lerobot(store, tmp_path / "lerobot", ft_rate_hz=60.0, ft_window_s=0.1)
+    info = json.loads((out / "meta" / "info.json").read_text())
+    n = [len(store.episode(e)["action"].data) for e in range(2)]
+    assert info["codebase_version"] == "v3.0" and info["fps"] == 30 and info["total_frames"] == sum(n)
+    assert info["features"]["observation.ft"]["shape"] == [7, 6]  # 60 Hz over 0.1 s: round(60 x 0.1) + 1
+    data = pq.read_table(out / "data" / "chunk-000" / "file-000.parquet")
+    episodes = pq.read_table(out / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pydict()
+    assert episodes["length"] == n and episodes["dataset_to_index"] == [n[0], sum(n)]
+    ft_stream = pq.read_table(out / "ft" / "chunk-000" / "file-000.parquet")
+    for e in range(2):
+        rows = slice(episodes["dataset_from_index"][e], episodes["dataset_to_index"][e])
+        arrays = EpisodeArrays.from_store(store, e, actions="target_action")
+        window, pad = select_ft(arrays, arrays.image_time_s[:n[e]], WindowSpec(ft_rate_hz=60.0, ft_window_s=0.1))
+        exported = np.array(data["observation.ft"].to_pylist()[rows])
+        assert exported.shape == (n[e], 7, 6) and np.allclose(exported, window, atol=1e-5)  # the kit's windows
+        assert np.array_equal(np.stack(data["observation.ft_is_pad"].to_pylist()[rows]), pad)
+        assert np.allclose(np.stack(data["action"].to_pylist()[rows]), arrays.action, atol=1e-6)
+        assert data["frame_index"].to_pylist()[rows] == list(range(n[e]))
+        # The native stream alongside, and the frames in the videos at k / fps.
+        mine = np.array(ft_stream["episode_index"].to_pylist()) == e
+        assert np.allclose(np.stack(ft_stream["ft"].to_pylist())[mine], arrays.ft, atol=1e-5)
+    video = read_video(out / "videos" / "observation.images.cam_wide" / "chunk-000" / "file-000.mp4")
+    originals = np.concatenate([store.episode(e)["cam_wide"].data[:n[e]] for e in range(2)])
+    assert video.shape == originals.shape and np.abs(video.astype(float) - originals).mean() < 2.0  # H.264 at crf 18
+    start = int(round(episodes["videos/observation.images.cam_wide/from_timestamp"][1] * 30))
+    assert start == n[0]
+    with pytest.raises(FileExistsError, match="exists"):
+        export_lerobot(store, out)
+
+
+def test_odd_image_sizes_are_refused_before_anything_is_written(tmp_path):
+    store = _training_store(tmp_path / "train.zarr", n_episodes=1, px=33)
+    with pytest.raises(ValueError, match="H.264 .* needs even sizes"):
+        export_lerobot(RecordingStore.open(tmp_path / "train.zarr"), tmp_path / "lerobot")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["train.zarr"]
+
+
+def test_export_from_the_command_line(tmp_path, capsys):
+    from manipforce_lite.cli import main
+
+    _training_store(tmp_path / "train.zarr", n_episodes=1, px=32)
+    assert main(["export-lerobot", str(tmp_path / "train.zarr"), str(tmp_path / "lerobot"), "--ft-rate-hz", "30"]) == 0
+    info = json.loads((tmp_path / "lerobot" / "meta" / "info.json").read_text())
+    assert info["features"]["observation.ft"]["shape"] == [2, 6] and "LeRobot v3.0" in capsys.readouterr().out
