@@ -86,7 +86,7 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, pro
     alone (for a video) and gives the same result."""
     import pandas as pd
     import torch
-    from tqdm import tqdm
+    from tqdm.auto import tqdm
 
     from .sim.collect import Collector, RecorderSpec
     from .sim.rollout import RolloutSpec, rollout
@@ -98,7 +98,7 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, pro
     recorder = RecorderSpec(wrist_px=policy.config.image_px) if getattr(policy, "observes", True) else None
     task = _task(task)
     with Collector(task, recorder) as collector:
-        for k, seed in enumerate(tqdm(list(seeds), disable=not progress, desc=f"evaluating on {task.name}", unit="trial")):
+        for k, seed in enumerate(tqdm(list(seeds), disable=not progress, desc=f"evaluating on {task.name}", unit="trial", mininterval=1.0)):
             torch.manual_seed(int(seed))
             donor = ft_donors[k % len(ft_donors)] if spec.ft_source == "other_trial" else None
             if hasattr(policy, "reset"):
@@ -115,14 +115,14 @@ def evaluate_expert(task, seeds, *, progress: bool = False):
     wrench) on ``seeds``: the same columns as :func:`evaluate_policy`; forces are the true
     contact it felt, ``released_s`` when it began letting go."""
     import pandas as pd
-    from tqdm import tqdm
+    from tqdm.auto import tqdm
 
     from .sim.collect import Collector
 
     rows = []
     task = _task(task)
     with Collector(task, None) as collector:
-        for seed in tqdm(list(seeds), disable=not progress, desc=f"expert on {task.name}", unit="trial"):
+        for seed in tqdm(list(seeds), disable=not progress, desc=f"expert on {task.name}", unit="trial", mininterval=1.0):
             r = collector.run(int(seed))
             released = dict(r.phases).get("release")
             rows.append(_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,

@@ -217,6 +217,7 @@ class Grid:
         self.spec, self.root = spec, Path(root)
         self.results_dir = Path(results_dir) if results_dir is not None else None
         self.about = dict(about or {})
+        self._progress = False
 
     # --- the plan ---
     def cells(self) -> list[Cell]:
@@ -358,11 +359,13 @@ class Grid:
         return [cell for cell, _ in self._plan(only)]
 
     def run(self, only: str | Collection[str] | None = None, log: Callable[[str], None] = print,
-            budget_s: float | None = None) -> list[Cell]:
+            budget_s: float | None = None, progress: bool = False) -> list[Cell]:
         """Run the :meth:`pending` cells; returns those that ran. Each finished cell's marker is
         written at once (and its summary, with a ``results_dir``), so an interruption loses at
         most the cell that was running (and not its training checkpoints). With ``budget_s``, a
-        cell whose estimate would end past the budget is not started (the first always is)."""
+        cell whose estimate would end past the budget is not started (the first always is).
+        ``progress``: a progress bar inside each cell (recording, training steps, trials)."""
+        self._progress = progress
         todo = self._plan(only)
         ran = []
         started_run = time.perf_counter()
@@ -518,7 +521,7 @@ class Grid:
         shutil.rmtree(folder / "train.zarr", ignore_errors=True)
         raw_path, train_path = self.stores(cell.task)
         raw = collect_demonstrations(cell.task, self.spec.n_demos, raw_path,
-                                     recorder=RecorderSpec(wrist_px=self.spec.wrist_px), progress=False)
+                                     recorder=RecorderSpec(wrist_px=self.spec.wrist_px), progress=self._progress)
         store = process_store(raw, train_path, load_hardware())
         return f"{len(store)} successful of {self.spec.n_demos} demonstrations"
 
@@ -541,7 +544,7 @@ class Grid:
 
         _, history = train_variant(self._store(cell.task), cell.variant, folder,
                                    dataclasses.replace(train, seed=cell.training_seed), fresh_if_changed=True,
-                                   progress=False, image_encoder_from=encoder, **self._model_overrides(cell))
+                                   progress=self._progress, image_encoder_from=encoder, **self._model_overrides(cell))
         val = history["val_loss"][-1] if history["val_loss"] else None
         return f"{len(history['loss'])} steps, {history['seconds']:.0f} s" + (f", validation loss {val:.4f}" if val else "")
 
@@ -560,12 +563,12 @@ class Grid:
 
         seeds, spec = self.spec.report_seeds(), RolloutSpec(max_duration_s=self.spec.max_duration_s)
         if cell.method == "expert":
-            trials = evaluate_expert(cell.task, seeds)
+            trials = evaluate_expert(cell.task, seeds, progress=self._progress)
         else:
             folder = self.task_dir(cell.task)
             policy = blind_policy(load_blind_script(cell.task, folder / "blind.json")) if cell.method == "blind" \
                 else load_policy(folder / cell.method / "policy").eval()
-            trials = evaluate_policy(policy, cell.task, seeds, self._tool(cell.task), spec)
+            trials = evaluate_policy(policy, cell.task, seeds, self._tool(cell.task), spec, progress=self._progress)
         write_bytes_atomic(self.trials_path(cell.task, cell.method), trials.to_csv(index=False).encode())
         s = summarize(trials)
         return f"{s['successes']}/{s['trials']}" + (f", damage {s['damage']}" if s["damage"] else "")

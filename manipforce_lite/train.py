@@ -189,7 +189,7 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
     Returns:
         The history: ``step``, ``loss``, ``lr`` per step; ``val_step``, ``val_loss``; ``seconds``.
     """
-    from tqdm import tqdm
+    from tqdm.auto import tqdm
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -220,7 +220,7 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
     epoch, skip = divmod(step, per_epoch)
     batches = _batches(train_set, spec.batch_size, spec.seed, epoch, skip)  # skip what was already used
     started, ran = time.perf_counter(), 0
-    bar = tqdm(total=spec.steps, initial=step, disable=not progress, desc="training", unit="step")
+    bar = tqdm(total=spec.steps, initial=step, disable=not progress, desc="training", unit="step", mininterval=1.0)
 
     def save() -> None:
         nonlocal last_readable

@@ -10,6 +10,20 @@ from manipforce_lite.gravity import ToolParams
 from manipforce_lite.sim.device import Device, build_device_scene
 
 
+# Every MuJoCo warning (instability: "Nan, Inf or huge value in QACC", contact buffers full, ...)
+# fails the test that caused it: the default handler only prints it and appends to MUJOCO_LOG.TXT.
+_MUJOCO_WARNINGS: list[str] = []
+mujoco.set_mju_user_warning(_MUJOCO_WARNINGS.append)
+
+
+@pytest.fixture(autouse=True)
+def no_mujoco_warnings():
+    before = len(_MUJOCO_WARNINGS)
+    yield
+    new = _MUJOCO_WARNINGS[before:]
+    assert not new, f"MuJoCo warned: {new}"
+
+
 @pytest.fixture
 def device() -> Device:
     """A freshly built device scene, settled at its default pose (gripper pointing down)."""

@@ -336,7 +336,7 @@ def collect_demonstrations(task_name: str, n_episodes: int, out_path, *, first_s
     store at ``out_path`` (created, or appended to), after one calibration episode if the store
     has none. Each episode is committed as soon as it is recorded, so an interrupted run keeps
     what it finished, and a rerun skips the seeds already in the store."""
-    from tqdm import tqdm
+    from tqdm.auto import tqdm
 
     from .tasks import get_task
 
@@ -347,6 +347,6 @@ def collect_demonstrations(task_name: str, n_episodes: int, out_path, *, first_s
     done = {store.meta(i).get("seed") for i in range(len(store)) if store.meta(i).get("kind") == "demonstration"}
     seeds = [s for s in range(first_seed, first_seed + n_episodes) if s not in done]
     with Collector(get_task(task_name), recorder) as collector:
-        for seed in tqdm(seeds, desc=f"{task_name} demonstrations", disable=not progress, unit="demo"):
+        for seed in tqdm(seeds, desc=f"{task_name} demonstrations", disable=not progress, unit="demo", mininterval=1.0):
             store.append(collector.run(seed).episode)
     return store
