@@ -24,6 +24,11 @@ dependencies:
       - tqdm>=4.60
       - transformers>=5.0
       - diffusers>=0.30
+      - safetensors>=0.4
+      - gymnasium>=1.0
       - pytest>=8.0
       - hypothesis>=6.100
+      - pyarrow>=15
+      - av>=12
       - jupyterlab>=4.2
+      - ipywidgets>=8

@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "reproduce":
         from .runner import results_table, run_all
 
-        results = run_all(args.profile, args.output_dir, seed=args.seed, only=args.only, task=args.task)
+        results = run_all(args.profile, args.output_dir, seed=args.seed, only=args.only, task=args.task, progress=True)
         total = sum(seconds for _, seconds in results)
         out = args.output_dir or runs_dir(args.profile, args.task or MAIN_TASK)
         print(f"\n{len(results)} notebook(s) in {total:.0f} s; executed notebooks, figures and "

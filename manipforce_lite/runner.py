@@ -20,9 +20,11 @@ def notebook_paths(notebooks_dir: str | Path | None = None) -> list[Path]:
 
 
 def run_notebook(path: str | Path, profile: str, output_dir: str | Path | None = None, *,
-                 seed: int | None = None, task: str | None = None, timeout_s: int | None = None) -> Path:
+                 seed: int | None = None, task: str | None = None, timeout_s: int | None = None,
+                 progress: bool = False) -> Path:
     """Execute one notebook top to bottom with ``profile`` (and ``seed``, ``task``) injected as
-    parameters; ``task`` only for the chapters that take one (03 on).
+    parameters; ``task`` only for the chapters that take one (03 on). ``progress``: papermill's
+    bar over the notebook's cells.
 
     The executed copy goes to ``output_dir`` (default ``runs_dir(profile, task)``), where the
     notebook also writes its figures and results. On a failing cell, papermill raises PapermillExecutionError
@@ -45,15 +47,16 @@ def run_notebook(path: str | Path, profile: str, output_dir: str | Path | None =
         parameters["task"] = task
     output = out_dir / path.name
     papermill.execute_notebook(str(path), str(output), parameters=parameters, cwd=str(path.parent),
-                               progress_bar=False, execution_timeout=timeout_s, kernel_name="python3")
+                               progress_bar=progress, execution_timeout=timeout_s, kernel_name="python3")
     return output
 
 
 def run_all(profile: str, output_dir: str | Path | None = None, *, seed: int | None = None,
-            only: str | None = None, task: str | None = None) -> list[tuple[Path, float]]:
+            only: str | None = None, task: str | None = None, progress: bool = False) -> list[tuple[Path, float]]:
     """Run every notebook in order (or those whose name contains ``only``) on the profile's
     first task, then the chapters that take a task (03 on) on each of its other tasks
-    (``Profile.tasks``); (output, seconds) each. With ``task``, those chapters on that task only."""
+    (``Profile.tasks``); (output, seconds) each. With ``task``, those chapters on that task only;
+    ``progress``: papermill's bar over each notebook's cells."""
     from .config import get_profile
 
     if task is not None:
@@ -67,7 +70,7 @@ def run_all(profile: str, output_dir: str | Path | None = None, *, seed: int | N
             if (only and only not in path.name) or (task_chapters_only and path.name < FIRST_TASK_CHAPTER):
                 continue
             start = time.perf_counter()
-            output = run_notebook(path, profile, output_dir, seed=seed, task=run_task)
+            output = run_notebook(path, profile, output_dir, seed=seed, task=run_task, progress=progress)
             results.append((output, time.perf_counter() - start))
             print(f"{path.name}{f' ({run_task})' if run_task else ''}: {results[-1][1]:.1f} s -> {output}", flush=True)
     if not results:

@@ -17,11 +17,15 @@ mujoco.set_mju_user_warning(_MUJOCO_WARNINGS.append)
 
 
 @pytest.fixture(autouse=True)
-def no_mujoco_warnings():
+def no_mujoco_warnings(request):
+    """A test marked ``mujoco_warns`` must make MuJoCo warn; any other must not."""
     before = len(_MUJOCO_WARNINGS)
     yield
     new = _MUJOCO_WARNINGS[before:]
-    assert not new, f"MuJoCo warned: {new}"
+    if request.node.get_closest_marker("mujoco_warns"):
+        assert new, "the test expected MuJoCo to warn"
+    else:
+        assert not new, f"MuJoCo warned: {new}"
 
 
 @pytest.fixture

@@ -105,10 +105,9 @@ def test_missing_stream_is_named(recorded):
         process_episode(broken, identify_tool_from_episode(calibration, HW), HW)
 
 
-def test_an_unstable_simulation_is_an_error_not_a_silent_reset(tmp_path, monkeypatch):
+@pytest.mark.mujoco_warns
+def test_an_unstable_simulation_is_an_error_not_a_silent_reset():
     import mujoco
-
-    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT where it runs
 
     from manipforce_lite.sim.collect import check_stable
 

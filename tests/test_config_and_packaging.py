@@ -41,7 +41,7 @@ def test_environment_yml_mirrors_pyproject():
         wanted += extra
     env = yaml.safe_load((repo_root() / "environment.yml").read_text())
     pip_list = next(d["pip"] for d in env["dependencies"] if isinstance(d, dict))
-    assert sorted(pip_list) == sorted(wanted)
+    assert sorted(pip_list) == sorted(set(wanted))  # an extra may repeat another's (test holds lerobot's)
 
 
 def test_pins_and_forbidden_packages():

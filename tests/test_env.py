@@ -12,8 +12,7 @@ SMALL = FMTConfig(image_px=32, lite_grid=2)
 
 
 @pytest.mark.parametrize("task", sorted(TASKS))
-def test_every_task_passes_gymnasiums_env_checker(task, tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings log into the working folder
+def test_every_task_passes_gymnasiums_env_checker(task):
     env = gym.make(ENV_IDS[task], observation=SMALL, rollout_spec=RolloutSpec(max_duration_s=1.0), render_mode="rgb_array")
     try:
         check_env(env.unwrapped, skip_render_check=False)
@@ -25,8 +24,7 @@ def test_every_task_passes_gymnasiums_env_checker(task, tmp_path, monkeypatch):
         env.close()
 
 
-def test_an_episode_steps_frame_by_frame_to_its_time_limit(tmp_path, monkeypatch):
-    monkeypatch.chdir(tmp_path)
+def test_an_episode_steps_frame_by_frame_to_its_time_limit():
     env = ManipForceEnv("gear_assembly", observation=FMTConfig(image_px=32, lite_grid=2, use_proprio=True),
                         rollout_spec=RolloutSpec(max_duration_s=0.5))
     try:
@@ -47,10 +45,9 @@ def test_an_episode_steps_frame_by_frame_to_its_time_limit(tmp_path, monkeypatch
         env.close()
 
 
-def test_rollout_is_the_environment_stepped_with_the_policys_actions(tmp_path, monkeypatch):
+def test_rollout_is_the_environment_stepped_with_the_policys_actions():
     """The same actions through env.step reach the same end as rollout (open loop: the
     observations the environment builds each frame draw nothing from the episode's noise)."""
-    monkeypatch.chdir(tmp_path)
     task, tool = get_task("lan_plug_insertion"), None
     actions = np.tile([0, 0, 0.0008, 1.0, 0, 0, 0, 1.0, 0, 0.0], (30, 1))  # press along the tool axis
     spec = RolloutSpec(max_duration_s=1.0)

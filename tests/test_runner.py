@@ -66,7 +66,7 @@ def test_reproduce_runs_every_chapter_on_the_first_task_and_the_task_chapters_on
     from manipforce_lite.sim.tasks import TASKS
 
     ran = []
-    monkeypatch.setattr(runner, "run_notebook", lambda path, profile, out, seed=None, task=None:
+    monkeypatch.setattr(runner, "run_notebook", lambda path, profile, out, seed=None, task=None, progress=False:
                         ran.append((path.name[:2], task)) or tmp_path / path.name)
     runner.run_all("quick", tmp_path)
     assert ran == [(f"{k:02d}", None) for k in range(1, 9)]  # quick: gear assembly only
