@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 
 from .config import MAIN_TASK, PROFILES, hardware_dir, runs_dir
+from .hardware import FT_NATIVE_RATE_HZ
 from .sim.tasks import TASKS
 from .variants import ACTION_SOURCES, VARIANTS
 
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
                                                     "each frame with its F/T window (needs the 'lerobot' extra)")
     ex.add_argument("store", help="training store (process's OUT)")
     ex.add_argument("out", help="dataset folder (must not exist)")
-    ex.add_argument("--ft-rate-hz", type=_positive_float, default=200.0)
+    ex.add_argument("--ft-rate-hz", type=_positive_float, default=FT_NATIVE_RATE_HZ)
     ex.add_argument("--ft-window-s", type=_positive_float, default=None,
                     help="the F/T window's span (default: the observed frames', 1/30 s)")
     ex.add_argument("--task-text", default=None, help="the task's description (default: from its name)")

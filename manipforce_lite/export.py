@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from .files import write_json_atomic
+from .hardware import FT_NATIVE_RATE_HZ
 from .recording import RecordingStore
 from .windowing import EpisodeArrays, WindowSpec, select_ft
 
@@ -50,7 +51,7 @@ def _video_key(camera: str) -> str:
     return f"observation.images.{camera}"
 
 
-def export_lerobot(store: RecordingStore | str | Path, out_dir: str | Path, *, ft_rate_hz: float = 200.0,
+def export_lerobot(store: RecordingStore | str | Path, out_dir: str | Path, *, ft_rate_hz: float = FT_NATIVE_RATE_HZ,
                    ft_window_s: float | None = None, fps: int = 30, task_text: str | None = None) -> Path:
     """Write ``store``'s episodes (a training store, processing.TRAINING_SCHEMA) as a LeRobot
     v3.0 dataset in ``out_dir`` (see the module docstring); returns ``out_dir``. The folder is

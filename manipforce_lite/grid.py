@@ -51,12 +51,13 @@ from pathlib import Path
 
 from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS
 from .files import write_bytes_atomic, write_json_atomic
+from .hardware import FT_NATIVE_RATE_HZ
 from .train import TrainSpec
 
 __all__ = ["BlindSearchSizes", "GridSpec", "Cell", "Grid", "RATE_VARIANTS_HZ"]
 
 # Fig. 8's variants and their F/T rates; FMT itself is the 200 Hz point.
-RATE_VARIANTS_HZ = {"ft_30hz": 30.0, "ft_60hz": 60.0, "ft_120hz": 120.0, "fmt": 200.0}
+RATE_VARIANTS_HZ = {"ft_30hz": 30.0, "ft_60hz": 60.0, "ft_120hz": 120.0, "fmt": FT_NATIVE_RATE_HZ}
 
 
 @dataclass(frozen=True)

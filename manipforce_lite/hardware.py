@@ -16,9 +16,12 @@ import yaml
 from .config import hardware_dir
 from .geometry import invert_transform, make_transform, matrix_from_rpy_deg
 
-__all__ = ["CameraSpec", "GripperSpec", "ToolInertia", "DeviceHardware", "load_hardware"]
+__all__ = ["FT_NATIVE_RATE_HZ", "CameraSpec", "GripperSpec", "ToolInertia", "DeviceHardware", "load_hardware"]
 
 SCHEMA_VERSION = 1
+# The rig's F/T sensor (AIDIN AFT200) samples at 200 Hz: the native rate every window, recorder,
+# demonstrator and simulated sensor starts from.
+FT_NATIVE_RATE_HZ = 200.0
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .files import write_json_atomic
+from .hardware import FT_NATIVE_RATE_HZ
 from .recording import Episode, RecordingStore
 
 __all__ = ["WindowSpec", "EpisodeArrays", "ft_sample_times", "select_ft", "image_indices", "action_chunk",
@@ -61,8 +62,8 @@ class WindowSpec:
     n_obs_frames: int = 2
     obs_downsample: int = 1
     image_rate_hz: float = 30.0
-    ft_rate_hz: float = 200.0
-    ft_native_rate_hz: float = 200.0
+    ft_rate_hz: float = FT_NATIVE_RATE_HZ
+    ft_native_rate_hz: float = FT_NATIVE_RATE_HZ
     antialias: bool = True
     horizon: int = 8
     ft_window_s: float | None = None

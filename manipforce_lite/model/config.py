@@ -6,6 +6,8 @@ import dataclasses
 import json
 from dataclasses import dataclass
 
+from ..hardware import FT_NATIVE_RATE_HZ
+
 __all__ = ["FMTConfig"]
 
 
@@ -52,7 +54,7 @@ class FMTConfig:
     n_cameras: int = 2
     n_obs_frames: int = 2
     image_rate_hz: float = 30.0
-    ft_rate_hz: float = 200.0
+    ft_rate_hz: float = FT_NATIVE_RATE_HZ
     ft_window_s: float | None = None
     ft_channels: int = 6
     d_model: int = 128

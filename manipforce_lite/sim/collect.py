@@ -25,7 +25,7 @@ import numpy as np
 
 from ..geometry import make_transform, rotation_about_axis
 from ..gravity import ToolParams, gravity_wrench
-from ..hardware import load_hardware
+from ..hardware import FT_NATIVE_RATE_HZ, load_hardware
 from ..markers import CameraCalibration, load_marker_layout
 from ..recording import RAW_SCHEMA, Episode, RecordingStore, Stream
 from ..tracking import MarkerDetector, estimate_cube_pose, jaw_width
@@ -36,7 +36,7 @@ from .scene import TrackerSpec, add_tracker_camera, new_scene
 from .sensors import FTSensorSpec, IMUSpec, record
 from .tasks import Task
 
-__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "check_stable", "run_episode", "event_pixels",
+__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "check_stable", "event_pixels",
            "record_calibration", "collect_demonstrations"]
 
 
@@ -67,7 +67,7 @@ class RecorderSpec:
     truth_rate_hz: float = 100.0
     ft: FTSensorSpec = FTSensorSpec()
     imu: IMUSpec = IMUSpec()
-    control_rate_hz: float = 200.0
+    control_rate_hz: float = FT_NATIVE_RATE_HZ
 
     def __post_init__(self) -> None:
         if self.tracker not in ("truth", "rendered"):
@@ -182,7 +182,7 @@ class Collector:
         tool = device.tool_inertia()
         tool_params = ToolParams(tool.mass_kg, tool.com_m)
         tcp_in_ft = (np.linalg.inv(device.ft_pose()) @ device.tcp_pose())[:3, 3]
-        control_every = int(round(1.0 / (recorder.control_rate_hz if recorder else 200.0) / dt))
+        control_every = int(round(1.0 / (recorder.control_rate_hz if recorder else FT_NATIVE_RATE_HZ) / dt))
         record = recorder is not None
         if record:
             cam_steps = [set(_clock(horizon, recorder.camera_rate_hz, rng, recorder.camera_jitter_s,
@@ -274,13 +274,6 @@ class Collector:
             _push(buffers["truth_tcp_pose"], t, _pose7(device.tcp_pose()))
             _push(buffers["truth_object_pose"], t, _pose7(self.task.object_pose()))
             _push(buffers["truth_gripper_width"], t, device.gripper_width())
-
-
-def run_episode(task: Task, seed: int, recorder: RecorderSpec | None = RecorderSpec(), *,
-                tracker: TrackerSpec = TrackerSpec()) -> EpisodeResult:
-    """One episode in a scene of its own (see :class:`Collector` to run many)."""
-    with Collector(task, recorder, tracker=tracker) as collector:
-        return collector.run(seed)
 
 
 def event_pixels(task_name: str, wrist_px: int, seeds, threshold: int = 30) -> dict[str, list[int]]:

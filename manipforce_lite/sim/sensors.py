@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..hardware import FT_NATIVE_RATE_HZ
 from .device import Device
 
 __all__ = ["FTSensorSpec", "IMUSpec", "SensorLog", "sample_times", "record"]
@@ -38,7 +39,7 @@ class FTSensorSpec:
             bias (0 = no drift); after t seconds the bias has moved by about drift * sqrt(t).
     """
 
-    rate_hz: float = 200.0
+    rate_hz: float = FT_NATIVE_RATE_HZ
     force_noise_std_n: float = 0.08
     torque_noise_std_nm: float = 0.003
     force_bias_n: tuple[float, float, float] = (0.8, -0.6, 1.1)

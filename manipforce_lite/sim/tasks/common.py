@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
+from ...hardware import FT_NATIVE_RATE_HZ
 
 __all__ = ["Z", "DOWN", "heading", "turned", "set_contact", "add_grasp_weld", "set_weld_pose", "LowPass", "script_phase",
            "stroke_script", "GiveDetector", "PressingHand"]
@@ -129,7 +130,7 @@ class PressingHand:
 
     press_time_constant_s = 0.15
     stiffness_n_per_m = 1500.0  # the device's translational stiffness (sim/controller.py)
-    control_hz = 200.0  # how often the recorder asks the expert (its F/T rate)
+    control_hz = FT_NATIVE_RATE_HZ  # how often the recorder asks the expert (its F/T rate)
 
     def _start(self, phase: str, watches: tuple[str, ...]) -> None:
         self.T_tcp_ft = np.linalg.inv(make_transform(np.eye(3), self.task._tcp_in_tool))
