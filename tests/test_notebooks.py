@@ -101,7 +101,10 @@ def test_04_dataset_windowing_smoke(tmp_path):
 def test_05_fmt_model_smoke(tmp_path):
     run_notebook(NOTEBOOKS[4], "smoke", tmp_path)
     results = json.loads((tmp_path / "05_fmt_model.json").read_text())
-    assert results["lite_observation_tokens"] == 152 and results["paper_observation_tokens"] == 1032
+    from manipforce_lite.config import get_profile
+
+    side = get_profile("smoke").demos.wrist_px // 16  # the model notebook 06 trains: one token per 16 px
+    assert results["lite_observation_tokens"] == 2 * 2 * side ** 2 + 8 and results["paper_observation_tokens"] == 1032
     variants = results["variants"]
     assert variants["RGB-only"]["F/T tokens"] == 0 and variants["F/T at 30 Hz"]["F/T tokens"] == 2
     assert not variants["no cross-attention"]["image tokens change with F/T"]
