@@ -59,6 +59,15 @@ def _writable_file(text: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="manipforce-lite", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
+    for add in (_add_reproduce, _add_markers, _add_collect, _add_process, _add_train, _add_export_lerobot,
+                _add_evaluate, _add_search_blind, _add_grid):
+        add(commands)
+    args = parser.parse_args(argv)
+    args.run(args)
+    return 0
+
+
+def _add_reproduce(commands) -> None:
     reproduce = commands.add_parser("reproduce", help="run every notebook in order with papermill")
     reproduce.add_argument("--profile", default="quick", choices=sorted(PROFILES))
     reproduce.add_argument("--seed", type=int, default=None, help="override the profile's seed")
@@ -67,9 +76,17 @@ def main(argv: list[str] | None = None) -> int:
                                                         "runs/<profile>/<task>/ (default: the profile's tasks: every "
                                                         "chapter on gear assembly, and in `full` 03-08 on the others)")
     reproduce.add_argument("--output-dir", default=None, help="default: runs/<profile>/")
+    reproduce.set_defaults(run=_reproduce)
+
+
+def _add_markers(commands) -> None:
     markers = commands.add_parser("markers", help="write printable marker and ChArUco sheets (PDF + PNG)")
     markers.add_argument("--out", default=None, help="default: hardware/print/")
     markers.add_argument("--dpi", type=_at_least(72), default=300)
+    markers.set_defaults(run=_markers)
+
+
+def _add_collect(commands) -> None:
     collect = commands.add_parser("collect", help="record simulated demonstrations into a zarr store")
     collect.add_argument("--task", default="gear_assembly", choices=sorted(TASKS))
     collect.add_argument("--episodes", type=_at_least(1), required=True)
@@ -78,10 +95,18 @@ def main(argv: list[str] | None = None) -> int:
     collect.add_argument("--tracker", choices=["truth", "rendered"], default="truth",
                          help="tracker from ground truth + noise (fast) or from rendered 1280x720 frames")
     collect.add_argument("--wrist-px", type=_at_least(16), default=96)
+    collect.set_defaults(run=_collect)
+
+
+def _add_process(commands) -> None:
     pr = commands.add_parser("process", help="process a raw store's successful demonstrations into a training store "
                                              "(gravity-compensated F/T, actions, tool identified from its calibration)")
     pr.add_argument("--raw", required=True, help="raw store (collect's OUT)")
     pr.add_argument("--out", required=True, help="training store path (created or appended to)")
+    pr.set_defaults(run=_process)
+
+
+def _add_train(commands) -> None:
     tr = commands.add_parser("train", help="train FMT (or an ablation) on a training store; resumable")
     tr.add_argument("--data", required=True, help="training store (processing.process_store's output)")
     tr.add_argument("--out", required=True, help="run folder: last.pt, history.json, policy/")
@@ -111,6 +136,10 @@ def main(argv: list[str] | None = None) -> int:
     tr.add_argument("--val-fraction", type=_fraction, default=0.1)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--device", default="cpu")
+    tr.set_defaults(run=_train)
+
+
+def _add_export_lerobot(commands) -> None:
     ex = commands.add_parser("export-lerobot", help="write a training store as a LeRobot v3.0 dataset (parquet + mp4), "
                                                     "each frame with its F/T window (needs the 'lerobot' extra)")
     ex.add_argument("store", help="training store (process's OUT)")
@@ -119,6 +148,10 @@ def main(argv: list[str] | None = None) -> int:
     ex.add_argument("--ft-window-s", type=_positive_float, default=None,
                     help="the F/T window's span (default: the observed frames', 1/30 s)")
     ex.add_argument("--task-text", default=None, help="the task's description (default: from its name)")
+    ex.set_defaults(run=_export_lerobot)
+
+
+def _add_evaluate(commands) -> None:
     ev = commands.add_parser("evaluate", help="run a trained policy, a blind script or the expert in simulation; "
                                               "writes a CSV of trials")
     who = ev.add_mutually_exclusive_group(required=True)
@@ -132,6 +165,10 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument("--max-duration", type=_positive_float, default=15.0, help="seconds per trial")
     ev.add_argument("--seeds", choices=["development", "report"], default="development",
                     help="development seeds while tuning; report seeds only for a final table")
+    ev.set_defaults(run=_evaluate)
+
+
+def _add_search_blind(commands) -> None:
     sb = commands.add_parser("search-blind", help="search a task's open-loop scripts on development seeds; writes "
                                                   "the best script (JSON) and the search table (CSV beside it)")
     sb.add_argument("--task", default="gear_assembly", choices=sorted(TASKS))
@@ -143,6 +180,10 @@ def main(argv: list[str] | None = None) -> int:
     sb.add_argument("--seeds", type=_at_least(1), default=16, help="development seeds the kept points rerun on")
     sb.add_argument("--max-duration", type=_positive_float, default=15.0, help="seconds per trial")
     sb.add_argument("--workers", type=_at_least(1), default=2)
+    sb.set_defaults(run=_search_blind)
+
+
+def _add_grid(commands) -> None:
     gr = commands.add_parser("grid", help="the paper's experiments (Table I, Fig. 7, Fig. 8) as one resumable grid "
                                           "of cells: demonstrations, blind search, trainings, trials; rerun to continue")
     gr.add_argument("--profile", default="quick", choices=sorted(PROFILES))
@@ -156,55 +197,55 @@ def main(argv: list[str] | None = None) -> int:
     gr.add_argument("--status", action="store_true", help="list the cells, done or not, and the time left; run nothing")
     gr.add_argument("--tables", action="store_true", help="print Table I, Fig. 7 and Fig. 8 as markdown, the paper's "
                                                          "numbers beside them (as in tables.md); run nothing")
-    args = parser.parse_args(argv)
+    gr.set_defaults(run=_grid)
 
-    if args.command == "reproduce":
-        from .runner import results_table, run_all
 
-        results = run_all(args.profile, args.output_dir, seed=args.seed, only=args.only, task=args.task, progress=True)
-        total = sum(seconds for _, seconds in results)
-        out = args.output_dir or runs_dir(args.profile, args.task or MAIN_TASK)
-        print(f"\n{len(results)} notebook(s) in {total:.0f} s; executed notebooks, figures and "
-              f"results are in {out}")
-        table = results_table(out)
-        if table:
-            print("\n" + table)
-    elif args.command == "collect":
-        from .sim.collect import RecorderSpec, collect_demonstrations
+def _reproduce(args) -> None:
+    from .runner import results_table, run_all
 
-        store = collect_demonstrations(args.task, args.episodes, args.out, first_seed=args.first_seed,
-                                       recorder=RecorderSpec(wrist_px=args.wrist_px, tracker=args.tracker))
-        demos = [store.meta(i) for i in range(len(store)) if store.meta(i).get("kind") == "demonstration"]
-        print(f"{store.path}: {len(demos)} demonstrations ({sum(d['success'] for d in demos)} successful), "
-              f"{store.nbytes_stored() / 1e6:.1f} MB")
-    elif args.command == "process":
-        from .hardware import load_hardware
-        from .processing import process_store
-        from .recording import RecordingStore
+    results = run_all(args.profile, args.output_dir, seed=args.seed, only=args.only, task=args.task, progress=True)
+    total = sum(seconds for _, seconds in results)
+    out = args.output_dir or runs_dir(args.profile, args.task or MAIN_TASK)
+    print(f"\n{len(results)} notebook(s) in {total:.0f} s; executed notebooks, figures and "
+          f"results are in {out}")
+    table = results_table(out)
+    if table:
+        print("\n" + table)
 
-        store = process_store(RecordingStore.open(args.raw), args.out, load_hardware())
-        print(f"{store.path}: {len(store)} training episodes")
-    elif args.command == "export-lerobot":
-        from .export import export_lerobot
 
-        out = export_lerobot(args.store, args.out, ft_rate_hz=args.ft_rate_hz, ft_window_s=args.ft_window_s,
-                             task_text=args.task_text)
-        print(f"{out}: LeRobot v3.0 dataset of {args.store}")
-    elif args.command == "train":
-        _train(args)
-    elif args.command == "evaluate":
-        _evaluate(args)
-    elif args.command == "search-blind":
-        _search_blind(args)
-    elif args.command == "grid":
-        _grid(args)
-    elif args.command == "markers":
-        from .markers import write_print_sheets
+def _collect(args) -> None:
+    from .sim.collect import RecorderSpec, collect_demonstrations
 
-        for path in write_print_sheets(args.out or hardware_dir() / "print", dpi=args.dpi):
-            print(path)
-        print("print at 100 % (no fit-to-page) and check the 50 mm bar")
-    return 0
+    store = collect_demonstrations(args.task, args.episodes, args.out, first_seed=args.first_seed,
+                                   recorder=RecorderSpec(wrist_px=args.wrist_px, tracker=args.tracker))
+    demos = [store.meta(i) for i in range(len(store)) if store.meta(i).get("kind") == "demonstration"]
+    print(f"{store.path}: {len(demos)} demonstrations ({sum(d['success'] for d in demos)} successful), "
+          f"{store.nbytes_stored() / 1e6:.1f} MB")
+
+
+def _process(args) -> None:
+    from .hardware import load_hardware
+    from .processing import process_store
+    from .recording import RecordingStore
+
+    store = process_store(RecordingStore.open(args.raw), args.out, load_hardware())
+    print(f"{store.path}: {len(store)} training episodes")
+
+
+def _export_lerobot(args) -> None:
+    from .export import export_lerobot
+
+    out = export_lerobot(args.store, args.out, ft_rate_hz=args.ft_rate_hz, ft_window_s=args.ft_window_s,
+                         task_text=args.task_text)
+    print(f"{out}: LeRobot v3.0 dataset of {args.store}")
+
+
+def _markers(args) -> None:
+    from .markers import write_print_sheets
+
+    for path in write_print_sheets(args.out or hardware_dir() / "print", dpi=args.dpi):
+        print(path)
+    print("print at 100 % (no fit-to-page) and check the 50 mm bar")
 
 
 def _train(args) -> None:
