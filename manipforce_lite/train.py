@@ -171,6 +171,59 @@ def checkpoint_key(out_dir: str | Path) -> str | None:
     return None if found is None else found[1]["run_key"]
 
 
+def _new_history() -> dict:
+    return {"step": [], "loss": [], "lr": [], "val_step": [], "val_loss": [], "seconds": 0.0}
+
+
+def _optimizer_step(policy: FMTPolicy, batch: dict, optimizer, trainable: list, lr: float, clip_norm: float) -> float:
+    """One step of the diffusion objective: the denoising loss of a batch, its gradient, clipped
+    to ``clip_norm``, an AdamW update at ``lr``; returns the loss."""
+    for group in optimizer.param_groups:
+        group["lr"] = lr
+    policy.train()
+    loss = policy.compute_loss(batch)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(trainable, clip_norm)
+    optimizer.step()
+    return float(loss.item())
+
+
+class _Checkpoints:
+    """A run folder's checkpoints: ``last.pt`` and, kept when a new one is written, the one
+    before it as ``previous.pt``; only a checkpoint of the same run key is resumed."""
+
+    def __init__(self, out_dir: Path, key: str):
+        self.out_dir, self.key = out_dir, key
+        self.last, self.previous = out_dir / CHECKPOINT, out_dir / PREVIOUS_CHECKPOINT
+        self._last_readable = True  # False after resuming from previous.pt: keep it until last.pt is rewritten
+
+    def restore(self, policy: FMTPolicy, ema: EMA, optimizer, device: str) -> tuple[int, dict]:
+        """Load the newest readable checkpoint into the model, EMA, optimizer and torch's RNG;
+        (step, history), (0, empty) without one. ValueError for a checkpoint of another run."""
+        found = read_checkpoint(self.out_dir, device)
+        if found is None:
+            return 0, _new_history()
+        path, state = found
+        self._last_readable = path == self.last
+        if state["run_key"] != self.key:
+            raise ValueError(f"{path}: a run on other data or settings (run key {state['run_key']}, "
+                             f"this run {self.key}); delete it or train into another folder")
+        policy.load_state_dict(state["model"])
+        ema.model.load_state_dict(state["ema"])
+        ema.step = state["ema_step"]
+        optimizer.load_state_dict(state["optimizer"])
+        torch.set_rng_state(state["torch_rng"])
+        return state["step"], json.loads(state["history"])
+
+    def save(self, state: dict, history: dict) -> None:
+        if self.last.exists() and self._last_readable:
+            os.replace(self.last, self.previous)
+        _save_state(self.last, {**state, "run_key": self.key})
+        self._last_readable = True
+        write_json_atomic(self.out_dir / "history.json", history)
+
+
 def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *, val_set=None,
           resume: bool = True, progress: bool = True, stop_after: int | None = None, data_id: str = "") -> dict:
     """Train ``policy`` on ``train_set`` (a WindowDataset or FeatureWindowDataset: anything with
@@ -198,24 +251,9 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
     trainable = [p for p in policy.parameters() if p.requires_grad]
     optimizer = torch.optim.AdamW(trainable, lr=spec.lr, betas=spec.betas, weight_decay=spec.weight_decay)
     ema = EMA(policy, spec.ema_power, spec.ema_max_decay)
-    history = {"step": [], "loss": [], "lr": [], "val_step": [], "val_loss": [], "seconds": 0.0}
-    step = 0
     torch.manual_seed(spec.seed)
-    checkpoint, previous = out_dir / CHECKPOINT, out_dir / PREVIOUS_CHECKPOINT
-    key = run_key(policy, train_set, spec, data_id)
-    found = read_checkpoint(out_dir, device) if resume else None
-    last_readable = found is None or found[0] == checkpoint  # else keep previous.pt until last.pt is rewritten
-    if found is not None:
-        path, state = found
-        if state["run_key"] != key:
-            raise ValueError(f"{path}: a run on other data or settings (run key {state['run_key']}, "
-                             f"this run {key}); delete it or train into another folder")
-        policy.load_state_dict(state["model"])
-        ema.model.load_state_dict(state["ema"])
-        ema.step = state["ema_step"]
-        optimizer.load_state_dict(state["optimizer"])
-        step, history = state["step"], json.loads(state["history"])
-        torch.set_rng_state(state["torch_rng"])
+    checkpoints = _Checkpoints(out_dir, run_key(policy, train_set, spec, data_id))
+    step, history = checkpoints.restore(policy, ema, optimizer, device) if resume else (0, _new_history())
     per_epoch = max(1, len(train_set) // spec.batch_size)
     epoch, skip = divmod(step, per_epoch)
     batches = _batches(train_set, spec.batch_size, spec.seed, epoch, skip)  # skip what was already used
@@ -223,16 +261,10 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
     bar = tqdm(total=spec.steps, initial=step, disable=not progress, desc="training", unit="step", mininterval=1.0)
 
     def save() -> None:
-        nonlocal last_readable
-        if checkpoint.exists() and last_readable:
-            os.replace(checkpoint, previous)
-        _save_state(checkpoint, {"model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
-                                 "optimizer": optimizer.state_dict(), "step": step,
-                                 "history": json.dumps(history), "torch_rng": torch.get_rng_state(),
-                                 "config": policy.config.to_json(), "train_spec": json.dumps(asdict(spec)),
-                                 "run_key": key})
-        last_readable = True
-        write_json_atomic(out_dir / "history.json", history)
+        checkpoints.save({"model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
+                          "optimizer": optimizer.state_dict(), "step": step, "history": json.dumps(history),
+                          "torch_rng": torch.get_rng_state(), "config": policy.config.to_json(),
+                          "train_spec": json.dumps(asdict(spec))}, history)
 
     while step < spec.steps and (stop_after is None or ran < stop_after):
         try:
@@ -241,18 +273,12 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
             epoch += 1
             batches = _batches(train_set, spec.batch_size, spec.seed, epoch)
             continue
-        for group in optimizer.param_groups:
-            group["lr"] = spec.lr * lr_factor(step, spec.warmup_steps, spec.steps)
-        policy.train()
-        loss = policy.compute_loss(_to(batch, device))
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(trainable, spec.grad_clip_norm)
-        optimizer.step()
+        lr = spec.lr * lr_factor(step, spec.warmup_steps, spec.steps)
+        loss = _optimizer_step(policy, _to(batch, device), optimizer, trainable, lr, spec.grad_clip_norm)
         ema.update(policy)
         history["step"].append(step)
-        history["loss"].append(float(loss.item()))
-        history["lr"].append(optimizer.param_groups[0]["lr"])
+        history["loss"].append(loss)
+        history["lr"].append(lr)
         step += 1
         ran += 1
         bar.update(1)
