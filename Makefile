@@ -9,7 +9,7 @@ PROFILE ?= quick
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED := 0
 
-.PHONY: venv reproduce test lab markers clean
+.PHONY: venv reproduce book test lab markers clean
 
 venv: $(STAMP)
 
@@ -23,6 +23,9 @@ $(STAMP): pyproject.toml
 
 reproduce: $(STAMP)
 	$(PY) -m manipforce_lite.cli reproduce --profile $(PROFILE)
+
+book: $(STAMP)
+	$(PY) -m manipforce_lite.cli book --profile $(PROFILE)
 
 test: $(STAMP)
 	$(PY) -m pytest

@@ -26,6 +26,7 @@ dependencies:
       - diffusers>=0.30
       - safetensors>=0.4
       - gymnasium>=1.0
+      - nbconvert>=7
       - pytest>=8.0
       - hypothesis>=6.100
       - pyarrow>=15

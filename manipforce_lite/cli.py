@@ -3,7 +3,8 @@ record demonstrations (``collect``), process them into a training store (``proce
 policy (``train``), search a task's blind scripts
 (``search-blind``), evaluate a policy, a blind script or the expert in simulation
 (``evaluate``), export a store as a LeRobot dataset (``export-lerobot``), run the paper's
-experiments (``grid``), print the device's marker sheets (``markers``)."""
+experiments (``grid``), render the executed notebooks as HTML (``book``), print the device's
+marker sheets (``markers``)."""
 
 from __future__ import annotations
 
@@ -59,8 +60,8 @@ def _writable_file(text: str) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="manipforce-lite", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
-    for add in (_add_reproduce, _add_markers, _add_collect, _add_process, _add_train, _add_export_lerobot,
-                _add_evaluate, _add_search_blind, _add_grid):
+    for add in (_add_reproduce, _add_book, _add_markers, _add_collect, _add_process, _add_train,
+                _add_export_lerobot, _add_evaluate, _add_search_blind, _add_grid):
         add(commands)
     args = parser.parse_args(argv)
     args.run(args)
@@ -77,6 +78,19 @@ def _add_reproduce(commands) -> None:
                                                         "chapter on gear assembly, and in `full` 03-08 on the others)")
     reproduce.add_argument("--output-dir", default=None, help="default: runs/<profile>/")
     reproduce.set_defaults(run=_reproduce)
+
+
+def _add_book(commands) -> None:
+    book = commands.add_parser("book", help="render the notebooks `reproduce` executed into static HTML with an index")
+    book.add_argument("--profile", default="quick", choices=sorted(PROFILES))
+    book.add_argument("--out", default=None, help="default: runs/<profile>/book/")
+    book.set_defaults(run=_book)
+
+
+def _book(args) -> None:
+    from .book import build_book
+
+    print(build_book(runs_dir(args.profile), args.out))
 
 
 def _add_markers(commands) -> None:

@@ -8,7 +8,13 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-__all__ = ["write_json_atomic", "write_bytes_atomic"]
+__all__ = ["write_json_atomic", "write_bytes_atomic", "FILE_MODE"]
+
+# The mode open() gives a new file (0o666 less the umask): mkstemp's temporary files are 0o600,
+# and a file renamed into place keeps its mode, so without this every output were private.
+_umask = os.umask(0)
+os.umask(_umask)
+FILE_MODE = 0o666 & ~_umask
 
 
 def write_bytes_atomic(path: str | Path, payload: bytes) -> Path:
@@ -17,6 +23,7 @@ def write_bytes_atomic(path: str | Path, payload: bytes) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
+        os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, "wb") as f:
             f.write(payload)
             f.flush()

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import torch
 
-from .files import write_json_atomic
+from .files import FILE_MODE, write_json_atomic
 from .model import FMTPolicy, save_policy
 
 __all__ = ["TrainSpec", "EMA", "lr_factor", "run_key", "checkpoint_key", "read_checkpoint", "train"]
@@ -122,6 +122,7 @@ def _validate(model: FMTPolicy, dataset, batch_size: int, device: str, seed: int
 
 def _save_state(path: Path, state: dict) -> None:
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.fchmod(fd, FILE_MODE)
     os.close(fd)
     try:
         torch.save(state, tmp)
