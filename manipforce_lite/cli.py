@@ -133,6 +133,9 @@ def _add_train(commands) -> None:
     tr.add_argument("--ft-window-s", type=_positive_float, default=None,
                     help="the F/T window's span W in seconds (default: the observed frames' span, 1/30 s, the "
                          "paper's); longer shows the F/T history before the frames too")
+    tr.add_argument("--ft-decimate", action="store_true",
+                    help="below 200 Hz, take the latest native F/T sample per slot (plain decimation) instead of "
+                         "the mean over the slot (the default, anti-aliased)")
     tr.add_argument("--image-encoder-from", default=None,
                     help="a policy folder (e.g. the task's RGB-only policy) whose image encoder is kept frozen; "
                          "its features of the store are computed once and only the rest trains (much faster)")
@@ -275,6 +278,8 @@ def _train(args) -> None:
     px = args.image_px or int(store.stream(0, "cam_wide").data.shape[1])
     head = {name: value for name, value in (("dropout", args.dropout), ("decoder_layers", args.decoder_layers))
             if value is not None}
+    if args.ft_decimate:
+        head["ft_antialias"] = False
     _, history = train_variant(store, args.variant, args.out, spec, preset=args.preset, actions=args.actions,
                                val_fraction=args.val_fraction, ft_window_s=args.ft_window_s,
                                image_encoder_from=args.image_encoder_from,

@@ -50,13 +50,13 @@ def test_train_on_a_frozen_encoder_with_a_longer_ft_window_and_a_lighter_head(tm
                  "--batch", "8", "--variant", "rgb_only"]) == 0
     assert main(["train", "--data", str(tmp_path / "train.zarr"), "--out", str(tmp_path / "fmt"), "--steps", "2",
                  "--batch", "8", "--image-encoder-from", str(tmp_path / "rgb" / "policy"), "--ft-window-s", "0.1",
-                 "--dropout", "0", "--decoder-layers", "2"]) == 0
+                 "--dropout", "0", "--decoder-layers", "2", "--ft-decimate"]) == 0
     import torch
 
     assert json.loads(torch.load(tmp_path / "fmt" / "last.pt", weights_only=True)["train_spec"])["checkpoint_every"] == 100
     config = json.loads((tmp_path / "fmt" / "policy" / "config.json").read_text())
     assert config["freeze_backbone"] and config["ft_window_s"] == 0.1 and config["use_ft"]
-    assert config["dropout"] == 0.0 and config["decoder_layers"] == 2
+    assert config["dropout"] == 0.0 and config["decoder_layers"] == 2 and config["ft_antialias"] is False
     rgb = json.loads((tmp_path / "rgb" / "policy" / "config.json").read_text())
     assert rgb["dropout"] == 0.1 and rgb["decoder_layers"] == 4  # the preset's, when not asked
 

@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -223,3 +225,11 @@ def test_rgb_proprio_reads_the_tracked_pose_in_real_units(tmp_path):
         assert torch.allclose(loaded.predict_action(obs, generator=torch.Generator().manual_seed(1)), a)
     # A policy without the pose keeps the old buffers only (earlier checkpoints load unchanged).
     assert not hasattr(_policy(), "pose_mean")
+
+
+def test_the_ft_filter_switch_reaches_the_windows_the_model_takes():
+    decimated = FMTConfig(ft_rate_hz=30.0, ft_antialias=False)
+    assert FMTConfig(ft_rate_hz=30.0).window_spec().antialias and not decimated.window_spec().antialias
+    assert FMTConfig.from_json(decimated.to_json()) == decimated
+    legacy = {k: v for k, v in json.loads(FMTConfig().to_json()).items() if k != "ft_antialias"}
+    assert FMTConfig.from_json(json.dumps(legacy)).ft_antialias  # saved before the switch existed

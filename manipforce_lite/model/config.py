@@ -30,6 +30,9 @@ class FMTConfig:
         ft_window_s: the F/T window's span W (s); None: the observed frames' span (1/30 s for
             T_img = 2, the paper's). Longer: T_ft = round(r W) + 1, the F/T history before the
             frames too (windowing.WindowSpec).
+        ft_antialias: below the sensor's rate, each F/T slot is the mean of the native samples
+            over its 1/r (True, a boxcar low-pass) or the latest native sample (False: plain
+            decimation); the same in training windows and at execution.
         ft_channels: 6 (force, torque).
         d_model: token width d. n_heads: attention heads of the fusion. cross_attention_blocks: depth.
         decoder_layers, decoder_heads, dropout: the transformer diffusion head.
@@ -56,6 +59,7 @@ class FMTConfig:
     image_rate_hz: float = 30.0
     ft_rate_hz: float = FT_NATIVE_RATE_HZ
     ft_window_s: float | None = None
+    ft_antialias: bool = True
     ft_channels: int = 6
     d_model: int = 128
     n_heads: int = 4
@@ -100,7 +104,7 @@ class FMTConfig:
 
         return WindowSpec(**{"n_obs_frames": self.n_obs_frames, "image_rate_hz": self.image_rate_hz,
                              "ft_rate_hz": self.ft_rate_hz, "horizon": self.horizon, "ft_window_s": self.ft_window_s,
-                             **overrides})
+                             "antialias": self.ft_antialias, **overrides})
 
     @property
     def n_ft(self) -> int:
