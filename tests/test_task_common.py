@@ -79,3 +79,13 @@ def test_a_stroke_script_goes_and_comes_back():
     away = stroke_script(-0.010, 1.0, 0.5, 0.002, 30.0, 0.008, 0.02)
     assert len(into) == 30 + 15 + 9 + 15 and np.isclose(into[:, 2].sum(), 0.008) and np.isclose(away[:, 2].sum(), -0.008)
     assert np.all(into[:-15, 9] == 0.008) and np.all(into[-15:, 9] == 0.02)
+
+
+def test_the_demonstrator_presses_by_the_devices_own_stiffness():
+    from manipforce_lite.sim.collect import Collector
+    from manipforce_lite.sim.controller import ImpedanceSpec
+    from manipforce_lite.sim.tasks import get_task
+
+    with Collector(get_task("gear_assembly"), None, impedance=ImpedanceSpec(stiffness_n_per_m=500.0)) as soft:
+        assert soft.device.stiffness_n_per_m == 500.0 and soft.device.stiffness_nm_per_rad == 40.0
+        assert soft.task.expert(0).stiffness_n_per_m == 500.0

@@ -30,6 +30,7 @@ from ..markers import CameraCalibration, load_marker_layout
 from ..recording import RAW_SCHEMA, Episode, RecordingStore, Stream
 from ..tracking import MarkerDetector, estimate_cube_pose, jaw_width
 from .cameras import opencv_camera
+from .controller import ImpedanceSpec
 from .device import Device, add_device, build_device_scene
 from .motions import WaypointMotion, calibration_poses
 from .scene import TrackerSpec, add_tracker_camera, new_scene
@@ -121,12 +122,14 @@ class Collector:
         task: the task (built into the scene once, randomized per episode).
         recorder: how to record; None runs episodes without recording (success statistics).
         tracker: the external tracker camera.
+        impedance: the device's compliance controller (its stiffness is also the one the task's
+            demonstrator presses by: ``Device.stiffness_n_per_m``).
 
     Use as a context manager (or call :meth:`close`) so the GL contexts are released.
     """
 
     def __init__(self, task: Task, recorder: RecorderSpec | None = RecorderSpec(), *,
-                 tracker: TrackerSpec = TrackerSpec()):
+                 tracker: TrackerSpec = TrackerSpec(), impedance: ImpedanceSpec = ImpedanceSpec()):
         self.task, self.recorder, self.tracker = task, recorder, tracker
         rendered = recorder is not None and recorder.tracker == "rendered"
         # A smaller buffer reads back faster; 640 x 400 still allows overview pictures.
@@ -136,7 +139,7 @@ class Collector:
         spec.visual.quality.offsamples = 4 if rendered else 0
         add_tracker_camera(spec, tracker)
         task.build(spec)
-        add_device(spec, make_transform(np.eye(3), np.array([0.0, 0.0, 0.3])))
+        add_device(spec, make_transform(np.eye(3), np.array([0.0, 0.0, 0.3])), impedance=impedance)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
         self.device = Device(self.model, self.data)

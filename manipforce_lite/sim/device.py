@@ -288,11 +288,22 @@ class Device:
         self._dofs = np.flatnonzero(np.isin(model.dof_bodyid, [b for b in range(model.nbody)
                                                                if self._descends_from_handle(b)]))
         self._tcp_in_handle = model.jnt_pos[mount[3]].copy()  # the ball joint sits on the TCP
+        self._mount_joints = mount
         if data.time == 0.0:  # a new simulation: start the device on its target
             self.place(self.target_pose())
         self._sensor = {name: (model.sensor_adr[i], model.sensor_dim[i])
                         for name in ("ft_force", "ft_torque", "imu_accel", "imu_gyro")
                         for i in [find(mujoco.mjtObj.mjOBJ_SENSOR, name)]}
+
+    @property
+    def stiffness_n_per_m(self) -> float:
+        """The compliance controller's translational stiffness K_t (N/m), as the model holds it."""
+        return float(self.model.jnt_stiffness[self._mount_joints[0]])
+
+    @property
+    def stiffness_nm_per_rad(self) -> float:
+        """Its rotational stiffness K_r about the TCP (N m/rad)."""
+        return float(self.model.jnt_stiffness[self._mount_joints[3]])
 
     def _descends_from_handle(self, body: int) -> bool:
         while body > 0:

@@ -501,7 +501,6 @@ class BatteryExpert(PressingHand):
     give_up_n_m = 0.6
     rim_clear_rad = np.deg2rad(8.0)
     slow_below_rad = np.deg2rad(5.0)
-    rotational_stiffness_n_m_per_rad = 40.0  # the device's (sim/controller.py)
 
     def __init__(self, task: BatteryInsertion, seed: int):
         self.task = task
@@ -523,7 +522,7 @@ class BatteryExpert(PressingHand):
         grip = task.config.grip_from_negative_m
         # About the negative end the hand's stiffness is its rotational one plus its
         # translational one times the lever squared.
-        self._swing_stiffness = self.rotational_stiffness_n_m_per_rad + self.stiffness_n_per_m * grip ** 2
+        self._swing_stiffness = task.device.stiffness_nm_per_rad + self.stiffness_n_per_m * grip ** 2
 
     def _tilt(self) -> float:
         """The hand's tilt: how far the tool's y (the cell's axis) rises above the horizontal."""

@@ -129,8 +129,13 @@ class PressingHand:
     """
 
     press_time_constant_s = 0.15
-    stiffness_n_per_m = 1500.0  # the device's translational stiffness (sim/controller.py)
     control_hz = FT_NATIVE_RATE_HZ  # how often the recorder asks the expert (its F/T rate)
+
+    @property
+    def stiffness_n_per_m(self) -> float:
+        """The device's translational stiffness (its compliance controller's), which turns the
+        hand's felt force into how far its target must lead."""
+        return self.task.device.stiffness_n_per_m
 
     def _start(self, phase: str, watches: tuple[str, ...]) -> None:
         self.T_tcp_ft = np.linalg.inv(make_transform(np.eye(3), self.task._tcp_in_tool))
