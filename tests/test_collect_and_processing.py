@@ -120,3 +120,20 @@ def test_an_unstable_simulation_is_an_error_not_a_silent_reset():
     mujoco.mj_step(model, data)  # MuJoCo resets the state and only warns
     with pytest.raises(RuntimeError, match="a ball: the simulation went unstable"):
         check_stable(data, "a ball")
+
+
+def test_demonstrations_of_a_task_object_with_its_own_config(tmp_path):
+    from manipforce_lite.sim.collect import collect_demonstrations
+    from manipforce_lite.sim.tasks.gear_assembly import GearAssembly, GearAssemblyConfig, GearExpert
+
+    task = GearAssembly(GearAssemblyConfig(strip_torque_range_nm=(0.2, 0.2)))
+    store = collect_demonstrations(task, 1, tmp_path / "weak.zarr", recorder=RecorderSpec(wrist_px=32),
+                                   calibration=False, progress=False)
+    demo = store.meta(0)
+    assert demo["task"] == "gear_assembly" and demo["events"]["strip_torque_nm"] == pytest.approx(0.2)
+    # The demonstrator's ranges are class attributes: a subclass presses with one force in every demonstration.
+    class FirmExpert(GearExpert):
+        press_range_n = (3.0, 3.0)
+
+    assert [FirmExpert(task, seed).press_n for seed in (3, 4)] == [3.0, 3.0]
+    assert GearExpert(task, 3).press_n != GearExpert(task, 4).press_n

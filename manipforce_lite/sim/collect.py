@@ -325,13 +325,14 @@ def record_calibration(seed: int, *, n_poses: int = 8, hold_s: float = 1.0, move
                              "duration_s": motion.duration_s})
 
 
-def collect_demonstrations(task_name: str, n_episodes: int, out_path, *, first_seed: int = 0,
+def collect_demonstrations(task: str | Task, n_episodes: int, out_path, *, first_seed: int = 0,
                            recorder: RecorderSpec = RecorderSpec(), calibration: bool = True,
                            progress: bool = True) -> RecordingStore:
     """Record ``n_episodes`` demonstrations (seeds first_seed, first_seed + 1, ...) into the raw
     store at ``out_path`` (created, or appended to), after one calibration episode if the store
     has none. Each episode is committed as soon as it is recorded, so an interrupted run keeps
-    what it finished, and a rerun skips the seeds already in the store."""
+    what it finished, and a rerun skips the seeds already in the store. ``task``: a name, or a
+    task object (e.g. ``GearAssembly(GearAssemblyConfig(clearance_m=0.0002))``)."""
     from tqdm.auto import tqdm
 
     from .tasks import get_task
@@ -342,7 +343,8 @@ def collect_demonstrations(task_name: str, n_episodes: int, out_path, *, first_s
         store.append(record_calibration(first_seed, recorder=recorder))
     done = {store.meta(i).get("seed") for i in range(len(store)) if store.meta(i).get("kind") == "demonstration"}
     seeds = [s for s in range(first_seed, first_seed + n_episodes) if s not in done]
-    with Collector(get_task(task_name), recorder) as collector:
-        for seed in tqdm(seeds, desc=f"{task_name} demonstrations", disable=not progress, unit="demo", mininterval=1.0):
+    task = get_task(task) if isinstance(task, str) else task
+    with Collector(task, recorder) as collector:
+        for seed in tqdm(seeds, desc=f"{task.name} demonstrations", disable=not progress, unit="demo", mininterval=1.0):
             store.append(collector.run(seed).episode)
     return store

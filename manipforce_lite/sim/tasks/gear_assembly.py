@@ -519,14 +519,16 @@ class GearExpert(PressingHand):
 
     contact_n = 1.5
     drop_n = 0.6
+    press_range_n = (2.5, 4.0)  # each demonstration's press force is drawn from this range
+    effort_range_nm = (0.25, 0.45)  # and its turning effort from this one
     tilt_m = 0.0015  # a tilting moment over this x the load: standing on the key's side
 
     def __init__(self, task: GearAssembly, seed: int):
         self.task = task
         rng = np.random.default_rng(seed + 10_000)
         self.speed = rng.uniform(0.8, 1.2)
-        self.press_n = rng.uniform(2.5, 4.0)
-        self.effort_nm = rng.uniform(0.25, 0.45)
+        self.press_n = rng.uniform(*self.press_range_n)
+        self.effort_nm = rng.uniform(*self.effort_range_nm)
         self.turn_rate_rad_s = np.deg2rad(rng.uniform(10.0, 16.0))
         self.pause_s = rng.uniform(0.0, 0.3)
         self.reaction_s = rng.uniform(0.05, 0.3)  # a person's reaction to the drop: turns on a little
