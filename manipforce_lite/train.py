@@ -1,9 +1,9 @@
 """Training FMT: AdamW, cosine learning rate with warm-up, EMA of the weights, gradient clipping,
 periodic validation, checkpoints, and resuming after an interruption exactly where it stopped.
 
-The paper's settings are the defaults: AdamW lr 1e-4, betas (0.95, 0.999), weight decay 1e-6,
-cosine schedule with 500 warm-up steps, EMA with power 0.75, batch 64. A run writes into one
-folder:
+The official code's settings are the defaults (the paper does not state them): AdamW lr 1e-4,
+betas (0.95, 0.999), weight decay 1e-6, cosine schedule with 500 warm-up steps, EMA with power
+0.75, batch 64. A run writes into one folder:
 
     last.pt     the resumable state: weights, EMA weights, optimizer, step, RNG, history
                 (written atomically every ``checkpoint_every`` steps and at the end)
@@ -41,7 +41,7 @@ CHECKPOINT, PREVIOUS_CHECKPOINT = "last.pt", "previous.pt"
 
 @dataclass(frozen=True)
 class TrainSpec:
-    """Optimization settings (the paper's, except the step count, which a profile sets)."""
+    """Optimization settings (the official code's, except the step count, which a profile sets)."""
 
     steps: int
     batch_size: int = 64

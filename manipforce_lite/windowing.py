@@ -6,7 +6,8 @@ For an anchor image frame t (the "now" of a policy step):
   Before the episode's first frame, the first frame is repeated.
 * **F/T**: T_ft = round(r W) + 1 samples at rate r over a window of W seconds. The paper's W is
   S = ods (T_img - 1) / image_rate, the nominal span of the observed frames: 30/60/120/200 Hz
-  give 2/3/5/8 for S = 1/30 s, the paper's numbers. A longer ``ft_window_s`` (W > S) also shows
+  give 2/3/5/8 for S = 1/30 s (the paper states 8 at 200 Hz; its official code's rule,
+  round(r / 30) + 1, gives the others). A longer ``ft_window_s`` (W > S) also shows
   the F/T before the first observed frame: a policy that replans every 8 frames (267 ms) sees a
   15 ms event in its 33 ms window about one time in eight, in a 267 ms window every time, and a
   demonstrator who answers an event 50-300 ms late answers it in a window that still holds it.

@@ -87,7 +87,8 @@ class FMTConfig:
 
     @classmethod
     def preset(cls, name: str, **overrides) -> "FMTConfig":
-        """``paper``: the paper's sizes (DINOv2-B at 256 px, L = 256, d = 768, 7-layer decoder);
+        """``paper``: the paper's sizes (DINOv2-B at 256 px, L = 256, d = 768) with its official
+        code's decoder (7 layers, 8 heads);
         ``lite``: the same architecture small enough to train on a laptop CPU."""
         presets = {
             "lite": {},
