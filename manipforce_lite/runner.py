@@ -21,10 +21,11 @@ def notebook_paths(notebooks_dir: str | Path | None = None) -> list[Path]:
 
 def run_notebook(path: str | Path, profile: str, output_dir: str | Path | None = None, *,
                  seed: int | None = None, task: str | None = None, timeout_s: int | None = None,
-                 progress: bool = False) -> Path:
+                 progress: bool = False, parameters: dict | None = None) -> Path:
     """Execute one notebook top to bottom with ``profile`` (and ``seed``, ``task``) injected as
     parameters; ``task`` only for the chapters that take one (03 on). ``progress``: papermill's
-    bar over the notebook's cells.
+    bar over the notebook's cells; ``parameters``: more of the parameters cell's names (e.g.
+    ``{"solutions": True}``: the exercises take their reference answers).
 
     The executed copy goes to ``output_dir`` (default ``runs_dir(profile, task)``), where the
     notebook also writes its figures and results. On a failing cell, papermill raises PapermillExecutionError
@@ -40,7 +41,7 @@ def run_notebook(path: str | Path, profile: str, output_dir: str | Path | None =
         raise ValueError(f"{path.name} takes no task (only chapters from {FIRST_TASK_CHAPTER} on)")
     out_dir = Path(output_dir) if output_dir is not None else runs_dir(profile, task or MAIN_TASK)
     out_dir.mkdir(parents=True, exist_ok=True)
-    parameters = {"profile": profile, "output_dir": str(out_dir)}
+    parameters = {**(parameters or {}), "profile": profile, "output_dir": str(out_dir)}
     if seed is not None:
         parameters["seed"] = int(seed)
     if task is not None:
