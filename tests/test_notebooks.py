@@ -87,8 +87,9 @@ def test_03_demonstrations_smoke(tmp_path):
 
 @pytest.mark.notebook
 def test_04_dataset_windowing_smoke(tmp_path):
-    run_notebook(NOTEBOOKS[3], "smoke", tmp_path)  # standalone: records and processes its own demos
+    run_notebook(NOTEBOOKS[3], "smoke", tmp_path, parameters={"solutions": True})  # standalone: records its own demos
     results = json.loads((tmp_path / "04_dataset_windowing.json").read_text())
+    assert results["exercises"]["boxcar_height"].startswith("correct"), results["exercises"]  # the reference answer
     assert results["t_ft_per_rate"] == {"30": 2, "60": 3, "120": 5, "200": 8}
     assert results["train_episodes"] >= 1 and results["train_windows"] > 50
     assert results["index_shortcut_future_fraction"] > 0  # the shortcut's bug is real on this data
