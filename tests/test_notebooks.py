@@ -101,8 +101,9 @@ def test_04_dataset_windowing_smoke(tmp_path):
 
 @pytest.mark.notebook
 def test_05_fmt_model_smoke(tmp_path):
-    run_notebook(NOTEBOOKS[4], "smoke", tmp_path)
+    run_notebook(NOTEBOOKS[4], "smoke", tmp_path, parameters={"solutions": True})
     results = json.loads((tmp_path / "05_fmt_model.json").read_text())
+    assert results["exercises"]["n_tokens"].startswith("correct"), results["exercises"]  # the reference answer
     from manipforce_lite.config import get_profile
 
     side = get_profile("smoke").demos.wrist_px // 16  # the model notebook 06 trains: one token per 16 px
