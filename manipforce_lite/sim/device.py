@@ -121,9 +121,24 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
     hw = hardware or load_hardware()
     layout = markers or load_marker_layout()
     T_world_ft = np.asarray(T_world_ft, dtype=np.float64)
-    p = prefix
+    handle = _add_handle(spec, prefix, hw, layout, T_world_ft, impedance)
+    _add_cube(spec, handle, prefix, hw, layout)
+    _add_wrist_sensors(handle, prefix, hw)
+    tool = _add_tool(handle, prefix, hw)
+    _add_jaws(spec, tool, prefix, hw, layout, jaw_kp_n_per_m)
+    for kind, name in ((mujoco.mjtSensor.mjSENS_FORCE, "ft_force"), (mujoco.mjtSensor.mjSENS_TORQUE, "ft_torque")):
+        spec.add_sensor(name=f"{prefix}{name}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{prefix}ft")
+    for kind, name in ((mujoco.mjtSensor.mjSENS_ACCELEROMETER, "imu_accel"), (mujoco.mjtSensor.mjSENS_GYRO, "imu_gyro")):
+        spec.add_sensor(name=f"{prefix}{name}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{prefix}imu")
 
-    # --- the compliance controller's target, and the handle hanging from it by the spring ---
+
+_PLATE_HALF_THICKNESS_M = 0.0004  # the marker plates on the cube and the jaw flags
+
+
+def _add_handle(spec: mujoco.MjSpec, p: str, hw: DeviceHardware, layout: MarkerLayout, T_world_ft: np.ndarray,
+                impedance: ImpedanceSpec):
+    """The compliance controller's target (a mocap body) and the handle hanging from it by the
+    spring (the sensor's body, the grip and the cube's bracket); returns the handle."""
     target = spec.worldbody.add_body(name=f"{p}target", mocap=True, pos=list(T_world_ft[:3, 3]),
                                      quat=_quat(T_world_ft[:3, :3]))
     target.add_site(name=f"{p}target_site", size=[0.004], rgba=[0.9, 0.3, 0.2, 0.4], group=4)
@@ -150,21 +165,26 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
                                            ((0, arm_y, arm_z), (0, cube_bottom[1], arm_z))))]
     for geom in (sensor, grip, *bracket):
         _set_collision(geom, False)
+    return handle
 
-    # Cube: a white core with one textured plate per marker face.
+
+def _add_cube(spec: mujoco.MjSpec, handle, p: str, hw: DeviceHardware, layout: MarkerLayout) -> None:
+    """The tracked cube: a white core with one textured plate per marker face."""
+    T_ft_cube = hw.transform("ft", layout.cube_frame)
     half = layout.cube_edge_m / 2
     _add_box(handle, f"{p}cube", T_ft_cube[:3, 3], [half * 0.999] * 3, _WHITE, R=T_ft_cube[:3, :3])
-    plate_half_thickness = 0.0004
     for face in layout.faces:
         material = f"{p}aruco_{face.marker_id}"
         plate_m = _add_marker_texture(spec, layout, face.marker_id, layout.cube_marker_m,
                                       layout.cube_edge_m, _CUBE_TEXTURE_PX, material)
         T = T_ft_cube @ face.T_cube_face
-        center = T[:3, 3] - T[:3, 2] * plate_half_thickness
-        _add_box(handle, f"{p}cube_face_{face.marker_id}", center, [plate_m / 2, plate_m / 2, plate_half_thickness],
-                 _WHITE, material=material, R=T[:3, :3])
+        center = T[:3, 3] - T[:3, 2] * _PLATE_HALF_THICKNESS_M
+        _add_box(handle, f"{p}cube_face_{face.marker_id}", center,
+                 [plate_m / 2, plate_m / 2, _PLATE_HALF_THICKNESS_M], _WHITE, material=material, R=T[:3, :3])
 
-    # Wrist cameras (OpenCV optical frames in frames.yaml) with their housings, and the IMU.
+
+def _add_wrist_sensors(handle, p: str, hw: DeviceHardware) -> None:
+    """The wrist cameras (OpenCV optical frames in frames.yaml) with their housings, and the IMU."""
     for cam in hw.cameras.values():
         T = hw.transform("ft", cam.frame)
         handle.add_camera(name=f"{p}{cam.name}", pos=list(T[:3, 3]),
@@ -175,7 +195,10 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
     handle.add_site(name=f"{p}imu", pos=list(T_ft_imu[:3, 3]), quat=_quat(T_ft_imu[:3, :3]),
                     size=[0.003], group=4)
 
-    # --- tool: distal of the sensor; its mass and COM (jaws included) come from frames.yaml ---
+
+def _add_tool(handle, p: str, hw: DeviceHardware):
+    """What is distal of the sensor, less the jaws: its mass and COM are the tool's of
+    frames.yaml (jaws included) minus the jaws'; the ft and tcp sites. Returns the tool body."""
     tool = handle.add_body(name=f"{p}tool")
     jaw_mass = hw.gripper.jaw_mass_kg
     jaw_com_right = hw.gripper.jaw_com_m
@@ -192,14 +215,18 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
     _set_collision(flange, False)
     _add_box(tool, f"{p}housing", [0, 0, 0.04], [0.05, 0.015, 0.032], _BLUE, collide=True)
     _add_box(tool, f"{p}guide", [0, -0.006, 0.08], [0.062, 0.006, 0.008], _ALU)
+    return tool
 
-    # --- jaws: coupled slide joints, width = 2 q ---
+
+def _add_jaws(spec: mujoco.MjSpec, tool, p: str, hw: DeviceHardware, layout: MarkerLayout, jaw_kp_n_per_m: float) -> None:
+    """The two jaws on coupled slide joints (width = 2 q), their fingertips and markers, and the
+    gripper's position servo (its control is the opening in metres)."""
     max_half = hw.gripper.max_width_m / 2
     for side, sign in (("left", -1.0), ("right", 1.0)):
         jaw = tool.add_body(name=f"{p}jaw_{side}")
         jaw.add_joint(name=f"{p}jaw_{side}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[sign, 0, 0],
                       range=[0.0, max_half], damping=2.0, armature=0.01)
-        _set_inertial(jaw, jaw_mass, jaw_com_right * [sign, 1, 1], np.array([0.01, 0.012, 0.05]))
+        _set_inertial(jaw, hw.gripper.jaw_mass_kg, hw.gripper.jaw_com_m * [sign, 1, 1], np.array([0.01, 0.012, 0.05]))
         # Carriage on the guide, and the flag carrying the jaw marker toward the fingertips,
         # below the cube as the tracker sees the device.
         _add_box(jaw, f"{p}jaw_{side}_carriage", [sign * 0.013, 0.0, 0.115], [0.013, 0.013, 0.016], _DARK)
@@ -216,26 +243,17 @@ def add_device(spec: mujoco.MjSpec, T_world_ft: np.ndarray, *, prefix: str = "de
                                       _JAW_TEXTURE_PX, material)
         # On the flag's +y face, marker up along +z (toward the fingertips).
         R_face = np.array([[-1.0, 0, 0], [0, 0, 1.0], [0, 1.0, 0]])
-        center = layout.jaw_center_closed_m * [sign, 1, 1]
-        _add_box(jaw, f"{p}jaw_{side}_marker", center - [0, plate_half_thickness, 0],
-                 [plate_m / 2, plate_m / 2, plate_half_thickness], _WHITE,
-                 material=material, R=R_face)
+        _add_box(jaw, f"{p}jaw_{side}_marker", flag - [0, _PLATE_HALF_THICKNESS_M, 0],
+                 [plate_m / 2, plate_m / 2, _PLATE_HALF_THICKNESS_M], _WHITE, material=material, R=R_face)
     spec.add_exclude(bodyname1=f"{p}jaw_left", bodyname2=f"{p}jaw_right")
     coupling = spec.add_equality(name=f"{p}jaw_coupling", type=mujoco.mjtEq.mjEQ_JOINT,
                                  name1=f"{p}jaw_left", name2=f"{p}jaw_right")
     coupling.data[:5] = [0, 1, 0, 0, 0]  # q_left = q_right
-    gripper = spec.add_actuator(name=f"{p}gripper", target=f"{p}jaw_right",
-                                trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    gripper = spec.add_actuator(name=f"{p}gripper", target=f"{p}jaw_right", trntype=mujoco.mjtTrn.mjTRN_JOINT)
     gripper.set_to_position(kp=jaw_kp_n_per_m, kv=20.0)
     gripper.gear[0] = 2.0  # actuator length = 2 q = jaw opening, so ctrl is the opening in metres
     gripper.ctrlrange = [0.0, hw.gripper.max_width_m]
     gripper.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
-
-    # --- sensors ---
-    for kind, name in ((mujoco.mjtSensor.mjSENS_FORCE, "ft_force"), (mujoco.mjtSensor.mjSENS_TORQUE, "ft_torque")):
-        spec.add_sensor(name=f"{p}{name}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{p}ft")
-    for kind, name in ((mujoco.mjtSensor.mjSENS_ACCELEROMETER, "imu_accel"), (mujoco.mjtSensor.mjSENS_GYRO, "imu_gyro")):
-        spec.add_sensor(name=f"{p}{name}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{p}imu")
 
 
 def build_device_scene(T_world_ft: np.ndarray | None = None, *, timestep_s: float = 0.001,
