@@ -109,18 +109,7 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
     if len(valid_t) < 2:
         raise ValueError(f"episode {raw.meta.get('seed', '?')}: fewer than 2 tracked frames")
     wide, close = raw["cam_wide"], raw["cam_close"]
-    after = np.searchsorted(valid_t, wide.time_s)
-    inside = (after > 0) & (after < len(valid_t))
-    inside[inside] &= (valid_t[after[inside]] - valid_t[after[inside] - 1]) <= spec.max_gap_s + 1e-9
-    inside |= np.isin(wide.time_s, valid_t)
-    latest_close = np.searchsorted(close.time_s, wide.time_s, side="right") - 1
-    inside &= latest_close >= 0
-    keep = _longest_run(inside)
-    if keep.sum() < 2:
-        raise ValueError(f"episode {raw.meta.get('seed', '?')}: fewer than 2 image frames covered by the tracker")
-    if keep.sum() < inside.sum():
-        warnings.warn(f"episode {raw.meta.get('seed', '?')}: tracking gap mid-episode; kept the longest covered "
-                      f"run, {keep.sum()} of {len(keep)} frames", stacklevel=2)
+    keep, latest_close = _covered_frames(wide.time_s, close.time_s, valid_t, spec.max_gap_s, raw.meta.get('seed', '?'))
     t_img = wide.time_s[keep]
     positions, rotations = interpolate_poses(valid_t, trajectory.positions_m[trajectory.valid],
                                              trajectory.rotations[trajectory.valid], t_img)
@@ -132,10 +121,7 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
     widths = np.interp(t_img, jaw.time_s[seen], jaw.data[seen])
 
     # 3. actions, tracked and commanded
-    target = raw["target_pose"]
-    target_tcp = T_tracker_world @ transform_from_pose7(target.data) @ T_ft_tcp
-    t_pos, t_rot = interpolate_poses(target.time_s, target_tcp[:, :3, 3], target_tcp[:, :3, :3],
-                                     np.clip(t_img, target.time_s[0], target.time_s[-1]))
+    t_pos, t_rot = _poses_at(raw["target_pose"], T_tracker_world, T_ft_tcp, t_img)  # the commanded TCP
     streams = {
         "cam_wide": Stream(t_img, wide.data[keep]),
         "cam_close": Stream(t_img, close.data[latest_close[keep]]),
@@ -146,16 +132,41 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
         "ft": Stream(ft.time_s, contact),
     }
     if "truth_tcp_pose" in raw.streams:
-        truth = raw["truth_tcp_pose"]
-        T_true = T_tracker_world @ transform_from_pose7(truth.data)
-        p_true, R_true = interpolate_poses(truth.time_s, T_true[:, :3, 3], T_true[:, :3, :3],
-                                           np.clip(t_img, truth.time_s[0], truth.time_s[-1]))
+        p_true, R_true = _poses_at(raw["truth_tcp_pose"], T_tracker_world, np.eye(4), t_img)
         streams["truth_tcp_pose"] = Stream(t_img, pose7_from_transform(make_transform(R_true, p_true)))
     meta = {k: raw.meta[k] for k in ("task", "seed", "success", "duration_s", "phases", "events") if k in raw.meta}
     meta.update({"frames": int(keep.sum()), "frames_dropped": int(len(keep) - keep.sum()),
                  "tracker_filled": int(trajectory.filled.sum()), "tracker_rejected": int(trajectory.rejected.sum()),
                  "tool": tool.to_dict()})
     return Episode(streams, meta)
+
+
+def _covered_frames(wide_t: np.ndarray, close_t: np.ndarray, valid_t: np.ndarray, max_gap_s: float,
+                    seed) -> tuple[np.ndarray, np.ndarray]:
+    """Which wide-camera frames the tracked trajectory covers (between two valid samples at most
+    ``max_gap_s`` apart, or on one; with a close-camera frame at or before them), the longest
+    run of them kept as a mask; and, per wide frame, the index of the latest close frame.
+    ValueError for fewer than 2 frames; a warning when a gap cut the episode."""
+    after = np.searchsorted(valid_t, wide_t)
+    inside = (after > 0) & (after < len(valid_t))
+    inside[inside] &= (valid_t[after[inside]] - valid_t[after[inside] - 1]) <= max_gap_s + 1e-9
+    inside |= np.isin(wide_t, valid_t)
+    latest_close = np.searchsorted(close_t, wide_t, side="right") - 1
+    inside &= latest_close >= 0
+    keep = _longest_run(inside)
+    if keep.sum() < 2:
+        raise ValueError(f"episode {seed}: fewer than 2 image frames covered by the tracker")
+    if keep.sum() < inside.sum():
+        warnings.warn(f"episode {seed}: tracking gap mid-episode; kept the longest covered "
+                      f"run, {keep.sum()} of {len(keep)} frames", stacklevel=3)
+    return keep, latest_close
+
+
+def _poses_at(stream: Stream, T_left: np.ndarray, T_right: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A stream of (N, 7) world poses as T_left @ T @ T_right, interpolated at times ``t``
+    (clipped to the stream's span): (M, 3) positions and (M, 3, 3) rotations."""
+    T = T_left @ transform_from_pose7(stream.data) @ T_right
+    return interpolate_poses(stream.time_s, T[:, :3, 3], T[:, :3, :3], np.clip(t, stream.time_s[0], stream.time_s[-1]))
 
 
 def _longest_run(mask: np.ndarray) -> np.ndarray:
