@@ -389,6 +389,55 @@ class TcpTrajectory:
     rejected: np.ndarray
 
 
+def _outliers(t: np.ndarray, P: np.ndarray, R: np.ndarray, measured: np.ndarray, window: int, max_jump_m: float,
+              max_jump_deg: float) -> np.ndarray:
+    """(N,) True where a measured pose lies farther than the limits from a straight-line
+    (constant velocity) fit of its measured neighbours, ``window`` frames each side: positions
+    directly, rotations as rotation vectors about the neighbours' mean rotation."""
+    n = len(t)
+    rejected = np.zeros(n, bool)
+    for k in np.flatnonzero(measured):
+        nb = [j for j in range(max(0, k - window), min(n, k + window + 1)) if j != k and measured[j]]
+        if len(nb) < 3:
+            continue
+        dt = t[nb] - t[k]
+        A = np.stack([np.ones_like(dt), dt], axis=1)
+        p_fit = np.linalg.lstsq(A, P[nb], rcond=None)[0][0]
+        R_ref = _average_poses([make_transform(R[j], P[j]) for j in nb])[:3, :3]
+        r_nb = Rotation.from_matrix(np.einsum("ji,njk->nik", R_ref, R[nb])).as_rotvec()
+        r_fit = np.linalg.lstsq(A, r_nb, rcond=None)[0][0]
+        R_fit = R_ref @ Rotation.from_rotvec(r_fit).as_matrix()
+        angle = np.degrees(rotation_angle(R_fit.T @ R[k]))
+        rejected[k] = np.linalg.norm(P[k] - p_fit) > max_jump_m or angle > max_jump_deg
+    return rejected
+
+
+def _fill_gaps(t: np.ndarray, P: np.ndarray, R: np.ndarray, good: np.ndarray, max_gap_s: float) -> np.ndarray:
+    """Fill (in place) the frames between two good ones at most ``max_gap_s`` apart by linear
+    position and slerp rotation interpolation; (N,) True where filled."""
+    filled = np.zeros(len(t), bool)
+    idx = np.flatnonzero(good)
+    for a, b in zip(idx[:-1], idx[1:]):
+        if b - a > 1 and t[b] - t[a] <= max_gap_s:
+            inner = np.arange(a + 1, b)
+            P[inner], R[inner] = interpolate_poses(t[[a, b]], P[[a, b]], R[[a, b]], t[inner])
+            filled[inner] = True
+    return filled
+
+
+def _smooth(P: np.ndarray, R: np.ndarray, valid: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Centred moving average of positions and chordal mean of rotations over ``window`` frames,
+    only over valid frames."""
+    P_s, R_s = P.copy(), R.copy()
+    half = window // 2
+    n = len(P)
+    for k in np.flatnonzero(valid):
+        nb = [j for j in range(max(0, k - half), min(n, k + half + 1)) if valid[j]]
+        T = _average_poses([make_transform(R[j], P[j]) for j in nb])
+        P_s[k], R_s[k] = T[:3, 3], T[:3, :3]
+    return P_s, R_s
+
+
 def refine_trajectory(times_s: np.ndarray, observations, hardware: DeviceHardware, *,
                       max_jump_m: float = 0.01, max_jump_deg: float = 5.0, outlier_window: int = 5,
                       max_gap_s: float = 0.2, smoothing_window: int = 3) -> TcpTrajectory:
@@ -430,44 +479,13 @@ def refine_trajectory(times_s: np.ndarray, observations, hardware: DeviceHardwar
             T = tcp_pose(obs.T_cam_cube, hardware)
             P[k], R[k], measured[k] = T[:3, 3], T[:3, :3], True
 
-    # 1. outliers: each pose against a straight-line (constant velocity) fit of its neighbours,
-    #    positions directly, rotations as rotation vectors about the neighbours' mean rotation.
-    rejected = np.zeros(n, bool)
-    for k in np.flatnonzero(measured):
-        nb = [j for j in range(max(0, k - outlier_window), min(n, k + outlier_window + 1)) if j != k and measured[j]]
-        if len(nb) < 3:
-            continue
-        dt = t[nb] - t[k]
-        A = np.stack([np.ones_like(dt), dt], axis=1)
-        p_fit = np.linalg.lstsq(A, P[nb], rcond=None)[0][0]
-        R_ref = _average_poses([make_transform(R[j], P[j]) for j in nb])[:3, :3]
-        r_nb = Rotation.from_matrix(np.einsum("ji,njk->nik", R_ref, R[nb])).as_rotvec()
-        r_fit = np.linalg.lstsq(A, r_nb, rcond=None)[0][0]
-        R_fit = R_ref @ Rotation.from_rotvec(r_fit).as_matrix()
-        angle = np.degrees(rotation_angle(R_fit.T @ R[k]))
-        rejected[k] = np.linalg.norm(P[k] - p_fit) > max_jump_m or angle > max_jump_deg
+    rejected = _outliers(t, P, R, measured, outlier_window, max_jump_m, max_jump_deg)
     good = measured & ~rejected
     P[~good], R[~good] = np.nan, np.nan
-
-    # 2. fill short gaps
-    filled = np.zeros(n, bool)
-    idx = np.flatnonzero(good)
-    for a, b in zip(idx[:-1], idx[1:]):
-        if b - a > 1 and t[b] - t[a] <= max_gap_s:
-            inner = np.arange(a + 1, b)
-            P[inner], R[inner] = interpolate_poses(t[[a, b]], P[[a, b]], R[[a, b]], t[inner])
-            filled[inner] = True
+    filled = _fill_gaps(t, P, R, good, max_gap_s)
     valid = good | filled
-
-    # 3. smooth over valid frames only
     if smoothing_window > 1:
-        P_s, R_s = P.copy(), R.copy()
-        half = smoothing_window // 2
-        for k in np.flatnonzero(valid):
-            nb = [j for j in range(max(0, k - half), min(n, k + half + 1)) if valid[j]]
-            T = _average_poses([make_transform(R[j], P[j]) for j in nb])
-            P_s[k], R_s[k] = T[:3, 3], T[:3, :3]
-        P, R = P_s, R_s
+        P, R = _smooth(P, R, valid, smoothing_window)
     if valid.any():
         as_rotation_matrix(R[valid], "refined rotations", atol=1e-6)
     return TcpTrajectory(t, P, R, valid, filled, rejected)
