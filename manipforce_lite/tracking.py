@@ -228,6 +228,52 @@ def _refine(T0: np.ndarray, face_ids, detections, layout: MarkerLayout, calibrat
     return _pose_from_rt(rvec, tvec)
 
 
+def _average_fit(solutions: dict, seen: tuple, layout: MarkerLayout, max_face_angle_deg: float):
+    """The naive pose: each face's first planar solution as a cube pose, averaged over the faces
+    seen near enough to head-on (judged from the most head-on one); None if none is."""
+    candidates = {i: sol[0] @ invert_transform(layout.face(i).T_cube_face) for i, sol in solutions.items()}
+    head_on = min(seen, key=lambda i: _view_angle_deg(solutions[i][0]))
+    faces = [i for i in seen if _view_angle_deg(candidates[head_on] @ layout.face(i).T_cube_face) <= max_face_angle_deg]
+    return (_average_poses([candidates[i] for i in faces]), faces) if faces else None
+
+
+def _joint_fit(solutions: dict, seen: tuple, detections: dict, layout: MarkerLayout, calibration: CameraCalibration,
+               max_face_angle_deg: float, face_outlier_px: float):
+    """Every face's two planar solutions seed a joint fit over the usable faces; the fit that
+    explains the most faces, then with the smallest error, wins (what makes several faces robust
+    where one alone flips). (T_cam_cube, faces), or None without a usable face."""
+    best = None
+    for i, sol in solutions.items():
+        for T_cam_face in sol:
+            T0 = T_cam_face @ invert_transform(layout.face(i).T_cube_face)
+            usable = [j for j in seen if _view_angle_deg(T0 @ layout.face(j).T_cube_face) <= max_face_angle_deg]
+            if not usable:
+                continue
+            T, usable = _drop_outlier_faces(_refine(T0, usable, detections, layout, calibration), usable, detections,
+                                            layout, calibration, face_outlier_px)
+            rms = _face_rms(T, usable, detections, layout, calibration)
+            key = (-len(usable), float(np.sqrt(np.mean(np.square(list(rms.values()))))))
+            if best is None or key < best[0]:
+                best = (key, T, usable)
+    return None if best is None else (best[1], best[2])
+
+
+def _drop_outlier_faces(T: np.ndarray, usable: list, detections: dict, layout: MarkerLayout,
+                        calibration: CameraCalibration, face_outlier_px: float) -> tuple[np.ndarray, list]:
+    """Drop, one at a time, a face reprojecting worse than ``face_outlier_px`` and three times the
+    others (a corner hidden by the hand, a misdetection), refitting after each."""
+    usable = list(usable)
+    while len(usable) > 1:
+        rms = _face_rms(T, usable, detections, layout, calibration)
+        worst = max(usable, key=rms.get)
+        others = np.median([rms[j] for j in usable if j != worst])
+        if rms[worst] <= max(face_outlier_px, 3 * others):
+            break
+        usable.remove(worst)
+        T = _refine(T, usable, detections, layout, calibration)
+    return T, usable
+
+
 def estimate_cube_pose(image: np.ndarray | dict[int, np.ndarray], calibration: CameraCalibration,
                        layout: MarkerLayout, *, detector: MarkerDetector | None = None, method: str = "joint",
                        max_rms_px: float = 1.0, max_face_angle_deg: float = 65.0,
@@ -263,40 +309,12 @@ def estimate_cube_pose(image: np.ndarray | dict[int, np.ndarray], calibration: C
     except cv2.error:
         return NoCubePose("PnP failed on a detected face", seen)
     if method == "average":
-        candidates = {i: sol[0] @ invert_transform(layout.face(i).T_cube_face) for i, sol in solutions.items()}
-        head_on = min(seen, key=lambda i: _view_angle_deg(solutions[i][0]))
-        faces = [i for i in seen
-                 if _view_angle_deg(candidates[head_on] @ layout.face(i).T_cube_face) <= max_face_angle_deg]
-        if not faces:
-            return NoCubePose(f"faces {seen} all seen more than {max_face_angle_deg:.0f} deg from head-on", seen)
-        T = _average_poses([candidates[i] for i in faces])
+        fit = _average_fit(solutions, seen, layout, max_face_angle_deg)
     else:
-        # Every face's two planar solutions seed a joint fit; the fit that explains the most
-        # faces, then with the smallest error, wins. This is what makes several faces robust
-        # where one alone flips.
-        best = None
-        for i, sol in solutions.items():
-            for T_cam_face in sol:
-                T0 = T_cam_face @ invert_transform(layout.face(i).T_cube_face)
-                usable = [j for j in seen if _view_angle_deg(T0 @ layout.face(j).T_cube_face) <= max_face_angle_deg]
-                if not usable:
-                    continue
-                T = _refine(T0, usable, detections, layout, calibration)
-                while len(usable) > 1:
-                    rms = _face_rms(T, usable, detections, layout, calibration)
-                    worst = max(usable, key=rms.get)
-                    others = np.median([rms[j] for j in usable if j != worst])
-                    if rms[worst] <= max(face_outlier_px, 3 * others):
-                        break
-                    usable.remove(worst)
-                    T = _refine(T, usable, detections, layout, calibration)
-                rms = _face_rms(T, usable, detections, layout, calibration)
-                key = (-len(usable), float(np.sqrt(np.mean(np.square(list(rms.values()))))))
-                if best is None or key < best[0]:
-                    best = (key, T, usable)
-        if best is None:
-            return NoCubePose(f"faces {seen} all seen more than {max_face_angle_deg:.0f} deg from head-on", seen)
-        _, T, faces = best
+        fit = _joint_fit(solutions, seen, detections, layout, calibration, max_face_angle_deg, face_outlier_px)
+    if fit is None:
+        return NoCubePose(f"faces {seen} all seen more than {max_face_angle_deg:.0f} deg from head-on", seen)
+    T, faces = fit
     rms = _face_rms(T, faces, detections, layout, calibration)
     total = float(np.sqrt(np.mean(np.square(list(rms.values())))))
     if total > max_rms_px:
