@@ -83,10 +83,7 @@ def export_lerobot(store: RecordingStore | str | Path, out_dir: str | Path, *, f
         first = 0
         for e in range(len(store)):
             episode = store.episode(e)
-            arrays = EpisodeArrays.from_episode(episode, f"{store.path} episode {e}", actions="target_action")
-            n = len(arrays.action)  # frames with an action
-            ft, ft_pad = select_ft(arrays, arrays.image_time_s[:n], spec)
-            frames = {camera: episode[camera].data[:n] for camera in CAMERAS}
+            frames = {camera: episode[camera].data[:len(episode["action"])] for camera in CAMERAS}
             if size is None:
                 size = frames[CAMERAS[0]].shape[1:3]
                 if size[0] % 2 or size[1] % 2:
@@ -97,26 +94,13 @@ def export_lerobot(store: RecordingStore | str | Path, out_dir: str | Path, *, f
                 if images.shape[1:3] != size:
                     raise ValueError(f"{store.path} episode {e}, stream {camera!r}: images of {images.shape[1:3]}, "
                                      f"episode 0's are {size}")
-                episodes.setdefault(f"videos/{_video_key(camera)}/chunk_index", []).append(0)
-                episodes.setdefault(f"videos/{_video_key(camera)}/file_index", []).append(0)
-                episodes.setdefault(f"videos/{_video_key(camera)}/from_timestamp", []).append(writers[camera].frames / fps)
+                video = f"videos/{_video_key(camera)}"
+                episodes.setdefault(f"{video}/chunk_index", []).append(0)
+                episodes.setdefault(f"{video}/file_index", []).append(0)
+                episodes.setdefault(f"{video}/from_timestamp", []).append(writers[camera].frames / fps)
                 writers[camera].write(images)
-                episodes.setdefault(f"videos/{_video_key(camera)}/to_timestamp", []).append(writers[camera].frames / fps)
-            tracked = episode["action"].data[:n]
-            rows["observation.state"] += list(arrays.pose[:n].astype(np.float32))
-            rows["observation.ft"] += list(ft.astype(np.float32))
-            rows["observation.ft_is_pad"] += list(ft_pad)
-            rows["action"] += list(arrays.action.astype(np.float32))
-            rows["action.tracked"] += list(tracked.astype(np.float32))
-            rows["observation.time_s"] += list(arrays.image_time_s[:n])
-            rows["timestamp"] += list(np.arange(n, dtype=np.float32) / fps)
-            rows["frame_index"] += list(range(n))
-            rows["episode_index"] += [e] * n
-            rows["index"] += list(range(first, first + n))
-            rows["task_index"] += [0] * n
-            ft_rows["episode_index"] += [e] * len(arrays.ft_time_s)
-            ft_rows["time_s"] += list(arrays.ft_time_s)
-            ft_rows["ft"] += list(arrays.ft.astype(np.float32))
+                episodes.setdefault(f"{video}/to_timestamp", []).append(writers[camera].frames / fps)
+            n = _add_episode_rows(rows, ft_rows, episode, f"{store.path} episode {e}", e, first, spec, fps)
             for key, value in (("episode_index", e), ("tasks", [task_text]), ("length", n), ("data/chunk_index", 0),
                                ("data/file_index", 0), ("dataset_from_index", first), ("dataset_to_index", first + n)):
                 episodes[key].append(value)
@@ -136,6 +120,30 @@ def export_lerobot(store: RecordingStore | str | Path, out_dir: str | Path, *, f
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def _add_episode_rows(rows: dict, ft_rows: dict, episode, name: str, e: int, first: int, spec: WindowSpec,
+                      fps: int) -> int:
+    """Append one episode's frames (those with an action) to the data rows and its native F/T
+    stream to ``ft_rows``; the number of frames."""
+    arrays = EpisodeArrays.from_episode(episode, name, actions="target_action")
+    n = len(arrays.action)
+    ft, ft_pad = select_ft(arrays, arrays.image_time_s[:n], spec)
+    rows["observation.state"] += list(arrays.pose[:n].astype(np.float32))
+    rows["observation.ft"] += list(ft.astype(np.float32))
+    rows["observation.ft_is_pad"] += list(ft_pad)
+    rows["action"] += list(arrays.action.astype(np.float32))
+    rows["action.tracked"] += list(episode["action"].data[:n].astype(np.float32))
+    rows["observation.time_s"] += list(arrays.image_time_s[:n])
+    rows["timestamp"] += list(np.arange(n, dtype=np.float32) / fps)
+    rows["frame_index"] += list(range(n))
+    rows["episode_index"] += [e] * n
+    rows["index"] += list(range(first, first + n))
+    rows["task_index"] += [0] * n
+    ft_rows["episode_index"] += [e] * len(arrays.ft_time_s)
+    ft_rows["time_s"] += list(arrays.ft_time_s)
+    ft_rows["ft"] += list(arrays.ft.astype(np.float32))
+    return n
 
 
 def _column(values: list):
