@@ -30,8 +30,8 @@ import numpy as np
 from .files import write_json_atomic
 
 __all__ = ["STANDARD_GRAVITY_MPS2", "ToolParams", "identify_tool", "gravity_wrench", "compensate",
-           "gravity_from_accelerometer", "to_sensor_frame", "estimate_gravity",
-           "compensate_with_imu", "find_static_intervals", "mean_in_intervals"]
+           "gravity_from_accelerometer", "to_sensor_frame", "estimate_gravity", "GravityFilter",
+           "compensate_with_imu", "compensate_with_gravity", "find_static_intervals", "mean_in_intervals"]
 
 # MuJoCo's default |g|; use your site's value on a real rig.
 STANDARD_GRAVITY_MPS2 = 9.81
@@ -235,41 +235,77 @@ def estimate_gravity(times_s: np.ndarray, specific_force: np.ndarray, angular_ve
     Returns:
         (N, 3) estimates with norm ``gravity_mps2``; the first is taken from the accelerometer.
     """
-    t = np.asarray(times_s, dtype=np.float64)
-    A = _rows("specific_force", specific_force, 3)
-    W = _rows("angular_velocity", angular_velocity, 3)
-    if t.shape != (len(A),) or len(W) != len(A):
-        raise ValueError(f"times_s {t.shape}, specific_force {A.shape}, angular_velocity {W.shape} must match")
-    if len(t) == 0:
-        return np.zeros((0, 3))
-    steps = np.diff(t)
-    if np.any(steps <= 0):
-        i = int(np.argmax(steps <= 0))
-        raise ValueError(f"times_s must be strictly increasing; times_s[{i + 1}] <= times_s[{i}]")
-    if time_constant_s <= 0:
-        raise ValueError(f"time_constant_s must be positive, got {time_constant_s}")
-    out = np.empty_like(A)
-    # Start from the first reading that looks like gravity (not a shake, not free fall).
-    plausible = np.abs(np.linalg.norm(A, axis=1) - gravity_mps2) < accel_gate_mps2
-    first = A[int(np.argmax(plausible))] if plausible.any() else A[0]
-    g = -first / np.linalg.norm(first)
-    out[0] = g * gravity_mps2
-    for k in range(1, len(t)):
-        dt = steps[k - 1]
-        # Rotate g by -omega dt (Rodrigues), omega averaged over the interval.
-        w = -0.5 * (W[k - 1] + W[k]) * dt
-        angle = np.linalg.norm(w)
-        if angle > 1e-12:
-            axis = w / angle
-            g = (g * np.cos(angle) + np.cross(axis, g) * np.sin(angle)
-                 + axis * (axis @ g) * (1 - np.cos(angle)))
-        measured = -A[k]
-        if abs(np.linalg.norm(measured) - gravity_mps2) < accel_gate_mps2:
-            gain = dt / (time_constant_s + dt)
-            g = g + gain * (measured / gravity_mps2 - g)
-        g = g / np.linalg.norm(g)
-        out[k] = g * gravity_mps2
-    return out
+    return GravityFilter(time_constant_s=time_constant_s, accel_gate_mps2=accel_gate_mps2,
+                         gravity_mps2=gravity_mps2).extend(times_s, specific_force, angular_velocity)
+
+
+class GravityFilter:
+    """:func:`estimate_gravity` one stretch of samples at a time, for a caller that receives the
+    IMU as it streams (the simulated robot's executor, every frame): :meth:`extend` appends the
+    new samples and returns the estimates of all so far, which are exactly those
+    :func:`estimate_gravity` gives the whole record, at the cost of the new samples only."""
+
+    def __init__(self, *, time_constant_s: float = 0.5, accel_gate_mps2: float = 1.5,
+                 gravity_mps2: float = STANDARD_GRAVITY_MPS2):
+        if time_constant_s <= 0:
+            raise ValueError(f"time_constant_s must be positive, got {time_constant_s}")
+        self.time_constant_s, self.accel_gate_mps2, self.gravity_mps2 = time_constant_s, accel_gate_mps2, gravity_mps2
+        self._t, self._A, self._W = np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3))
+        self._out = np.zeros((0, 3))
+        self._g = np.zeros(3)  # the unit estimate at the last sample: the filter's state
+        self._anchored = False  # the start reading is fixed once a plausible one has been seen
+
+    def __len__(self) -> int:
+        """How many samples the filter has taken."""
+        return len(self._t)
+
+    def extend(self, times_s: np.ndarray, specific_force: np.ndarray, angular_velocity: np.ndarray) -> np.ndarray:
+        """Append (M,) times and (M, 3) accelerometer and gyro samples (after the previous ones);
+        (N, 3) estimates of every sample so far."""
+        t = np.asarray(times_s, dtype=np.float64)
+        A = _rows("specific_force", specific_force, 3)
+        W = _rows("angular_velocity", angular_velocity, 3)
+        if t.shape != (len(A),) or len(W) != len(A):
+            raise ValueError(f"times_s {t.shape}, specific_force {A.shape}, angular_velocity {W.shape} must match")
+        t, A, W = np.concatenate([self._t, t]), np.concatenate([self._A, A]), np.concatenate([self._W, W])
+        steps = np.diff(t)
+        if np.any(steps <= 0):
+            i = int(np.argmax(steps <= 0))
+            raise ValueError(f"times_s must be strictly increasing; times_s[{i + 1}] <= times_s[{i}]")
+        if not self._anchored:  # the start reading may still change: from the beginning
+            self._out = np.zeros((0, 3))
+        done = len(self._out)
+        self._t, self._A, self._W = t, A, W
+        if len(t) == done:
+            return self._out
+        out = np.concatenate([self._out, np.empty((len(t) - done, 3))])
+        if done == 0:
+            # Start from the first reading that looks like gravity (not a shake, not free fall).
+            plausible = np.abs(np.linalg.norm(A, axis=1) - self.gravity_mps2) < self.accel_gate_mps2
+            self._anchored = bool(plausible.any())
+            first = A[int(np.argmax(plausible))] if plausible.any() else A[0]
+            g = -first / np.linalg.norm(first)
+            out[0] = g * self.gravity_mps2
+            done = 1
+        else:
+            g = self._g
+        for k in range(done, len(t)):
+            dt = steps[k - 1]
+            # Rotate g by -omega dt (Rodrigues), omega averaged over the interval.
+            w = -0.5 * (W[k - 1] + W[k]) * dt
+            angle = np.linalg.norm(w)
+            if angle > 1e-12:
+                axis = w / angle
+                g = (g * np.cos(angle) + np.cross(axis, g) * np.sin(angle)
+                     + axis * (axis @ g) * (1 - np.cos(angle)))
+            measured = -A[k]
+            if abs(np.linalg.norm(measured) - self.gravity_mps2) < self.accel_gate_mps2:
+                gain = dt / (self.time_constant_s + dt)
+                g = g + gain * (measured / self.gravity_mps2 - g)
+            g = g / np.linalg.norm(g)
+            out[k] = g * self.gravity_mps2
+        self._out, self._g = out, g
+        return out
 
 
 def compensate_with_imu(ft_times_s: np.ndarray, wrench: np.ndarray, imu_times_s: np.ndarray,
@@ -280,6 +316,13 @@ def compensate_with_imu(ft_times_s: np.ndarray, wrench: np.ndarray, imu_times_s:
     :func:`estimate_gravity` on the IMU clock, linear interpolation to the F/T timestamps
     (renormalized to |g|), :func:`to_sensor_frame`, :func:`compensate`."""
     g_imu = estimate_gravity(imu_times_s, specific_force, angular_velocity, time_constant_s=time_constant_s)
+    return compensate_with_gravity(ft_times_s, wrench, imu_times_s, g_imu, R_ft_imu, tool)
+
+
+def compensate_with_gravity(ft_times_s: np.ndarray, wrench: np.ndarray, imu_times_s: np.ndarray, g_imu: np.ndarray,
+                            R_ft_imu: np.ndarray, tool: ToolParams) -> np.ndarray:
+    """:func:`compensate_with_imu` from the IMU's gravity already estimated ((N, 3) on the IMU
+    clock, :func:`estimate_gravity` or a :class:`GravityFilter`)."""
     t = np.asarray(ft_times_s, dtype=np.float64)
     imu_t = np.asarray(imu_times_s, dtype=np.float64)
     if len(t) and len(imu_t):

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from manipforce_lite import gravity
 from manipforce_lite.geometry import rotation_about_axis
@@ -196,3 +197,23 @@ def test_compensate_with_imu_across_clocks():
 
     with pytest.raises(ValueError, match=r"F/T sample 0 at -99.996 s lies outside the IMU's clock \(0.003-0.993 s\)"):
         gravity.compensate_with_imu(ft_t - 100.0, wrench, imu_t, accel, gyro, np.eye(3), TOOL)
+
+
+@settings(max_examples=20)
+@given(st.lists(st.integers(1, 40), min_size=1, max_size=6), st.integers(0, 1000))
+def test_the_filter_extended_in_pieces_is_the_filter_over_the_whole(pieces, seed):
+    rng = np.random.default_rng(seed)
+    n = sum(pieces)
+    t = np.cumsum(rng.uniform(0.002, 0.01, n))
+    accel = np.array([0.0, 0.0, 9.81]) + rng.normal(size=(n, 3)) * 0.5
+    accel[: rng.integers(0, 5)] *= 3.0  # a shake at the start: the start reading waits for a plausible one
+    gyro = rng.normal(size=(n, 3)) * 0.3
+    whole = gravity.estimate_gravity(t, accel, gyro)
+    stream, start = gravity.GravityFilter(), 0
+    for size in pieces:
+        out = stream.extend(t[start:start + size], accel[start:start + size], gyro[start:start + size])
+        start += size
+        np.testing.assert_array_equal(out, gravity.estimate_gravity(t[:start], accel[:start], gyro[:start]))
+    assert len(stream) == n and np.array_equal(out, whole)
+    with pytest.raises(ValueError, match="strictly increasing"):
+        stream.extend(t[:1], accel[:1], gyro[:1])  # earlier than what it has

@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from ..config import DEVELOPMENT_SEEDS
 from ..geometry import decode_pose_delta, make_transform, pose9_from_transform
-from ..gravity import ToolParams, compensate_with_imu
+from ..gravity import GravityFilter, ToolParams, compensate_with_gravity
 from ..model import FMTConfig
 from ..windowing import EpisodeArrays, event_observed, select_ft
 from .collect import Collector, RecorderSpec, check_stable
@@ -221,6 +221,7 @@ class ManipForceEnv(gym.Env):
         self._poses: list[np.ndarray] = []
         self._frame_t: list[float] = []
         self._ft_t, self._ft_raw, self._imu_t, self._imu_raw = [], [], [], []
+        self._gravity_filter = GravityFilter()
         self._target_tcp = device.target_pose() @ self._T_ft_tcp
         self._log = {"t": [], "target_tcp": [], "tcp": [], "width": []}
         self._observed_t: list[float] = []
@@ -365,8 +366,13 @@ class ManipForceEnv(gym.Env):
         return np.zeros_like(window) if spec.ft_source == "zeroed" else window
 
     def _compensated(self, t: np.ndarray, raw: np.ndarray) -> np.ndarray:
-        return compensate_with_imu(t, raw, np.array(self._imu_t), np.array(self._imu_raw)[:, :3],
-                                   np.array(self._imu_raw)[:, 3:], self._R_ft_imu, self.tool)
+        """The contact wrench of the F/T so far, as ``compensate_with_imu`` gives it; the IMU's
+        gravity filter only runs over the samples since the last call (a whole record's run at
+        every frame made an episode's observations cost six times its physics)."""
+        imu_t, imu = np.array(self._imu_t), np.array(self._imu_raw)
+        seen = len(self._gravity_filter)
+        g_imu = self._gravity_filter.extend(imu_t[seen:], imu[seen:, :3], imu[seen:, 3:])
+        return compensate_with_gravity(t, raw, imu_t, g_imu, self._R_ft_imu, self.tool)
 
     def _info(self) -> dict:
         return {"seed": self._seed, "t": self._step * self._dt, "success": self._success_t is not None,
