@@ -15,9 +15,14 @@ from .paper import FIG_8_GEAR_SUCCESS_BY_RATE_HZ, TABLE_I
 __all__ = ["markdown_tables", "format_p"]
 
 
+def _missing(value) -> bool:
+    """None, or the NaN a DataFrame holds for it."""
+    return value is None or (isinstance(value, float) and math.isnan(value))
+
+
 def format_p(p: float | None) -> str:
     """A p-value for a table: two significant digits, scientific below 0.001; '' for none."""
-    if p is None or (isinstance(p, float) and math.isnan(p)):
+    if _missing(p):
         return ""
     return f"{p:.1e}" if p < 1e-3 else f"{p:.2g}"
 
@@ -66,28 +71,26 @@ def markdown_tables(tables: dict) -> str:
         for task, group in table_i.groupby("task", sort=False):
             rows = {r["method"]: r for _, r in group.iterrows()}
             cells = {v: _method_cell(rows, v) for v in ("expert", "blind", "rgb_only", "rgb_proprio", "fmt")}
-            fmt = rows.get("fmt_all_seeds") if "fmt_all_seeds" in rows else \
-                next((r for name, r in rows.items() if name.startswith("fmt_seed")), None)
-            events = "" if fmt is None or fmt.get("events_observed") is None or \
-                (isinstance(fmt["events_observed"], float) and math.isnan(fmt["events_observed"])) \
-                else f"{100 * fmt['events_observed']:.0f} %"
+            fmt = rows.get("fmt_all_seeds", next((r for name, r in rows.items() if name.startswith("fmt_seed")), None))
+            seen = None if fmt is None else fmt.get("events_observed")
+            events = "" if _missing(seen) else f"{100 * seen:.0f} %"
             paper = TABLE_I.get(task, {})
             parts.append(f"| {task} | {cells['expert'][0]} | {cells['blind'][0]} | {cells['rgb_only'][0]} "
                          f"| {cells['rgb_proprio'][0]} | {cells['fmt'][0]} "
                          f"| {cells['rgb_only'][1]} / {cells['rgb_proprio'][1]} / {cells['blind'][1]} | {events} "
                          f"| {paper.get('fmt', float('nan')):.2f} / {paper.get('rgb_only', float('nan')):.2f} |")
-    for name, title, key, label in (("fig_7", "Fig. 7: ablations", "method", None),
-                                    ("fig_8", "Fig. 8: F/T rate", "ft_rate_hz", "Hz")):
+    for name, title, key, by_rate in (("fig_7", "Fig. 7: ablations", "method", False),
+                                      ("fig_8", "Fig. 8: F/T rate", "ft_rate_hz", True)):
         table = tables[name]
         if not len(table):
             continue
         columns = list(dict.fromkeys(table[key]))
-        columns = sorted(columns) if label else columns  # rates rising; FMT first among the ablations
-        heads = [f"{c:g} Hz" if label else str(c).rsplit("_seed", 1)[0] for c in columns]
+        columns = sorted(columns) if by_rate else columns  # rates rising; FMT first among the ablations
+        heads = [f"{c:g} Hz" if by_rate else str(c).rsplit("_seed", 1)[0] for c in columns]
         parts.append(f"\n{title}: successes of one training seed (p: exact McNemar against FMT, "
-                     f"the {'200 Hz point' if label else 'first column'}, on the same report seeds)\n")
-        parts.append("| task | " + " | ".join(heads) + (" | paper |" if label else " |"))
-        parts.append("| --- |" + " --- |" * (len(heads) + bool(label)))
+                     f"the {'200 Hz point' if by_rate else 'first column'}, on the same report seeds)\n")
+        parts.append("| task | " + " | ".join(heads) + (" | paper |" if by_rate else " |"))
+        parts.append("| --- |" + " --- |" * (len(heads) + by_rate))
         for task, group in table.groupby("task", sort=False):
             rows = group.set_index(key)
             cells = []
@@ -98,7 +101,7 @@ def markdown_tables(tables: dict) -> str:
                 row, p = rows.loc[c], format_p(rows.loc[c]["mcnemar_p_vs_fmt"])
                 cells.append(_count(row) + (f" (p {p})" if p else ""))
             paper = ""
-            if label and task == "gear_assembly":
+            if by_rate and task == "gear_assembly":
                 paper = " ... ".join(f"{v:.2f} at {hz:g} Hz" for hz, v in sorted(FIG_8_GEAR_SUCCESS_BY_RATE_HZ.items()))
-            parts.append(f"| {task} | " + " | ".join(cells) + (f" | {paper} |" if label else " |"))
+            parts.append(f"| {task} | " + " | ".join(cells) + (f" | {paper} |" if by_rate else " |"))
     return "\n".join(parts) + ("\n" if parts else "")
