@@ -180,6 +180,9 @@ class ManipForceEnv(gym.Env):
         self._dt = dt
         self._frame_every = int(round(1.0 / (self.config.image_rate_hz * dt)))
         self._ft_every = int(round(1.0 / (spec.ft.rate_hz * dt)))
+        self._release_width_m = self.task.release_width_m if spec.release_width_m is None else spec.release_width_m
+        gripper_s = spec.gripper_time_constant_s
+        self._gripper_gain = 1.0 - np.exp(-1.0 / (self.config.image_rate_hz * gripper_s)) if gripper_s > 0 else 1.0
         self.action_space = spaces.Box(np.array([-_STEP_M] * 3 + [-1.0] * 6 + [0.0], np.float32),
                                        np.array([_STEP_M] * 3 + [1.0] * 6 + [_MAX_WIDTH_M], np.float32))
         self.observation_space = spaces.Dict(self._observation_spaces())
@@ -227,9 +230,6 @@ class ManipForceEnv(gym.Env):
         self._observed_t: list[float] = []
         self._success_t = self._released_t = self._decided_t = None
         self._width = device.gripper_width()
-        self._release_width_m = task.release_width_m if self.rollout_spec.release_width_m is None else self.rollout_spec.release_width_m
-        gripper_s = self.rollout_spec.gripper_time_constant_s
-        self._gripper_gain = 1.0 - np.exp(-1.0 / (self.config.image_rate_hz * gripper_s)) if gripper_s > 0 else 1.0
         self._step = 0
         self._done = False
         self._sample()
