@@ -178,7 +178,7 @@ PROFILES: dict[str, Profile] = {
                      training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200),
                      evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=12.0),
                      ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
-    # The whole grid in about 4 hours on 2 cores: quick's sizes on every task, FMT and RGB-only from three
+    # The whole grid in about 7 hours on 2 cores: quick's sizes on every task, FMT and RGB-only from three
     # training seeds (their spread), which is what a CPU affords; the paper's 100 demonstrations and
     # 8000-step end-to-end runs of every variant would take days here.
     "full": Profile("full", seed=0,
@@ -188,8 +188,11 @@ PROFILES: dict[str, Profile] = {
                     training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200,
                                         n_training_seeds=3),
                     evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=15.0),
-                    tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion"),
-                    ablation_tasks=(MAIN_TASK, "open_lid"), rate_tasks=(MAIN_TASK, "open_lid", "lan_plug_insertion")),
+                    tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion", "box_flipping"),
+                    # Fig. 7's tasks (gear, box flipping, open lid); Fig. 8's rates on those and the plug, box
+                    # flipping its control case (slow forces).
+                    ablation_tasks=(MAIN_TASK, "box_flipping", "open_lid"),
+                    rate_tasks=(MAIN_TASK, "box_flipping", "open_lid", "lan_plug_insertion")),
 }
 
 

@@ -78,6 +78,13 @@ def test_03_demonstrations_smoke(tmp_path):
     assert results["free_space_ft_peak_n"] < 1.0
     assert results["tcp_error_mm"]["truth_tracker_median"] < 1.0
     assert results["tcp_error_mm"]["rendered_tracker_median"] < 1.5
+    # Box flipping's force signature is slow, the gear's is not: nothing above 5 Hz but the sensor's
+    # noise within 0.25 s of the box's tip, hundreds of times the noise at the gear's drop.
+    spectra = results["force_spectra"]
+    assert set(spectra) == {"box_flipping", "gear_assembly"}
+    assert spectra["box_flipping"]["power_below_5hz"] > 0.95
+    assert spectra["box_flipping"]["event_power_above_5hz_over_noise"] < 3.0
+    assert spectra["gear_assembly"]["event_power_above_5hz_over_noise"] > 30.0
     assert abs(results["tool_mass_kg"] - 0.7) / 0.7 < 0.02
     for name in ("03_streams.png", "03_demo.gif", "03_actions.png", "03_event_ft.png"):
         assert (tmp_path / name).stat().st_size > 0
@@ -214,3 +221,17 @@ def test_demonstrations_chapter_runs_on_the_transient_tasks(tmp_path, task):
     # The pop (0.2 mm) and the click (0.05 deg) are all but invisible to the wrist cameras.
     assert max(demos["event_pixels_over_30_grey_levels"]["64_px"]["cam_close"]) < 20
     assert (tmp_path / "03_event_ft.png").stat().st_size > 0
+
+
+@pytest.mark.notebook
+def test_demonstrations_chapter_runs_on_box_flipping(tmp_path):
+    """Chapter 03 on the regulated-contact task: its demonstrations, and its spectra beside the
+    plug's (a transient task's)."""
+    run_notebook(NOTEBOOKS[2], "smoke", tmp_path, task="box_flipping")
+    demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
+    assert demos["task"] == "box_flipping" and demos["event"] == "tip"
+    assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
+    spectra = demos["force_spectra"]
+    assert spectra["box_flipping"]["event_power_above_5hz_over_noise"] < 3.0
+    assert spectra["lan_plug_insertion"]["event_power_above_5hz_over_noise"] > 30.0
+    assert (tmp_path / "03_force_spectra.png").stat().st_size > 0

@@ -44,11 +44,16 @@ def test_every_task_keeps_the_interface(name):
         events = task.events()
         assert {"damage", "event_s"} <= set(events) and events["damage"] is None and events["event_s"] is None
         assert all(peak in events and limit in events for peak, limit in task.limits.items())
-        # Holding the part the jaws are below the let-go threshold; the blind scripts open above it.
-        assert c.device.gripper_width() < task.release_width_m
         fields = {f.name for f in dataclasses.fields(task.blind_family)}
-        assert set(task.blind_family.SPACE) == fields and task.blind_family().actions()[-1, 9] > task.release_width_m
-        assert not task.success() and not task.decided() and task.payload_kg() > 0
+        assert set(task.blind_family.SPACE) == fields
+        assert c.device.gripper_width() < task.release_width_m
+        widths = task.blind_family().actions()[:, 9]
+        if hasattr(task, "grasped"):
+            # Holding the part the jaws are below the let-go threshold; the blind scripts open above it.
+            assert task.grasped and task.payload_kg() > 0 and widths[-1] > task.release_width_m
+        else:  # non-prehensile: the jaws stay closed, and nothing is held
+            assert task.payload_kg() == 0 and np.all(widths < task.release_width_m)
+        assert not task.success() and not task.decided()
         signal = task.event_signal(np.zeros((4, 6)))
         assert signal.shape == (4,) and np.all(signal == 0) and task.event_signal_label.endswith("]")
         # A policy's F/T window holds the event through the demonstrator's whole answer to it.

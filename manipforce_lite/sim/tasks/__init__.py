@@ -94,7 +94,7 @@ class Task(Protocol):
 
 def get_task(name: str) -> Task:
     """A new task object by name (``"gear_assembly"``, ``"lan_plug_insertion"``, ``"open_lid"``,
-    ``"battery_insertion"``)."""
+    ``"battery_insertion"``, ``"box_flipping"``)."""
     try:
         return TASKS[name]()
     except KeyError:
@@ -103,12 +103,13 @@ def get_task(name: str) -> Task:
 
 def _tasks() -> dict:
     from .battery_insertion import BatteryInsertion
+    from .box_flipping import BoxFlipping
     from .gear_assembly import GearAssembly
     from .lan_plug_insertion import LanPlugInsertion
     from .open_lid import OpenLid
 
     return {"gear_assembly": GearAssembly, "lan_plug_insertion": LanPlugInsertion, "open_lid": OpenLid,
-            "battery_insertion": BatteryInsertion}
+            "battery_insertion": BatteryInsertion, "box_flipping": BoxFlipping}
 
 
 TASKS = _tasks()
