@@ -35,7 +35,7 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
         assert task.lid_load_n() == 0.0 and not task.success() and task.damage is None
         pads_end = collector.device.tcp_pose()[2, 3] - 0.010
         assert pads_end == pytest.approx(c.box_size_m[2] + p.start_gap_m, abs=2e-4)
-        assert 0.001 <= p.start_gap_m <= 0.006
+        assert 0.001 <= p.start_gap_m <= 0.009
 
 
 def test_expert_flips_the_box_without_denting_it_and_the_pivot_holds(collector):
@@ -137,9 +137,9 @@ def test_no_single_blind_press_fits_every_episode(collector, run_blind):
         task.reset(seed)
         windows[seed] = (task.params.needed_press_n, task.params.crush_n, task.params.start_gap_m)
     by_need = sorted(windows, key=lambda s: windows[s][0])
-    # The median box among those starting 3-4.5 mm above the lid (the same press lands deeper
+    # The median box among those starting 4-6 mm above the lid (the same press lands deeper
     # where the pads start lower).
-    middle = next(s for s in by_need[len(by_need) // 2:] if 0.003 <= windows[s][2] <= 0.0045)
+    middle = next(s for s in by_need[len(by_need) // 2:] if 0.004 <= windows[s][2] <= 0.006)
     gap = windows[middle][2]
     fitted = flipped = None
     for press_mm in np.arange(4.0, 12.0, 0.5):  # the lightest press that flips the middle episode

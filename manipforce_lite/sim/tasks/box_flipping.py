@@ -27,8 +27,8 @@ centre of mass         +-20 mm along   the same push (the weight's lever), and w
 lid's crush force      needed press    not before it is reached: the demonstrator presses
                        x 1.1-1.4       in proportion to the push it feels
                        + 0.8 N
-start height           1-6 mm above    where the press starts: the lid meets the pads (an
-                       the lid         open-loop press lands 1-6 mm deep)
+start height           1-9 mm above    where the press starts: the lid meets the pads (an
+                       the lid         open-loop press lands 8 mm deeper or shallower)
 pose, pads' place      +-2 cm, +-20    not needed (the cameras see the box and the hand)
                        deg; 10-14 mm
                        from the edge
@@ -80,7 +80,7 @@ class BoxFlippingConfig:
     box_size_m: tuple[float, float, float] = (0.100, 0.090, 0.040)  # x (along the push), y (wider than the jaws open), z
     pads_friction: float = 0.8   # the pads' rubber on the lid's cardboard
     mat_friction: float = 0.7    # the box's bottom on the rubber mat
-    start_gap_range_m: tuple[float, float] = (0.001, 0.006)  # the pads above the lid at the start
+    start_gap_range_m: tuple[float, float] = (0.001, 0.009)  # the pads above the lid at the start
     mass_range_kg: tuple[float, float] = (0.07, 0.35)  # drawn log-uniform
     com_offset_range_m: tuple[float, float] = (-0.020, 0.020)  # along x: positive toward the pivot
     crush_ratio_range: tuple[float, float] = (1.1, 1.4)   # the lid's crush force over the needed press
@@ -396,7 +396,8 @@ class BoxFlippingExpert(PressingHand):
     follows its load: ``press = max(touch, push / ratio + 0.15 N)`` with ``ratio`` 0.68-0.74,
     below the pads' friction (0.8), so the pads never slip and press little more than they need.
 
-    touch    lowers the pads onto the lid until it feels 0.2-0.3 N for 0.1 s;
+    touch    lowers the pads at 8-12 mm/s until they touch the lid, then presses until it
+             feels 0.15-0.25 N for 0.1 s;
     push     pushes along the lid, the push it means rising at 2.5-4 N/s while the press keeps
              ahead of it, until the box starts to turn (it sees the lid tilt 0.5 deg);
     roll     turns its target, the hand with it (the pads stay flat on the lid), about the
@@ -422,6 +423,7 @@ class BoxFlippingExpert(PressingHand):
         self.task = task
         rng = np.random.default_rng(seed + 10_000)
         self.touch_n = rng.uniform(0.15, 0.25)
+        self.approach_m_per_s = rng.uniform(0.008, 0.012)
         self.ramp_n_per_s = rng.uniform(2.5, 4.0)
         self.ratio = rng.uniform(0.68, 0.74)
         self.roll_rad_s = np.radians(rng.uniform(15.0, 25.0))
@@ -458,7 +460,10 @@ class BoxFlippingExpert(PressingHand):
             # A little ahead of the push it feels, so the press keeps ahead as the push grows.
             wanted_press = max(self.touch_n, max(push, 0.0) / self.ratio + self.press_lead_n)
             if self.phase == "touch":
-                self._regulated(self.touch_n - press, 0.0, normal, along)
+                if press < 0.05:  # nothing felt yet: lower the hand at its approach speed
+                    self._target[:3, 3] -= self.approach_m_per_s / self.control_hz * normal
+                else:
+                    self._regulated(self.touch_n - press, 0.0, normal, along)
                 if self._held("touching", press > 0.8 * self.touch_n, t, 0.1):
                     self._enter("push", t)
             elif self.phase == "push":
