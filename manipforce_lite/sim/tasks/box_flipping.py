@@ -44,9 +44,9 @@ the box's near side instead of pressing on its lid cannot tip it: the box is wid
 so the weight's lever beats the mat's friction at any height (``d_com / h > 0.9``), and it
 slides. A box turned past 115 deg was flung over ("flung over").
 
-Why neither an open-loop script nor the wrist cameras can do it: the best fixed press of the
-blind family fits the window of a fifth of the episodes (8/40 on development seeds
-60000-60039, at 8.5 mm turning 15 deg/s), and
+Why neither an open-loop script nor the wrist cameras can do it: the best of 128 scripts of the
+blind family (``baselines.search_blind_scripts``: press 7.1 mm, turning 33 deg/s to 97 deg)
+flipped 8 of the 16 development seeds it was picked on and 6 of 60 fresh ones (60000-60059), and
 the cameras see the box and the pads, not how hard they press or how heavy the box is. The
 force signature is slow: the push and the press rise together over a second or two and fall as
 the box turns; within 0.25 s of the tip there is nothing above 5 Hz but the sensor's noise
