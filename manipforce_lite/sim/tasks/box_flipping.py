@@ -56,6 +56,7 @@ slower quasi-static forces, was less sensitive to high-frequency loss").
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -121,6 +122,17 @@ class BoxFlippingEpisode:
     needed_press_n: float
     crush_n: float
     balance_rad: float
+
+
+def _turn(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """(3, 3) rotation by ``angle_rad`` about the unit ``axis`` (Rodrigues' formula, written out:
+    the demonstrator turns its target every control step)."""
+    x, y, z = axis.tolist()
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    C = 1.0 - c
+    return np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+                     [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+                     [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
 
 
 def _rot_y(angle_rad: float) -> np.ndarray:
@@ -229,6 +241,9 @@ class BoxFlipping:
         self._box_qpos, self._box_dof = model.jnt_qposadr[joint], model.jnt_dofadr[joint]
         self._lid_adr = int(model.sensor_adr[ids(mujoco.mjtObj.mjOBJ_SENSOR, "lid_touch")])
         self._tcp_in_tool = (np.linalg.inv(device.ft_pose()) @ device.tcp_pose())[:3, 3]
+        c = self.config
+        self._half_d_h = (c.box_size_m[0] / 2, c.box_size_m[2] / 2)
+        self._tip_rad, self._flung_rad = math.radians(c.tip_deg), math.radians(c.flung_deg)
 
     def reset(self, seed: int) -> None:
         """Randomize from ``seed`` (:class:`BoxFlippingEpisode`, the config's ranges): the box's
@@ -258,6 +273,7 @@ class BoxFlipping:
         d.qpos[self._box_qpos + 3:self._box_qpos + 7] = [np.cos(box_yaw / 2), 0, 0, np.sin(box_yaw / 2)]
         mujoco.mj_forward(m, d)
         self._x0 = self._box_R()[:, 0].copy()  # the push's direction, horizontal
+        self._x0_xy = self._x0[:2].tolist()
         self._pivot0 = self.pivot_m()
         self._place_pads(gap, turned(device_yaw))
         self.tip_time_s: float | None = None
@@ -296,25 +312,33 @@ class BoxFlipping:
 
     def after_step(self) -> None:
         """Watch the box after every physics step: a sustained press above the crush force
-        dents the lid; a pivot that slides before the balance point; a box flung past its side."""
+        dents the lid; a pivot that slides before the balance point; a box flung past its side.
+        (Plain floats: this runs a thousand times per simulated second.)"""
         c, p = self.config, self.params
-        angle = self.angle_rad()
-        self.max_angle_rad = max(self.max_angle_rad, angle)
-        if self.tip_time_s is None and angle > np.radians(c.tip_deg):
+        R = self.data.xmat[self._box].tolist()  # row-major: the box's z axis is R[2], R[5], R[8]
+        x0 = self._x0_xy
+        angle = math.atan2(R[2] * x0[0] + R[5] * x0[1], R[8])
+        if angle > self.max_angle_rad:
+            self.max_angle_rad = angle
+        if self.tip_time_s is None and angle > self._tip_rad:
             self.tip_time_s = float(self.data.time)
         if angle > p.balance_rad:
             self.past_balance = True
         if not self.past_balance:
-            self.pivot_slide_m = max(self.pivot_slide_m, float(np.linalg.norm((self.pivot_m() - self._pivot0)[:2])))
+            # The far bottom edge's middle: centre + (d/2) x_box - (h/2) z_box, horizontally.
+            x, y = self.data.xpos[self._box, :2].tolist()
+            half_d, half_h = self._half_d_h
+            dx = x + half_d * R[0] - half_h * R[2] - self._pivot0[0]
+            dy = y + half_d * R[3] - half_h * R[5] - self._pivot0[1]
+            self.pivot_slide_m = max(self.pivot_slide_m, math.hypot(dx, dy))
+        load = self._lid_load.update(float(self.data.sensordata[self._lid_adr]))
         if self.damage is None:
-            if self._lid_load.update(self.lid_load_n()) > p.crush_n:
+            if load > p.crush_n:
                 self.damage = "lid dented"
             elif self.pivot_slide_m > c.slide_limit_m:
                 self.damage = "box slid"
-            elif angle > np.radians(c.flung_deg):
+            elif angle > self._flung_rad:
                 self.damage = "flung over"
-        else:
-            self._lid_load.update(self.lid_load_n())
 
     def flipped(self) -> bool:
         """On its far side (within the config's angles), the lid intact."""
@@ -479,12 +503,12 @@ class BoxFlippingExpert(PressingHand):
             else:
                 easing = self.phase == "let_go"
                 self._regulated((self.ease_n if easing else wanted_press) - press, 0.0, normal, along)
-                axis = np.cross(normal, along)  # the pivot edge, turning the top toward the far edge
+                axis = task._box_R()[:, 1]  # the pivot edge: z x x, turning the top toward the far edge
                 pivot = task.pivot_m()
                 # The hand turns with the box (the pads stay flat on the lid, their lever the same).
                 # Its turn speeds up over 0.3 s from the start of the roll (no jerk on the box).
                 rate = self.roll_rad_s * (min((t - self._roll_t) / 0.3, 1.0) if self.phase == "roll" else 1.0)
-                turn = rotation_about_axis(axis, rate / self.control_hz)
+                turn = _turn(axis, rate / self.control_hz)
                 self._target[:3, 3] = pivot + turn @ (self._target[:3, 3] - pivot)
                 self._target[:3, :3] = turn @ self._target[:3, :3]
                 if not easing and self._held("reversed", task.angle_rad() > np.radians(30.0) and push < 0.0, t, 0.03):
