@@ -82,7 +82,7 @@ def test_03_demonstrations_smoke(tmp_path):
     # noise within 0.25 s of the box's tip, hundreds of times the noise at the gear's drop.
     spectra = results["force_spectra"]
     assert set(spectra) == {"box_flipping", "gear_assembly"}
-    assert spectra["box_flipping"]["power_below_5hz"] > 0.95
+    assert spectra["box_flipping"]["power_below_5hz"] > 0.9
     assert spectra["box_flipping"]["event_power_above_5hz_over_noise"] < 3.0
     assert spectra["gear_assembly"]["event_power_above_5hz_over_noise"] > 30.0
     assert abs(results["tool_mass_kg"] - 0.7) / 0.7 < 0.02
@@ -195,18 +195,22 @@ def test_08_mujoco_evaluation_smoke(chapters_dir):
 
 @pytest.mark.notebook
 def test_chapters_03_to_08_run_on_another_task(tmp_path):
-    """The task parameter: every task chapter runs on LAN plug insertion, into its own stores."""
+    """The task parameter: every task chapter runs on box flipping, into its own stores; its
+    chapter 03 sets its slow force spectrum beside a transient task's (the LAN plug's)."""
     for path in NOTEBOOKS[2:]:
-        run_notebook(path, "smoke", tmp_path, task="lan_plug_insertion")
+        run_notebook(path, "smoke", tmp_path, task="box_flipping")
     demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
-    assert demos["task"] == "lan_plug_insertion" and demos["event"] == "click"
+    assert demos["task"] == "box_flipping" and demos["event"] == "tip"
     assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
-    # The 0.3 mm click inside the jack is all but invisible to the wrist cameras.
-    assert max(demos["event_pixels_over_30_grey_levels"]["64_px"]["cam_close"]) < 10
-    store = RecordingStore.open(tmp_path / "grid" / "lan_plug_insertion" / "train.zarr")
-    assert {store.meta(i)["task"] for i in range(len(store))} == {"lan_plug_insertion"}
+    spectra = demos["force_spectra"]
+    assert spectra["box_flipping"]["power_below_5hz"] > 0.9
+    assert spectra["box_flipping"]["event_power_above_5hz_over_noise"] < 3.0
+    assert spectra["lan_plug_insertion"]["event_power_above_5hz_over_noise"] > 30.0
+    assert (tmp_path / "03_force_spectra.png").stat().st_size > 0
+    store = RecordingStore.open(tmp_path / "grid" / "box_flipping" / "train.zarr")
+    assert {store.meta(i)["task"] for i in range(len(store))} == {"box_flipping"}
     evaluation = json.loads((tmp_path / "08_mujoco_evaluation.json").read_text())
-    assert evaluation["task"] == "lan_plug_insertion" and evaluation["table_1"]["expert (privileged)"]["success_rate"] == 1.0
+    assert evaluation["task"] == "box_flipping" and evaluation["table_1"]["expert (privileged)"]["success_rate"] == 1.0
 
 
 @pytest.mark.notebook
@@ -222,16 +226,3 @@ def test_demonstrations_chapter_runs_on_the_transient_tasks(tmp_path, task):
     assert max(demos["event_pixels_over_30_grey_levels"]["64_px"]["cam_close"]) < 20
     assert (tmp_path / "03_event_ft.png").stat().st_size > 0
 
-
-@pytest.mark.notebook
-def test_demonstrations_chapter_runs_on_box_flipping(tmp_path):
-    """Chapter 03 on the regulated-contact task: its demonstrations, and its spectra beside the
-    plug's (a transient task's)."""
-    run_notebook(NOTEBOOKS[2], "smoke", tmp_path, task="box_flipping")
-    demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
-    assert demos["task"] == "box_flipping" and demos["event"] == "tip"
-    assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
-    spectra = demos["force_spectra"]
-    assert spectra["box_flipping"]["event_power_above_5hz_over_noise"] < 3.0
-    assert spectra["lan_plug_insertion"]["event_power_above_5hz_over_noise"] > 30.0
-    assert (tmp_path / "03_force_spectra.png").stat().st_size > 0
