@@ -143,10 +143,11 @@ def _rot_y(angle_rad: float) -> np.ndarray:
 @dataclass(frozen=True)
 class BoxFlippingBlindScript:
     """One open-loop script of the blind baseline's family, at 30 Hz as TCP-frame deltas with
-    the jaws closed: lower the target ``press_mm`` along the tool axis in 0.5 s (3 mm of it
-    closes the gap to the lid), wait 0.3 s, turn it about the box's far bottom edge (where the
-    box's nominal geometry puts it from the start) by ``roll_deg`` at ``roll_deg_s``, then lift
-    it 40 mm in 0.5 s. :attr:`SPACE` bounds each parameter for the search
+    the jaws closed: lower the target ``press_mm`` along the tool axis in 0.5 s (the pads start
+    1-9 mm above the lid, which a script cannot know), wait 0.3 s, turn it with the hand about
+    the box's far bottom edge (where the box's nominal geometry puts it from the start) by
+    ``roll_deg`` at ``roll_deg_s``, then draw it back 40 mm along the tool axis in 0.5 s.
+    :attr:`SPACE` bounds each parameter for the search
     (``baselines.search_blind_scripts``)."""
 
     press_mm: float = 6.0
