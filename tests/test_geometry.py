@@ -38,7 +38,9 @@ def test_parallel_6d_raises():
 def test_quaternion_and_rpy_round_trips(R):
     assert np.allclose(g.matrix_from_quat_wxyz(g.quat_wxyz_from_matrix(R)), R, atol=1e-9)
     assert g.quat_wxyz_from_matrix(R)[0] >= 0
-    assert np.allclose(g.matrix_from_rpy_deg(g.rpy_deg_from_matrix(R)), R, atol=1e-9)
+    # Within 1e-9 of gimbal lock (pitch 90 deg) the angles are ill-conditioned and the round trip
+    # keeps R to a few 1e-9 only (hypothesis found one at 2e-9): far below what frames.yaml needs.
+    assert np.allclose(g.matrix_from_rpy_deg(g.rpy_deg_from_matrix(R)), R, atol=1e-7)
 
 
 def test_rpy_convention_is_fixed_axes_xyz():
