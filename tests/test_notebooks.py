@@ -152,8 +152,9 @@ def test_06_training_smoke(chapters_dir):
 
 @pytest.mark.notebook
 def test_07_ablations_smoke(chapters_dir):
-    run_notebook(NOTEBOOKS[6], "smoke", chapters_dir)
+    run_notebook(NOTEBOOKS[6], "smoke", chapters_dir, parameters={"solutions": True})
     results = json.loads((chapters_dir / "07_ablations.json").read_text())
+    assert results["exercises"]["n_ft"].startswith("correct"), results["exercises"]  # the reference answer
     assert results["t_ft_per_rate"] == {"30 Hz": 2, "60 Hz": 3, "120 Hz": 5, "200 Hz": 8}
     assert results["in_fig_7"] and results["in_fig_8"]  # smoke runs both on gear, as quick does
     variants = results["variants"]
