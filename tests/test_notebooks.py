@@ -51,8 +51,9 @@ def test_01_gravity_compensation_smoke(tmp_path):
 
 @pytest.mark.notebook
 def test_02_aruco_calibration_smoke(tmp_path):
-    run_notebook(NOTEBOOKS[1], "smoke", tmp_path)
+    run_notebook(NOTEBOOKS[1], "smoke", tmp_path, parameters={"solutions": True})
     results = json.loads((tmp_path / "02_aruco_calibration.json").read_text())
+    assert results["exercises"]["intrinsics_from_fovy"].startswith("correct"), results["exercises"]  # the reference
     assert results["profile"] == "smoke" and results["frames"] > 30
     # Even eight calibration views and a short path meet the targets.
     assert results["intrinsics"]["fx_error_pct"] < 0.5 and results["intrinsics"]["rms_px"] < 0.5
