@@ -188,7 +188,8 @@ PROFILES: dict[str, Profile] = {
                     training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200,
                                         n_training_seeds=3),
                     evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=15.0),
-                    tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion", "box_flipping"),
+                    tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion", "box_flipping",
+                           "battery_disassembly"),
                     # Fig. 7's tasks (gear, box flipping, open lid); Fig. 8's rates on those and the plug, box
                     # flipping its control case (slow forces).
                     ablation_tasks=(MAIN_TASK, "box_flipping", "open_lid"),

@@ -33,6 +33,8 @@ def test_script_phase_spreads_a_move_over_its_frames():
     assert script_phase(0.0, 30.0, 0.04).shape == (0, 10)  # a still phase of no duration: no frames
     assert script_phase(0.0, 30.0, 0.04, dz_m=0.001).shape == (1, 10)  # a move: at least one
     assert np.all(script_phase(0.5, 30.0, 0.04, width_m=0.08)[:, 9] == 0.08)
+    sideways = script_phase(0.4, 30.0, 0.001, dx_m=-0.003)
+    assert np.isclose(sideways[:, 0].sum(), -0.003) and np.all(sideways[:, 1:3] == 0)
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))
@@ -51,8 +53,8 @@ def test_every_task_keeps_the_interface(name):
         if hasattr(task, "grasped"):
             # Holding the part the jaws are below the let-go threshold; the blind scripts open above it.
             assert task.grasped and task.payload_kg() > 0 and widths[-1] > task.release_width_m
-        else:  # non-prehensile: the jaws stay closed, and nothing is held
-            assert task.payload_kg() == 0 and np.all(widths < task.release_width_m)
+        else:  # non-prehensile, or a tool clamped for good: the jaws never open to let go
+            assert np.all(widths < task.release_width_m) and task.payload_kg() >= 0
         assert not task.success() and not task.decided()
         signal = task.event_signal(np.zeros((4, 6)))
         assert signal.shape == (4,) and np.all(signal == 0) and task.event_signal_label.endswith("]")

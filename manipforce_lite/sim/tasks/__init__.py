@@ -94,7 +94,7 @@ class Task(Protocol):
 
 def get_task(name: str) -> Task:
     """A new task object by name (``"gear_assembly"``, ``"lan_plug_insertion"``, ``"open_lid"``,
-    ``"battery_insertion"``, ``"box_flipping"``)."""
+    ``"battery_insertion"``, ``"box_flipping"``, ``"battery_disassembly"``)."""
     try:
         return TASKS[name]()
     except KeyError:
@@ -102,6 +102,7 @@ def get_task(name: str) -> Task:
 
 
 def _tasks() -> dict:
+    from .battery_disassembly import BatteryDisassembly
     from .battery_insertion import BatteryInsertion
     from .box_flipping import BoxFlipping
     from .gear_assembly import GearAssembly
@@ -109,7 +110,8 @@ def _tasks() -> dict:
     from .open_lid import OpenLid
 
     return {"gear_assembly": GearAssembly, "lan_plug_insertion": LanPlugInsertion, "open_lid": OpenLid,
-            "battery_insertion": BatteryInsertion, "box_flipping": BoxFlipping}
+            "battery_insertion": BatteryInsertion, "box_flipping": BoxFlipping,
+            "battery_disassembly": BatteryDisassembly}
 
 
 TASKS = _tasks()

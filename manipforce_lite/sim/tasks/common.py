@@ -70,16 +70,17 @@ class LowPass:
         return self.value
 
 
-def script_phase(duration_s: float, rate_hz: float, hold_width_m: float, *, dz_m: float = 0.0, yaw_rad: float = 0.0,
-                 width_m: float | None = None) -> np.ndarray:
+def script_phase(duration_s: float, rate_hz: float, hold_width_m: float, *, dz_m: float = 0.0, dx_m: float = 0.0,
+                 yaw_rad: float = 0.0, width_m: float | None = None) -> np.ndarray:
     """(N, 10) open-loop actions spreading a move over ``duration_s`` at ``rate_hz``: ``dz_m``
-    along the tool axis (into the part), ``yaw_rad`` counterclockwise seen from above (about the
-    tool's -z, which points down), the gripper at ``width_m`` (default: holding, ``hold_width_m``).
-    A move always gets at least one frame; a still phase of zero duration none."""
-    n = max(int(round(duration_s * rate_hz)), 1 if (dz_m or yaw_rad) else 0)
+    along the tool axis (into the part), ``dx_m`` along the tool's x (across the jaws),
+    ``yaw_rad`` counterclockwise seen from above (about the tool's -z, which points down), the
+    gripper at ``width_m`` (default: holding, ``hold_width_m``). A move always gets at least one
+    frame; a still phase of zero duration none."""
+    n = max(int(round(duration_s * rate_hz)), 1 if (dz_m or dx_m or yaw_rad) else 0)
     a = np.tile([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, hold_width_m], (n, 1))
     if n:
-        a[:, 2] = dz_m / n
+        a[:, 0], a[:, 2] = dx_m / n, dz_m / n
         R = rotation_about_axis(Z, -yaw_rad / n)
         a[:, 3:9] = np.concatenate([R[:, 0], R[:, 1]])
         if width_m is not None:
