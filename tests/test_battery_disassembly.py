@@ -23,7 +23,7 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     for seed in range(20):
         task.reset(seed)
         p = task.params
-        assert 0.003 <= p.thickness_m <= 0.015 and 0.002 <= p.start_height_m <= 0.006
+        assert 0.003 <= p.thickness_m <= 0.018 and 0.002 <= p.start_height_m <= 0.006
         assert 2.0 <= p.retention_n <= 8.0 and 0.010 <= p.flex_slack_m <= 0.016
         # The cell starts clipped and flush; the hook hovers over the gap, the floor the cell's
         # thickness and the pocket's depth below the tray's top.
@@ -110,4 +110,4 @@ def test_no_single_blind_insertion_fits_every_episode(collector, run_blind):
     pressed = run_blind(collector, shallower, **fitted)
     assert not pressed.success and pressed.events["damage"] == "tray overloaded"
     fits = max(sum(w[0] <= x <= w[1] for w in windows.values()) for x, _ in windows.values())
-    assert fits < 0.27 * len(windows)  # 23 % over 1000 seeds
+    assert fits < 0.25 * len(windows)  # 18 % over 1000 seeds

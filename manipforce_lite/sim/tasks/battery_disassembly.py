@@ -23,8 +23,8 @@ Hidden parameters, drawn per episode from the seed (``BatteryDisassemblyConfig``
 =====================  ==============  ====================================================
 parameter              range           how the F/T reveals it
 =====================  ==============  ====================================================
-cell thickness         3-15 mm         where the blade meets the floor: the push it feels
-start height           2-6 mm above    (together, the floor lies 6-22 mm below the start)
+cell thickness         3-18 mm         where the blade meets the floor: the push it feels
+start height           2-6 mm above    (together, the floor lies 6-25 mm below the start)
                        the tray
 floor's limit          2-4 N           not before it is reached: the demonstrator presses
                                        the floor with 0.6-1 N
@@ -44,12 +44,13 @@ at 20 ms, fails the trial ("tray overloaded", "flex torn": a cell yanked up past
 slack, the way a cell flung out of its clip tears it). A blade that reached the cell's bottom
 and then left the gap before the clip let go has slipped out ("slipped out").
 
-Why no open-loop script covers them: the blade must stop between 0.4 mm above the floor and
-the floor's limit through the hand's stiffness (2-4 mm below it), a window of 2.4-4.4 mm
-against a spread of 14 mm in where the floor is; then the pull must rise past the retention
-(up to 6.7 mm of the hand's spring) and the lift stop within the flex cable's slack, which no
-fixed stroke knows either. The wrist cameras see the tray, the cell's top and the gap's mouth,
-not the floor at the gap's bottom or how hard the clip holds.
+Why no open-loop script covers them: the blade's target must stop between 0.4 mm above the
+floor and the floor's limit through the hand's stiffness (1.3-2.7 mm below it), a window of
+1.7-3.1 mm against a spread of 19 mm in where the floor is (:meth:`BatteryDisassembly.stroke_window_m`:
+the best fixed insertion fits 18 % of development seeds 50000-50999); then the pull must rise
+past the retention (up to 5.3 mm of the hand's spring) and the lift stop within the flex
+cable's slack. The wrist cameras see the tray, the cell's top and the gap's mouth, not the
+floor at the gap's bottom, nor how hard the clip holds.
 """
 
 from __future__ import annotations
@@ -92,7 +93,7 @@ class BatteryDisassemblyConfig:
     still_m: float = 0.0003         # held still: the near end within this...
     still_s: float = 0.3            # ...for this long, the flex cable carrying at most
     still_flex_n: float = 1.0
-    tray_top_m: float = 0.020
+    tray_top_m: float = 0.025
     hinge_damping_n_m_s: float = 0.002
     contact_solref: tuple[float, float] = (0.004, 1.0)
     friction: float = 0.3
@@ -100,7 +101,7 @@ class BatteryDisassemblyConfig:
     tray_yaw_range_deg: float = 20.0
     device_yaw_range_deg: float = 3.0  # the blade's heading off the gap's
     nominal_xy_m: tuple[float, float] = (-0.035, 0.02)  # the hinge's middle: the cell's middle near (0, 0.02)
-    thickness_range_m: tuple[float, float] = (0.003, 0.015)
+    thickness_range_m: tuple[float, float] = (0.003, 0.018)
     start_height_range_m: tuple[float, float] = (0.002, 0.006)  # the hook's bottom above the tray's top
     floor_limit_range_n: tuple[float, float] = (2.0, 4.0)
     retention_range_n: tuple[float, float] = (2.0, 8.0)
