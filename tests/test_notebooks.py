@@ -219,7 +219,7 @@ def test_chapters_03_to_08_run_on_another_task(tmp_path):
 
 
 @pytest.mark.notebook
-@pytest.mark.parametrize("task", ["open_lid", "battery_insertion"])
+@pytest.mark.parametrize("task", ["open_lid", "battery_insertion", "battery_disassembly"])
 def test_demonstrations_chapter_runs_on_the_transient_tasks(tmp_path, task):
     """Chapter 03 (where the task shows: its event, its limits) on the other transient tasks;
     chapters 04-08 read only the stores and are run on another task above."""
@@ -227,7 +227,7 @@ def test_demonstrations_chapter_runs_on_the_transient_tasks(tmp_path, task):
     demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
     assert demos["task"] == task and demos["event"] in ("pop", "click")
     assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
-    # The pop (0.2 mm) and the click (0.05 deg) are all but invisible to the wrist cameras.
+    # The pops (0.2 mm, 0.6 mm) and the click (0.05 deg) are all but invisible to the wrist cameras.
     assert max(demos["event_pixels_over_30_grey_levels"]["64_px"]["cam_close"]) < 20
     assert (tmp_path / "03_event_ft.png").stat().st_size > 0
 
