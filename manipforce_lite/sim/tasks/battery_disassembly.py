@@ -202,15 +202,15 @@ class BatteryDisassembly:
         wall = tray.add_geom(name="tray_wall", type=mujoco.mjtGeom.mjGEOM_BOX,
                              pos=[length + c.gap_m + rim / 2, 0, -(deep + 0.004) / 2],
                              size=[rim / 2, width / 2, (deep + 0.004) / 2], rgba=tray_rgba)
-        floor = tray.add_geom(name="tray_floor", type=mujoco.mjtGeom.mjGEOM_BOX,
-                              pos=[length + (c.gap_m - c.pocket_under_m) / 2, 0, -0.01],
-                              size=[(c.gap_m + c.pocket_under_m) / 2, width / 2, 0.002], rgba=dark)
+        floor_x, floor_half_x = length + (c.gap_m - c.pocket_under_m) / 2, (c.gap_m + c.pocket_under_m) / 2
+        floor = tray.add_geom(name="tray_floor", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[floor_x, 0, -0.01],
+                              size=[floor_half_x, width / 2, 0.002], rgba=dark)
         for geom in (wall, floor):
             set_contact(geom, c.contact_solref, solimp, c.friction)
             geom.contype = geom.conaffinity = 0
         # What the floor carries: a touch sensor over its top (placed with it).
-        tray.add_site(name="floor_top", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length, 0, -0.008],
-                      size=[(c.gap_m + c.pocket_under_m) / 2 - 0.0002, width / 2, 0.0008], rgba=[0, 0, 0, 0])
+        tray.add_site(name="floor_top", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[floor_x, 0, -0.008],
+                      size=[floor_half_x - 0.0002, width / 2, 0.0008], rgba=[0, 0, 0, 0])
         spec.add_sensor(name="floor_touch", type=mujoco.mjtSensor.mjSENS_TOUCH, objtype=mujoco.mjtObj.mjOBJ_SITE,
                         objname="floor_top")
         # The cell, on a hinge along its far top edge (positive angles lift its near end).
@@ -300,7 +300,8 @@ class BatteryDisassembly:
         m.geom_pos[self._look_geom, 2], m.geom_size[self._look_geom, 2] = -t / 2, t / 2
         m.geom_pos[self._floor_geom, 2] = floor_z - m.geom_size[self._floor_geom, 2]
         m.site_pos[self._floor_site, 2] = floor_z
-        m.jnt_range[self._hinge] = [0.0, p.flex_slack_m / length]
+        self._slack_rad = p.flex_slack_m / length
+        m.jnt_range[self._hinge] = [0.0, self._slack_rad]
         d.mocap_pos[self._tray] = [*tray_xy, c.tray_top_m]
         d.mocap_quat[self._tray] = [np.cos(tray_yaw / 2), 0, 0, np.sin(tray_yaw / 2)]
         set_weld_pose(m, self._grasp, self._T_tool_blade)
@@ -349,9 +350,9 @@ class BatteryDisassembly:
 
     def flex_load_n(self) -> float:
         """What the flex cable carries at the near end now (N): the hinge's upper limit."""
-        if self.angle_rad() < 0.5 * self.model.jnt_range[self._hinge, 1]:
+        if self.data.qpos[self._hinge_qpos] < 0.5 * self._slack_rad:
             return 0.0  # the lower limit (the cell seated) is the tray's, not the cable's
-        return float(abs(self.data.sensordata[self._flex_adr])) / self.config.cell_size_m[0]
+        return abs(float(self.data.sensordata[self._flex_adr])) / self.config.cell_size_m[0]
 
     @property
     def peak_floor_load_n(self) -> float:
@@ -390,7 +391,9 @@ class BatteryDisassembly:
         lift = angle * c.cell_size_m[0]
         if abs(lift - self._still_lift_m) > c.still_m or flex_now > c.still_flex_n:
             self._still_lift_m, self._still_since_s = lift, float(d.time)
-        tip_z = float(self.hook_bottom_m()[2]) - c.tray_top_m
+        # The hook's bottom above the tray's top: the blade's origin plus its z axis' world z
+        # (xmat's last entry) times the blade's length below it (plain floats: every step).
+        tip_z = float(d.xpos[self._blade, 2]) + float(d.xmat[self._blade, 8]) * c.blade_below_tcp_m - c.tray_top_m
         if tip_z < -p.thickness_m:
             self.reached_bottom = True
         if self.damage is None:
