@@ -219,10 +219,12 @@ def test_chapters_03_to_08_run_on_another_task(tmp_path):
 
 
 @pytest.mark.notebook
-@pytest.mark.parametrize("task", ["open_lid", "battery_insertion", "battery_disassembly"])
+@pytest.mark.parametrize("task", ["battery_insertion", "battery_disassembly"])
 def test_demonstrations_chapter_runs_on_the_transient_tasks(tmp_path, task):
-    """Chapter 03 (where the task shows: its event, its limits) on the other transient tasks;
-    chapters 04-08 read only the stores and are run on another task above."""
+    """Chapter 03 (where the task shows: its event, its limits) on two more transient tasks: a
+    moment's event (the battery's click) and a pull's with two limits (the clip's pop; the lid's
+    pop is the same path, a pull with one limit). Chapters 04-08 read only the stores and are run
+    on another task above."""
     run_notebook(NOTEBOOKS[2], "smoke", tmp_path, task=task)
     demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
     assert demos["task"] == task and demos["event"] in ("pop", "click")
