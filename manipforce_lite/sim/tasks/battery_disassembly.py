@@ -29,8 +29,9 @@ start height           2-6 mm above    (together, the floor lies 6-25 mm below t
 floor's limit          2-4 N           not before it is reached: the demonstrator presses
                                        the floor with 0.6-1 N
 clip retention force   2-8 N (at the   the pop: the pull the hand lifted with meets nothing;
-                       near end)       the pull falls for 5-20 ms as the cell jumps up
-flex cable's slack     10-16 mm (near   the pull rises again, steeply, when it goes taut
+                       near end)       it falls to nearly nothing within 20-40 ms as the
+                                       cell jumps up with the hand (in the tests)
+flex cable's slack     10-16 mm (near  the pull rises again, steeply, when it goes taut
                        end's lift)
 flex cable's strength  3-6 N           not before it is reached: the demonstrator stops
                                        lifting once it feels the cable tighten
