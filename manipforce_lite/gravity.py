@@ -182,7 +182,11 @@ def gravity_wrench(gravity_sensor: np.ndarray, tool: ToolParams) -> np.ndarray:
     """(N, 3) gravity in the sensor frame -> (N, 6) [F_g = m g_ft, tau_g = r_com x F_g]."""
     G = _rows("gravity_sensor", gravity_sensor, 3)
     force = tool.mass_kg * G
-    return np.concatenate([force, np.cross(tool.com_m, force)], axis=1)
+    # r x F written out: np.cross's axis handling costs more than the product itself, and the
+    # recorder and the rollouts call this at every F/T sample.
+    (cx, cy, cz), fx, fy, fz = tool.com_m, force[:, 0], force[:, 1], force[:, 2]
+    return np.stack([force[:, 0], force[:, 1], force[:, 2], cy * fz - cz * fy, cz * fx - cx * fz, cx * fy - cy * fx],
+                    axis=1)
 
 
 def compensate(wrench: np.ndarray, gravity_sensor: np.ndarray, tool: ToolParams) -> np.ndarray:
