@@ -19,6 +19,7 @@ actions whether the tracker sits left or right of the table.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -33,6 +34,7 @@ __all__ = [
     "matrix_from_rpy_deg",
     "rpy_deg_from_matrix",
     "rotation_about_axis",
+    "rotation_about_unit_axis",
     "make_transform",
     "invert_transform",
     "transform_points",
@@ -154,6 +156,18 @@ def rotation_about_axis(axis: np.ndarray, angle_rad: float | np.ndarray) -> np.n
     angle = np.asarray(angle_rad, dtype=np.float64)
     rotvec = (axis / n) * angle[..., None]
     return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix().reshape(angle.shape + (3, 3))
+
+
+def rotation_about_unit_axis(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """(3, 3) rotation by a scalar ``angle_rad`` about a (3,) ``axis`` already of unit length:
+    Rodrigues' formula written out, unchecked, for loops that turn a target every control step
+    (:func:`rotation_about_axis` validates and goes through scipy, ten times the cost)."""
+    x, y, z = axis.tolist()
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    C = 1.0 - c
+    return np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+                     [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+                     [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
 
 
 def rotation_angle(R: np.ndarray) -> np.ndarray:

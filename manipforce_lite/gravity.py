@@ -185,8 +185,7 @@ def gravity_wrench(gravity_sensor: np.ndarray, tool: ToolParams) -> np.ndarray:
     # r x F written out: np.cross's axis handling costs more than the product itself, and the
     # recorder and the rollouts call this at every F/T sample.
     (cx, cy, cz), fx, fy, fz = tool.com_m, force[:, 0], force[:, 1], force[:, 2]
-    return np.stack([force[:, 0], force[:, 1], force[:, 2], cy * fz - cz * fy, cz * fx - cx * fz, cx * fy - cy * fx],
-                    axis=1)
+    return np.stack([fx, fy, fz, cy * fz - cz * fy, cz * fx - cx * fz, cx * fy - cy * fx], axis=1)
 
 
 def compensate(wrench: np.ndarray, gravity_sensor: np.ndarray, tool: ToolParams) -> np.ndarray:

@@ -29,6 +29,13 @@ def test_rotation_6d_is_first_two_columns():
     assert np.allclose(g.rotation_6d_from_matrix(R), np.concatenate([R[:, 0], R[:, 1]]))
 
 
+@given(vectors, st.floats(-4, 4, allow_nan=False))
+def test_the_unchecked_rotation_about_a_unit_axis_is_rotation_about_axis(v, angle):
+    assume(np.linalg.norm(v) > 1e-3)
+    u = v / np.linalg.norm(v)
+    assert np.allclose(g.rotation_about_unit_axis(u, angle), g.rotation_about_axis(u, angle), atol=1e-12)
+
+
 def test_parallel_6d_raises():
     with pytest.raises(ValueError, match="parallel"):
         g.matrix_from_rotation_6d(np.array([1.0, 0, 0, 2.0, 0, 0]))

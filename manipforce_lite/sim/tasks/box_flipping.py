@@ -63,7 +63,7 @@ from typing import ClassVar
 import mujoco
 import numpy as np
 
-from ...geometry import make_transform, rotation_about_axis
+from ...geometry import make_transform, rotation_about_axis, rotation_about_unit_axis
 from ...hardware import load_hardware
 from ..device import FINGERTIP_END_M
 from .common import Z, LowPass, PressingHand, script_phase, turned
@@ -122,17 +122,6 @@ class BoxFlippingEpisode:
     needed_press_n: float
     crush_n: float
     balance_rad: float
-
-
-def _turn(axis: np.ndarray, angle_rad: float) -> np.ndarray:
-    """(3, 3) rotation by ``angle_rad`` about the unit ``axis`` (Rodrigues' formula, written out:
-    the demonstrator turns its target every control step)."""
-    x, y, z = axis.tolist()
-    c, s = math.cos(angle_rad), math.sin(angle_rad)
-    C = 1.0 - c
-    return np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
-                     [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
-                     [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
 
 
 def _rot_y(angle_rad: float) -> np.ndarray:
@@ -509,7 +498,7 @@ class BoxFlippingExpert(PressingHand):
                 # The hand turns with the box (the pads stay flat on the lid, their lever the same).
                 # Its turn speeds up over 0.3 s from the start of the roll (no jerk on the box).
                 rate = self.roll_rad_s * (min((t - self._roll_t) / 0.3, 1.0) if self.phase == "roll" else 1.0)
-                turn = _turn(axis, rate / self.control_hz)
+                turn = rotation_about_unit_axis(axis, rate / self.control_hz)
                 self._target[:3, 3] = pivot + turn @ (self._target[:3, 3] - pivot)
                 self._target[:3, :3] = turn @ self._target[:3, :3]
                 if not easing and self._held("reversed", task.angle_rad() > np.radians(30.0) and push < 0.0, t, 0.03):
