@@ -66,7 +66,7 @@ class DemoSizes:
     Attributes:
         n_demos: demonstrations recorded per task (the paper: about 100).
         n_success_seeds: seeds the expert runs on, unrecorded, for its success rate.
-        wrist_px: wrist image size, and the lite model's input (quick: 64, full: 96; the paper: 256).
+        wrist_px: wrist image size, and the lite model's input (quick and full: 64; the paper: 256).
     """
 
     n_demos: int
@@ -83,9 +83,9 @@ class TrainSizes:
     """Sizes of chapters 06-07 (training, ablations), the experiment grid's trainings.
 
     Attributes:
-        steps, batch_size: optimizer steps and windows per step (the paper: 64) of each task's
+        steps, batch_size: optimizer steps and windows per step (the official code: 64) of each task's
             one end-to-end RGB-only run, whose image encoder every policy keeps frozen.
-        lr: peak learning rate (the paper: 1e-4 over far more steps).
+        lr: peak learning rate (the official code: 1e-4, over far more steps).
         warmup_steps: linear warm-up before the cosine decay.
         n_training_seeds: how many times FMT and RGB-only are trained, from different seeds, so
             their spread across training runs can be reported (1: no spread).
@@ -179,8 +179,8 @@ PROFILES: dict[str, Profile] = {
                      evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=12.0),
                      ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
     # The whole grid in about 7 hours on 2 cores: quick's sizes on every task, FMT and RGB-only from three
-    # training seeds (their spread), which is what a CPU affords; the paper's 100 demonstrations and
-    # 8000-step end-to-end runs of every variant would take days here.
+    # training seeds (their spread), which is what a CPU affords; the paper's 100 demonstrations at 256 px and
+    # end-to-end training of every variant would take days here.
     "full": Profile("full", seed=0,
                     gravity=GravitySizes(n_calibration_poses=24, hold_s=2.0, move_s=2.0),
                     tracking=TrackingSizes(n_calibration_views=60, duration_s=40.0, n_waypoints=24),

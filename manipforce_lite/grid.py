@@ -11,8 +11,8 @@ demos      records the demonstrations and processes them              ``demos.za
 blind      searches the task's blind script family (development       ``blind.json``, ``blind_search.csv``
            seeds)
 encoder    trains RGB-only end to end once; its image encoder is      ``encoder/``
-           then frozen for every policy of the task (the paper
-           freezes DINOv2)
+           then frozen for every policy of the task (the official
+           code freezes DINOv2)
 train      trains one policy (``<variant>_seed<k>``, RGB-only          ``<variant>_seed<k>/``
            included) on the frozen encoder's cached features
            (:mod:`manipforce_lite.model.feature_cache`)
@@ -163,6 +163,15 @@ class GridSpec:
         return dataclasses.replace(self, tasks=(task,), ablation_tasks=tuple(t for t in self.ablation_tasks if t == task),
                                    rate_tasks=tuple(t for t in self.rate_tasks if t == task))
 
+    def head_model(self, task: str) -> dict:
+        """The :class:`~manipforce_lite.model.config.FMTConfig` overrides of the heads trained on
+        ``task``'s frozen encoder: the task's image size and F/T window and the lighter head. Pass
+        them to ``train_variant`` to train a head that compares with the grid's."""
+        from .variants import task_model
+
+        return {**task_model(self.wrist_px, task), "dropout": self.head_dropout,
+                "decoder_layers": self.head_decoder_layers}
+
     def report_seeds(self) -> list[int]:
         return REPORT_SEEDS.seeds(self.n_trials)
 
@@ -280,10 +289,7 @@ class Grid:
         (:func:`~manipforce_lite.variants.task_model`) and, for the heads, the lighter head."""
         from .variants import task_model
 
-        overrides = task_model(self.spec.wrist_px, cell.task)
-        if cell.kind == "train":
-            overrides.update(dropout=self.spec.head_dropout, decoder_layers=self.spec.head_decoder_layers)
-        return overrides
+        return self.spec.head_model(cell.task) if cell.kind == "train" else task_model(self.spec.wrist_px, cell.task)
 
     def _read(self, path: Path, name: str) -> dict | None:
         if not path.exists():

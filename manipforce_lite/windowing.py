@@ -433,6 +433,20 @@ class WindowDataset:
             item[key] = torch.from_numpy(np.ascontiguousarray(frames.transpose(0, 3, 1, 2))).float() / 255.0
         return item
 
+    def observation(self, i: int) -> dict:
+        """Window ``i`` as a policy observes it, batched (leading dimension 1), for
+        ``FMTPolicy.predict_action``: ``cam_wide``/``cam_close`` as in the item, ``ft`` (1, T_ft, 6)
+        in N and Nm and ``pose`` (1, T_img, 9) in m, unnormalized, since the policy normalizes them
+        itself."""
+        import torch
+
+        w, item = self.window(i), self.item(i)
+        obs = {key: item[key][None] for key in self.images[self.index[i][0]]}
+        obs["ft"] = torch.from_numpy(w["ft"].astype(np.float32))[None]
+        if "pose" in w:
+            obs["pose"] = torch.from_numpy(w["pose"].astype(np.float32))[None]
+        return obs
+
     def _shift(self, frames: np.ndarray) -> np.ndarray:
         """Random translation by up to shift_px (edge-padded), the same for all frames of a window.
         Drawn from torch's generator, so a resumed training run replays the same shifts."""

@@ -51,6 +51,9 @@ def test_profiles_give_grids():
     assert (quick.head.steps, quick.head.batch_size) == (2000, 64)
     full = GridSpec.from_profile(PROFILES["full"])
     assert set(full.rate_tasks) <= set(full.tasks) and full.n_training_seeds == 3
+    # The heads' model: the task's window and image size, and the lighter head.
+    assert full.head_model("open_lid")["ft_window_s"] == 0.5 and "ft_window_s" not in full.head_model("gear_assembly")
+    assert (full.head_model("gear_assembly")["dropout"], full.head_model("gear_assembly")["decoder_layers"]) == (0.0, 2)
 
 
 @pytest.fixture(scope="module")

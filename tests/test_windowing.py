@@ -231,6 +231,12 @@ def test_the_tracked_pose_rides_along_the_image_frames():
     window, item = data.window(5), data[5]
     assert np.array_equal(window["pose"], episodes[data.index[5][0]].pose[window["frames"]])
     assert np.allclose(item["pose"].numpy(), (window["pose"] - norm.pose_mean) / norm.pose_std, atol=1e-6)
+    obs = data.observation(5)  # what predict_action takes: physical units, normalized by the policy
+    assert obs["ft"].shape == (1, *item["ft"].shape) and obs["pose"].shape == (1, *item["pose"].shape)
+    assert np.allclose(norm.normalize_ft(obs["ft"][0].numpy()), item["ft"].numpy(), atol=1e-5)
+    assert np.allclose(norm.normalize_pose(obs["pose"][0].numpy()), item["pose"].numpy(), atol=1e-5)
+    assert not np.allclose(obs["ft"][0].numpy(), item["ft"].numpy())
+    assert set(obs) == {"cam_wide", "ft", "pose"} and np.array_equal(obs["cam_wide"][0].numpy(), item["cam_wide"].numpy())
     bad = episodes[0].pose.copy()
     bad[4, 2] = np.nan
     with pytest.raises(ValueError, match="synthetic 0: pose 4 is not finite"):

@@ -19,9 +19,9 @@ class FMTConfig:
         image_encoder: "lite" (a small CNN trained end to end) or "dinov2" (DINOv2-B, frozen).
         image_px: square input size (the paper: 256; lite: 96).
         lite_grid: the lite CNN's token grid side (6 at 96 px: L = 36).
-        patch_px: DINOv2 patch size (the paper resamples the 14-px patches to 16: L = 256 at 256 px).
+        patch_px: DINOv2 patch size (the paper's L = 256 at 256 px: DINOv2's 14-px patch embedding resampled to 16).
         dinov2_weights: a local folder or file with DINOv2 weights; None: random weights.
-        freeze_backbone: keep the image backbone's weights fixed (the paper freezes DINOv2; the
+        freeze_backbone: keep the image backbone's weights fixed (the official code freezes DINOv2; the
             lite CNN freezes whole, e.g. with the weights of another policy of the task, see
             ``model.copy_image_encoder``). A frozen backbone's features of a store can be
             computed once and cached for training (``model.FeatureWindowDataset``).
@@ -37,7 +37,7 @@ class FMTConfig:
         d_model: token width d. n_heads: attention heads of the fusion. cross_attention_blocks: depth.
         decoder_layers, decoder_heads, dropout: the transformer diffusion head.
         horizon, action_dim: H and 10.
-        num_train_timesteps, num_inference_steps: DDIM (100 / 16 in the paper).
+        num_train_timesteps, num_inference_steps: DDIM (100 / 16 in the official code).
         use_ft: False is the RGB-only baseline (same backbone, image tokens only).
         use_proprio: add one token per observed frame from the tracked TCP pose (tracker frame,
             position + rotation_6d): with ``use_ft=False`` the ``rgb_proprio`` baseline, which

@@ -20,7 +20,7 @@ Hidden parameters, drawn per episode from the seed (``BoxFlippingConfig``'s rang
 =====================  ==============  ====================================================
 parameter              range           how the F/T reveals it
 =====================  ==============  ====================================================
-mass (the contents)    0.1-0.8 kg,     the push the box resists before it tips
+mass (the contents)    0.07-0.35 kg,   the push the box resists before it tips
                        log-uniform
 centre of mass         +-20 mm along   the same push (the weight's lever), and where it
                        the push        falls to nothing (the balance angle, 50-70 deg)
@@ -37,11 +37,11 @@ pose, pads' place      +-2 cm, +-20    not needed (the cameras see the box and t
 So the press that works lies between ``needed_press_n`` (below it the pads slide over the lid
 and off its far edge, and the box falls back) and ``crush_n`` (above it, low-passed at 50 ms as
 cardboard gives under a sustained press, the lid dents: "lid dented"), and that window moves
-over a factor of about 15 between episodes (1-15 N). A pushed box could slide on the mat
-(friction 0.9) instead of turning; the press, which loads the pivot, keeps it from doing so
+over a factor of about 14 between episodes (about 1-13 N). A pushed box could slide on the mat
+(friction 0.7) instead of turning; the press, which loads the pivot, keeps it from doing so
 (the pivot moves 0.5-1.5 mm before the balance point; more than 8 mm is "box slid"). Pushing
 the box's near side instead of pressing on its lid cannot tip it: the box is wider than high,
-so the weight's lever beats the mat's friction at any height (``d_com / h > 0.9``), and it
+so the weight's lever beats the mat's friction at any height (``d_com / h`` above the mat's friction, 0.7), and it
 slides. A box turned past 115 deg was flung over ("flung over").
 
 Why neither an open-loop script nor the wrist cameras can do it: the best of 128 scripts of the
