@@ -41,8 +41,8 @@ over a factor of about 14 between episodes (about 1-13 N). A pushed box could sl
 (friction 0.7) instead of turning; the press, which loads the pivot, keeps it from doing so
 (the pivot moves 0.5-1.5 mm before the balance point; more than 8 mm is "box slid"). Pushing
 the box's near side instead of pressing on its lid cannot tip it: the box is wider than high,
-so the weight's lever beats the mat's friction at any height (``d_com / h`` above the mat's friction, 0.7), and it
-slides. A box turned past 115 deg was flung over ("flung over").
+so the weight's lever beats the mat's friction at any height (``d_com / h`` above the mat's
+friction, 0.7), and it slides. A box turned past 115 deg was flung over ("flung over").
 
 Why neither an open-loop script nor the wrist cameras can do it: the best of 128 scripts of the
 blind family (``baselines.search_blind_scripts``: press 7.1 mm, turning 33 deg/s to 97 deg)
