@@ -1,11 +1,12 @@
 """Training on a frozen image backbone without running it: its features of every frame of a
 store, computed once.
 
-The official code freezes DINOv2 (the paper does not say), so what its image tokens are made
-of never changes while the F/T encoder, the fusion and the head learn. The same holds for any frozen backbone (the kit's: the
-lite CNN of the task's RGB-only policy, ``copy_image_encoder``): computing its features of
-every recorded frame once, and training every variant of the task on them, saves the backbone's
-forward and backward passes at every step, most of a step's cost on a CPU.
+The official code freezes DINOv2 (the paper does not say), so what its image tokens are made of
+never changes while the F/T encoder, the fusion and the head learn. The same holds for any
+frozen backbone (the kit's: the lite CNN of the task's RGB-only policy, ``copy_image_encoder``):
+computing its features of every recorded frame once, and training every variant of the task on
+them, saves the backbone's forward and backward passes at every step, most of a step's cost on a
+CPU.
 
 Augmentation survives in part: besides the frames as recorded, ``n_shifted_copies`` copies of
 each episode's frames, each translated as a whole by one random shift (per camera, as
