@@ -362,6 +362,13 @@ def _square_resize(images: np.ndarray, size_px: int) -> np.ndarray:
     return np.stack([cv2.resize(im, (size_px, size_px), interpolation=interpolation) for im in images])
 
 
+def _frames_tensor(frames: np.ndarray):
+    """(T, S, S, 3) uint8 frames -> (T, 3, S, S) float32 torch tensor in [0, 1]."""
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(frames.transpose(0, 3, 1, 2))).float() / 255.0
+
+
 class WindowDataset:
     """A torch-style Dataset of windows (``len``, ``__getitem__``; works with torch's DataLoader).
 
@@ -430,18 +437,18 @@ class WindowDataset:
             frames = w[key]
             if self.train and self.shift_px:
                 frames = self._shift(frames)
-            item[key] = torch.from_numpy(np.ascontiguousarray(frames.transpose(0, 3, 1, 2))).float() / 255.0
+            item[key] = _frames_tensor(frames)
         return item
 
     def observation(self, i: int) -> dict:
         """Window ``i`` as a policy observes it, batched (leading dimension 1), for
-        ``FMTPolicy.predict_action``: ``cam_wide``/``cam_close`` as in the item, ``ft`` (1, T_ft, 6)
-        in N and Nm and ``pose`` (1, T_img, 9) in m, unnormalized, since the policy normalizes them
-        itself."""
+        ``FMTPolicy.predict_action``: ``cam_wide``/``cam_close`` (1, T_img, 3, S, S) in [0, 1],
+        never shifted; ``ft`` (1, T_ft, 6) in N and Nm and ``pose`` (1, T_img, 9) in m,
+        unnormalized, since the policy normalizes them itself."""
         import torch
 
-        w, item = self.window(i), self.item(i)
-        obs = {key: item[key][None] for key in self.images[self.index[i][0]]}
+        w = self.window(i)  # unshifted frames, even in a training split
+        obs = {key: _frames_tensor(w[key])[None] for key in self.images[self.index[i][0]]}
         obs["ft"] = torch.from_numpy(w["ft"].astype(np.float32))[None]
         if "pose" in w:
             obs["pose"] = torch.from_numpy(w["pose"].astype(np.float32))[None]
