@@ -5,6 +5,9 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-stamp
 PROFILE ?= quick
+# make test runs on this many processes (pytest-xdist): the cores, at most 4 (the longest notebook
+# test takes about a third of the whole suite, so more workers would mostly wait).
+TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); echo $$(( n < 4 ? n : 4 )))
 # Offscreen MuJoCo rendering without a display (EGL; use MUJOCO_GL=osmesa where EGL is missing).
 export MUJOCO_GL ?= egl
 export PYTHONHASHSEED := 0
@@ -28,7 +31,7 @@ book: $(STAMP)
 	$(PY) -m manipforce_lite.cli book --profile $(PROFILE)
 
 test: $(STAMP)
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS) --dist loadgroup
 
 markers: $(STAMP)
 	$(PY) -m manipforce_lite.cli markers

@@ -1,4 +1,4 @@
-# Conda environment for manipforce-lite; mirrors pyproject.toml (tests/test_packaging.py checks).
+# Conda environment for manipforce-lite; mirrors pyproject.toml (tests/test_config_and_packaging.py checks).
 #   conda env create -f environment.yml && conda activate manipforce-lite && pip install -e . --no-deps
 name: manipforce-lite
 channels:
@@ -28,6 +28,7 @@ dependencies:
       - gymnasium>=1.0
       - nbconvert>=7
       - pytest>=8.0
+      - pytest-xdist>=3.5
       - hypothesis>=6.100
       - pyarrow>=15
       - av>=12

@@ -1,4 +1,11 @@
-import manipforce_lite  # noqa: F401  (first: selects the offscreen GL back end before mujoco loads)
+import os
+
+# Under pytest-xdist every worker (and every notebook kernel it starts) would otherwise run torch on
+# all the cores, and workers x threads oversubscribe them: one thread each. Set before torch loads.
+if int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")) > 1:
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import manipforce_lite  # noqa: E402, F401  (first: selects the offscreen GL back end before mujoco loads)
 import mujoco
 import numpy as np
 import pytest
@@ -57,3 +64,9 @@ from hypothesis import settings as _settings  # noqa: E402
 
 _settings.register_profile("kit", deadline=None)
 _settings.load_profile("kit")
+
+
+def pytest_collection_modifyitems(items):
+    """The notebook tests first (stable: chapters 06-08 keep their order), so that under
+    pytest-xdist the longest tests start at once and the short unit tests fill the gaps."""
+    items.sort(key=lambda item: item.get_closest_marker("notebook") is None)

@@ -65,6 +65,7 @@ def finished(tmp_path_factory):
     return grid, ran, lines
 
 
+@pytest.mark.xdist_group("finished_grid")  # one worker builds the 30 s fixture
 def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
     grid, ran, lines = finished
     assert [c.name for c in ran] == [c.name for c in grid.cells()]
@@ -103,6 +104,7 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
             assert a.equal(b), (method, name)
 
 
+@pytest.mark.xdist_group("finished_grid")  # one worker builds the 30 s fixture
 def test_a_finished_grid_runs_nothing(finished):
     grid, _, _ = finished
     assert grid.pending() == [] and Grid(TINY, grid.root).run(log=lambda line: None) == []

@@ -33,6 +33,44 @@ def test_notebook_hygiene(path):
     assert "what to try" in nb.cells[-1].source.lower()
 
 
+# The longest notebook tests first: under pytest-xdist they start at once (conftest sorts the
+# notebook tests before the rest, keeping this order).
+@pytest.mark.notebook
+def test_chapters_03_to_08_run_on_another_task(tmp_path):
+    """The task parameter: every task chapter runs on box flipping, into its own stores; its
+    chapter 03 sets its slow force spectrum beside a transient task's (the LAN plug's)."""
+    for path in NOTEBOOKS[2:]:
+        run_notebook(path, "smoke", tmp_path, task="box_flipping")
+    demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
+    assert demos["task"] == "box_flipping" and demos["event"] == "tip"
+    assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
+    spectra = demos["force_spectra"]
+    assert spectra["box_flipping"]["power_below_5hz"] > 0.9
+    assert spectra["box_flipping"]["event_power_above_5hz_over_noise"] < 3.0
+    assert spectra["lan_plug_insertion"]["event_power_above_5hz_over_noise"] > 30.0
+    assert (tmp_path / "03_force_spectra.png").stat().st_size > 0
+    store = RecordingStore.open(tmp_path / "grid" / "box_flipping" / "train.zarr")
+    assert {store.meta(i)["task"] for i in range(len(store))} == {"box_flipping"}
+    evaluation = json.loads((tmp_path / "08_mujoco_evaluation.json").read_text())
+    assert evaluation["task"] == "box_flipping" and evaluation["table_1"]["expert (privileged)"]["success_rate"] == 1.0
+
+
+@pytest.mark.notebook
+@pytest.mark.parametrize("task", ["battery_insertion", "battery_disassembly"])
+def test_demonstrations_chapter_runs_on_the_transient_tasks(tmp_path, task):
+    """Chapter 03 (where the task shows: its event, its limits) on two more transient tasks: a
+    moment's event (the battery's click) and a pull's with two limits (the clip's pop; the lid's
+    pop is the same path, a pull with one limit). Chapters 04-08 read only the stores and are run
+    on another task above."""
+    run_notebook(NOTEBOOKS[2], "smoke", tmp_path, task=task)
+    demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
+    assert demos["task"] == task and demos["event"] in ("pop", "click")
+    assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
+    # The pops (0.2 mm, 0.6 mm) and the click (0.05 deg) are all but invisible to the wrist cameras.
+    assert max(demos["event_pixels_over_30_grey_levels"]["64_px"]["cam_close"]) < 20
+    assert (tmp_path / "03_event_ft.png").stat().st_size > 0
+
+
 @pytest.mark.notebook
 def test_01_gravity_compensation_smoke(tmp_path):
     run_notebook(NOTEBOOKS[0], "smoke", tmp_path, parameters={"solutions": True})
@@ -132,6 +170,7 @@ def chapters_dir(tmp_path_factory):
 
 
 @pytest.mark.notebook
+@pytest.mark.xdist_group("chapters_06_08")
 def test_06_training_smoke(chapters_dir):
     run_notebook(NOTEBOOKS[5], "smoke", chapters_dir, parameters={"solutions": True})
     results = json.loads((chapters_dir / "06_training.json").read_text())
@@ -152,6 +191,7 @@ def test_06_training_smoke(chapters_dir):
 
 
 @pytest.mark.notebook
+@pytest.mark.xdist_group("chapters_06_08")
 def test_07_ablations_smoke(chapters_dir):
     run_notebook(NOTEBOOKS[6], "smoke", chapters_dir, parameters={"solutions": True})
     results = json.loads((chapters_dir / "07_ablations.json").read_text())
@@ -166,6 +206,7 @@ def test_07_ablations_smoke(chapters_dir):
 
 
 @pytest.mark.notebook
+@pytest.mark.xdist_group("chapters_06_08")
 def test_08_mujoco_evaluation_smoke(chapters_dir):
     run_notebook(NOTEBOOKS[7], "smoke", chapters_dir, parameters={"solutions": True})
     results = json.loads((chapters_dir / "08_mujoco_evaluation.json").read_text())
@@ -196,40 +237,3 @@ def test_08_mujoco_evaluation_smoke(chapters_dir):
     # The whole grid's tables: smoke has no shipped results, so this machine's, over the task it ran.
     assert results["grid_tables_source"].startswith("this machine's grid")
     assert (chapters_dir / "08_grid.png").stat().st_size > 0
-
-
-@pytest.mark.notebook
-def test_chapters_03_to_08_run_on_another_task(tmp_path):
-    """The task parameter: every task chapter runs on box flipping, into its own stores; its
-    chapter 03 sets its slow force spectrum beside a transient task's (the LAN plug's)."""
-    for path in NOTEBOOKS[2:]:
-        run_notebook(path, "smoke", tmp_path, task="box_flipping")
-    demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
-    assert demos["task"] == "box_flipping" and demos["event"] == "tip"
-    assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
-    spectra = demos["force_spectra"]
-    assert spectra["box_flipping"]["power_below_5hz"] > 0.9
-    assert spectra["box_flipping"]["event_power_above_5hz_over_noise"] < 3.0
-    assert spectra["lan_plug_insertion"]["event_power_above_5hz_over_noise"] > 30.0
-    assert (tmp_path / "03_force_spectra.png").stat().st_size > 0
-    store = RecordingStore.open(tmp_path / "grid" / "box_flipping" / "train.zarr")
-    assert {store.meta(i)["task"] for i in range(len(store))} == {"box_flipping"}
-    evaluation = json.loads((tmp_path / "08_mujoco_evaluation.json").read_text())
-    assert evaluation["task"] == "box_flipping" and evaluation["table_1"]["expert (privileged)"]["success_rate"] == 1.0
-
-
-@pytest.mark.notebook
-@pytest.mark.parametrize("task", ["battery_insertion", "battery_disassembly"])
-def test_demonstrations_chapter_runs_on_the_transient_tasks(tmp_path, task):
-    """Chapter 03 (where the task shows: its event, its limits) on two more transient tasks: a
-    moment's event (the battery's click) and a pull's with two limits (the clip's pop; the lid's
-    pop is the same path, a pull with one limit). Chapters 04-08 read only the stores and are run
-    on another task above."""
-    run_notebook(NOTEBOOKS[2], "smoke", tmp_path, task=task)
-    demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
-    assert demos["task"] == task and demos["event"] in ("pop", "click")
-    assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
-    # The pops (0.2 mm, 0.6 mm) and the click (0.05 deg) are all but invisible to the wrist cameras.
-    assert max(demos["event_pixels_over_30_grey_levels"]["64_px"]["cam_close"]) < 20
-    assert (tmp_path / "03_event_ft.png").stat().st_size > 0
-
