@@ -3,8 +3,8 @@ record demonstrations (``collect``), process them into a training store (``proce
 policy (``train``), search a task's blind scripts
 (``search-blind``), evaluate a policy, a blind script or the expert in simulation
 (``evaluate``), export a store as a LeRobot dataset (``export-lerobot``), run the paper's
-experiments (``grid``), render the executed notebooks as HTML (``book``), print the device's
-marker sheets (``markers``)."""
+experiments (``grid``), compare executors on development seeds (``study``), render the executed
+notebooks as HTML (``book``), print the device's marker sheets (``markers``)."""
 
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="manipforce-lite", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     for add in (_add_reproduce, _add_book, _add_markers, _add_collect, _add_process, _add_train,
-                _add_export_lerobot, _add_evaluate, _add_search_blind, _add_grid):
+                _add_export_lerobot, _add_evaluate, _add_search_blind, _add_grid, _add_study):
         add(commands)
     args = parser.parse_args(argv)
     from .protocol import ProtocolError
@@ -232,6 +232,44 @@ def _add_grid(commands) -> None:
     gr.add_argument("--register", action="store_true", help="write the profile's protocol.json into the results "
                                                            "folder (commit it before the report trials run); run nothing")
     gr.set_defaults(run=_grid)
+
+
+def _add_study(commands) -> None:
+    st = commands.add_parser("study", help="run a grid's trained policies under several executors on development "
+                                           "seeds (resumable) and print one table: successes, time per trial, "
+                                           "McNemar against the first executor")
+    st.add_argument("--profile", default="full", choices=sorted(PROFILES), help="the grid whose policies run")
+    st.add_argument("--root", default=None, help="the grid's folder (default: runs/study/<profile>/)")
+    st.add_argument("--out", default=None, help="where the trials go (default: runs/study/<profile>_executors/)")
+    st.add_argument("--tasks", default=None, help="comma-separated (default: the profile's)")
+    st.add_argument("--methods", default="fmt_seed0,rgb_only_seed0", help="comma-separated trained policies")
+    st.add_argument("--executors", default=",".join(("replan_8", "replan_4", "replan_2", "replan_1", "ensemble",
+                                                     "official", "vote")),
+                    help="comma-separated: replan_<k>, ensemble, official, vote; the first is the baseline")
+    st.add_argument("--seeds", type=_at_least(1), default=40, help="development seeds from 52000")
+    st.add_argument("--train", action="store_true", help="first train the policies the grid lacks (its train cells)")
+    st.add_argument("--table", action="store_true", help="print the table of what has run; run nothing")
+    st.set_defaults(run=_study)
+
+
+def _study(args) -> None:
+    from .config import DEVELOPMENT_SEEDS, get_profile, repo_root
+    from .grid import Grid, GridSpec
+    from .study import executor_options, executor_table, run_executor_study
+
+    spec = GridSpec.from_profile(get_profile(args.profile))
+    root = Path(args.root) if args.root else repo_root() / "runs" / "study" / args.profile
+    out = Path(args.out) if args.out else repo_root() / "runs" / "study" / f"{args.profile}_executors"
+    tasks = args.tasks.split(",") if args.tasks else list(spec.tasks)
+    methods, names = args.methods.split(","), args.executors.split(",")
+    if not args.table:
+        grid = Grid(spec, root)
+        if args.train:
+            grid.run(only=[f"{task}/train/{method}" for task in tasks for method in methods])
+        run_executor_study(grid, tasks, methods, lambda task: executor_options(task, spec.max_duration_s, names),
+                           DEVELOPMENT_SEEDS.seeds(args.seeds, offset=2000), out, progress=True)
+    table = executor_table(out, baseline=names[0])
+    print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}") if len(table) else f"{out}: nothing has run")
 
 
 def _reproduce(args) -> None:

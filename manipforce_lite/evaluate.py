@@ -163,14 +163,19 @@ def _task(task):
     return get_task(task) if isinstance(task, str) else task
 
 
-def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, progress: bool = False):
+def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, timing: bool = False,
+                    progress: bool = False):
     """Run ``policy`` on ``task`` (a name, or a task object with its own config) for each seed (development or report seeds, never a
     demonstration's); returns a pandas DataFrame, one row per trial (columns: module docstring).
 
     ``ft_donors``: episodes (windowing.EpisodeArrays) whose F/T is shown to the policy instead of
     its own, trial k taking donor k modulo their number, for ``spec.ft_source == "other_trial"``.
     Each trial seeds torch's RNG (the diffusion noise) with its seed, so a trial can be rerun
-    alone (for a video) and gives the same result."""
+    alone (for a video) and gives the same result. ``timing`` adds each trial's cost, which
+    varies from machine to machine: ``policy_calls``, ``inference_s`` (wall-clock seconds in
+    them) and ``wall_s`` (the whole trial's)."""
+    import time
+
     import pandas as pd
     import torch
     from tqdm.auto import tqdm
@@ -190,10 +195,13 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, pro
             donor = ft_donors[k % len(ft_donors)] if spec.ft_source == "other_trial" else None
             if hasattr(policy, "reset"):
                 policy.reset()
+            started = time.perf_counter()
             r = rollout(policy, collector.task, int(seed), tool, spec, collector=collector, ft_donor=donor)
+            cost = {"policy_calls": r.policy_calls, "inference_s": r.inference_s,
+                    "wall_s": time.perf_counter() - started} if timing else {}
             rows.append({**_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,
                                 mean_force_n=r.mean_force_n, peak_force_n=r.peak_force_n, duration_s=r.duration_s,
-                                released_s=r.released_s), "event_observed": r.event_observed})
+                                released_s=r.released_s), "event_observed": r.event_observed, **cost})
     return pd.DataFrame(rows)
 
 

@@ -624,7 +624,9 @@ class Grid:
 
         return RecordingStore.open(self.stores(task)[1])
 
-    def _tool(self, task: str):
+    def tool(self, task: str):
+        """The tool identified in ``task``'s demonstrations (a ToolParams), which its policies'
+        F/T is compensated with."""
         from .gravity import ToolParams
 
         return ToolParams.from_dict(self._store(task).meta(0)["tool"])
@@ -654,7 +656,7 @@ class Grid:
 
         b = self.spec.blind
         best, table = search_blind_scripts(cell.task, DEVELOPMENT_SEEDS.seeds(b.n_seeds, offset=1000),
-                                           self._tool(cell.task), n_points=b.n_points, first_seeds=b.first_seeds,
+                                           self.tool(cell.task), n_points=b.n_points, first_seeds=b.first_seeds,
                                            keep=b.keep, max_duration_s=self.spec.max_duration_s, seed=self.spec.seed,
                                            workers=2)
         folder = self.task_dir(cell.task)
@@ -692,7 +694,7 @@ class Grid:
             folder = self.task_dir(cell.task)
             policy = blind_policy(load_blind_script(cell.task, folder / "blind.json")) if cell.method == "blind" \
                 else load_policy(folder / cell.method / "policy").eval()
-            trials = evaluate_policy(policy, cell.task, seeds, self._tool(cell.task), spec, progress=self._progress)
+            trials = evaluate_policy(policy, cell.task, seeds, self.tool(cell.task), spec, progress=self._progress)
         write_bytes_atomic(self.trials_path(cell.task, cell.method), trials.to_csv(index=False).encode())
         s = summarize(trials)
         return f"{s['successes']}/{s['trials']}" + (f", damage {s['damage']}" if s["damage"] else "")

@@ -154,3 +154,30 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys, argv, messa
         main([a.replace("{tmp}", str(tmp_path)) for a in argv])
     assert exit_info.value.code == 2 and message in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]  # nothing created
+
+
+def test_study_runs_a_grids_policy_under_each_executor_and_prints_the_table(tmp_path, capsys):
+    import torch
+
+    from manipforce_lite.model import FMTConfig, FMTPolicy, save_policy
+    from manipforce_lite.windowing import Normalizer
+
+    root, out = tmp_path / "grid", tmp_path / "study"
+    _training_store(root / "gear_assembly" / "train.zarr", n_episodes=1, px=32)
+    torch.manual_seed(0)
+    offset, scale = np.r_[np.zeros(9), 0.05], np.r_[np.full(9, 0.001), 0.01]  # widths 40-60 mm
+    policy = FMTPolicy(FMTConfig(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1, decoder_heads=2,
+                                 num_inference_steps=2), Normalizer(offset, scale, np.zeros(6), np.ones(6)))
+    save_policy(policy, root / "gear_assembly" / "fmt_seed0" / "policy")
+    argv = ["study", "--profile", "smoke", "--root", str(root), "--out", str(out), "--tasks", "gear_assembly",
+            "--methods", "fmt_seed0", "--executors", "replan_8,vote", "--seeds", "1"]
+    assert main(argv) == 0
+    printed = capsys.readouterr().out.splitlines()
+    assert [line.split(":")[0] for line in printed[:2]] == ["gear_assembly fmt_seed0 replan_8", "gear_assembly fmt_seed0 vote"]
+    lines = printed[2:]
+    assert lines[0].split()[:5] == ["task", "method", "executor", "successes", "trials"]
+    assert [line.split()[2] for line in lines[1:]] == ["replan_8", "vote"]
+    assert sorted(p.name for p in (out / "gear_assembly" / "fmt_seed0").iterdir()) == \
+        ["replan_8.csv", "replan_8.json", "vote.csv", "vote.json"]
+    assert main(["study", "--out", str(tmp_path / "empty"), "--table"]) == 0
+    assert "nothing has run" in capsys.readouterr().out

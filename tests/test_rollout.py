@@ -80,7 +80,10 @@ def test_a_random_fmt_policy_runs_and_evaluation_summarizes():
     norm = Normalizer(np.zeros(10), np.full(10, 0.001), np.zeros(6), np.ones(6))
     policy = FMTPolicy(FMTConfig(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1,
                                  decoder_heads=2, num_inference_steps=4), norm).eval()
-    trials = evaluate_policy(policy, "gear_assembly", [50_000, 50_001], TOOL, RolloutSpec(max_duration_s=0.4))
+    trials = evaluate_policy(policy, "gear_assembly", [50_000, 50_001], TOOL, RolloutSpec(max_duration_s=0.4),
+                             timing=True)
+    assert (trials["policy_calls"] == 2).all()  # 12 frames, a chunk every 8
+    assert (trials["wall_s"] > trials["inference_s"]).all() and (trials["inference_s"] > 0).all()
     assert list(trials.columns[:10]) == ["seed", "success", "lenient_success", "damage", "time_to_success_s",
                                          "mean_force_n", "peak_force_n", "duration_s", "released_s", "event_s"]
     assert len(trials) == 2 and not trials["success"].any()
@@ -106,7 +109,8 @@ def test_the_policy_is_called_every_n_action_steps_frames(collector):
     frame_s = np.diff(r.log["t"])
     np.testing.assert_allclose(np.diff(r.log["plan_t"]), 4 * frame_s[0], atol=1e-9)
     assert frame_s[0] == pytest.approx(1 / 30, abs=0.001)  # the physics step rounds the camera period
-    assert len(policy.observations) == len(r.log["plan_t"]) == 8
+    assert len(policy.observations) == len(r.log["plan_t"]) == r.policy_calls == 8
+    assert 0 < r.inference_s < 1.0
     assert r.event_observed is None  # holding still, the gear never drops
 
 
@@ -282,3 +286,50 @@ def test_delta_scales_stretch_each_tcp_axis_of_the_predicted_step(collector):
     z_axis, tilt_axis = np.array([0.0, 0, 1]), np.array([1.0, 0, 0])
     assert rotation_angle(env._scaled(np.zeros(3), rotation_about_axis(z_axis, 0.01))[1]) == pytest.approx(0.03)
     assert rotation_angle(env._scaled(np.zeros(3), rotation_about_axis(tilt_axis, 0.01))[1]) == pytest.approx(0.01)
+
+
+def test_the_gripper_vote_switches_only_when_most_recent_predictions_agree():
+    from manipforce_lite.sim.env import GripperVote, _GripperLatch
+
+    latch = _GripperLatch(GripperVote(), (0.04, 0.07), width_m=0.04)  # closed on the part
+    open_ = 0.04 + 0.95 * 0.03  # 0.95 of the demonstrated range
+    assert [latch.command(w) for w in (open_, open_, open_, 0.04, 0.04)] == [0.04] * 5  # 3 of 5 do not open
+    assert [latch.command(open_) for _ in range(4)] == [0.04, 0.04, 0.04, 0.07]  # the 4th of the last 5 does
+    assert latch.command(0.04) == latch.command(0.04) == 0.07  # 2 below 0.2 do not close it again
+    assert latch.command(0.04) == 0.04  # the 3rd does
+    assert _GripperLatch(GripperVote(), (0.04, 0.07), width_m=0.07).is_open
+    with pytest.raises(ValueError, match="votes must lie in 1..window"):
+        GripperVote(window=3, open_votes=4)
+    with pytest.raises(ValueError, match="close_below < open_at"):
+        GripperVote(close_below=0.9, open_at=0.5)
+
+
+def test_a_voted_gripper_ignores_a_brief_opening_and_follows_a_sustained_one(collector):
+    """Three frames commanding the demonstrated opening release the gear through the jaws' lag
+    alone; under the official vote (4 of the last 5) they do not, and a sustained opening does
+    four frames in. The vote reads the widths a replayed script demonstrates."""
+    from manipforce_lite.sim.env import ManipForceEnv, official_executor
+    from manipforce_lite.sim.rollout import ReplayPolicy, demonstrated_widths
+
+    blip = np.tile(HOLD, (30, 1))
+    blip[5:8, 9] = 0.07
+    policy = ReplayPolicy(blip, config=FMTConfig(image_px=32, use_ft=False))
+    assert demonstrated_widths(policy) == (0.04, 0.07)
+    plain = rollout(policy, collector.task, 9, TOOL, RolloutSpec(max_duration_s=0.8), collector=collector)
+    policy.reset()
+    voted_spec = RolloutSpec(max_duration_s=0.8, **official_executor("gear_assembly"))
+    voted = rollout(policy, collector.task, 9, TOOL, voted_spec, collector=collector)
+    assert plain.released_s is not None and voted.released_s is None
+    assert voted.log["width"].max() < 0.045
+    sustained = np.tile(HOLD, (30, 1))
+    sustained[5:, 9] = 0.07
+    policy = ReplayPolicy(sustained, config=FMTConfig(image_px=32, use_ft=False))
+    voted = rollout(policy, collector.task, 9, TOOL, voted_spec, collector=collector)
+    opened = np.flatnonzero(voted.log["width"] > 0.041)[0]
+    assert opened == 8 and voted.released_s is not None  # the 4th opening prediction (frame 8) switches
+    with pytest.raises(ValueError, match="needs gripper_widths_m"):
+        ManipForceEnv(collector=collector, observes=False, rollout_spec=voted_spec)
+    assert official_executor("open_lid")["gripper_vote"].window == 10
+    assert official_executor("gear_assembly")["position_scale_z"] == 2.0
+    with pytest.raises(ValueError, match="no official executor settings"):
+        official_executor("peg_in_hole")

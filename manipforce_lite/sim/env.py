@@ -41,9 +41,57 @@ from .collect import Collector, RecorderSpec, check_stable
 from .sensors import FTSensorSpec, IMUSpec, OverloadMonitor
 from .tasks import TASKS, Task, get_task
 
-__all__ = ["RolloutSpec", "RolloutResult", "FT_SOURCES", "ManipForceEnv", "ENV_IDS"]
+__all__ = ["GripperVote", "official_executor", "RolloutSpec", "RolloutResult", "FT_SOURCES", "ManipForceEnv", "ENV_IDS"]
 
 FT_SOURCES = ("measured", "zeroed", "shuffled", "other_trial")
+
+
+@dataclass(frozen=True)
+class GripperVote:
+    """The official executor's gripper control: the jaws switch between closed and open only
+    when most of the last predicted widths agree, so a few stray predictions never drop a part.
+
+    Each executed action's width is first normalized to the demonstrated range (0: the narrowest
+    width the demonstrations command, holding; 1: the widest, letting go), as the official data
+    normalizes its gripper to [0, 1]. Closed jaws open once ``open_votes`` of the last ``window``
+    values are at least ``open_at``; open jaws close once ``close_votes`` of them are below
+    ``close_below``. The jaws are then commanded to the demonstrated holding or opening width.
+    The official defaults: a window of 5 (10 for its open lid and battery tasks), 3 votes below
+    0.2 (0.1 in some tasks) to close, 4 at or above 0.9 to open.
+    """
+
+    window: int = 5
+    close_below: float = 0.2
+    close_votes: int = 3
+    open_at: float = 0.9
+    open_votes: int = 4
+
+    def __post_init__(self) -> None:
+        if not (1 <= self.close_votes <= self.window and 1 <= self.open_votes <= self.window):
+            raise ValueError(f"the votes must lie in 1..window ({self.window}), got close {self.close_votes}, "
+                             f"open {self.open_votes}")
+        if not 0 < self.close_below < self.open_at <= 1:
+            raise ValueError(f"need 0 < close_below < open_at <= 1, got {self.close_below}, {self.open_at}")
+
+
+class _GripperLatch:
+    """A :class:`GripperVote` running over one episode: ``command(width_m)`` takes a predicted width
+    and returns the width to command (m). ``widths_m``: (holding, opening) of the demonstrations;
+    ``width_m``: the jaws' width at the start, which sets the first state."""
+
+    def __init__(self, vote: GripperVote, widths_m: tuple[float, float], width_m: float):
+        self.vote, (self.closed_m, self.open_m) = vote, widths_m
+        self.is_open = width_m > (self.closed_m + self.open_m) / 2
+        self._recent: list[float] = []
+
+    def command(self, width_m: float) -> float:
+        v = self.vote
+        self._recent = (self._recent + [(width_m - self.closed_m) / (self.open_m - self.closed_m)])[-v.window:]
+        if self.is_open and sum(u < v.close_below for u in self._recent) >= v.close_votes:
+            self.is_open = False
+        elif not self.is_open and sum(u >= v.open_at for u in self._recent) >= v.open_votes:
+            self.is_open = True
+        return self.open_m if self.is_open else self.closed_m
 
 
 @dataclass(frozen=True)
@@ -61,7 +109,11 @@ class RolloutSpec:
         position_scale_xy, position_scale_z, rotation_scale_xy, rotation_scale_z: each predicted
             delta is scaled before it is accumulated, per TCP axis: its translation's x and y, and
             z; its rotation vector's x and y, and z (the official executor's per-task
-            ``position_xy_scale`` ... ``rotation_z_scale``, e.g. 2 for its gear; 1: as predicted).
+            ``position_xy_scale`` ... ``rotation_z_scale``, e.g. 2 for its gear; 1: as predicted;
+            :func:`official_delta_scales` gives them per task).
+        gripper_vote: None (the jaws follow each predicted width), or the official executor's vote
+            (:class:`GripperVote`) over the last predicted widths, normalized to the policy's
+            demonstrated widths (the environment's ``gripper_widths_m``).
         max_duration_s: episode time limit.
         release_width_m: a commanded opening above this releases a grasped object; None: the
             task's ``release_width_m`` (half way from the part's holding width to the opening
@@ -95,6 +147,7 @@ class RolloutSpec:
     position_scale_z: float = 1.0
     rotation_scale_xy: float = 1.0
     rotation_scale_z: float = 1.0
+    gripper_vote: GripperVote | None = None
     max_duration_s: float = 15.0
     release_width_m: float | None = None
     gripper_time_constant_s: float = 0.1
@@ -120,6 +173,31 @@ class RolloutSpec:
             raise ValueError(f"ensemble_decay must be >= 0 or None, got {self.ensemble_decay}")
 
 
+# The official executor per task (eval_config/*.yaml of gist-ailab/ManipForce): delta scales
+# (position xy, position z, rotation xy, rotation z) and the gripper vote's window. Every config votes
+# 3 below 0.2 to close and 4 at or above 0.9 to open.
+_OFFICIAL_EXECUTOR = {
+    "gear_assembly": ((2.0, 2.0, 2.0, 2.0), 5),          # gear_insertion.yaml
+    "lan_plug_insertion": ((3.0, 3.0, 0.5, 0.5), 5),     # lan_insertion.yaml
+    "open_lid": ((2.0, 3.0, 2.0, 0.5), 10),              # icra/open_lid.yaml
+    "battery_insertion": ((1.0, 1.0, 1.0, 1.0), 5),      # battery_assemb.yaml: poses relative to the start, unscaled
+    # jetson_flipping.yaml scales its robot's x by 0.6 and y by 0, axes the kit's TCP frame does not share;
+    # its commented-out xy setting, 0.6, stands in for both.
+    "box_flipping": ((0.6, 0.6, 0.6, 0.1), 5),
+    "battery_disassembly": ((3.5, 3.5, 3.5, 0.1), 10),   # battery_tool.yaml
+}
+
+
+def official_executor(task: str) -> dict:
+    """The :class:`RolloutSpec` fields the official executor sets for ``task``: its per-task delta
+    scales and its gripper vote (``RolloutSpec(**official_executor("open_lid"))``)."""
+    if task not in _OFFICIAL_EXECUTOR:
+        raise ValueError(f"no official executor settings for {task!r}; tasks: {sorted(_OFFICIAL_EXECUTOR)}")
+    (xy, z, rxy, rz), window = _OFFICIAL_EXECUTOR[task]
+    return {"position_scale_xy": xy, "position_scale_z": z, "rotation_scale_xy": rxy, "rotation_scale_z": rz,
+            "gripper_vote": GripperVote(window=window)}
+
+
 @dataclass
 class RolloutResult:
     """One execution: strict success (the task's :meth:`success`), time to it (s, or None),
@@ -129,7 +207,9 @@ class RolloutResult:
     window the policy was shown (``event_observed``; None without an event or for a policy that
     observes no F/T) and the log: per frame ``t``, ``target_tcp`` and ``tcp`` positions (m,
     world), ``width`` (m); per observation shown ``plan_t`` (s); per F/T sample ``ft_t`` and the
-    compensated ``contact_wrench`` (N, Nm, sensor frame)."""
+    compensated ``contact_wrench`` (N, Nm, sensor frame). ``policy_calls`` and ``inference_s``:
+    how often the policy was asked and the wall-clock seconds its calls took
+    (:func:`~manipforce_lite.sim.rollout.rollout` counts them)."""
 
     success: bool
     time_to_success_s: float | None
@@ -141,6 +221,8 @@ class RolloutResult:
     events: dict = field(default_factory=dict)
     log: dict = field(default_factory=dict)
     event_observed: bool | None = None
+    policy_calls: int = 0
+    inference_s: float = 0.0
 
 
 # One action step's bounds for the action space: a frame's TCP-frame step (m), rotation_6d, the
@@ -163,6 +245,9 @@ class ManipForceEnv(gym.Env):
         collector: a compiled scene to reuse (its recorder sets the image size); the
             environment then leaves it open on :meth:`close`.
         ft_donor: another trial's compensated F/T, for ``rollout_spec.ft_source == "other_trial"``.
+        gripper_widths_m: (holding, opening) widths the demonstrations command (m), which
+            ``rollout_spec.gripper_vote`` normalizes by and commands; needed with a vote. Equal
+            widths (demonstrations that never move the jaws) leave the predicted width as it is.
         on_frame: called as ``on_frame(t, frames, collector)`` after each action is applied.
         render_mode: ``"rgb_array"``: :meth:`render` returns the wide wrist camera's last frame.
     """
@@ -172,12 +257,20 @@ class ManipForceEnv(gym.Env):
     def __init__(self, task: str | Task = "gear_assembly", *, observation: FMTConfig | None = None,
                  tool: ToolParams | None = None, rollout_spec: RolloutSpec = RolloutSpec(), observes: bool = True,
                  collector: Collector | None = None, ft_donor: EpisodeArrays | None = None,
-                 on_frame: Callable | None = None, render_mode: str | None = None):
+                 gripper_widths_m: tuple[float, float] | None = None, on_frame: Callable | None = None,
+                 render_mode: str | None = None):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         spec = rollout_spec
         if spec.ft_source == "other_trial" and ft_donor is None:
             raise ValueError("ft_source 'other_trial' needs an ft_donor (another trial's F/T)")
+        if spec.gripper_vote is not None:
+            if gripper_widths_m is None:
+                raise ValueError("a gripper vote needs gripper_widths_m, the demonstrations' (holding, opening) widths")
+            if not 0 <= gripper_widths_m[0] <= gripper_widths_m[1]:
+                raise ValueError(f"gripper_widths_m must be (holding, opening) with 0 <= holding <= opening, "
+                                 f"got {gripper_widths_m}")
+        self.gripper_widths_m = gripper_widths_m
         self.config = observation if observation is not None else FMTConfig()
         self.rollout_spec, self.observes, self.ft_donor, self.on_frame = spec, observes, ft_donor, on_frame
         self.render_mode = render_mode
@@ -252,6 +345,10 @@ class ManipForceEnv(gym.Env):
         self._observed_t: list[float] = []
         self._success_t = self._released_t = self._decided_t = None
         self._width = device.gripper_width()
+        vote, widths = self.rollout_spec.gripper_vote, self.gripper_widths_m
+        # Demonstrations that never move the jaws leave nothing to vote on.
+        self._latch = _GripperLatch(vote, widths, self._width) if vote is not None and widths[1] - widths[0] > 1e-4 \
+            else None
         self._sensor = OverloadMonitor(self.collector.hardware.ft_sensor)
         self._step = 0
         self._done = False
@@ -300,8 +397,11 @@ class ManipForceEnv(gym.Env):
             target[:3, 3] -= offset * (1 - spec.max_target_offset_m / distance)
         target[:3, :3] = _limit_rotation(device.tcp_pose()[:3, :3], target[:3, :3], spec.max_target_rotation_rad)
         self._target_tcp = target
+        width = float(np.clip(action[9], 0.0, _MAX_WIDTH_M))
+        if self._latch is not None:
+            width = self._latch.command(width)
         # The gripper follows its command with a first-order lag (a real gripper's bandwidth).
-        self._width += self._gripper_gain * (float(np.clip(action[9], 0.0, 0.08)) - self._width)
+        self._width += self._gripper_gain * (width - self._width)
         device.set_target(target @ self._T_tcp_ft)
         device.set_gripper_width(self._width)
         if self._width > self._release_width_m and getattr(task, "grasped", False):

@@ -18,6 +18,8 @@ computed from (zero latency in simulated time). A real robot acts one inference 
 
 from __future__ import annotations
 
+import dataclasses
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -30,7 +32,8 @@ from .collect import Collector, RecorderSpec
 from .env import FT_SOURCES, ManipForceEnv, RolloutResult, RolloutSpec
 from .tasks import Task
 
-__all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "ActionSchedule", "FT_SOURCES", "rollout"]
+__all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "ActionSchedule", "FT_SOURCES", "demonstrated_widths",
+           "rollout"]
 
 
 class ReplayPolicy:
@@ -103,6 +106,18 @@ class ActionSchedule:
         return np.tensordot(weights / weights.sum(), np.stack(rows), axes=1)
 
 
+def demonstrated_widths(policy) -> tuple[float, float] | None:
+    """(holding, opening) gripper widths (m) a policy was shown: an FMTPolicy's, the range its
+    normalizer maps to [-1, 1] (the narrowest and widest demonstrated commands); a replayed
+    script's, its own narrowest and widest; None for anything else."""
+    if hasattr(policy, "action_offset") and hasattr(policy, "action_scale"):
+        offset, scale = float(policy.action_offset[9]), float(policy.action_scale[9])
+        return offset - scale, offset + scale
+    if isinstance(policy, ReplayPolicy):
+        return float(policy.actions[:, 9].min()), float(policy.actions[:, 9].max())
+    return None
+
+
 def rollout(policy, task: Task, seed: int, tool: ToolParams, spec: RolloutSpec = RolloutSpec(), *,
             wrist_px: int | None = None, collector: Collector | None = None,
             on_frame: Callable | None = None, ft_donor: EpisodeArrays | None = None) -> RolloutResult:
@@ -111,7 +126,8 @@ def rollout(policy, task: Task, seed: int, tool: ToolParams, spec: RolloutSpec =
     chunk of H actions per call, its first ``spec.n_action_steps`` executed one per frame, then
     the next call on the window ending at that frame. ``collector`` reuses a scene (its
     recorder sets the wrist image size); ``ft_donor``: another trial's compensated F/T, for
-    ``spec.ft_source == "other_trial"``."""
+    ``spec.ft_source == "other_trial"``. A ``spec.gripper_vote`` votes on the policy's
+    :func:`demonstrated_widths`."""
     config = policy.config
     if spec.ft_source == "other_trial" and ft_donor is None:
         raise ValueError("ft_source 'other_trial' needs an ft_donor (another trial's F/T)")
@@ -123,16 +139,20 @@ def rollout(policy, task: Task, seed: int, tool: ToolParams, spec: RolloutSpec =
         raise ValueError("a policy that observes needs a collector with a recorder (its wrist cameras)")
     try:
         env = ManipForceEnv(collector=collector, observation=config, tool=tool, rollout_spec=spec, observes=observes,
-                            ft_donor=ft_donor, on_frame=on_frame)
+                            ft_donor=ft_donor, gripper_widths_m=demonstrated_widths(policy) if spec.gripper_vote else None,
+                            on_frame=on_frame)
         if spec.n_action_steps > config.horizon:
             raise ValueError(f"n_action_steps {spec.n_action_steps} is more than the policy's horizon {config.horizon}")
         env.begin(seed)
-        schedule, frame = ActionSchedule(spec.ensemble_decay), 0
+        schedule, frame, calls, inference_s = ActionSchedule(spec.ensemble_decay), 0, 0, 0.0
         while True:
             if frame % spec.n_action_steps == 0:
-                schedule.add(frame, _chunk(policy, env.observation() if observes else {}))
+                obs = env.observation() if observes else {}
+                started = time.perf_counter()
+                schedule.add(frame, _chunk(policy, obs))
+                calls, inference_s = calls + 1, inference_s + time.perf_counter() - started
             if env.act(schedule.action(frame)) or not env.advance():
-                return env.result()
+                return dataclasses.replace(env.result(), policy_calls=calls, inference_s=inference_s)
             frame += 1
     finally:
         if own:

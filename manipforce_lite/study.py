@@ -1,0 +1,136 @@
+"""Development-seed studies of the recipe: the same trained policies run under several executors.
+
+A study never touches report seeds: it is how a recipe is chosen before a protocol is
+registered (``manipforce_lite.protocol``). The policies are a grid's (:class:`~manipforce_lite.
+grid.Grid` trains them deterministically: ``Grid.run(only=[...train cells])`` on a machine
+that lacks them), each executor a :class:`~manipforce_lite.sim.rollout.RolloutSpec`. Every
+(task, policy, executor) runs on the same development seeds, so executors compare paired,
+and its trials go to ``out_dir/<task>/<policy>/<executor>.csv`` beside the spec they ran
+under (``.json``): a rerun skips what has run under the same spec, so a study resumes where
+it stopped and reruns what changed.
+
+>>> options = executor_options("gear_assembly", max_duration_s=15.0)            # doctest: +SKIP
+>>> run_executor_study(grid, ["gear_assembly"], ["fmt_seed0"], options,
+...                    DEVELOPMENT_SEEDS.seeds(40, offset=2000), "runs/study/executor")  # doctest: +SKIP
+>>> executor_table("runs/study/executor", baseline="replan_8")                   # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from .config import DEVELOPMENT_SEEDS
+from .files import write_bytes_atomic, write_json_atomic
+from .sim.env import RolloutSpec, official_executor
+
+__all__ = ["EXECUTOR_OPTIONS", "executor_options", "spec_json", "run_executor_study", "executor_table"]
+
+# The executors of issue "FMT learns all six tasks", deliverable 1, by name: replanning every k frames
+# with the latest chunk, ACT's temporal ensembling (a chunk every frame, weights exp(-0.01 k)), and the
+# official executor's per-task delta scales and gripper vote, together and the vote alone.
+EXECUTOR_OPTIONS = ("replan_8", "replan_4", "replan_2", "replan_1", "ensemble", "official", "vote")
+
+
+def executor_options(task: str, max_duration_s: float, names: Sequence[str] = EXECUTOR_OPTIONS) -> dict[str, RolloutSpec]:
+    """The named executors (:data:`EXECUTOR_OPTIONS`) of ``task``, each a RolloutSpec with the
+    time limit ``max_duration_s``; ``replan_8`` is the kit's executor so far."""
+    base = RolloutSpec(max_duration_s=max_duration_s)
+    official = official_executor(task)
+    made = {"ensemble": dataclasses.replace(base, n_action_steps=1, ensemble_decay=0.01),
+            "official": dataclasses.replace(base, **official),
+            "vote": dataclasses.replace(base, gripper_vote=official["gripper_vote"])}
+    out = {}
+    for name in names:
+        if name.startswith("replan_") and name[7:].isdigit():
+            out[name] = dataclasses.replace(base, n_action_steps=int(name[7:]))
+        elif name in made:
+            out[name] = made[name]
+        else:
+            raise ValueError(f"unknown executor {name!r}; choose among {EXECUTOR_OPTIONS} (replan_k for any k)")
+    return out
+
+
+def spec_json(spec: RolloutSpec) -> dict:
+    """A RolloutSpec as plain JSON values (nested dataclasses as dicts, tuples as lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(spec)))
+
+
+def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], options: dict[str, RolloutSpec] | Callable,
+                       seeds: Sequence[int], out_dir: str | Path, log: Callable[[str], None] = print,
+                       progress: bool = False) -> list[Path]:
+    """Run each trained policy ``methods`` (``<variant>_seed<k>``, the grid's train cells) of each
+    task under each executor on ``seeds`` (development seeds only: ValueError otherwise), with
+    :func:`~manipforce_lite.evaluate.evaluate_policy`'s timing columns. ``options``: a dict of
+    named specs, or a function of the task giving one (:func:`executor_options`). Returns the
+    trials files written or found; a policy the grid has not trained is an error naming its
+    train cell."""
+    from .evaluate import evaluate_policy
+    from .model import load_policy
+
+    outside = [s for s in seeds if s not in DEVELOPMENT_SEEDS]
+    if outside:
+        raise ValueError(f"a study runs on development seeds only ({DEVELOPMENT_SEEDS}); got {outside[:5]}")
+    out_dir, written = Path(out_dir), []
+    for task in tasks:
+        specs = options(task) if callable(options) else options
+        for method in methods:
+            folder = grid.task_dir(task) / method / "policy"
+            if not (folder / "config.json").exists():
+                raise FileNotFoundError(f"{folder}: no trained policy; train it first: "
+                                        f"Grid.run(only=['{task}/train/{method}'])")
+            policy = None
+            for name, spec in specs.items():
+                path = out_dir / task / method / f"{name}.csv"
+                about = {"task": task, "method": method, "executor": name, "seeds": [int(s) for s in seeds],
+                         "spec": spec_json(spec), "policy": str(folder)}
+                info = path.with_suffix(".json")
+                if path.exists() and info.exists() and {k: v for k, v in json.loads(info.read_text()).items()
+                                                        if k != "seconds"} == about:
+                    written.append(path)
+                    continue
+                policy = policy or load_policy(folder).eval()
+                trials = evaluate_policy(policy, task, seeds, grid.tool(task), spec, timing=True, progress=progress)
+                write_bytes_atomic(path, trials.to_csv(index=False).encode())
+                write_json_atomic(info, {**about, "seconds": float(trials["wall_s"].sum())})
+                log(f"{task} {method} {name}: {int(trials['success'].sum())}/{len(trials)}, "
+                    f"{trials['wall_s'].mean():.1f} s per trial")
+                written.append(path)
+    return written
+
+
+def executor_table(out_dir: str | Path, baseline: str = "replan_8"):
+    """One row per (task, method, executor) of a study's trials (pandas DataFrame): successes,
+    rate and Wilson 95 % interval, damage counts, per-trial seconds (wall clock, of them in the
+    policy's calls) and policy calls, and the exact McNemar test against ``baseline`` on the
+    same seeds (``difference_vs_baseline``, ``p_vs_baseline``; empty where it has not run)."""
+    import pandas as pd
+
+    from .evaluate import paired_contrast, summarize
+
+    rows, out_dir = [], Path(out_dir)
+    for path in sorted(out_dir.glob("*/*/*.csv")):
+        task, method, name = path.parent.parent.name, path.parent.name, path.stem
+        trials = pd.read_csv(path)
+        s = summarize(trials)
+        row = {"task": task, "method": method, "executor": name, "successes": s["successes"], "trials": s["trials"],
+               "success_rate": s["success_rate"], "ci95_low": s["ci95_low"], "ci95_high": s["ci95_high"],
+               "damage": "; ".join(f"{k} {v}" for k, v in sorted(s["damage"].items())),
+               "wall_s_per_trial": float(trials["wall_s"].mean()),
+               "inference_s_per_trial": float(trials["inference_s"].mean()),
+               "policy_calls_per_trial": float(trials["policy_calls"].mean()),
+               "difference_vs_baseline": None, "p_vs_baseline": None}
+        reference = path.with_name(f"{baseline}.csv")
+        if name != baseline and reference.exists():
+            contrast = paired_contrast(trials, pd.read_csv(reference))
+            row["difference_vs_baseline"] = contrast["rate_a"] - contrast["rate_b"]
+            row["p_vs_baseline"] = contrast["p_value"]
+        rows.append(row)
+    order = {name: k for k, name in enumerate(EXECUTOR_OPTIONS)}
+    table = pd.DataFrame(rows)
+    if len(table):
+        table = table.sort_values(["task", "method", "executor"], key=lambda c: c.map(order).fillna(99)
+                                  if c.name == "executor" else c, kind="stable").reset_index(drop=True)
+    return table

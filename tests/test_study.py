@@ -1,0 +1,87 @@
+import dataclasses
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from manipforce_lite.config import DEVELOPMENT_SEEDS
+from manipforce_lite.gravity import ToolParams
+from manipforce_lite.model import FMTConfig, FMTPolicy, save_policy
+from manipforce_lite.sim.env import GripperVote
+from manipforce_lite.study import EXECUTOR_OPTIONS, executor_options, executor_table, run_executor_study
+from manipforce_lite.windowing import Normalizer
+
+SEEDS = DEVELOPMENT_SEEDS.seeds(2, offset=2000)
+
+
+class TrainedGrid:
+    """What a study reads of a grid: its policies' folders and each task's identified tool."""
+
+    def __init__(self, root):
+        self.root = root
+
+    def task_dir(self, task):
+        return self.root / task
+
+    def tool(self, task):
+        return ToolParams(0.7, np.array([0.01, 0.01, 0.03]))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A grid whose gear FMT is a small policy of random weights."""
+    grid = TrainedGrid(tmp_path_factory.mktemp("study_grid"))
+    torch.manual_seed(0)
+    norm = Normalizer(np.zeros(10), np.full(10, 0.001), np.zeros(6), np.ones(6))
+    policy = FMTPolicy(FMTConfig(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1,
+                                 decoder_heads=2, num_inference_steps=2), norm)
+    save_policy(policy, grid.task_dir("gear_assembly") / "fmt_seed0" / "policy")
+    return grid
+
+
+def test_executor_options_name_the_issue_executors():
+    options = executor_options("open_lid", max_duration_s=3.0)
+    assert tuple(options) == EXECUTOR_OPTIONS
+    assert [options[f"replan_{k}"].n_action_steps for k in (8, 4, 2, 1)] == [8, 4, 2, 1]
+    assert (options["ensemble"].n_action_steps, options["ensemble"].ensemble_decay) == (1, 0.01)
+    assert options["official"].position_scale_z == 3.0 and options["official"].gripper_vote == GripperVote(window=10)
+    assert options["vote"].position_scale_z == 1.0 and options["vote"].gripper_vote.window == 10
+    assert all(spec.max_duration_s == 3.0 for spec in options.values())
+    assert executor_options("gear_assembly", 1.0, ["replan_3"])["replan_3"].n_action_steps == 3
+    with pytest.raises(ValueError, match="unknown executor"):
+        executor_options("gear_assembly", 1.0, ["fastest"])
+
+
+def test_a_study_runs_each_executor_once_and_tabulates_it_against_the_baseline(trained, tmp_path):
+    grid, out, lines = trained, tmp_path / "study", []
+    options = executor_options("gear_assembly", 0.2, ["replan_8", "replan_2"])
+    files = run_executor_study(grid, ["gear_assembly"], ["fmt_seed0"], options, SEEDS, out, log=lines.append)
+    assert [f.relative_to(out).as_posix() for f in files] == ["gear_assembly/fmt_seed0/replan_8.csv",
+                                                              "gear_assembly/fmt_seed0/replan_2.csv"]
+    assert len(lines) == 2
+    trials = pd.read_csv(files[1])
+    assert list(trials["seed"]) == SEEDS
+    assert (trials["policy_calls"] == 4).all()  # 7 frames (0.2 s of 33-step frames), a chunk every 2
+    about = json.loads(files[1].with_suffix(".json").read_text())
+    assert about["spec"]["n_action_steps"] == 2 and about["seeds"] == SEEDS
+    # A rerun finds everything done; a changed executor reruns that one only.
+    run_executor_study(grid, ["gear_assembly"], ["fmt_seed0"], options, SEEDS, out, log=lines.append)
+    assert len(lines) == 2
+    options["replan_2"] = dataclasses.replace(options["replan_2"], max_duration_s=0.1)
+    run_executor_study(grid, ["gear_assembly"], ["fmt_seed0"], options, SEEDS, out, log=lines.append)
+    assert len(lines) == 3 and "replan_2" in lines[-1]
+    table = executor_table(out)
+    assert list(table["executor"]) == ["replan_8", "replan_2"]
+    base, other = table.iloc[0], table.iloc[1]
+    assert pd.isna(base["p_vs_baseline"]) and other["p_vs_baseline"] == 1.0  # no discordant pairs: nothing succeeds
+    assert other["trials"] == 2 and other["policy_calls_per_trial"] == 2 and other["wall_s_per_trial"] > 0
+
+
+def test_a_study_refuses_report_seeds_and_names_an_untrained_policy(trained, tmp_path):
+    options = executor_options("gear_assembly", 0.2, ["replan_8"])
+    with pytest.raises(ValueError, match="development seeds only"):
+        run_executor_study(trained, ["gear_assembly"], ["fmt_seed0"], options, [901_000], tmp_path)
+    with pytest.raises(FileNotFoundError, match="gear_assembly/train/rgb_only_seed0"):
+        run_executor_study(trained, ["gear_assembly"], ["rgb_only_seed0"], options, SEEDS, tmp_path)
