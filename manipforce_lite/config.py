@@ -117,15 +117,29 @@ class DemoSizes:
         n_demos: demonstrations recorded per task (the paper: about 100).
         n_success_seeds: seeds the expert runs on, unrecorded, for its success rate.
         wrist_px: wrist image size, and the lite model's input (quick and full: 64; the paper: 256).
+        dart_amplitude_m, dart_amplitude_deg, dart_fraction: noise injected into the demonstrator's
+            executed target while it records, so demonstrations show recovery (DART): the RMS size of
+            each perturbation's translation (m) and rotation (deg), and the fraction of the time
+            perturbed (:class:`~manipforce_lite.sim.collect.TargetNoise`; zero: none).
     """
 
     n_demos: int
     n_success_seeds: int
     wrist_px: int
+    dart_amplitude_m: float = 0.0
+    dart_amplitude_deg: float = 0.0
+    dart_fraction: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.n_demos < 1 or self.n_success_seeds < 1 or self.wrist_px < 16:
+        if self.n_demos < 1 or self.n_success_seeds < 1 or self.wrist_px < 16 or self.dart_amplitude_m < 0 \
+                or self.dart_amplitude_deg < 0 or not 0 <= self.dart_fraction <= 1:
             raise ValueError(f"invalid demonstration sizes: {self}")
+
+    def target_noise(self):
+        """The DART noise of these sizes, a :class:`~manipforce_lite.sim.collect.TargetNoise`."""
+        from .sim.collect import TargetNoise
+
+        return TargetNoise(self.dart_amplitude_m, self.dart_amplitude_deg, self.dart_fraction)
 
 
 @dataclass(frozen=True)

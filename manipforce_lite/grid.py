@@ -60,6 +60,7 @@ from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS, RETIRED_SEEDS
 from .files import write_bytes_atomic, write_json_atomic
 from .hardware import FT_NATIVE_RATE_HZ
 from .provenance import git_state, machine, provenance
+from .sim.collect import TargetNoise
 from .train import TrainSpec
 
 __all__ = ["BlindSearchSizes", "GridSpec", "Cell", "Grid", "RATE_VARIANTS_HZ"]
@@ -93,7 +94,8 @@ class GridSpec:
         n_variant_training_seeds: the ablations, the rates and ``rgb_proprio`` likewise, from
             ``seed`` .. ``seed + n - 1`` (at most ``n_training_seeds``: each is paired with FMT's
             policy of the same training seed).
-        n_demos: demonstrations recorded per task (seeds 0 ..), at ``wrist_px``.
+        n_demos: demonstrations recorded per task (seeds 0 ..), at ``wrist_px``, the executed target
+            perturbed by ``demo_noise`` (DART; none by default).
         encoder: the task's one end-to-end RGB-only run (seed ``seed``), whose image encoder every
             policy of the task keeps frozen.
         head: every policy (RGB-only included), on the frozen encoder's cached features, with
@@ -116,6 +118,7 @@ class GridSpec:
     n_variant_training_seeds: int = 1
     n_demos: int = 60
     wrist_px: int = 64
+    demo_noise: TargetNoise = TargetNoise()
     encoder: TrainSpec = TrainSpec(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200, val_every=400,
                                    checkpoint_every=400)
     head: TrainSpec = TrainSpec(steps=2000, batch_size=64, lr=3e-4, warmup_steps=200, val_every=200,
@@ -168,6 +171,8 @@ class GridSpec:
                 values[name] = TrainSpec(**train)
         if "blind" in values:
             values["blind"] = BlindSearchSizes(**values["blind"])
+        if "demo_noise" in values:
+            values["demo_noise"] = TargetNoise(**values["demo_noise"])
         return cls(**values)
 
     @property
@@ -185,6 +190,7 @@ class GridSpec:
         every = lambda steps: max(steps // 10, 1)  # noqa: E731  (validation and checkpoints ten times a run)
         return cls(tasks=profile.tasks, ablation_tasks=profile.ablation_tasks, rate_tasks=profile.rate_tasks,
                    n_training_seeds=t.n_training_seeds, n_demos=profile.demos.n_demos, wrist_px=profile.demos.wrist_px,
+                   demo_noise=profile.demos.target_noise(),
                    encoder=TrainSpec(steps=t.steps, batch_size=t.batch_size, lr=t.lr, warmup_steps=t.warmup_steps,
                                      val_every=every(t.steps), checkpoint_every=every(t.steps)),
                    head=TrainSpec(steps=t.head_steps, batch_size=t.head_batch_size, lr=t.lr,
@@ -328,7 +334,7 @@ class Grid:
         """What a cell's result depends on: its own sizes and the stamps of the cells it needs."""
         s = self.spec
         if cell.kind == "demos":
-            own = {"n_demos": s.n_demos, "wrist_px": s.wrist_px}
+            own = self._demo_sizes()
         elif cell.kind == "blind":
             own = {**dataclasses.asdict(s.blind), "max_duration_s": s.max_duration_s, "seed": s.seed}
         elif cell.kind in ("encoder", "train"):
@@ -343,6 +349,13 @@ class Grid:
             stamps[name] = marker["stamp"] if marker else None
         # As the marker holds them (JSON: tuples become lists), so the two compare equal.
         return json.loads(json.dumps({"cell": cell.name, **own, "needs": stamps}))
+
+    def _demo_sizes(self) -> dict:
+        """What the demonstrations depend on (the noise only where there is some, so grids recorded
+        before it existed keep their cells)."""
+        s = self.spec
+        noise = {"demo_noise": dataclasses.asdict(s.demo_noise)} if s.demo_noise.active else {}
+        return {"n_demos": s.n_demos, "wrist_px": s.wrist_px, **noise}
 
     def _model_overrides(self, cell: Cell) -> dict:
         """The FMTConfig overrides of an encoder or train cell: the task's
@@ -637,7 +650,7 @@ class Grid:
         from .sim.collect import RecorderSpec, collect_demonstrations
 
         folder = self.task_dir(cell.task)
-        sizes = {"n_demos": self.spec.n_demos, "wrist_px": self.spec.wrist_px}
+        sizes = self._demo_sizes()
         recording = folder / "demos_sizes.json"
         # An interrupted recording of the same sizes continues (collect skips the seeds it has);
         # one of other sizes starts again. The processed store is always made afresh.
@@ -647,7 +660,8 @@ class Grid:
         shutil.rmtree(folder / "train.zarr", ignore_errors=True)
         raw_path, train_path = self.stores(cell.task)
         raw = collect_demonstrations(cell.task, self.spec.n_demos, raw_path,
-                                     recorder=RecorderSpec(wrist_px=self.spec.wrist_px), progress=self._progress)
+                                     recorder=RecorderSpec(wrist_px=self.spec.wrist_px), noise=self.spec.demo_noise,
+                                     progress=self._progress)
         store = process_store(raw, train_path, load_hardware())
         return f"{len(store)} successful of {self.spec.n_demos} demonstrations"
 

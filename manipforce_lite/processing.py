@@ -12,7 +12,9 @@ For each demonstration:
    rotation_6d(R_t^T R_t+1), w_t+1], TCP-frame pose deltas between consecutive frames and the
    next gripper opening (m). ``target_action`` is the same from the demonstrator's commanded
    target, the alternative definition the kit compares later: tracked-TCP deltas vanish while
-   the hand presses on a surface, commanded ones keep the press.
+   the hand presses on a surface, commanded ones keep the press. Where noise moved the executed
+   target away from the demonstrator's (DART, ``sim.collect.TargetNoise``), ``target_action``
+   runs from the executed target at t to the demonstrator's at t+1: the correction it made.
 4. **Images**: the close camera runs on its own clock; each wide frame gets the close camera's
    latest frame at or before it, never one from the future.
 
@@ -79,6 +81,16 @@ def _actions(positions: np.ndarray, rotations: np.ndarray, widths: np.ndarray) -
     return np.concatenate([encode_pose_delta(dp, dR), widths[1:, None]], axis=1)
 
 
+def _corrections(positions: np.ndarray, rotations: np.ndarray, to_positions: np.ndarray, to_rotations: np.ndarray,
+                 widths: np.ndarray) -> np.ndarray:
+    """Actions from each frame's pose to the next frame's ``to`` pose (in the earlier pose's frame):
+    a_t = [R_t^T (q_t+1 - p_t), rotation_6d(R_t^T Q_t+1), w_t+1]; equal to :func:`_actions` when
+    the two trajectories are the same."""
+    dp = np.einsum("nji,nj->ni", rotations[:-1], to_positions[1:] - positions[:-1])
+    dR = np.einsum("nji,njk->nik", rotations[:-1], to_rotations[1:])
+    return np.concatenate([encode_pose_delta(dp, dR), widths[1:, None]], axis=1)
+
+
 def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
                     spec: ProcessingSpec = ProcessingSpec()) -> Episode:
     """One raw demonstration -> one training episode (streams of TRAINING_SCHEMA).
@@ -122,13 +134,18 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
 
     # 3. actions, tracked and commanded
     t_pos, t_rot = _poses_at(raw["target_pose"], T_tracker_world, T_ft_tcp, t_img)  # the commanded TCP
+    if "expert_target_pose" in raw.streams:  # DART: from the executed target to the demonstrator's next one
+        e_pos, e_rot = _poses_at(raw["expert_target_pose"], T_tracker_world, T_ft_tcp, t_img)
+        commanded = _corrections(t_pos, t_rot, e_pos, e_rot, widths)
+    else:
+        commanded = _actions(t_pos, t_rot, widths)
     streams = {
         "cam_wide": Stream(t_img, wide.data[keep]),
         "cam_close": Stream(t_img, close.data[latest_close[keep]]),
         "tcp_pose": Stream(t_img, pose7_from_transform(make_transform(rotations, positions))),
         "gripper_width": Stream(t_img, widths),
         "action": Stream(t_img[:-1], _actions(positions, rotations, widths)),
-        "target_action": Stream(t_img[:-1], _actions(t_pos, t_rot, widths)),
+        "target_action": Stream(t_img[:-1], commanded),
         "ft": Stream(ft.time_s, contact),
     }
     if "truth_tcp_pose" in raw.streams:

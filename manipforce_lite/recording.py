@@ -71,7 +71,9 @@ RAW_SCHEMA: dict[str, StreamSpec] = {
                           doc="cube pose in the tracker's optical frame [x, y, z m, qw, qx, qy, qz] + "
                               "reprojection RMS px; NaN when no pose, 30 Hz"),
     "jaw_width": StreamSpec("float64", (), allow_nan=True, doc="gripper opening from the jaw markers, m; NaN if unseen"),
-    "target_pose": StreamSpec("float64", (7,), doc="demonstrator's commanded compliance target (ft frame), world"),
+    "target_pose": StreamSpec("float64", (7,), doc="commanded compliance target (ft frame), world"),
+    "expert_target_pose": StreamSpec("float64", (7,), doc="with injected target noise (DART) only: the "
+                                                          "demonstrator's own target (ft frame), world"),
     "truth_tcp_pose": StreamSpec("float64", (7,), doc="ground truth TCP pose, world (evaluation only)"),
     "truth_object_pose": StreamSpec("float64", (7,), doc="ground truth pose of the manipulated object, world"),
     "truth_gripper_width": StreamSpec("float64", (), doc="ground truth opening, m"),

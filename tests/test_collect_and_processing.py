@@ -4,7 +4,7 @@ import pytest
 from manipforce_lite.geometry import decode_pose_delta, integrate_pose_deltas, transform_from_pose7
 from manipforce_lite.hardware import load_hardware
 from manipforce_lite.processing import identify_tool_from_episode, process_episode, process_store
-from manipforce_lite.recording import RecordingStore
+from manipforce_lite.recording import Episode, RecordingStore
 from manipforce_lite.sim.collect import Collector, RecorderSpec, record_calibration
 from manipforce_lite.sim.tasks import get_task
 
@@ -137,3 +137,51 @@ def test_demonstrations_of_a_task_object_with_its_own_config(tmp_path):
 
     assert [FirmExpert(task, seed).press_n for seed in (3, 4)] == [3.0, 3.0]
     assert GearExpert(task, 3).press_n != GearExpert(task, 4).press_n
+
+
+def test_target_noise_perturbs_whole_segments_smoothly():
+    from manipforce_lite.geometry import rotation_angle
+    from manipforce_lite.sim.collect import TargetNoise
+
+    assert not TargetNoise().active and not TargetNoise(amplitude_m=0.002).active
+    noise = TargetNoise(amplitude_m=0.002, amplitude_deg=1.0, fraction=0.5, segment_s=0.5)
+    schedule = noise.schedule(20.0, np.random.default_rng(0))
+    assert 0.3 < schedule.perturbed.mean() < 0.7
+    k = int(np.flatnonzero(schedule.perturbed)[0])
+    quiet = int(np.flatnonzero(~schedule.perturbed)[0])
+    start, middle = k * 0.5, k * 0.5 + 0.25
+    np.testing.assert_allclose(schedule.transform(start), np.eye(4), atol=1e-12)  # sin^2 rises from 0 ...
+    np.testing.assert_allclose(schedule.transform(middle)[:3, 3], schedule.shift_m[k])  # ... to the full offset
+    assert rotation_angle(schedule.transform(middle)[:3, :3]) == pytest.approx(np.linalg.norm(schedule.turn_rad[k]))
+    np.testing.assert_array_equal(schedule.transform(quiet * 0.5 + 0.25), np.eye(4))
+    many = TargetNoise(amplitude_m=0.002, fraction=1.0).schedule(2000.0, np.random.default_rng(1))
+    assert np.sqrt(np.mean(np.sum(many.shift_m ** 2, axis=1))) == pytest.approx(0.002, rel=0.05)  # RMS size
+    with pytest.raises(ValueError):
+        TargetNoise(fraction=1.5)
+
+
+def test_a_perturbed_demonstration_records_the_demonstrators_correction(recorded):
+    """DART: the device follows the perturbed target, the demonstrator's own target is recorded
+    beside it, and the commanded action runs from the executed target to the demonstrator's
+    next one. Without noise the same seed records what it always did."""
+    from manipforce_lite.sim.collect import TargetNoise
+
+    plain, calibration = recorded
+    tool = identify_tool_from_episode(calibration, HW)
+    noise = TargetNoise(amplitude_m=0.002, amplitude_deg=1.0, fraction=0.5)
+    with Collector(get_task("gear_assembly"), RecorderSpec(wrist_px=32)) as collector:
+        noisy = collector.run(seed=7, noise=noise)
+        again = collector.run(seed=7)
+    np.testing.assert_array_equal(again.episode["target_pose"].data, plain.episode["target_pose"].data)
+    assert "expert_target_pose" not in plain.episode.streams and noisy.episode.meta["target_noise"]["fraction"] == 0.5
+    executed, expert = noisy.episode["target_pose"].data, noisy.episode["expert_target_pose"].data
+    gap_m = np.linalg.norm(executed[:, :3] - expert[:, :3], axis=1)
+    assert 0.0005 < gap_m.max() < 0.01 and np.mean(gap_m < 1e-9) > 0.2  # perturbed for a part of the time only
+    train = process_episode(noisy.episode, tool, HW)
+    commanded = train["target_action"].data
+    executed_only = {k: v for k, v in noisy.episode.streams.items() if k != "expert_target_pose"}
+    naive = process_episode(Episode(executed_only, noisy.episode.meta), tool, HW)
+    # The correction differs from the executed target's own motion where the noise acted, and
+    # not elsewhere.
+    differs = np.linalg.norm(commanded[:, :3] - naive["target_action"].data[:, :3], axis=1)
+    assert differs.max() > 2e-4 and np.mean(differs < 1e-9) > 0.2

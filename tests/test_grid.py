@@ -316,3 +316,18 @@ def test_tables_refuse_to_pool_cells_that_ran_on_different_code(fake):
     marker_path.write_text(json.dumps(marker))
     with pytest.raises(ValueError, match="trials/blind: its marker records no code hash"):
         local.tables()
+
+
+def test_demonstration_noise_is_a_setting_of_the_demos_only_where_there_is_some():
+    from manipforce_lite.protocol import spec_dict
+    from manipforce_lite.sim.collect import TargetNoise
+
+    plain = Grid(TINY, "unused")
+    assert plain.settings(plain.cells()[0])["n_demos"] == 2 and "demo_noise" not in plain.settings(plain.cells()[0])
+    noisy_spec = dataclasses.replace(TINY, demo_noise=TargetNoise(amplitude_m=0.002, fraction=0.3))
+    noisy = Grid(noisy_spec, "unused")
+    assert noisy.settings(noisy.cells()[0])["demo_noise"]["amplitude_m"] == 0.002
+    assert GridSpec.from_dict(spec_dict(noisy_spec)) == noisy_spec
+    full = dataclasses.replace(PROFILES["full"], demos=dataclasses.replace(PROFILES["full"].demos, dart_fraction=0.3,
+                                                                            dart_amplitude_m=0.002))
+    assert GridSpec.from_profile(full).demo_noise == TargetNoise(amplitude_m=0.002, fraction=0.3)

@@ -10,7 +10,9 @@ dropped frame:
     tracker, jaw_width    30 Hz, cube pose and jaw opening from the external tracker: from
                           rendered 1280 x 720 frames (``tracker="rendered"``) or, for speed,
                           from the ground truth plus noise of the measured size (``"truth"``)
-    target_pose           100 Hz, the demonstrator's commanded target (its intent)
+    target_pose           100 Hz, the compliance target the device was commanded to
+    expert_target_pose    100 Hz, with :class:`TargetNoise` only: the demonstrator's own
+                          target, before the noise moved the executed one (DART)
     truth_*               100 Hz, ground truth for evaluation only
 
 A sample at a physics step is the state at the start of that step, stamped with its time.
@@ -18,10 +20,12 @@ A sample at a physics step is the state at the start of that step, stamped with 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..geometry import make_transform, rotation_about_axis
 from ..gravity import ToolParams, gravity_wrench
@@ -37,7 +41,7 @@ from .scene import TrackerSpec, add_tracker_camera, new_scene
 from .sensors import FTSensorSpec, IMUSpec, OverloadMonitor, record
 from .tasks import Task
 
-__all__ = ["RecorderSpec", "EpisodeResult", "Collector", "check_stable", "event_pixels",
+__all__ = ["RecorderSpec", "TargetNoise", "EpisodeResult", "Collector", "check_stable", "event_pixels",
            "record_calibration", "collect_demonstrations"]
 
 
@@ -73,6 +77,59 @@ class RecorderSpec:
     def __post_init__(self) -> None:
         if self.tracker not in ("truth", "rendered"):
             raise ValueError(f"tracker must be 'truth' or 'rendered', got {self.tracker!r}")
+
+
+@dataclass(frozen=True)
+class TargetNoise:
+    """Noise injected into the demonstrator's executed target, so demonstrations show recovery
+    (DART, Laskey et al. 2017: the recorded action is the demonstrator's correction, the
+    executed one is perturbed).
+
+    The episode is cut into segments of ``segment_s``; each is perturbed with probability
+    ``fraction``. A perturbed segment moves the executed target away from the demonstrator's by
+    a random offset in the TCP frame, translation and rotation about the TCP, that rises and
+    falls as sin^2 over the segment (smooth, so the compliance controller follows it). Each
+    offset's per-axis standard deviation is ``amplitude_m / sqrt(3)`` (m) and
+    ``amplitude_deg / sqrt(3)`` (deg): ``amplitude`` is its RMS size at the segment's middle.
+    The demonstrator acts on what it feels and sees of the perturbed state; the processed
+    ``target_action`` then runs from the executed target to the demonstrator's next one
+    (:func:`~manipforce_lite.processing.process_episode`), a correction. Zero: no noise.
+    """
+
+    amplitude_m: float = 0.0
+    amplitude_deg: float = 0.0
+    fraction: float = 0.0
+    segment_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.amplitude_m < 0 or self.amplitude_deg < 0 or not 0 <= self.fraction <= 1 or self.segment_s <= 0:
+            raise ValueError(f"need amplitudes >= 0, 0 <= fraction <= 1 and segment_s > 0: {self}")
+
+    @property
+    def active(self) -> bool:
+        return self.fraction > 0 and (self.amplitude_m > 0 or self.amplitude_deg > 0)
+
+    def schedule(self, duration_s: float, rng: np.random.Generator) -> "_NoiseSchedule":
+        """One episode's draws of the perturbed segments and their offsets."""
+        return _NoiseSchedule(self, duration_s, rng)
+
+
+class _NoiseSchedule:
+    """``transform(t)``: the (4, 4) TCP-frame offset of the executed target at time ``t`` (s)."""
+
+    def __init__(self, noise: TargetNoise, duration_s: float, rng: np.random.Generator):
+        n = int(np.ceil(duration_s / noise.segment_s)) + 1
+        self.segment_s = noise.segment_s
+        self.perturbed = rng.random(n) < noise.fraction
+        self.shift_m = rng.normal(size=(n, 3)) * noise.amplitude_m / np.sqrt(3)
+        self.turn_rad = rng.normal(size=(n, 3)) * np.deg2rad(noise.amplitude_deg) / np.sqrt(3)
+
+    def transform(self, t: float) -> np.ndarray:
+        k = int(t // self.segment_s)
+        if not self.perturbed[k]:
+            return np.eye(4)
+        bump = np.sin(np.pi * (t - k * self.segment_s) / self.segment_s) ** 2
+        return make_transform(Rotation.from_rotvec(self.turn_rad[k] * bump).as_matrix(), self.shift_m[k] * bump)
 
 
 @dataclass
@@ -173,9 +230,11 @@ class Collector:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def run(self, seed: int) -> EpisodeResult:
+    def run(self, seed: int, noise: TargetNoise | None = None) -> EpisodeResult:
         """Run the task's expert from ``seed`` (and record it). The episode ends when the expert
-        is done or at ``task.max_duration_s``."""
+        is done or at ``task.max_duration_s``. ``noise``: perturb the executed target (DART),
+        drawn from ``seed`` apart from everything else, so the same seed without noise records
+        the same episode as before."""
         task, device, recorder = self.task, self.device, self.recorder
         task.reset(seed)
         expert = task.expert(seed)
@@ -197,6 +256,10 @@ class Collector:
             buffers: dict[str, tuple[list, list]] = {name: ([], []) for name in RAW_SCHEMA}
             T_cube_in_ft = self.hardware.transform("ft", "cube")
             T_cam_world = np.linalg.inv(self.camera.T_world_cam)
+        perturb = noise.schedule(horizon, np.random.default_rng(seed + 50_000)) if noise and noise.active else None
+        T_ft_tcp = self.hardware.transform("ft", "tcp")
+        T_tcp_ft = np.linalg.inv(T_ft_tcp)
+        self._expert_target = None
         phases, forces = [], []
         sensor = OverloadMonitor(self.hardware.ft_sensor)
         success_t = None
@@ -215,6 +278,9 @@ class Collector:
                 if success_t is None and task.success():
                     success_t = t
                 target, width = expert(t, felt)
+                if perturb is not None:  # the offset turns and shifts about the TCP
+                    self._expert_target = target
+                    target = target @ T_ft_tcp @ perturb.transform(t) @ T_tcp_ft
                 device.set_target(target)
                 device.set_gripper_width(width)
                 if not phases or phases[-1][0] != getattr(expert, "phase", ""):
@@ -230,6 +296,8 @@ class Collector:
         success, events = task.success() and not sensor.overloaded, sensor.events(task.events())
         meta = {"kind": "demonstration", "task": task.name, "seed": int(seed), "success": success,
                 "duration_s": duration, "phases": phases, "events": events}
+        if perturb is not None:
+            meta["target_noise"] = dataclasses.asdict(noise)
         outcome = {"lenient_success": task.lenient_success() and not sensor.overloaded,
                    "time_to_success_s": None if sensor.overloaded else
                    success_t if success_t is not None or not task.success() else duration,
@@ -280,6 +348,8 @@ class Collector:
             _push(buffers["jaw_width"], t, np.nan if width is None else width)
         if step in ticks["truth"]:
             _push(buffers["target_pose"], t, _pose7(device.target_pose()))
+            if self._expert_target is not None:
+                _push(buffers["expert_target_pose"], t, _pose7(self._expert_target))
             _push(buffers["truth_tcp_pose"], t, _pose7(device.tcp_pose()))
             _push(buffers["truth_object_pose"], t, _pose7(self.task.object_pose()))
             _push(buffers["truth_gripper_width"], t, device.gripper_width())
@@ -332,13 +402,14 @@ def record_calibration(seed: int, *, n_poses: int = 8, hold_s: float = 1.0, move
 
 
 def collect_demonstrations(task: str | Task, n_episodes: int, out_path, *, first_seed: int = 0,
-                           recorder: RecorderSpec = RecorderSpec(), calibration: bool = True,
-                           progress: bool = True) -> RecordingStore:
+                           recorder: RecorderSpec = RecorderSpec(), noise: TargetNoise | None = None,
+                           calibration: bool = True, progress: bool = True) -> RecordingStore:
     """Record ``n_episodes`` demonstrations (seeds first_seed, first_seed + 1, ...) into the raw
     store at ``out_path`` (created, or appended to), after one calibration episode if the store
     has none. Each episode is committed as soon as it is recorded, so an interrupted run keeps
     what it finished, and a rerun skips the seeds already in the store. ``task``: a name, or a
-    task object (e.g. ``GearAssembly(GearAssemblyConfig(clearance_m=0.0002))``)."""
+    task object (e.g. ``GearAssembly(GearAssemblyConfig(clearance_m=0.0002))``); ``noise``: DART's
+    perturbation of the executed target (:class:`TargetNoise`)."""
     from tqdm.auto import tqdm
 
     from .tasks import get_task
@@ -352,5 +423,5 @@ def collect_demonstrations(task: str | Task, n_episodes: int, out_path, *, first
     task = get_task(task) if isinstance(task, str) else task
     with Collector(task, recorder) as collector:
         for seed in tqdm(seeds, desc=f"{task.name} demonstrations", disable=not progress, unit="demo", mininterval=1.0):
-            store.append(collector.run(seed).episode)
+            store.append(collector.run(seed, noise).episode)
     return store
