@@ -100,7 +100,12 @@ class GridSpec:
             policy of the task keeps frozen.
         head: every policy (RGB-only included), on the frozen encoder's cached features, with
             ``head_dropout`` and ``head_decoder_layers`` (the lighter head measured in
-            ``benchmarks/bench_train.py``).
+            ``benchmarks/bench_train.py``), predicting ``head_horizon`` actions (the encoder's 8 by
+            default; the executor runs at most that many of them).
+        ft_windows_s: (task, window s) pairs: the F/T window of that task's policies instead of the
+            task's own (``Task.ft_window_s``).
+        fine_tune_tasks: the tasks whose heads train the image encoder too, end to end from the
+            frozen encoder's weights, at ``head``'s sizes (no cached features: several times slower).
         n_trials: report seeds per method, the same for every method of a task: ``report_start`` ..
             ``report_start + n_trials - 1``, in :data:`~manipforce_lite.config.REPORT_SEEDS` (or, for an
             archive registered after the fact, a block of :data:`~manipforce_lite.config.RETIRED_SEEDS`).
@@ -125,6 +130,9 @@ class GridSpec:
                                 checkpoint_every=200)
     head_dropout: float = 0.0
     head_decoder_layers: int = 2
+    head_horizon: int = 8
+    ft_windows_s: tuple[tuple[str, float], ...] = ()
+    fine_tune_tasks: tuple[str, ...] = ()
     n_trials: int = 20
     max_duration_s: float = 15.0
     blind: BlindSearchSizes = BlindSearchSizes()
@@ -144,7 +152,11 @@ class GridSpec:
         bad = [v for v in (*self.ablations, *self.rates) if v not in VARIANTS]
         if bad or not set(self.rates) <= set(RATE_VARIANTS_HZ):
             raise ValueError(f"unknown variants {bad} or rates {self.rates} (rates: {sorted(RATE_VARIANTS_HZ)})")
-        if min(self.n_training_seeds, self.n_variant_training_seeds, self.n_demos, self.n_trials) < 1 \
+        tuned = [t for t, _ in self.ft_windows_s] + list(self.fine_tune_tasks)
+        if not set(tuned) <= set(self.tasks) or any(w <= 0 for _, w in self.ft_windows_s):
+            raise ValueError(f"ft_windows_s {self.ft_windows_s} and fine_tune_tasks {self.fine_tune_tasks} must name "
+                             f"tasks of {self.tasks}, with positive windows")
+        if min(self.n_training_seeds, self.n_variant_training_seeds, self.n_demos, self.n_trials, self.head_horizon) < 1 \
                 or self.n_variant_training_seeds > self.n_training_seeds or self.max_duration_s <= 0:
             raise ValueError(f"invalid grid sizes: {self}")
         last = self.report_start + self.n_trials - 1
@@ -160,9 +172,11 @@ class GridSpec:
         if unknown:
             raise ValueError(f"unknown grid spec fields {sorted(unknown)}")
         values = dict(raw)
-        for name in ("tasks", "ablation_tasks", "ablations", "rate_tasks", "rates"):
+        for name in ("tasks", "ablation_tasks", "ablations", "rate_tasks", "rates", "fine_tune_tasks"):
             if name in values:
                 values[name] = tuple(values[name])
+        if "ft_windows_s" in values:
+            values["ft_windows_s"] = tuple((task, float(w)) for task, w in values["ft_windows_s"])
         for name in ("encoder", "head"):
             if name in values:
                 train = dict(values[name])
@@ -231,8 +245,13 @@ class GridSpec:
         them to ``train_variant`` to train a head that compares with the grid's."""
         from .variants import task_model
 
-        return {**task_model(self.wrist_px, task), "dropout": self.head_dropout,
-                "decoder_layers": self.head_decoder_layers}
+        model = {**task_model(self.wrist_px, task), "dropout": self.head_dropout,
+                 "decoder_layers": self.head_decoder_layers}
+        # The recipe's levers enter only where they are set, so grids trained before they existed keep their cells.
+        if self.head_horizon != 8:
+            model["horizon"] = self.head_horizon
+        model.update({"ft_window_s": w for t, w in self.ft_windows_s if t == task})
+        return model
 
     def report_seeds(self) -> list[int]:
         """The seeds every trials cell runs on."""
@@ -341,6 +360,8 @@ class Grid:
             train = s.encoder if cell.kind == "encoder" else s.head
             own = {"variant": cell.variant, "train": dataclasses.asdict(dataclasses.replace(train, seed=cell.training_seed)),
                    **self._model_overrides(cell)}
+            if cell.kind == "train" and cell.task in s.fine_tune_tasks:
+                own["fine_tune_encoder"] = True
         else:
             own = {"n_trials": s.n_trials, "report_start": s.report_start, "max_duration_s": s.max_duration_s}
         stamps = {}
@@ -684,7 +705,9 @@ class Grid:
 
         _, history = train_variant(self._store(cell.task), cell.variant, folder,
                                    dataclasses.replace(train, seed=cell.training_seed), fresh_if_changed=True,
-                                   progress=self._progress, image_encoder_from=encoder, **self._model_overrides(cell))
+                                   progress=self._progress, image_encoder_from=encoder,
+                                   fine_tune_encoder=cell.kind == "train" and cell.task in self.spec.fine_tune_tasks,
+                                   **self._model_overrides(cell))
         val = history["val_loss"][-1] if history["val_loss"] else None
         return f"{len(history['loss'])} steps, {history['seconds']:.0f} s" + (f", validation loss {val:.4f}" if val else "")
 

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -26,7 +28,7 @@ from .config import DEVELOPMENT_SEEDS
 from .files import write_bytes_atomic, write_json_atomic
 from .sim.env import RolloutSpec, official_executor
 
-__all__ = ["EXECUTOR_OPTIONS", "executor_options", "spec_json", "run_executor_study", "executor_table"]
+__all__ = ["EXECUTOR_OPTIONS", "executor_options", "spec_json", "fork_grid", "run_executor_study", "executor_table"]
 
 # The executors of issue "FMT learns all six tasks", deliverable 1, by name: replanning every k frames
 # with the latest chunk, ACT's temporal ensembling (a chunk every frame, weights exp(-0.01 k)), and the
@@ -56,6 +58,38 @@ def executor_options(task: str, max_duration_s: float, names: Sequence[str] = EX
 def spec_json(spec: RolloutSpec) -> dict:
     """A RolloutSpec as plain JSON values (nested dataclasses as dicts, tuples as lists)."""
     return json.loads(json.dumps(dataclasses.asdict(spec)))
+
+
+# What a demos and an encoder cell leave under their task's folder.
+_SHARED_OUTPUTS = {"demos": ("demos_sizes.json", "demos.zarr", "train.zarr"), "encoder": ("encoder",)}
+
+
+def fork_grid(base, spec, root: str | Path):
+    """A :class:`~manipforce_lite.grid.Grid` of ``spec`` under ``root`` that starts from ``base``'s
+    finished demonstrations and encoders wherever its own cells have the same settings: their
+    outputs and markers are hard-linked (the kit replaces files, never writes into them, so
+    neither grid changes the other's), and a lever on the heads retrains only the heads."""
+    from .grid import Grid
+
+    grid = Grid(spec, root)
+    for kind in ("demos", "encoder"):  # the encoder's settings hold the demos' stamp: demos first
+        for cell in (c for c in grid.cells() if c.kind == kind):
+            theirs = base._local_marker(cell.name)
+            if grid.is_done(cell) or theirs is None or theirs["settings"] != grid.settings(cell):
+                continue
+            for name in _SHARED_OUTPUTS[kind]:
+                source, target = base.task_dir(cell.task) / name, grid.task_dir(cell.task) / name
+                target.parent.mkdir(parents=True, exist_ok=True)
+                if source.is_dir():
+                    shutil.rmtree(target, ignore_errors=True)
+                    shutil.copytree(source, target, copy_function=os.link)
+                elif source.exists():
+                    target.unlink(missing_ok=True)
+                    os.link(source, target)
+            marker = Path(root) / grid._marker_name(cell.name)
+            marker.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(base.root / base._marker_name(cell.name), marker)
+    return grid
 
 
 def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], options: dict[str, RolloutSpec] | Callable,

@@ -80,7 +80,8 @@ def profile_model(profile, task: str | None = None) -> dict:
 def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec: TrainSpec, *,
                   preset: str = "lite", actions: str = "commanded", val_fraction: float = 0.1,
                   fresh_if_changed: bool = False, progress: bool = True, image_encoder_from: str | Path | None = None,
-                  n_shifted_copies: int = 3, **config_overrides) -> tuple[FMTPolicy, dict]:
+                  fine_tune_encoder: bool = False, n_shifted_copies: int = 3,
+                  **config_overrides) -> tuple[FMTPolicy, dict]:
     """Train ``variant`` on ``store`` into ``out_dir`` (resuming a run there with the same data
     and settings); returns the EMA policy and the history.
 
@@ -92,10 +93,14 @@ def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec
     this variant keeps frozen; the encoder's features of every frame (and of
     ``n_shifted_copies`` shifted copies, the augmentation) are computed once, and training runs
     the F/T encoder, the fusion and the head only (``model.feature_cache``). The saved policy
-    holds the encoder, so it runs on images as any other.
+    holds the encoder, so it runs on images as any other. ``fine_tune_encoder``: the encoder
+    starts from those weights and trains with the rest, end to end, on images (no cache).
     """
     episodes = load_episodes(store, actions)
-    if image_encoder_from is not None:
+    if fine_tune_encoder and image_encoder_from is None:
+        raise ValueError("fine_tune_encoder needs image_encoder_from, the policy whose encoder it starts from")
+    frozen = image_encoder_from is not None and not fine_tune_encoder
+    if frozen:
         config_overrides = {**config_overrides, "freeze_backbone": True}
     config = variant_config(variant, preset, **config_overrides)
     train_ids, val_ids = split_episodes(len(episodes), val_fraction, spec.seed)
@@ -105,12 +110,13 @@ def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec
     data_id = f"{store.fingerprint()}:{actions}:{sorted(train_ids)}"
     if image_encoder_from is not None:
         copy_image_encoder(policy, load_policy(image_encoder_from))
-        data_id += f":encoder {_weights_digest(policy.image_encoder)}:copies {n_shifted_copies}"
+        data_id += f":encoder {_weights_digest(policy.image_encoder)}" + \
+            (":fine-tuned" if fine_tune_encoder else f":copies {n_shifted_copies}")
 
     def windows(ids, training):
         data = WindowDataset([episodes[i] for i in ids], config.window_spec(), normalizer, image_px=config.image_px,
                              train=training)
-        if image_encoder_from is None:
+        if not frozen:
             return data
         return FeatureWindowDataset(data, policy.image_encoder, n_shifted_copies=n_shifted_copies, seed=spec.seed)
 

@@ -91,3 +91,20 @@ def test_a_variant_trains_on_a_frozen_encoder_of_another_policy(tmp_path):
     with pytest.raises(ValueError, match="other data or settings"):
         train_variant(store, "fmt", tmp_path / "run", spec, progress=False, image_encoder_from=tmp_path / "other_policy",
                       n_shifted_copies=1, **SMALL)
+
+
+def test_a_fine_tuned_variant_starts_from_another_policys_encoder_and_trains_it(tmp_path):
+    from manipforce_lite.train import TrainSpec
+
+    store = _training_store(tmp_path / "train.zarr", n_episodes=3, px=32)
+    source = _policy()
+    save_policy(source, tmp_path / "rgb_policy")
+    spec = TrainSpec(steps=2, batch_size=4, warmup_steps=0, val_every=2)
+    policy, _ = train_variant(store, "fmt", tmp_path / "run", spec, progress=False, image_encoder_from=tmp_path / "rgb_policy",
+                              fine_tune_encoder=True, **SMALL)
+    assert not policy.config.freeze_backbone and policy.parameter_counts()["image_encoder"]["trainable"] > 0
+    moved = [name for name, value in source.image_encoder.state_dict().items()
+             if value.is_floating_point() and not torch.equal(policy.image_encoder.state_dict()[name], value)]
+    assert moved  # it trained from there
+    with pytest.raises(ValueError, match="fine_tune_encoder needs image_encoder_from"):
+        train_variant(store, "fmt", tmp_path / "other", spec, progress=False, fine_tune_encoder=True, **SMALL)

@@ -331,3 +331,20 @@ def test_demonstration_noise_is_a_setting_of_the_demos_only_where_there_is_some(
     full = dataclasses.replace(PROFILES["full"], demos=dataclasses.replace(PROFILES["full"].demos, dart_fraction=0.3,
                                                                             dart_amplitude_m=0.002))
     assert GridSpec.from_profile(full).demo_noise == TargetNoise(amplitude_m=0.002, fraction=0.3)
+
+
+def test_the_recipes_levers_change_the_heads_settings_only_where_set():
+    plain = Grid(TINY, "unused")
+    head = next(c for c in plain.cells() if c.kind == "train")
+    assert "horizon" not in plain.settings(head) and "fine_tune_encoder" not in plain.settings(head)
+    levers = dataclasses.replace(TINY, head_horizon=16, ft_windows_s=(("gear_assembly", 0.25),),
+                                 fine_tune_tasks=("gear_assembly",))
+    grid = Grid(levers, "unused")
+    settings = grid.settings(next(c for c in grid.cells() if c.kind == "train"))
+    assert (settings["horizon"], settings["ft_window_s"], settings["fine_tune_encoder"]) == (16, 0.25, True)
+    assert "horizon" not in grid.settings(next(c for c in grid.cells() if c.kind == "encoder"))
+    from manipforce_lite.protocol import spec_dict
+
+    assert GridSpec.from_dict(spec_dict(levers)) == levers
+    with pytest.raises(ValueError, match="must name tasks"):
+        dataclasses.replace(TINY, fine_tune_tasks=("open_lid",))

@@ -85,3 +85,35 @@ def test_a_study_refuses_report_seeds_and_names_an_untrained_policy(trained, tmp
         run_executor_study(trained, ["gear_assembly"], ["fmt_seed0"], options, [901_000], tmp_path)
     with pytest.raises(FileNotFoundError, match="gear_assembly/train/rgb_only_seed0"):
         run_executor_study(trained, ["gear_assembly"], ["rgb_only_seed0"], options, SEEDS, tmp_path)
+
+
+def test_a_fork_shares_the_demonstrations_and_encoders_its_heads_would_retrain_on(tmp_path, monkeypatch):
+    from manipforce_lite.grid import Grid, GridSpec
+    from manipforce_lite.study import fork_grid
+    from manipforce_lite.train import TrainSpec
+
+    def run_cell(self, cell):  # stands in for recording and training: the files the cells leave
+        folder = self.task_dir(cell.task)
+        if cell.kind == "demos":
+            for store in ("demos.zarr", "train.zarr"):
+                (folder / store).mkdir(parents=True)
+                (folder / store / "index.json").write_text(cell.name)
+            (folder / "demos_sizes.json").write_text("{}")
+        elif cell.kind == "encoder":
+            (folder / "encoder").mkdir(parents=True)
+            (folder / "encoder" / "history.json").write_text("{}")
+        return "ok"
+
+    monkeypatch.setattr(Grid, "_run_cell", run_cell)
+    tiny = GridSpec(tasks=("gear_assembly",), n_training_seeds=1, n_demos=2,
+                    encoder=TrainSpec(steps=2, batch_size=4), head=TrainSpec(steps=2, batch_size=4))
+    base = Grid(tiny, tmp_path / "base")
+    base.run(only=["gear_assembly/encoder"], log=lambda line: None)
+    longer = fork_grid(base, dataclasses.replace(tiny, head_horizon=16), tmp_path / "horizon16")
+    pending = {c.name for c in longer.pending(["gear_assembly/train/fmt_seed0"])}
+    assert pending == {"gear_assembly/train/fmt_seed0"}  # its demos and encoder are the base's
+    shared = longer.task_dir("gear_assembly") / "train.zarr" / "index.json"
+    assert shared.stat().st_ino == (base.task_dir("gear_assembly") / "train.zarr" / "index.json").stat().st_ino
+    more = fork_grid(base, dataclasses.replace(tiny, n_demos=3), tmp_path / "more_demos")
+    assert {c.kind for c in more.pending(["gear_assembly/train/fmt_seed0"])} == {"demos", "encoder", "train"}
+    assert not (tmp_path / "more_demos" / "gear_assembly" / "train.zarr").exists()
