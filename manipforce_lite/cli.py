@@ -239,8 +239,12 @@ def _add_study(commands) -> None:
                                            "seeds (resumable) and print one table: successes, time per trial, "
                                            "McNemar against the first executor")
     st.add_argument("--profile", default="full", choices=sorted(PROFILES), help="the grid whose policies run")
-    st.add_argument("--root", default=None, help="the grid's folder (default: runs/study/<profile>/)")
-    st.add_argument("--out", default=None, help="where the trials go (default: runs/study/<profile>_executors/)")
+    st.add_argument("--recipe", default="current", help="the profile's grid with one lever of manipforce_lite.study."
+                                                        "RECIPES (its demonstrations and encoders shared with the "
+                                                        "current recipe's where they are the same); with --table, "
+                                                        "comma-separated recipes to compare")
+    st.add_argument("--root", default=None, help="the grid's folder (default: runs/study/<profile>[_<recipe>]/)")
+    st.add_argument("--out", default=None, help="where the trials go (default: the root's name + _executors)")
     st.add_argument("--tasks", default=None, help="comma-separated (default: the profile's)")
     st.add_argument("--methods", default="fmt_seed0,rgb_only_seed0", help="comma-separated trained policies")
     st.add_argument("--executors", default=",".join(("replan_8", "replan_4", "replan_2", "replan_1", "ensemble",
@@ -255,15 +259,27 @@ def _add_study(commands) -> None:
 def _study(args) -> None:
     from .config import DEVELOPMENT_SEEDS, get_profile, repo_root
     from .grid import Grid, GridSpec
-    from .study import executor_options, executor_table, run_executor_study
+    from .study import executor_options, executor_table, fork_grid, recipe_spec, recipe_table, run_executor_study
 
-    spec = GridSpec.from_profile(get_profile(args.profile))
-    root = Path(args.root) if args.root else repo_root() / "runs" / "study" / args.profile
-    out = Path(args.out) if args.out else repo_root() / "runs" / "study" / f"{args.profile}_executors"
-    tasks = args.tasks.split(",") if args.tasks else list(spec.tasks)
-    methods, names = args.methods.split(","), args.executors.split(",")
+    base = GridSpec.from_profile(get_profile(args.profile))
+    recipes = args.recipe.split(",")
+    names = args.executors.split(",")
+
+    def folders(recipe: str, own: bool = True) -> tuple[Path, Path]:
+        name = args.profile if recipe == "current" else f"{args.profile}_{recipe}"
+        root = Path(args.root) if args.root and own else repo_root() / "runs" / "study" / name
+        return root, Path(args.out) if args.out and own else root.with_name(root.name + "_executors")
+
+    if args.table and len(recipes) > 1:
+        table = recipe_table({r: folders(r)[1] for r in recipes}, executor=names[0], baseline=recipes[0])
+        print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}") if len(table) else "nothing has run")
+        return
+    root, out = folders(recipes[0])
     if not args.table:
-        grid = Grid(spec, root)
+        spec = recipe_spec(base, recipes[0])
+        grid = Grid(spec, root) if recipes[0] == "current" else fork_grid(Grid(base, folders("current", own=False)[0]), spec, root)
+        tasks = args.tasks.split(",") if args.tasks else list(spec.tasks)
+        methods = args.methods.split(",")
         if args.train:
             grid.run(only=[f"{task}/train/{method}" for task in tasks for method in methods])
         run_executor_study(grid, tasks, methods, lambda task: executor_options(task, spec.max_duration_s, names),

@@ -28,12 +28,48 @@ from .config import DEVELOPMENT_SEEDS
 from .files import write_bytes_atomic, write_json_atomic
 from .sim.env import RolloutSpec, official_executor
 
-__all__ = ["EXECUTOR_OPTIONS", "executor_options", "spec_json", "fork_grid", "run_executor_study", "executor_table"]
+__all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "spec_json", "fork_grid",
+           "run_executor_study", "executor_table", "recipe_table"]
 
 # The executors of issue "FMT learns all six tasks", deliverable 1, by name: replanning every k frames
 # with the latest chunk, ACT's temporal ensembling (a chunk every frame, weights exp(-0.01 k)), and the
 # official executor's per-task delta scales and gripper vote, together and the vote alone.
 EXECUTOR_OPTIONS = ("replan_8", "replan_4", "replan_2", "replan_1", "ensemble", "official", "vote")
+
+
+# The recipe's levers of issue "FMT learns all six tasks" (deliverables 2 and 3), each a change of the
+# grid's spec; every lever trains FMT and RGB-only alike. "dart": noise that showed the expert still
+# succeeding on most seeds of every task (2 mm, 1 deg, 30 % of the time).
+RECIPES = {
+    "current": {},
+    "dart": {"demo_noise": {"amplitude_m": 0.002, "amplitude_deg": 1.0, "fraction": 0.3}},
+    "demos_100": {"n_demos": 100},
+    "horizon16": {"head_horizon": 16},
+    "head_steps_4000": {"head": {"steps": 4000}},
+    "ft_window_1s": {"ft_windows_s": 1.0},
+    "fine_tune": {"fine_tune_tasks": True},
+}
+
+
+def recipe_spec(base, name: str):
+    """``base`` (a GridSpec) with the lever :data:`RECIPES` names: nested fields are replaced field
+    by field (``head.steps``), a per-task lever applies to every task of ``base``."""
+    from .sim.collect import TargetNoise
+
+    if name not in RECIPES:
+        raise ValueError(f"unknown recipe {name!r}; choose among {sorted(RECIPES)}")
+    changes = {}
+    for field, value in RECIPES[name].items():
+        if field == "head":
+            value = dataclasses.replace(base.head, **value)
+        elif field == "demo_noise":
+            value = TargetNoise(**value)
+        elif field == "ft_windows_s":
+            value = tuple((task, float(value)) for task in base.tasks)
+        elif field == "fine_tune_tasks":
+            value = tuple(base.tasks)
+        changes[field] = value
+    return dataclasses.replace(base, **changes)
 
 
 def executor_options(task: str, max_duration_s: float, names: Sequence[str] = EXECUTOR_OPTIONS) -> dict[str, RolloutSpec]:
@@ -71,6 +107,8 @@ def fork_grid(base, spec, root: str | Path):
     neither grid changes the other's), and a lever on the heads retrains only the heads."""
     from .grid import Grid
 
+    if Path(root).resolve() == base.root.resolve():
+        raise ValueError(f"{root}: a fork needs a folder of its own, not its base's")
     grid = Grid(spec, root)
     for kind in ("demos", "encoder"):  # the encoder's settings hold the demos' stamp: demos first
         for cell in (c for c in grid.cells() if c.kind == kind):
@@ -168,3 +206,29 @@ def executor_table(out_dir: str | Path, baseline: str = "replan_8"):
         table = table.sort_values(["task", "method", "executor"], key=lambda c: c.map(order).fillna(99)
                                   if c.name == "executor" else c, kind="stable").reset_index(drop=True)
     return table
+
+
+def recipe_table(out_dirs: dict[str, str | Path], executor: str = "replan_8", baseline: str = "current"):
+    """:func:`executor_table`'s rows of one ``executor`` for each recipe's study (``out_dirs``:
+    recipe name -> its trials folder), with a ``recipe`` column; ``difference_vs_baseline`` and
+    ``p_vs_baseline`` contrast each with the ``baseline`` recipe's policy of the same task and
+    method, on the same seeds."""
+    import pandas as pd
+
+    from .evaluate import paired_contrast
+
+    rows = []
+    for recipe, folder in out_dirs.items():
+        table = executor_table(folder)
+        if not len(table):
+            continue
+        for _, row in table[table["executor"] == executor].iterrows():
+            row = {"recipe": recipe, **row.to_dict(), "difference_vs_baseline": None, "p_vs_baseline": None}
+            mine = Path(folder) / row["task"] / row["method"] / f"{executor}.csv"
+            theirs = Path(out_dirs.get(baseline, "")) / row["task"] / row["method"] / f"{executor}.csv"
+            if recipe != baseline and baseline in out_dirs and theirs.exists():
+                contrast = paired_contrast(pd.read_csv(mine), pd.read_csv(theirs))
+                row["difference_vs_baseline"] = contrast["rate_a"] - contrast["rate_b"]
+                row["p_vs_baseline"] = contrast["p_value"]
+            rows.append(row)
+    return pd.DataFrame(rows)

@@ -114,6 +114,45 @@ def test_a_fork_shares_the_demonstrations_and_encoders_its_heads_would_retrain_o
     assert pending == {"gear_assembly/train/fmt_seed0"}  # its demos and encoder are the base's
     shared = longer.task_dir("gear_assembly") / "train.zarr" / "index.json"
     assert shared.stat().st_ino == (base.task_dir("gear_assembly") / "train.zarr" / "index.json").stat().st_ino
+    with pytest.raises(ValueError, match="folder of its own"):
+        fork_grid(base, tiny, tmp_path / "base")
     more = fork_grid(base, dataclasses.replace(tiny, n_demos=3), tmp_path / "more_demos")
     assert {c.kind for c in more.pending(["gear_assembly/train/fmt_seed0"])} == {"demos", "encoder", "train"}
     assert not (tmp_path / "more_demos" / "gear_assembly" / "train.zarr").exists()
+
+
+def test_recipes_change_one_lever_of_the_grid_for_every_task():
+    from manipforce_lite.config import get_profile
+    from manipforce_lite.grid import GridSpec
+    from manipforce_lite.study import RECIPES, recipe_spec
+
+    full = GridSpec.from_profile(get_profile("full"))
+    assert recipe_spec(full, "current") == full
+    assert recipe_spec(full, "horizon16").head_horizon == 16
+    assert recipe_spec(full, "head_steps_4000").head == dataclasses.replace(full.head, steps=4000)
+    assert recipe_spec(full, "dart").demo_noise.active and recipe_spec(full, "demos_100").n_demos == 100
+    assert dict(recipe_spec(full, "ft_window_1s").ft_windows_s) == {task: 1.0 for task in full.tasks}
+    assert recipe_spec(full, "fine_tune").fine_tune_tasks == full.tasks
+    changed = {name: {f.name for f in dataclasses.fields(full) if getattr(recipe_spec(full, name), f.name)
+                      != getattr(full, f.name)} for name in RECIPES}
+    assert all(len(fields) == 1 for name, fields in changed.items() if name != "current")
+    with pytest.raises(ValueError, match="unknown recipe"):
+        recipe_spec(full, "bigger")
+
+
+def test_recipes_are_compared_policy_by_policy_on_the_same_seeds(tmp_path):
+    from manipforce_lite.study import recipe_table
+
+    def trials(folder, successes):
+        path = folder / "box_flipping" / "fmt_seed0" / "replan_8.csv"
+        path.parent.mkdir(parents=True)
+        pd.DataFrame({"seed": [50_000 + k for k in range(len(successes))], "success": successes,
+                      "lenient_success": successes, "damage": "", "mean_force_n": 1.0, "peak_force_n": 2.0,
+                      "time_to_success_s": 1.0, "wall_s": 3.0, "inference_s": 1.0, "policy_calls": 10}).to_csv(path)
+
+    trials(tmp_path / "current", [False] * 10)
+    trials(tmp_path / "dart", [True] * 8 + [False] * 2)
+    table = recipe_table({"current": tmp_path / "current", "dart": tmp_path / "dart"})
+    assert list(table["recipe"]) == ["current", "dart"] and list(table["successes"]) == [0, 8]
+    assert table["difference_vs_baseline"].iloc[1] == pytest.approx(0.8)
+    assert table["p_vs_baseline"].iloc[1] == pytest.approx(2 / 2 ** 8)  # 8 discordant pairs, all one way
