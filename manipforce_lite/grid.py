@@ -110,6 +110,8 @@ class GridSpec:
             ``report_start + n_trials - 1``, in :data:`~manipforce_lite.config.REPORT_SEEDS` (or, for an
             archive registered after the fact, a block of :data:`~manipforce_lite.config.RETIRED_SEEDS`).
         max_duration_s: a trial's time limit.
+        executor: how every policy's trials are executed, blind scripts' included: a name of
+            :data:`~manipforce_lite.sim.rollout.EXECUTOR_OPTIONS` (``replan_<k>`` for any k).
         blind: the blind search's sizes.
         seed: the grid's seed (training seeds, the blind search's Sobol points).
     """
@@ -135,6 +137,7 @@ class GridSpec:
     fine_tune_tasks: tuple[str, ...] = ()
     n_trials: int = 20
     max_duration_s: float = 15.0
+    executor: str = "replan_8"
     blind: BlindSearchSizes = BlindSearchSizes()
     seed: int = 0
     report_start: int = REPORT_SEEDS.start
@@ -159,6 +162,11 @@ class GridSpec:
         if min(self.n_training_seeds, self.n_variant_training_seeds, self.n_demos, self.n_trials, self.head_horizon) < 1 \
                 or self.n_variant_training_seeds > self.n_training_seeds or self.max_duration_s <= 0:
             raise ValueError(f"invalid grid sizes: {self}")
+        from .sim.rollout import executor_options
+
+        if executor_options(self.tasks[0], self.max_duration_s, [self.executor])[self.executor].n_action_steps \
+                > self.head_horizon:  # (and an unknown executor is refused there)
+            raise ValueError(f"executor {self.executor} runs more actions a call than the heads' horizon {self.head_horizon}")
         last = self.report_start + self.n_trials - 1
         if not any(self.report_start in block and last in block for block in (REPORT_SEEDS, *RETIRED_SEEDS)):
             raise ValueError(f"report seeds {self.report_start}-{last} must lie in one block of {REPORT_SEEDS} "
@@ -364,6 +372,8 @@ class Grid:
                 own["fine_tune_encoder"] = True
         else:
             own = {"n_trials": s.n_trials, "report_start": s.report_start, "max_duration_s": s.max_duration_s}
+            if s.executor != "replan_8":  # only where set, so grids run before it existed keep their cells
+                own["executor"] = s.executor
         stamps = {}
         for name in cell.needs:
             marker = self.marker(name)
@@ -658,6 +668,12 @@ class Grid:
 
         return RecordingStore.open(self.stores(task)[1])
 
+    def executor(self, task: str):
+        """The RolloutSpec every trial of ``task`` runs under (``spec.executor``, ``spec.max_duration_s``)."""
+        from .sim.rollout import executor_options
+
+        return executor_options(task, self.spec.max_duration_s, [self.spec.executor])[self.spec.executor]
+
     def tool(self, task: str):
         """The tool identified in ``task``'s demonstrations (a ToolParams), which its policies'
         F/T is compensated with."""
@@ -722,15 +738,14 @@ class Grid:
         from .baselines import blind_policy, load_blind_script
         from .evaluate import evaluate_expert, evaluate_policy, summarize
         from .model import load_policy
-        from .sim.rollout import RolloutSpec
 
-        seeds, spec = self.spec.report_seeds(), RolloutSpec(max_duration_s=self.spec.max_duration_s)
+        seeds, spec = self.spec.report_seeds(), self.executor(cell.task)
         if cell.method == "expert":
             trials = evaluate_expert(cell.task, seeds, progress=self._progress)
         else:
             folder = self.task_dir(cell.task)
-            policy = blind_policy(load_blind_script(cell.task, folder / "blind.json")) if cell.method == "blind" \
-                else load_policy(folder / cell.method / "policy").eval()
+            policy = blind_policy(load_blind_script(cell.task, folder / "blind.json"), spec.n_action_steps) \
+                if cell.method == "blind" else load_policy(folder / cell.method / "policy").eval()
             trials = evaluate_policy(policy, cell.task, seeds, self.tool(cell.task), spec, progress=self._progress)
         write_bytes_atomic(self.trials_path(cell.task, cell.method), trials.to_csv(index=False).encode())
         s = summarize(trials)

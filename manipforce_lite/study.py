@@ -26,20 +26,15 @@ from pathlib import Path
 
 from .config import DEVELOPMENT_SEEDS
 from .files import write_bytes_atomic, write_json_atomic
-from .sim.env import RolloutSpec, official_executor
+from .sim.env import RolloutSpec
+from .sim.rollout import EXECUTOR_OPTIONS, executor_options
 
 __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "spec_json", "fork_grid",
            "run_executor_study", "executor_table", "recipe_table"]
 
-# The executors of issue "FMT learns all six tasks", deliverable 1, by name: replanning every k frames
-# with the latest chunk, ACT's temporal ensembling (a chunk every frame, weights exp(-0.01 k)), and the
-# official executor's per-task delta scales and gripper vote, together and the vote alone.
-EXECUTOR_OPTIONS = ("replan_8", "replan_4", "replan_2", "replan_1", "ensemble", "official", "vote")
-
-
-# The recipe's levers of issue "FMT learns all six tasks" (deliverables 2 and 3), each a change of the
-# grid's spec; every lever trains FMT and RGB-only alike. "dart": noise that showed the expert still
-# succeeding on most seeds of every task (2 mm, 1 deg, 30 % of the time).
+# The recipe's levers, each one change of the grid's spec that trains every policy alike (FMT and
+# RGB-only): demonstrations that show recovery (DART) or more of them, a longer action horizon, longer
+# head training, a longer F/T window, the image encoder fine-tuned with the head.
 RECIPES = {
     "current": {},
     "dart": {"demo_noise": {"amplitude_m": 0.002, "amplitude_deg": 1.0, "fraction": 0.3}},
@@ -70,25 +65,6 @@ def recipe_spec(base, name: str):
             value = tuple(base.tasks)
         changes[field] = value
     return dataclasses.replace(base, **changes)
-
-
-def executor_options(task: str, max_duration_s: float, names: Sequence[str] = EXECUTOR_OPTIONS) -> dict[str, RolloutSpec]:
-    """The named executors (:data:`EXECUTOR_OPTIONS`) of ``task``, each a RolloutSpec with the
-    time limit ``max_duration_s``; ``replan_8`` is the kit's executor so far."""
-    base = RolloutSpec(max_duration_s=max_duration_s)
-    official = official_executor(task)
-    made = {"ensemble": dataclasses.replace(base, n_action_steps=1, ensemble_decay=0.01),
-            "official": dataclasses.replace(base, **official),
-            "vote": dataclasses.replace(base, gripper_vote=official["gripper_vote"])}
-    out = {}
-    for name in names:
-        if name.startswith("replan_") and name[7:].isdigit():
-            out[name] = dataclasses.replace(base, n_action_steps=int(name[7:]))
-        elif name in made:
-            out[name] = made[name]
-        else:
-            raise ValueError(f"unknown executor {name!r}; choose among {EXECUTOR_OPTIONS} (replan_k for any k)")
-    return out
 
 
 def spec_json(spec: RolloutSpec) -> dict:

@@ -348,3 +348,17 @@ def test_the_recipes_levers_change_the_heads_settings_only_where_set():
     assert GridSpec.from_dict(spec_dict(levers)) == levers
     with pytest.raises(ValueError, match="must name tasks"):
         dataclasses.replace(TINY, fine_tune_tasks=("open_lid",))
+
+
+def test_the_executor_is_a_setting_of_the_trials_only_where_set():
+    plain = Grid(TINY, "unused")
+    trials = next(c for c in plain.cells() if c.kind == "trials")
+    assert "executor" not in plain.settings(trials) and plain.executor("gear_assembly").n_action_steps == 8
+    voted = Grid(dataclasses.replace(TINY, executor="official"), "unused")
+    assert voted.settings(trials)["executor"] == "official"
+    assert voted.executor("gear_assembly").gripper_vote is not None and voted.executor("gear_assembly").max_duration_s == 0.2
+    with pytest.raises(ValueError, match="unknown executor"):
+        dataclasses.replace(TINY, executor="fastest")
+    with pytest.raises(ValueError, match="more actions a call than the heads' horizon"):
+        dataclasses.replace(TINY, executor="replan_12")
+    assert dataclasses.replace(TINY, executor="replan_12", head_horizon=16).executor == "replan_12"

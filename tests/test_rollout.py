@@ -333,3 +333,11 @@ def test_a_voted_gripper_ignores_a_brief_opening_and_follows_a_sustained_one(col
     assert official_executor("gear_assembly")["position_scale_z"] == 2.0
     with pytest.raises(ValueError, match="no official executor settings"):
         official_executor("peg_in_hole")
+
+
+def test_a_replay_runs_only_at_the_executors_pace(collector):
+    from manipforce_lite.sim.rollout import ReplayPolicy
+
+    replay = ReplayPolicy(np.tile(HOLD, (20, 1)), n_action_steps=8, config=FMTConfig(image_px=32, use_ft=False))
+    with pytest.raises(ValueError, match="advances 8 actions a call, the executor 1 frames"):
+        rollout(replay, collector.task, 9, TOOL, RolloutSpec(max_duration_s=0.2, n_action_steps=1), collector=collector)

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
@@ -29,11 +29,35 @@ from ..gravity import ToolParams
 from ..model import FMTConfig
 from ..windowing import EpisodeArrays
 from .collect import Collector, RecorderSpec
-from .env import FT_SOURCES, ManipForceEnv, RolloutResult, RolloutSpec
+from .env import FT_SOURCES, ManipForceEnv, RolloutResult, RolloutSpec, official_executor
 from .tasks import Task
 
-__all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "ActionSchedule", "FT_SOURCES", "demonstrated_widths",
-           "rollout"]
+__all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "ActionSchedule", "FT_SOURCES", "EXECUTOR_OPTIONS",
+           "executor_options", "demonstrated_widths", "rollout"]
+
+# Executors by name: replanning every k frames with the latest chunk (replan_<k>; replan_8, the kit's
+# first executor), ACT's temporal ensembling (a chunk every frame, weights exp(-0.01 k)), and the
+# official executor's per-task delta scales and gripper vote, together and the vote alone.
+EXECUTOR_OPTIONS = ("replan_8", "replan_4", "replan_2", "replan_1", "ensemble", "official", "vote")
+
+
+def executor_options(task: str, max_duration_s: float, names: Sequence[str] = EXECUTOR_OPTIONS) -> dict[str, RolloutSpec]:
+    """The named executors (:data:`EXECUTOR_OPTIONS`) of ``task``, each a RolloutSpec with the
+    time limit ``max_duration_s``."""
+    base = RolloutSpec(max_duration_s=max_duration_s)
+    official = official_executor(task)
+    made = {"ensemble": dataclasses.replace(base, n_action_steps=1, ensemble_decay=0.01),
+            "official": dataclasses.replace(base, **official),
+            "vote": dataclasses.replace(base, gripper_vote=official["gripper_vote"])}
+    out = {}
+    for name in names:
+        if name.startswith("replan_") and name[7:].isdigit():
+            out[name] = dataclasses.replace(base, n_action_steps=int(name[7:]))
+        elif name in made:
+            out[name] = made[name]
+        else:
+            raise ValueError(f"unknown executor {name!r}; choose among {EXECUTOR_OPTIONS} (replan_k for any k)")
+    return out
 
 
 class ReplayPolicy:
@@ -143,6 +167,9 @@ def rollout(policy, task: Task, seed: int, tool: ToolParams, spec: RolloutSpec =
                             on_frame=on_frame)
         if spec.n_action_steps > config.horizon:
             raise ValueError(f"n_action_steps {spec.n_action_steps} is more than the policy's horizon {config.horizon}")
+        if getattr(policy, "n_action_steps", spec.n_action_steps) != spec.n_action_steps:  # a replay advances by its own
+            raise ValueError(f"the policy advances {policy.n_action_steps} actions a call, the executor "
+                             f"{spec.n_action_steps} frames: make them the same")
         env.begin(seed)
         schedule, frame, calls, inference_s = ActionSchedule(spec.ensemble_decay), 0, 0, 0.0
         while True:
