@@ -72,12 +72,14 @@ RATE_VARIANTS_HZ = {"ft_30hz": 30.0, "ft_60hz": 60.0, "ft_120hz": 120.0, "fmt": 
 @dataclass(frozen=True)
 class BlindSearchSizes:
     """The blind search of each task (:func:`manipforce_lite.baselines.search_blind_scripts`) on
-    development seeds ``DEVELOPMENT_SEEDS.seeds(n_seeds, offset=1000)``."""
+    development seeds ``DEVELOPMENT_SEEDS.seeds(n_seeds, offset=1000)``; ``prefixes``: smaller
+    searches measured inside it (:func:`~manipforce_lite.baselines.search_growth`)."""
 
     n_points: int = 128
     first_seeds: int = 4
     keep: int = 16
     n_seeds: int = 16
+    prefixes: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -192,7 +194,7 @@ class GridSpec:
                     train["betas"] = tuple(train["betas"])
                 values[name] = TrainSpec(**train)
         if "blind" in values:
-            values["blind"] = BlindSearchSizes(**values["blind"])
+            values["blind"] = BlindSearchSizes(**{**values["blind"], "prefixes": tuple(values["blind"].get("prefixes", ()))})
         if "demo_noise" in values:
             values["demo_noise"] = TargetNoise(**values["demo_noise"])
         return cls(**values)
@@ -364,6 +366,10 @@ class Grid:
             own = self._demo_sizes()
         elif cell.kind == "blind":
             own = {**dataclasses.asdict(s.blind), "max_duration_s": s.max_duration_s, "seed": s.seed}
+            if not s.blind.prefixes:  # only where set, so searches run before it existed keep their cells
+                del own["prefixes"]
+            if s.executor != "replan_8":
+                own["executor"] = s.executor
         elif cell.kind in ("encoder", "train"):
             train = s.encoder if cell.kind == "encoder" else s.head
             own = {"variant": cell.variant, "train": dataclasses.asdict(dataclasses.replace(train, seed=cell.training_seed)),
@@ -709,7 +715,7 @@ class Grid:
         best, table = search_blind_scripts(cell.task, DEVELOPMENT_SEEDS.seeds(b.n_seeds, offset=1000),
                                            self.tool(cell.task), n_points=b.n_points, first_seeds=b.first_seeds,
                                            keep=b.keep, max_duration_s=self.spec.max_duration_s, seed=self.spec.seed,
-                                           workers=2)
+                                           executor=self.executor(cell.task), workers=2, prefixes=b.prefixes)
         folder = self.task_dir(cell.task)
         write_bytes_atomic(folder / "blind_search.csv", table.to_csv(index=False).encode())
         write_json_atomic(folder / "blind.json", dataclasses.asdict(best))

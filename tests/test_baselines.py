@@ -48,3 +48,36 @@ def test_the_search_keeps_its_best_point_and_says_what_every_point_did(tmp_path)
     path.write_text(json.dumps({"depth_mm": 3.0}))
     with pytest.raises(ValueError, match="not parameters of GearBlindScript"):
         load_blind_script("gear_assembly", path)
+
+
+def test_a_search_measures_its_smaller_prefixes_and_how_the_best_grew(monkeypatch):
+    """The best of each prefix's first stage runs the second stage too, so the growth of the best
+    found with the number of points is read from one search."""
+    import manipforce_lite.baselines as baselines
+    from manipforce_lite.baselines import search_growth
+
+    def fake_points(task, scripts, seeds, tool, max_duration_s, n_action_steps, workers, executor=None):
+        # Scripts score by their slide: the first stage sees points 1 and 5 as best of all 8,
+        # point 1 as best of the first 4; the second stage prefers point 5.
+        score = {round(s.slide_mm, 9): k for k, s in enumerate(sampled)}
+        firsts = {1: 3, 5: 4}
+        seconds = {1: 10, 5: 20}
+        k = [score[round(s.slide_mm, 9)] for s in scripts]
+        if len(seeds) == 1:
+            return [(firsts.get(i, 0), 0) for i in k]
+        return [(seconds.get(i, 1), 0) for i in k]
+
+    sampled = sample_blind_scripts(GearBlindScript, 8, 0)
+    monkeypatch.setattr(baselines, "_evaluate_points", fake_points)
+    seeds = DEVELOPMENT_SEEDS.seeds(32, offset=1000)
+    best, table = search_blind_scripts("gear_assembly", seeds, TOOL, n_points=8, first_seeds=1,
+                                       keep=1, prefixes=(4,))
+    assert best == sampled[5]
+    assert sorted(table.dropna(subset=["successes"]).index) == [1, 5]  # the best of the first 4, and of all 8
+    growth = search_growth(table, keep=1, sizes=[4, 8])
+    assert list(growth["n_points"]) == [4, 8] and list(growth["successes"]) == [10, 20]
+    assert list(growth["rate"]) == [10 / 32, 20 / 32]
+    with pytest.raises(ValueError, match="search with prefixes including 1"):
+        search_growth(table, keep=1, sizes=[1])  # point 0 alone: it never ran the second stage
+    with pytest.raises(ValueError, match="must lie in 1..n_points"):
+        search_blind_scripts("gear_assembly", seeds, TOOL, n_points=8, first_seeds=1, keep=1, prefixes=(16,))
