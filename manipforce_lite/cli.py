@@ -207,6 +207,8 @@ def _add_search_blind(commands) -> None:
     sb.add_argument("--seeds", type=_at_least(1), default=16, help="development seeds the kept points rerun on")
     sb.add_argument("--max-duration", type=_positive_float, default=15.0, help="seconds per trial")
     sb.add_argument("--workers", type=_at_least(1), default=2)
+    sb.add_argument("--prefixes", default="", help="comma-separated smaller searches measured inside this one "
+                                                  "(e.g. 128,256,512 of 1024 points): prints how the best found grew")
     sb.set_defaults(run=_search_blind)
 
 
@@ -481,15 +483,22 @@ def _search_blind(args) -> None:
     from .files import write_bytes_atomic, write_json_atomic
 
     seeds = DEVELOPMENT_SEEDS.seeds(args.seeds, offset=1000)
+    prefixes = [int(n) for n in args.prefixes.split(",") if n]
     best, table = search_blind_scripts(args.task, seeds, _tool(args.tool_from), n_points=args.points,
                                        first_seeds=args.first_seeds, keep=args.keep, max_duration_s=args.max_duration,
-                                       workers=args.workers)
+                                       workers=args.workers, prefixes=prefixes)
     out = Path(args.out)
     write_json_atomic(out, dataclasses.asdict(best))
     write_bytes_atomic(out.with_suffix(".csv"), table.to_csv(index=False).encode())
     kept = table.dropna(subset=["successes"]).sort_values("successes", ascending=False).iloc[0]
     print(f"{args.task}: best of {len(table)} scripts {int(kept['successes'])}/{int(kept['trials'])} on development "
           f"seeds {seeds[0]}-{seeds[-1]}: {best}; {out}, {out.with_suffix('.csv')}")
+    if prefixes:
+        from .baselines import search_growth
+
+        growth = search_growth(table, args.keep, sorted({*prefixes, args.points}))
+        print("best found by search size: " + ", ".join(f"{r.n_points} points {r.successes}/{r.trials}"
+                                                        for r in growth.itertuples()))
 
 
 if __name__ == "__main__":

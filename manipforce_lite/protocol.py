@@ -40,7 +40,11 @@ def spec_dict(spec) -> dict:
 
 def spec_sha256(spec) -> str:
     """The sha256 of a spec's canonical JSON (sorted keys, no spaces)."""
-    return hashlib.sha256(json.dumps(spec_dict(spec), sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    return _json_sha256(spec_dict(spec))
+
+
+def _json_sha256(value) -> str:
+    return hashlib.sha256(json.dumps(value, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
 def primary_contrasts(spec) -> list[dict]:
@@ -112,7 +116,7 @@ class Protocol:
     def to_dict(self) -> dict:
         spec = self.spec()
         seeds = spec.report_seeds()
-        return {"schema": SCHEMA_VERSION, **dataclasses.asdict(self), "grid_sha256": spec_sha256(spec),
+        return {"schema": SCHEMA_VERSION, **dataclasses.asdict(self), "grid_sha256": _json_sha256(self.grid),
                 "report_seeds": [seeds[0], seeds[-1]]}
 
     def save(self, path: str | Path) -> Path:
@@ -130,7 +134,9 @@ class Protocol:
             raw = json.loads(path.read_text())
             names = {f.name for f in dataclasses.fields(cls)}
             protocol = cls(**{k: v for k, v in raw.items() if k in names})
-            digest = spec_sha256(protocol.spec())
+            protocol.spec()  # a grid the kit can run
+            # The grid as written (a spec field added since takes its default, outside the hash).
+            digest = _json_sha256(protocol.grid)
         except (json.JSONDecodeError, TypeError, KeyError, ValueError) as error:
             raise ProtocolError(f"{path}: unreadable protocol ({error})") from None
         if raw.get("grid_sha256") != digest:

@@ -65,8 +65,11 @@ def test_train_on_a_frozen_encoder_with_a_longer_ft_window_and_a_lighter_head(tm
 def test_blind_search_and_the_baselines_from_the_command_line(tmp_path, capsys):
     _training_store(tmp_path / "train.zarr", n_episodes=1)
     assert main(["search-blind", "--out", str(tmp_path / "blind.json"), "--tool-from", str(tmp_path / "train.zarr"),
-                 "--points", "2", "--first-seeds", "1", "--keep", "1", "--seeds", "1", "--max-duration", "1.0"]) == 0
-    assert "best of 2 scripts" in capsys.readouterr().out and (tmp_path / "blind.csv").exists()
+                 "--points", "2", "--first-seeds", "1", "--keep", "1", "--seeds", "1", "--max-duration", "1.0",
+                 "--prefixes", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "best of 2 scripts" in out and (tmp_path / "blind.csv").exists()
+    assert "best found by search size: 1 points 0/1, 2 points 0/1" in out
     report = ["evaluate", "--blind", str(tmp_path / "blind.json"), "--trials", "1", "--tool-from",
               str(tmp_path / "train.zarr"), "--out", str(tmp_path / "blind_trials.csv"), "--max-duration", "1.0",
               "--seeds", "report"]

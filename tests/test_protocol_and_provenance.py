@@ -83,3 +83,21 @@ def test_a_cell_records_its_commit_machine_and_code():
     assert set(record["code"]) == set(provenance.CELL_CODE["trials"]) and record["machine"]["cpu_count"] >= 1
     assert record["code"]["task"] != provenance.provenance("trials", "open_lid")["code"]["task"]
     assert record["code"]["sim"] == provenance.provenance("trials", "open_lid")["code"]["sim"]
+
+
+def test_a_protocol_written_before_a_spec_field_existed_still_loads_and_checks(tmp_path):
+    """A field added to GridSpec since takes its default: the old file's hash is of what it holds."""
+    import dataclasses as dc
+
+    from manipforce_lite.config import PROFILES
+    from manipforce_lite.grid import GridSpec
+    from manipforce_lite.protocol import Protocol
+
+    spec = GridSpec.from_profile(PROFILES["smoke"])
+    old = Protocol.for_spec(spec)
+    old = dc.replace(old, grid={k: v for k, v in old.grid.items() if k not in ("executor", "demo_noise")})
+    path = old.save(tmp_path / "protocol.json")
+    loaded = Protocol.load(path)
+    loaded.check(spec)  # the defaults are the spec's
+    with pytest.raises(ProtocolError, match="executor: protocol 'replan_8', grid 'official'"):
+        loaded.check(dc.replace(spec, executor="official"))
