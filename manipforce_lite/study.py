@@ -30,7 +30,7 @@ from .sim.env import RolloutSpec
 from .sim.rollout import EXECUTOR_OPTIONS, executor_options
 
 __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "spec_json", "fork_grid",
-           "run_executor_study", "executor_table", "recipe_table"]
+           "demonstrator_under_noise", "run_executor_study", "executor_table", "recipe_table"]
 
 # The recipe's levers, each one change of the grid's spec that trains every policy alike (FMT and
 # RGB-only): demonstrations that show recovery (DART) or more of them, a longer action horizon, longer
@@ -68,6 +68,26 @@ def recipe_spec(base, name: str):
             value = tuple(base.tasks)
         changes[field] = value
     return dataclasses.replace(base, **changes)
+
+
+def demonstrator_under_noise(task: str, noises: dict, seeds: Sequence[int]):
+    """How often the demonstrator still succeeds with DART noise on its executed target: one row
+    per named :class:`~manipforce_lite.sim.collect.TargetNoise` of ``noises`` (None: without),
+    with successes of ``seeds`` (demonstration seeds: what a recording would keep) and what broke
+    in the others (pandas DataFrame)."""
+    import pandas as pd
+
+    from .sim.collect import Collector
+    from .sim.tasks import get_task
+
+    rows = []
+    with Collector(get_task(task), None) as collector:
+        for name, noise in noises.items():
+            results = [collector.run(int(seed), noise) for seed in seeds]
+            broken = [r.events.get("damage") or "unplaced" for r in results if not r.success]
+            rows.append({"task": task, "noise": name, "successes": sum(r.success for r in results),
+                         "trials": len(results), "failures": "; ".join(f"{k} {broken.count(k)}" for k in sorted(set(broken)))})
+    return pd.DataFrame(rows)
 
 
 def spec_json(spec: RolloutSpec) -> dict:

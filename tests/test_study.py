@@ -156,3 +156,13 @@ def test_recipes_are_compared_policy_by_policy_on_the_same_seeds(tmp_path):
     assert list(table["recipe"]) == ["current", "dart"] and list(table["successes"]) == [0, 8]
     assert table["difference_vs_baseline"].iloc[1] == pytest.approx(0.8)
     assert table["p_vs_baseline"].iloc[1] == pytest.approx(2 / 2 ** 8)  # 8 discordant pairs, all one way
+
+
+def test_the_demonstrator_under_noise_is_counted_per_setting():
+    from manipforce_lite.sim.collect import TargetNoise
+    from manipforce_lite.study import demonstrator_under_noise
+
+    table = demonstrator_under_noise("gear_assembly", {"none": None, "large": TargetNoise(0.02, 0.0, 1.0)}, [3])
+    assert list(table["noise"]) == ["none", "large"] and list(table["trials"]) == [1, 1]
+    assert table["successes"].iloc[0] == 1 and table["failures"].iloc[0] == ""
+    assert table["successes"].iloc[1] == 0 and table["failures"].iloc[1] != ""  # 20 mm off the shaft
