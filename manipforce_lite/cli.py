@@ -253,7 +253,8 @@ def _add_study(commands) -> None:
                                                      "official", "vote")),
                     help="comma-separated: replan_<k>, ensemble, official, vote; the first is the baseline")
     st.add_argument("--seeds", type=_at_least(1), default=40, help="development seeds from 52000")
-    st.add_argument("--train", action="store_true", help="first train the policies the grid lacks (its train cells)")
+    st.add_argument("--train", action="store_true", help="train the policies the grid lacks first (its train cells), "
+                                                        "task by task")
     st.add_argument("--table", action="store_true", help="print the table of what has run; run nothing")
     st.set_defaults(run=_study)
 
@@ -282,10 +283,11 @@ def _study(args) -> None:
         grid = Grid(spec, root) if recipes[0] == "current" else fork_grid(Grid(base, folders("current", own=False)[0]), spec, root)
         tasks = args.tasks.split(",") if args.tasks else list(spec.tasks)
         methods = args.methods.split(",")
-        if args.train:
-            grid.run(only=[f"{task}/train/{method}" for task in tasks for method in methods])
-        run_executor_study(grid, tasks, methods, lambda task: executor_options(task, spec.max_duration_s, names),
-                           DEVELOPMENT_SEEDS.seeds(args.seeds, offset=2000), out, progress=True)
+        for task in tasks:  # task by task, so each task's table fills while the next one trains
+            if args.train:
+                grid.run(only=[f"{task}/train/{method}" for method in methods])
+            run_executor_study(grid, [task], methods, lambda t: executor_options(t, spec.max_duration_s, names),
+                               DEVELOPMENT_SEEDS.seeds(args.seeds, offset=2000), out, progress=True)
     table = executor_table(out, baseline=names[0])
     print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}") if len(table) else f"{out}: nothing has run")
 
