@@ -164,7 +164,7 @@ def _task(task):
 
 
 def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, timing: bool = False,
-                    progress: bool = False):
+                    collector=None, progress: bool = False):
     """Run ``policy`` on ``task`` (a name, or a task object with its own config) for each seed (development or report seeds, never a
     demonstration's); returns a pandas DataFrame, one row per trial (columns: module docstring).
 
@@ -173,7 +173,8 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
     Each trial seeds torch's RNG (the diffusion noise) with its seed, so a trial can be rerun
     alone (for a video) and gives the same result. ``timing`` adds each trial's cost, which
     varies from machine to machine: ``policy_calls``, ``inference_s`` (wall-clock seconds in
-    them) and ``wall_s`` (the whole trial's)."""
+    them) and ``wall_s`` (the whole trial's). ``collector``: a compiled scene of the task to reuse
+    (its wrist cameras at the policy's image size), left open."""
     import time
 
     import pandas as pd
@@ -188,8 +189,14 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
         raise ValueError("ft_source 'other_trial' needs ft_donors (other trials' F/T)")
     rows = []
     recorder = RecorderSpec(wrist_px=policy.config.image_px) if getattr(policy, "observes", True) else None
-    task = _task(task)
-    with Collector(task, recorder) as collector:
+    own = collector is None
+    name = task if isinstance(task, str) else task.name
+    if own:
+        collector = Collector(_task(task), recorder)
+    elif collector.task.name != name:
+        raise ValueError(f"the collector's scene is of {collector.task.name}, not {name}")
+    task = collector.task
+    try:
         for k, seed in enumerate(tqdm(list(seeds), disable=not progress, desc=f"evaluating on {task.name}", unit="trial", mininterval=1.0)):
             torch.manual_seed(int(seed))
             donor = ft_donors[k % len(ft_donors)] if spec.ft_source == "other_trial" else None
@@ -202,6 +209,9 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
             rows.append({**_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,
                                 mean_force_n=r.mean_force_n, peak_force_n=r.peak_force_n, duration_s=r.duration_s,
                                 released_s=r.released_s), "event_observed": r.event_observed, **cost})
+    finally:
+        if own:
+            collector.close()
     return pd.DataFrame(rows)
 
 

@@ -140,6 +140,8 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
     train cell."""
     from .evaluate import evaluate_policy
     from .model import load_policy
+    from .sim.collect import Collector, RecorderSpec
+    from .sim.tasks import get_task
 
     outside = [s for s in seeds if s not in DEVELOPMENT_SEEDS]
     if outside:
@@ -147,6 +149,7 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
     out_dir, written = Path(out_dir), []
     for task in tasks:
         specs = options(task) if callable(options) else options
+        collector = None  # one scene for every policy and executor of the task, compiled when first needed
         for method in methods:
             folder = grid.task_dir(task) / method / "policy"
             if not (folder / "config.json").exists():
@@ -163,12 +166,19 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
                     written.append(path)
                     continue
                 policy = policy or load_policy(folder).eval()
-                trials = evaluate_policy(policy, task, seeds, grid.tool(task), spec, timing=True, progress=progress)
+                if collector is None or collector.recorder.wrist_px != policy.config.image_px:
+                    if collector is not None:
+                        collector.close()
+                    collector = Collector(get_task(task), RecorderSpec(wrist_px=policy.config.image_px))
+                trials = evaluate_policy(policy, task, seeds, grid.tool(task), spec, timing=True, collector=collector,
+                                         progress=progress)
                 write_bytes_atomic(path, trials.to_csv(index=False).encode())
                 write_json_atomic(info, {**about, "seconds": float(trials["wall_s"].sum())})
                 log(f"{task} {method} {name}: {int(trials['success'].sum())}/{len(trials)}, "
                     f"{trials['wall_s'].mean():.1f} s per trial")
                 written.append(path)
+        if collector is not None:
+            collector.close()
     return written
 
 

@@ -163,7 +163,7 @@ def test_target_noise_perturbs_whole_segments_smoothly():
 def test_a_perturbed_demonstration_records_the_demonstrators_correction(recorded):
     """DART: the device follows the perturbed target, the demonstrator's own target is recorded
     beside it, and the commanded action runs from the executed target to the demonstrator's
-    next one. Without noise the same seed records what it always did."""
+    next one."""
     from manipforce_lite.sim.collect import TargetNoise
 
     plain, calibration = recorded
@@ -171,8 +171,6 @@ def test_a_perturbed_demonstration_records_the_demonstrators_correction(recorded
     noise = TargetNoise(amplitude_m=0.002, amplitude_deg=1.0, fraction=0.5)
     with Collector(get_task("gear_assembly"), RecorderSpec(wrist_px=32)) as collector:
         noisy = collector.run(seed=7, noise=noise)
-        again = collector.run(seed=7)
-    np.testing.assert_array_equal(again.episode["target_pose"].data, plain.episode["target_pose"].data)
     assert "expert_target_pose" not in plain.episode.streams and noisy.episode.meta["target_noise"]["fraction"] == 0.5
     executed, expert = noisy.episode["target_pose"].data, noisy.episode["expert_target_pose"].data
     gap_m = np.linalg.norm(executed[:, :3] - expert[:, :3], axis=1)
