@@ -165,4 +165,4 @@ def test_the_demonstrator_under_noise_is_counted_per_setting():
     table = demonstrator_under_noise("box_flipping", {"none": None, "large": TargetNoise(0.01, 0.0, 1.0)}, [3])
     assert list(table["noise"]) == ["none", "large"] and list(table["trials"]) == [1, 1]
     assert table["successes"].iloc[0] == 1 and table["failures"].iloc[0] == ""
-    assert table["successes"].iloc[1] == 0 and table["failures"].iloc[1] == "unplaced 1"  # 10 mm shifts the press by 15 N
+    assert table["successes"].iloc[1] == 0 and table["failures"].iloc[1] == "unplaced 1"  # 10 mm of noise all the time: never flipped
