@@ -256,13 +256,22 @@ def _add_study(commands) -> None:
     st.add_argument("--train", action="store_true", help="train the policies the grid lacks first (its train cells), "
                                                         "task by task")
     st.add_argument("--table", action="store_true", help="print the table of what has run; run nothing")
+    st.add_argument("--markdown", action="store_true", help="print the table as markdown, a row per task and executor")
     st.set_defaults(run=_study)
 
 
 def _study(args) -> None:
     from .config import DEVELOPMENT_SEEDS, get_profile, repo_root
     from .grid import Grid, GridSpec
-    from .study import executor_options, executor_table, fork_grid, recipe_spec, recipe_table, run_executor_study
+    from .study import (executor_options, executor_table, fork_grid, markdown_study, recipe_spec, recipe_table,
+                        run_executor_study)
+
+    def show(table, empty: str) -> None:
+        if not len(table):
+            print(empty)
+        else:
+            print(markdown_study(table, args.methods.split(",")) if args.markdown else
+                  table.to_string(index=False, float_format=lambda v: f"{v:.3g}") + "\n", end="")
 
     base = GridSpec.from_profile(get_profile(args.profile))
     recipes = args.recipe.split(",")
@@ -274,8 +283,7 @@ def _study(args) -> None:
         return root, Path(args.out) if args.out and own else root.with_name(root.name + "_executors")
 
     if args.table and len(recipes) > 1:
-        table = recipe_table({r: folders(r)[1] for r in recipes}, executor=names[0], baseline=recipes[0])
-        print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}") if len(table) else "nothing has run")
+        show(recipe_table({r: folders(r)[1] for r in recipes}, executor=names[0], baseline=recipes[0]), "nothing has run")
         return
     root, out = folders(recipes[0])
     if not args.table:
@@ -288,8 +296,7 @@ def _study(args) -> None:
                 grid.run(only=[f"{task}/train/{method}" for method in methods])
             run_executor_study(grid, [task], methods, lambda t: executor_options(t, spec.max_duration_s, names),
                                DEVELOPMENT_SEEDS.seeds(args.seeds, offset=2000), out, progress=True)
-    table = executor_table(out, baseline=names[0])
-    print(table.to_string(index=False, float_format=lambda v: f"{v:.3g}") if len(table) else f"{out}: nothing has run")
+    show(executor_table(out, baseline=names[0]), f"{out}: nothing has run")
 
 
 def _reproduce(args) -> None:

@@ -30,7 +30,7 @@ from .sim.env import RolloutSpec
 from .sim.rollout import EXECUTOR_OPTIONS, executor_options
 
 __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "spec_json", "fork_grid",
-           "demonstrator_under_noise", "run_executor_study", "executor_table", "recipe_table"]
+           "demonstrator_under_noise", "run_executor_study", "executor_table", "recipe_table", "markdown_study"]
 
 # The recipe's levers, each one change of the grid's spec that trains every policy alike (FMT and
 # RGB-only): demonstrations that show recovery (DART) or more of them, a longer action horizon, longer
@@ -241,3 +241,25 @@ def recipe_table(out_dirs: dict[str, str | Path], executor: str = "replan_8", ba
                 row["p_vs_baseline"] = contrast["p_value"]
             rows.append(row)
     return pd.DataFrame(rows)
+
+
+def markdown_study(table, methods: Sequence[str] = ("fmt_seed0", "rgb_only_seed0")) -> str:
+    """An :func:`executor_table` (or :func:`recipe_table`) as one markdown table: a row per task
+    and executor (and recipe), per method its successes, the McNemar p-value against the
+    baseline, the damage and the seconds per trial (of them in the policy's calls)."""
+    keys = [k for k in ("task", "recipe", "executor") if k in table.columns]
+    header = keys + [f"{m} {what}" for m in methods for what in ("successes", "p", "damage", "s/trial")]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for key, group in table.groupby(keys, sort=False):
+        cells = list(key if isinstance(key, tuple) else (key,))
+        for method in methods:
+            rows = group[group["method"] == method]
+            if not len(rows):
+                cells += [""] * 4
+                continue
+            r = rows.iloc[0]
+            p = "" if r["p_vs_baseline"] is None or r["p_vs_baseline"] != r["p_vs_baseline"] else f"{r['p_vs_baseline']:.2g}"
+            cells += [f"{r['successes']}/{r['trials']}", p, r["damage"] or "",
+                      f"{r['wall_s_per_trial']:.1f} ({r['inference_s_per_trial']:.1f})"]
+        lines.append("| " + " | ".join(str(c) for c in cells) + " |")
+    return "\n".join(lines) + "\n"

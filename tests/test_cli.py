@@ -182,5 +182,7 @@ def test_study_runs_a_grids_policy_under_each_executor_and_prints_the_table(tmp_
     assert [line.split()[2] for line in lines[1:]] == ["replan_8", "vote"]
     assert sorted(p.name for p in (out / "gear_assembly" / "fmt_seed0").iterdir()) == \
         ["replan_8.csv", "replan_8.json", "vote.csv", "vote.json"]
+    assert main(argv + ["--table", "--markdown"]) == 0
+    assert capsys.readouterr().out.splitlines()[2].startswith("| gear_assembly | replan_8 | 0/1 |")
     assert main(["study", "--out", str(tmp_path / "empty"), "--table"]) == 0
     assert "nothing has run" in capsys.readouterr().out

@@ -141,7 +141,7 @@ def test_recipes_change_one_lever_of_the_grid_for_every_task():
 
 
 def test_recipes_are_compared_policy_by_policy_on_the_same_seeds(tmp_path):
-    from manipforce_lite.study import recipe_table
+    from manipforce_lite.study import markdown_study, recipe_table
 
     def trials(folder, successes):
         path = folder / "box_flipping" / "fmt_seed0" / "replan_8.csv"
@@ -156,6 +156,10 @@ def test_recipes_are_compared_policy_by_policy_on_the_same_seeds(tmp_path):
     assert list(table["recipe"]) == ["current", "dart"] and list(table["successes"]) == [0, 8]
     assert table["difference_vs_baseline"].iloc[1] == pytest.approx(0.8)
     assert table["p_vs_baseline"].iloc[1] == pytest.approx(2 / 2 ** 8)  # 8 discordant pairs, all one way
+    lines = markdown_study(table).splitlines()
+    assert lines[0].startswith("| task | recipe | executor | fmt_seed0 successes | fmt_seed0 p |")
+    assert lines[2] == "| box_flipping | current | replan_8 | 0/10 |  |  | 3.0 (1.0) |  |  |  |  |"
+    assert lines[3].startswith("| box_flipping | dart | replan_8 | 8/10 | 0.0078 |")
 
 
 def test_the_demonstrator_under_noise_is_counted_per_setting():
