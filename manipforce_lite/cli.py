@@ -253,6 +253,7 @@ def _add_study(commands) -> None:
                                                      "official", "vote")),
                     help="comma-separated: replan_<k>, ensemble, official, vote; the first is the baseline")
     st.add_argument("--seeds", type=_at_least(1), default=40, help="development seeds from 52000")
+    st.add_argument("--envs", type=_at_least(1), default=8, help="trials run at once, their inference batched")
     st.add_argument("--train", action="store_true", help="train the policies the grid lacks first (its train cells), "
                                                         "task by task")
     st.add_argument("--table", action="store_true", help="print the table of what has run; run nothing")
@@ -295,7 +296,7 @@ def _study(args) -> None:
             if args.train:
                 grid.run(only=[f"{task}/train/{method}" for method in methods])
             run_executor_study(grid, [task], methods, lambda t: executor_options(t, spec.max_duration_s, names),
-                               DEVELOPMENT_SEEDS.seeds(args.seeds, offset=2000), out, progress=True)
+                               DEVELOPMENT_SEEDS.seeds(args.seeds, offset=2000), out, n_envs=args.envs, progress=True)
     show(executor_table(out, baseline=names[0]), f"{out}: nothing has run")
 
 

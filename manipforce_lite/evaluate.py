@@ -164,17 +164,21 @@ def _task(task):
 
 
 def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, timing: bool = False,
-                    collector=None, progress: bool = False):
+                    n_envs: int = 1, collectors=None, progress: bool = False):
     """Run ``policy`` on ``task`` (a name, or a task object with its own config) for each seed (development or report seeds, never a
     demonstration's); returns a pandas DataFrame, one row per trial (columns: module docstring).
 
     ``ft_donors``: episodes (windowing.EpisodeArrays) whose F/T is shown to the policy instead of
     its own, trial k taking donor k modulo their number, for ``spec.ft_source == "other_trial"``.
     Each trial seeds torch's RNG (the diffusion noise) with its seed, so a trial can be rerun
-    alone (for a video) and gives the same result. ``timing`` adds each trial's cost, which
-    varies from machine to machine: ``policy_calls``, ``inference_s`` (wall-clock seconds in
-    them) and ``wall_s`` (the whole trial's). ``collector``: a compiled scene of the task to reuse
-    (its wrist cameras at the policy's image size), left open."""
+    alone (for a video) and gives the same result. ``n_envs`` > 1 runs that many trials at once
+    with the policy's inference batched (``sim.rollout.rollout_batch``; an FMTPolicy only): the
+    same noise per trial, the same statistics, several times cheaper where inference dominates,
+    but not bit-identical to trials run alone. ``collectors``: compiled scenes of the task to
+    reuse (their wrist cameras at the policy's image size; as many as ``n_envs``), left open.
+    ``timing`` adds each trial's cost, which varies from machine to machine: ``policy_calls``,
+    ``inference_s`` (wall-clock seconds in them) and ``wall_s`` (the whole trial's; with
+    ``n_envs`` > 1, its share of its batch's)."""
     import time
 
     import pandas as pd
@@ -182,36 +186,51 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
     from tqdm.auto import tqdm
 
     from .sim.collect import Collector, RecorderSpec
-    from .sim.rollout import RolloutSpec, rollout
+    from .sim.rollout import RolloutSpec, rollout, rollout_batch
 
     spec = spec or RolloutSpec()
     if spec.ft_source == "other_trial" and not ft_donors:
         raise ValueError("ft_source 'other_trial' needs ft_donors (other trials' F/T)")
-    rows = []
-    recorder = RecorderSpec(wrist_px=policy.config.image_px) if getattr(policy, "observes", True) else None
-    own = collector is None
+    seeds = [int(s) for s in seeds]
+    n_envs = len(collectors) if collectors else n_envs
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be at least 1, got {n_envs}")
     name = task if isinstance(task, str) else task.name
+    recorder = RecorderSpec(wrist_px=policy.config.image_px) if getattr(policy, "observes", True) else None
+    own = not collectors
     if own:
-        collector = Collector(_task(task), recorder)
-    elif collector.task.name != name:
-        raise ValueError(f"the collector's scene is of {collector.task.name}, not {name}")
-    task = collector.task
+        collectors = [Collector(_task(task), recorder) for _ in range(min(n_envs, len(seeds)) or 1)]
+    elif any(c.task.name != name for c in collectors):
+        raise ValueError(f"the collectors' scenes are of {sorted({c.task.name for c in collectors})}, not {name}")
+    donors = [ft_donors[k % len(ft_donors)] for k in range(len(seeds))] if spec.ft_source == "other_trial" \
+        else [None] * len(seeds)
+    rows = []
     try:
-        for k, seed in enumerate(tqdm(list(seeds), disable=not progress, desc=f"evaluating on {task.name}", unit="trial", mininterval=1.0)):
-            torch.manual_seed(int(seed))
-            donor = ft_donors[k % len(ft_donors)] if spec.ft_source == "other_trial" else None
-            if hasattr(policy, "reset"):
-                policy.reset()
+        bar = tqdm(total=len(seeds), disable=not progress, desc=f"evaluating on {name}", unit="trial", mininterval=1.0)
+        for first in range(0, len(seeds), n_envs):
+            group = seeds[first:first + n_envs]
             started = time.perf_counter()
-            r = rollout(policy, collector.task, int(seed), tool, spec, collector=collector, ft_donor=donor)
-            cost = {"policy_calls": r.policy_calls, "inference_s": r.inference_s,
-                    "wall_s": time.perf_counter() - started} if timing else {}
-            rows.append({**_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,
-                                mean_force_n=r.mean_force_n, peak_force_n=r.peak_force_n, duration_s=r.duration_s,
-                                released_s=r.released_s), "event_observed": r.event_observed, **cost})
+            if n_envs == 1:
+                torch.manual_seed(group[0])
+                if hasattr(policy, "reset"):
+                    policy.reset()
+                results = [rollout(policy, collectors[0].task, group[0], tool, spec, collector=collectors[0],
+                                   ft_donor=donors[first])]
+            else:
+                results = rollout_batch(policy, collectors[:len(group)], group, tool, spec,
+                                        ft_donors=donors[first:first + n_envs] if donors[first] is not None else None)
+            wall_s = (time.perf_counter() - started) / len(group)
+            for seed, r in zip(group, results):
+                cost = {"policy_calls": r.policy_calls, "inference_s": r.inference_s, "wall_s": wall_s} if timing else {}
+                rows.append({**_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,
+                                    mean_force_n=r.mean_force_n, peak_force_n=r.peak_force_n, duration_s=r.duration_s,
+                                    released_s=r.released_s), "event_observed": r.event_observed, **cost})
+            bar.update(len(group))
+        bar.close()
     finally:
         if own:
-            collector.close()
+            for collector in collectors:
+                collector.close()
     return pd.DataFrame(rows)
 
 

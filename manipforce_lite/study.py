@@ -130,14 +130,15 @@ def fork_grid(base, spec, root: str | Path):
 
 
 def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], options: dict[str, RolloutSpec] | Callable,
-                       seeds: Sequence[int], out_dir: str | Path, log: Callable[[str], None] = print,
+                       seeds: Sequence[int], out_dir: str | Path, n_envs: int = 1, log: Callable[[str], None] = print,
                        progress: bool = False) -> list[Path]:
     """Run each trained policy ``methods`` (``<variant>_seed<k>``, the grid's train cells) of each
     task under each executor on ``seeds`` (development seeds only: ValueError otherwise), with
     :func:`~manipforce_lite.evaluate.evaluate_policy`'s timing columns. ``options``: a dict of
-    named specs, or a function of the task giving one (:func:`executor_options`). Returns the
-    trials files written or found; a policy the grid has not trained is an error naming its
-    train cell."""
+    named specs, or a function of the task giving one (:func:`executor_options`). ``n_envs``:
+    trials run at once, their inference batched (a study's results are those of its ``n_envs``).
+    Returns the trials files written or found; a policy the grid has not trained is an error
+    naming its train cell."""
     from .evaluate import evaluate_policy
     from .model import load_policy
     from .sim.collect import Collector, RecorderSpec
@@ -149,7 +150,7 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
     out_dir, written = Path(out_dir), []
     for task in tasks:
         specs = options(task) if callable(options) else options
-        collector = None  # one scene for every policy and executor of the task, compiled when first needed
+        collectors = []  # the task's scenes, for every policy and executor, compiled when first needed
         for method in methods:
             folder = grid.task_dir(task) / method / "policy"
             if not (folder / "config.json").exists():
@@ -159,25 +160,26 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
             for name, spec in specs.items():
                 path = out_dir / task / method / f"{name}.csv"
                 about = {"task": task, "method": method, "executor": name, "seeds": [int(s) for s in seeds],
-                         "spec": spec_json(spec), "policy": str(folder)}
+                         "spec": spec_json(spec), "policy": str(folder), "n_envs": n_envs}
                 info = path.with_suffix(".json")
                 if path.exists() and info.exists() and {k: v for k, v in json.loads(info.read_text()).items()
                                                         if k != "seconds"} == about:
                     written.append(path)
                     continue
                 policy = policy or load_policy(folder).eval()
-                if collector is None or collector.recorder.wrist_px != policy.config.image_px:
-                    if collector is not None:
+                if not collectors or collectors[0].recorder.wrist_px != policy.config.image_px:
+                    for collector in collectors:
                         collector.close()
-                    collector = Collector(get_task(task), RecorderSpec(wrist_px=policy.config.image_px))
-                trials = evaluate_policy(policy, task, seeds, grid.tool(task), spec, timing=True, collector=collector,
+                    recorder = RecorderSpec(wrist_px=policy.config.image_px)
+                    collectors = [Collector(get_task(task), recorder) for _ in range(min(n_envs, len(seeds)))]
+                trials = evaluate_policy(policy, task, seeds, grid.tool(task), spec, timing=True, collectors=collectors,
                                          progress=progress)
                 write_bytes_atomic(path, trials.to_csv(index=False).encode())
                 write_json_atomic(info, {**about, "seconds": float(trials["wall_s"].sum())})
                 log(f"{task} {method} {name}: {int(trials['success'].sum())}/{len(trials)}, "
                     f"{trials['wall_s'].mean():.1f} s per trial")
                 written.append(path)
-        if collector is not None:
+        for collector in collectors:
             collector.close()
     return written
 

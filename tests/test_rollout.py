@@ -341,3 +341,40 @@ def test_a_replay_runs_only_at_the_executors_pace(collector):
     replay = ReplayPolicy(np.tile(HOLD, (20, 1)), n_action_steps=8, config=FMTConfig(image_px=32, use_ft=False))
     with pytest.raises(ValueError, match="advances 8 actions a call, the executor 1 frames"):
         rollout(replay, collector.task, 9, TOOL, RolloutSpec(max_duration_s=0.2, n_action_steps=1), collector=collector)
+
+
+def _small_fmt():
+    torch.manual_seed(0)
+    norm = Normalizer(np.r_[np.zeros(9), 0.04], np.r_[np.full(9, 0.001), 0.01], np.zeros(6), np.ones(6))
+    return FMTPolicy(FMTConfig(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1,
+                               decoder_heads=2, num_inference_steps=4), norm).eval()
+
+
+def test_batched_trials_draw_each_trials_noise_and_follow_its_run_alone():
+    """Trials in lockstep, the policy asked once for all: each starts from the noise its seed
+    draws alone, so its first chunk (and the motion it makes) matches the trial run by itself to
+    float rounding; evaluate_policy runs them in groups and keeps the seed order."""
+    from manipforce_lite.sim.rollout import ReplayPolicy, rollout_batch
+
+    policy, seeds, spec = _small_fmt(), [50_010, 50_011, 50_012], RolloutSpec(max_duration_s=0.2)
+    scenes = [Collector(get_task("gear_assembly"), RecorderSpec(wrist_px=32)) for _ in range(2)]
+    try:
+        batched = rollout_batch(policy, scenes, seeds[:2], TOOL, spec)
+        for seed, b in zip(seeds, batched):
+            torch.manual_seed(seed)
+            a = rollout(policy, scenes[0].task, seed, TOOL, spec, collector=scenes[0])
+            np.testing.assert_allclose(b.log["target_tcp"], a.log["target_tcp"], atol=1e-7)
+            assert b.policy_calls == a.policy_calls == 1 and b.inference_s > 0
+        assert not np.allclose(batched[0].log["target_tcp"], batched[1].log["target_tcp"])  # noise of its own
+        with pytest.raises(ValueError, match="one trial at a time"):
+            rollout_batch(ReplayPolicy(np.tile(HOLD, (5, 1))), scenes[:1], seeds[:1], TOOL, spec)
+        with pytest.raises(ValueError, match="one collector per seed"):
+            rollout_batch(policy, scenes, seeds, TOOL, spec)
+        trials = evaluate_policy(policy, "gear_assembly", seeds, TOOL, spec, timing=True, collectors=scenes)
+    finally:
+        for scene in scenes:
+            scene.close()
+    assert list(trials["seed"]) == seeds and (trials["policy_calls"] == 1).all() and (trials["wall_s"] > 0).all()
+    with pytest.raises(ValueError, match="noise is"):
+        policy.predict_action({"cam_wide": torch.zeros(1, 2, 3, 32, 32), "cam_close": torch.zeros(1, 2, 3, 32, 32),
+                               "ft": torch.zeros(1, 8, 6)}, noise=torch.zeros(2, 8, 10))

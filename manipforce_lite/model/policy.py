@@ -115,11 +115,14 @@ class FMTPolicy(nn.Module):
         return (ft - self.ft_mean) / self.ft_std
 
     @torch.no_grad()
-    def predict_action(self, obs: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+    def predict_action(self, obs: dict, generator: torch.Generator | None = None,
+                       noise: torch.Tensor | None = None) -> torch.Tensor:
         """(B, H, 10) actions in real units (metres, rotation_6d, gripper width) by DDIM sampling
         with ``num_inference_steps`` steps. ``obs['ft']`` is in N and Nm, ``obs['pose']`` in m and
-        rotation_6d. A NaN or infinite input (one would turn the whole chunk into NaN) is a
-        ValueError naming the input and the index of its first such value."""
+        rotation_6d. ``noise``: the (B, H, 10) sample DDIM starts from (default: drawn from
+        ``generator``; the sampling itself is deterministic), so each of a batch's samples can
+        come from its own generator. A NaN or infinite input (one would turn the whole chunk
+        into NaN) is a ValueError naming the input and the index of its first such value."""
         for name in (*CAMERAS, "image_features", "ft", "pose"):
             if name in obs:
                 _check_finite(name, obs[name])
@@ -130,8 +133,13 @@ class FMTPolicy(nn.Module):
             obs["pose"] = (obs["pose"] - self.pose_mean) / self.pose_std
         observation = self.observation_tokens(obs)
         B = observation.shape[0]
-        x = torch.randn((B, self.config.horizon, self.config.action_dim), generator=generator,
-                        device=observation.device, dtype=observation.dtype)
+        shape = (B, self.config.horizon, self.config.action_dim)
+        if noise is None:
+            x = torch.randn(shape, generator=generator, device=observation.device, dtype=observation.dtype)
+        elif tuple(noise.shape) != shape:
+            raise ValueError(f"noise is {tuple(noise.shape)}, the batch's actions {shape}")
+        else:
+            x = noise.to(device=observation.device, dtype=observation.dtype)
         cache = self.head.prepare(observation)  # the observation's keys/values, once per chunk
         self.scheduler.set_timesteps(self.config.num_inference_steps)
         for t in self.scheduler.timesteps:

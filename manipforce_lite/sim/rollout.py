@@ -33,7 +33,7 @@ from .env import FT_SOURCES, ManipForceEnv, RolloutResult, RolloutSpec, official
 from .tasks import Task
 
 __all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "ActionSchedule", "FT_SOURCES", "EXECUTOR_OPTIONS",
-           "executor_options", "demonstrated_widths", "rollout"]
+           "executor_options", "demonstrated_widths", "rollout", "rollout_batch"]
 
 # Executors by name: replanning every k frames with the latest chunk (replan_<k>; replan_8, the kit's
 # first executor), ACT's temporal ensembling (a chunk every frame, weights exp(-0.01 k)), and the
@@ -151,50 +151,108 @@ def rollout(policy, task: Task, seed: int, tool: ToolParams, spec: RolloutSpec =
     the next call on the window ending at that frame. ``collector`` reuses a scene (its
     recorder sets the wrist image size); ``ft_donor``: another trial's compensated F/T, for
     ``spec.ft_source == "other_trial"``. A ``spec.gripper_vote`` votes on the policy's
-    :func:`demonstrated_widths`."""
-    config = policy.config
+    :func:`demonstrated_widths`. The diffusion noise comes from torch's global generator."""
     if spec.ft_source == "other_trial" and ft_donor is None:
         raise ValueError("ft_source 'other_trial' needs an ft_donor (another trial's F/T)")
     observes = getattr(policy, "observes", True)
     own = collector is None
     if own:
-        collector = Collector(task, RecorderSpec(wrist_px=wrist_px or config.image_px) if observes else None)
-    elif observes and collector.recorder is None:
-        raise ValueError("a policy that observes needs a collector with a recorder (its wrist cameras)")
+        collector = Collector(task, RecorderSpec(wrist_px=wrist_px or policy.config.image_px) if observes else None)
     try:
-        env = ManipForceEnv(collector=collector, observation=config, tool=tool, rollout_spec=spec, observes=observes,
-                            ft_donor=ft_donor, gripper_widths_m=demonstrated_widths(policy) if spec.gripper_vote else None,
-                            on_frame=on_frame)
-        if spec.n_action_steps > config.horizon:
-            raise ValueError(f"n_action_steps {spec.n_action_steps} is more than the policy's horizon {config.horizon}")
-        if getattr(policy, "n_action_steps", spec.n_action_steps) != spec.n_action_steps:  # a replay advances by its own
-            raise ValueError(f"the policy advances {policy.n_action_steps} actions a call, the executor "
-                             f"{spec.n_action_steps} frames: make them the same")
+        env = _environment(policy, collector, tool, spec, ft_donor, on_frame)
         env.begin(seed)
-        schedule, frame, calls, inference_s = ActionSchedule(spec.ensemble_decay), 0, 0, 0.0
-        while True:
-            if frame % spec.n_action_steps == 0:
-                obs = env.observation() if observes else {}
-                started = time.perf_counter()
-                schedule.add(frame, _chunk(policy, obs))
-                calls, inference_s = calls + 1, inference_s + time.perf_counter() - started
-            if env.act(schedule.action(frame)) or not env.advance():
-                return dataclasses.replace(env.result(), policy_calls=calls, inference_s=inference_s)
-            frame += 1
+        return _run_lockstep(policy, [env], spec, generators=None)[0]
     finally:
         if own:
             collector.close()
 
 
-def _chunk(policy, obs: dict) -> np.ndarray:
-    """One policy call on an environment observation (numpy, images H x W x 3 uint8) -> (H, 10)
-    actions."""
+def rollout_batch(policy, collectors: Sequence[Collector], seeds: Sequence[int], tool: ToolParams,
+                  spec: RolloutSpec = RolloutSpec(), *, ft_donors: Sequence[EpisodeArrays] | None = None
+                  ) -> list[RolloutResult]:
+    """Trials of an FMTPolicy from ``seeds`` in lockstep, one scene (``collectors``) each, the
+    policy asked once per planning frame for every trial still running (one batched inference:
+    several times cheaper per trial than a call each). Trial k's diffusion noise comes from its
+    own generator seeded with its seed, as :func:`~manipforce_lite.evaluate.evaluate_policy`
+    seeds a trial run alone, so the two draw the same noise; batched kernels round differently
+    (about 1e-8 in an action), so a trial can still part from its one-at-a-time run. Each trial's
+    ``inference_s`` is its share of the batched calls."""
+    if len(collectors) != len(seeds) or not len(seeds):
+        raise ValueError(f"need one collector per seed, got {len(collectors)} for {len(seeds)}")
+    if spec.ft_source == "other_trial" and (ft_donors is None or len(ft_donors) != len(seeds)):
+        raise ValueError("ft_source 'other_trial' needs one ft_donor per seed (other trials' F/T)")
+    if hasattr(policy, "reset") or not getattr(policy, "observes", True):
+        raise ValueError("a policy with a state of its own (a replay) runs one trial at a time: use rollout")
+    envs = []
+    for k, (collector, seed) in enumerate(zip(collectors, seeds)):
+        envs.append(_environment(policy, collector, tool, spec, ft_donors[k] if ft_donors is not None else None, None))
+        envs[-1].begin(int(seed))
+    return _run_lockstep(policy, envs, spec, generators=[torch.Generator().manual_seed(int(s)) for s in seeds])
+
+
+def _environment(policy, collector: Collector, tool, spec: RolloutSpec, ft_donor, on_frame) -> ManipForceEnv:
+    """The environment a policy's trial runs in, after checking the policy and the executor agree."""
+    config, observes = policy.config, getattr(policy, "observes", True)
+    if observes and collector.recorder is None:
+        raise ValueError("a policy that observes needs a collector with a recorder (its wrist cameras)")
+    if spec.n_action_steps > config.horizon:
+        raise ValueError(f"n_action_steps {spec.n_action_steps} is more than the policy's horizon {config.horizon}")
+    if getattr(policy, "n_action_steps", spec.n_action_steps) != spec.n_action_steps:  # a replay advances by its own
+        raise ValueError(f"the policy advances {policy.n_action_steps} actions a call, the executor "
+                         f"{spec.n_action_steps} frames: make them the same")
+    return ManipForceEnv(collector=collector, observation=config, tool=tool, rollout_spec=spec, observes=observes,
+                         ft_donor=ft_donor, gripper_widths_m=demonstrated_widths(policy) if spec.gripper_vote else None,
+                         on_frame=on_frame)
+
+
+def _run_lockstep(policy, envs: list[ManipForceEnv], spec: RolloutSpec, generators) -> list[RolloutResult]:
+    """Run begun environments frame by frame until each has ended: every ``n_action_steps`` frames
+    the policy is asked for a chunk for each one still running (all at once where ``generators``
+    are given, one per environment; else the single environment's call on the global RNG)."""
+    observes = getattr(policy, "observes", True)
+    n = len(envs)
+    schedules = [ActionSchedule(spec.ensemble_decay) for _ in envs]
+    calls, inference_s, results = [0] * n, [0.0] * n, [None] * n
+    running, frame = list(range(n)), 0
+    while running:
+        if frame % spec.n_action_steps == 0:
+            observations = [envs[i].observation() if observes else {} for i in running]
+            started = time.perf_counter()
+            chunks = _chunks(policy, observations, None if generators is None else [generators[i] for i in running])
+            share = (time.perf_counter() - started) / len(running)
+            for i, chunk in zip(running, chunks):
+                schedules[i].add(frame, chunk)
+                calls[i], inference_s[i] = calls[i] + 1, inference_s[i] + share
+        still = []
+        for i in running:
+            env = envs[i]
+            if env.act(schedules[i].action(frame)) or not env.advance():
+                results[i] = dataclasses.replace(env.result(), policy_calls=calls[i], inference_s=inference_s[i])
+            else:
+                still.append(i)
+        running, frame = still, frame + 1
+    return results
+
+
+def _chunks(policy, observations: list[dict], generators: list | None) -> list[np.ndarray]:
+    """One policy call on environment observations (numpy, images H x W x 3 uint8) -> a (H, 10)
+    chunk each; with ``generators``, one batched call whose starting noise each draws from its
+    own."""
     tensors = {}
-    for name, value in obs.items():
-        if name.startswith("cam_"):  # (T, S, S, 3) uint8 -> (1, T, 3, S, S) in [0, 1]
-            tensors[name] = torch.from_numpy(value.transpose(0, 3, 1, 2)).float()[None] / 255.0
+    for name in observations[0]:
+        values = [obs[name] for obs in observations]
+        if name.startswith("cam_"):  # (T, S, S, 3) uint8 -> (B, T, 3, S, S) in [0, 1]
+            tensors[name] = torch.from_numpy(np.stack(values).transpose(0, 1, 4, 2, 3)).float() / 255.0
         else:
-            tensors[name] = torch.from_numpy(value)[None]
+            tensors[name] = torch.from_numpy(np.stack(values))
     device = next(policy.parameters()).device if hasattr(policy, "parameters") else "cpu"
     tensors = {k: v.to(device) for k, v in tensors.items()}
-    return policy.predict_action(tensors)[0].cpu().numpy().astype(np.float64)
+    if generators is None:
+        if len(observations) != 1:
+            raise ValueError("several environments need a generator each")
+        chunks = policy.predict_action(tensors)
+    else:
+        shape = (1, policy.config.horizon, policy.config.action_dim)
+        noise = torch.cat([torch.randn(shape, generator=g) for g in generators])
+        chunks = policy.predict_action(tensors, noise=noise)
+    return list(chunks.cpu().numpy().astype(np.float64))
