@@ -1,13 +1,16 @@
-"""Robot execution speed in simulation: a lite FMT (random weights) driving the device; prints JSON.
+"""Robot execution speed in simulation: a lite FMT (random weights, the grid's head) driving the device; prints JSON.
 
-    .venv/bin/python benchmarks/bench_rollout.py [--trials 3] [--duration 5] [--px 96] [--threads 2]
+    .venv/bin/python benchmarks/bench_rollout.py [--trials 3] [--duration 5] [--px 96] [--threads 2] [--envs 8]
 
 Each trial runs the full loop of notebook 08 (physics at 1 kHz, both wrist cameras rendered at
 30 Hz, F/T and IMU at 200 Hz, gravity compensation, a policy call every 8 frames) for
 ``--duration`` simulated seconds. Reported: simulated seconds per wall second (real-time factor),
 the same loop with a policy that costs nothing (it observes, and returns hold actions), which
 isolates the simulation's share, and the loop of a blind script, which observes nothing (no
-rendering, no observation windows: the blind search's cost per trial).
+rendering, no observation windows: the blind search's cost per trial). Then trials per minute
+of the lite FMT run one at a time and ``--envs`` at once with their inference batched
+(``evaluate_policy(n_envs=...)``), planning every 8 frames and every frame, with the share of
+the time spent in inference.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ import torch
 
 import manipforce_lite  # noqa: F401  (first: offscreen GL back end)
 from manipforce_lite.config import DEVELOPMENT_SEEDS
+from manipforce_lite.evaluate import evaluate_policy
+from manipforce_lite.grid import GridSpec
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.model import FMTConfig, FMTPolicy
 from manipforce_lite.sim.collect import Collector, RecorderSpec
@@ -49,10 +54,12 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=5.0)
     parser.add_argument("--px", type=int, default=96)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--envs", type=int, default=8, help="trials at once for the batched-inference rows")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
-    config = FMTConfig(image_px=args.px, lite_grid=args.px // 16)
+    # The grid's policies: the lite preset at this image size with the lighter head they train.
+    config = FMTConfig.preset("lite", **GridSpec(tasks=("gear_assembly",), wrist_px=args.px).head_model("gear_assembly"))
     # Small action scale: the random policy barely moves, so trials last the full duration.
     normalizer = Normalizer(np.zeros(10), np.full(10, 1e-4), np.zeros(6), np.ones(6))
     policies = {"lite FMT": FMTPolicy(config, normalizer).eval(), "no policy cost": HoldPolicy(config),
@@ -70,6 +77,19 @@ def main() -> None:
                 wall += time.perf_counter() - start
                 simulated += result.duration_s
             out[f"{name}: real-time factor"] = round(simulated / wall, 2)
+    # Trials at once, their inference batched (evaluate_policy n_envs), against one at a time, at the
+    # executors that plan every 8 frames and every frame.
+    policy = policies["lite FMT"]
+    for n_action_steps in (8, 1):
+        spec = RolloutSpec(max_duration_s=args.duration, n_action_steps=n_action_steps)
+        for n_envs in sorted({1, args.envs}):
+            seeds = DEVELOPMENT_SEEDS.seeds(max(args.trials, n_envs), offset=100)
+            start = time.perf_counter()
+            trials = evaluate_policy(policy, "gear_assembly", seeds, TOOL, spec, n_envs=n_envs, timing=True)
+            wall = time.perf_counter() - start
+            key = f"lite FMT, a plan every {n_action_steps} frames, {n_envs} at once"
+            out[f"{key}: trials per minute"] = round(len(seeds) / wall * 60, 2)
+            out[f"{key}: inference share"] = round(float(trials["inference_s"].sum()) / wall, 2)
     print(json.dumps(out, indent=2))
 
 
