@@ -57,7 +57,7 @@ class GripperVote:
     values are at least ``open_at``; open jaws close once ``close_votes`` of them are below
     ``close_below``. The jaws are then commanded to the demonstrated holding or opening width.
     The official defaults: a window of 5 (10 for its open lid and battery tasks), 3 votes below
-    0.2 (0.1 in some tasks) to close, 4 at or above 0.9 to open.
+    0.2 (0.1 in its base.yaml) to close, 4 at or above 0.9 to open.
     """
 
     window: int = 5
@@ -110,7 +110,7 @@ class RolloutSpec:
             delta is scaled before it is accumulated, per TCP axis: its translation's x and y, and
             z; its rotation vector's x and y, and z (the official executor's per-task
             ``position_xy_scale`` ... ``rotation_z_scale``, e.g. 2 for its gear; 1: as predicted;
-            :func:`official_delta_scales` gives them per task).
+            :func:`official_executor` gives them per task).
         gripper_vote: None (the jaws follow each predicted width), or the official executor's vote
             (:class:`GripperVote`) over the last predicted widths, normalized to the policy's
             demonstrated widths (the environment's ``gripper_widths_m``).
