@@ -362,14 +362,14 @@ class Grid:
     def settings(self, cell: Cell) -> dict:
         """What a cell's result depends on: its own sizes and the stamps of the cells it needs."""
         s = self.spec
+        # A lever added to the spec enters only where it is set, so cells run before it existed stay done.
+        executor = {"executor": s.executor} if s.executor != "replan_8" else {}
         if cell.kind == "demos":
             own = self._demo_sizes()
         elif cell.kind == "blind":
-            own = {**dataclasses.asdict(s.blind), "max_duration_s": s.max_duration_s, "seed": s.seed}
-            if not s.blind.prefixes:  # only where set, so searches run before it existed keep their cells
+            own = {**dataclasses.asdict(s.blind), "max_duration_s": s.max_duration_s, "seed": s.seed, **executor}
+            if not s.blind.prefixes:
                 del own["prefixes"]
-            if s.executor != "replan_8":
-                own["executor"] = s.executor
         elif cell.kind in ("encoder", "train"):
             train = s.encoder if cell.kind == "encoder" else s.head
             own = {"variant": cell.variant, "train": dataclasses.asdict(dataclasses.replace(train, seed=cell.training_seed)),
@@ -377,9 +377,8 @@ class Grid:
             if cell.kind == "train" and cell.task in s.fine_tune_tasks:
                 own["fine_tune_encoder"] = True
         else:
-            own = {"n_trials": s.n_trials, "report_start": s.report_start, "max_duration_s": s.max_duration_s}
-            if s.executor != "replan_8":  # only where set, so grids run before it existed keep their cells
-                own["executor"] = s.executor
+            own = {"n_trials": s.n_trials, "report_start": s.report_start, "max_duration_s": s.max_duration_s,
+                   **executor}
         stamps = {}
         for name in cell.needs:
             marker = self.marker(name)
