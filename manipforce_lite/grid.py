@@ -114,6 +114,9 @@ class GridSpec:
         max_duration_s: a trial's time limit.
         executor: how every policy's trials are executed, blind scripts' included: a name of
             :data:`~manipforce_lite.sim.rollout.EXECUTOR_OPTIONS` (``replan_<k>`` for any k).
+        trial_envs: a trained policy's trials run this many at once, their inference batched
+            (``evaluate_policy(n_envs=...)``: several times cheaper where inference dominates; the
+            results are those of this number, not bit-identical to trials run one at a time).
         blind: the blind search's sizes.
         seed: the grid's seed (training seeds, the blind search's Sobol points).
     """
@@ -140,6 +143,7 @@ class GridSpec:
     n_trials: int = 20
     max_duration_s: float = 15.0
     executor: str = "replan_8"
+    trial_envs: int = 1
     blind: BlindSearchSizes = BlindSearchSizes()
     seed: int = 0
     report_start: int = REPORT_SEEDS.start
@@ -161,7 +165,8 @@ class GridSpec:
         if not set(tuned) <= set(self.tasks) or any(w <= 0 for _, w in self.ft_windows_s):
             raise ValueError(f"ft_windows_s {self.ft_windows_s} and fine_tune_tasks {self.fine_tune_tasks} must name "
                              f"tasks of {self.tasks}, with positive windows")
-        if min(self.n_training_seeds, self.n_variant_training_seeds, self.n_demos, self.n_trials, self.head_horizon) < 1 \
+        if min(self.n_training_seeds, self.n_variant_training_seeds, self.n_demos, self.n_trials, self.head_horizon,
+               self.trial_envs) < 1 \
                 or self.n_variant_training_seeds > self.n_training_seeds or self.max_duration_s <= 0:
             raise ValueError(f"invalid grid sizes: {self}")
         from .sim.rollout import executor_options
@@ -379,6 +384,8 @@ class Grid:
         else:
             own = {"n_trials": s.n_trials, "report_start": s.report_start, "max_duration_s": s.max_duration_s,
                    **executor}
+            if s.trial_envs != 1 and cell.method not in ("expert", "blind"):
+                own["trial_envs"] = s.trial_envs
         stamps = {}
         for name in cell.needs:
             marker = self.marker(name)
@@ -751,7 +758,8 @@ class Grid:
             folder = self.task_dir(cell.task)
             policy = blind_policy(load_blind_script(cell.task, folder / "blind.json"), spec.n_action_steps) \
                 if cell.method == "blind" else load_policy(folder / cell.method / "policy").eval()
-            trials = evaluate_policy(policy, cell.task, seeds, self.tool(cell.task), spec, progress=self._progress)
+            trials = evaluate_policy(policy, cell.task, seeds, self.tool(cell.task), spec, progress=self._progress,
+                                     n_envs=1 if cell.method == "blind" else self.spec.trial_envs)
         write_bytes_atomic(self.trials_path(cell.task, cell.method), trials.to_csv(index=False).encode())
         s = summarize(trials)
         return f"{s['successes']}/{s['trials']}" + (f", damage {s['damage']}" if s["damage"] else "")

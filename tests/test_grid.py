@@ -362,3 +362,7 @@ def test_the_executor_is_a_setting_of_the_trials_only_where_set():
     with pytest.raises(ValueError, match="more actions a call than the heads' horizon"):
         dataclasses.replace(TINY, executor="replan_12")
     assert dataclasses.replace(TINY, executor="replan_12", head_horizon=16).executor == "replan_12"
+    batched = Grid(dataclasses.replace(TINY, trial_envs=8), "unused")
+    by_method = {c.method: batched.settings(c) for c in batched.cells() if c.kind == "trials"}
+    assert by_method["fmt_seed0"]["trial_envs"] == 8 and "trial_envs" not in by_method["blind"]
+    assert "trial_envs" not in plain.settings(trials)
