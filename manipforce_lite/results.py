@@ -67,9 +67,9 @@ def verify_results(folder: str | Path, cells: dict[str, str], spec: dict) -> Non
         manifest = json.loads(manifest_path.read_text())
     except (OSError, ValueError) as error:
         raise ResultsError(f"{manifest_path}: unreadable manifest ({error})") from None
-    if manifest.get("spec") != spec:
-        fields = sorted(k for k in set(spec) | set(manifest.get("spec") or {})
-                        if (manifest.get("spec") or {}).get(k) != spec.get(k))
+    written = _filled(manifest.get("spec"))
+    if written != spec:
+        fields = sorted(k for k in set(spec) | set(written or {}) if (written or {}).get(k) != spec.get(k))
         raise ResultsError(f"{manifest_path}: the manifest of another grid (its spec differs in {fields})")
     listed = manifest.get("cells", {})
     claimed: set[str] = set()
@@ -100,3 +100,15 @@ def verify_results(folder: str | Path, cells: dict[str, str], spec: dict) -> Non
             for path in sorted(task_dir.glob(pattern)):
                 if path.relative_to(folder).as_posix() not in claimed:
                     raise ResultsError(f"{path}: a summary file no cell's marker records")
+
+
+def _filled(spec: dict | None) -> dict | None:
+    """A manifest's spec with the fields added to GridSpec since it was written at their defaults
+    (as a protocol reads its grid), or as it is if it is no grid's."""
+    from .grid import GridSpec
+    from .protocol import spec_dict
+
+    try:
+        return spec_dict(GridSpec.from_dict(spec))
+    except (TypeError, ValueError):
+        return spec
