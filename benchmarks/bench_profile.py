@@ -11,7 +11,8 @@ F/T encoder, the fusion, the diffusion head), in the backward pass and in the op
 Trial: the same policy (random weights) driving the task, the seconds spent in the physics
 (the controller and MuJoCo's steps), rendering the wrist cameras, assembling observations (the
 F/T window and its gravity compensation), the policy's calls (inference) and the rest (the
-executor, the task's bookkeeping), planning every 8 frames and every frame.
+executor, the task's bookkeeping), planning every 8 frames and every frame; and the policy's
+inference in milliseconds per sample at batch 1, 4, 8 and 16 (what batched trials save).
 """
 
 from __future__ import annotations
@@ -151,6 +152,25 @@ def trial(task: str, trials: int, duration_s: float, n_action_steps: int) -> dic
             "share by part": {k: round(v / wall, 3) for k, v in parts.items()}}
 
 
+def inference(task: str, batches=(1, 4, 8, 16), calls: int = 5) -> dict:
+    """Milliseconds per sample of the grid's policy's ``predict_action`` at each batch size."""
+    spec = GridSpec.from_profile(get_profile("full"))
+    config = FMTConfig.preset("lite", **spec.head_model(task))
+    normalizer = Normalizer(np.r_[np.zeros(9), 0.04], np.r_[np.full(9, 1e-4), 1e-4], np.zeros(6), np.ones(6))
+    policy = FMTPolicy(config, normalizer).eval()
+    out = {}
+    for n in batches:
+        px = config.image_px
+        obs = {"cam_wide": torch.rand(n, 2, 3, px, px), "cam_close": torch.rand(n, 2, 3, px, px),
+               "ft": torch.randn(n, config.n_ft, 6)}
+        policy.predict_action(obs)
+        started = time.perf_counter()
+        for _ in range(calls):
+            policy.predict_action(obs)
+        out[f"batch {n}"] = round((time.perf_counter() - started) / calls / n * 1000, 1)
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--task", default="battery_insertion")
@@ -164,6 +184,7 @@ def main() -> None:
     torch.manual_seed(0)
     out = {"machine": platform.machine(), "threads": args.threads, "task": args.task,
            "head step at batch 64": head_step(args.task, args.steps)}
+    out["inference, ms per sample"] = inference(args.task)
     for k in (8, 1):
         out[f"trial, a plan every {k} frames"] = trial(args.task, args.trials, args.duration, k)
     text = json.dumps(out, indent=2)
