@@ -34,10 +34,11 @@ __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "sp
 
 # The recipe's levers, each one change of the grid's spec that trains every policy alike (FMT and
 # RGB-only): demonstrations that show recovery (DART) or more of them, a longer action horizon, longer
-# head training, a longer F/T window, the image encoder fine-tuned with the head. DART's noise is the
-# largest the demonstrator still met on demonstration seeds 0-9 of every task (the expert with it,
-# against without: battery insertion 7/10 and 7/10, box flipping 7/10 and 10/10, open lid 10/10 and
-# 10/10; rotation noise of 0.5 deg broke battery insertion, 4/10): 1 mm, no rotation, 30 % of the time.
+# head training, a longer F/T window, the image encoder fine-tuned with the head. DART's noise is one
+# the demonstrator still meets on demonstration seeds 0-9 of the tasks it is most sensitive on (the
+# expert with it, against without: battery insertion 7/10 and 7/10, box flipping 7/10 and 10/10, open
+# lid 10/10 and 10/10; 0.5 deg of rotation broke battery insertion, 3/10): 1 mm, no rotation, 30 % of
+# the time.
 RECIPES = {
     "current": {},
     "dart": {"demo_noise": {"amplitude_m": 0.001, "amplitude_deg": 0.0, "fraction": 0.3}},
