@@ -68,6 +68,17 @@ class Timers:
         return original
 
 
+def _grid_config(task: str, **overrides) -> FMTConfig:
+    """The FMTConfig of the full grid's heads of ``task``."""
+    return FMTConfig.preset("lite", **{**GridSpec.from_profile(get_profile("full")).head_model(task), **overrides})
+
+
+def _grid_policy(task: str) -> FMTPolicy:
+    """A policy of the full grid's head of ``task`` with random weights, acting on a tiny action scale."""
+    normalizer = Normalizer(np.r_[np.zeros(9), 0.04], np.r_[np.full(9, 1e-4), 1e-4], np.zeros(6), np.ones(6))
+    return FMTPolicy(_grid_config(task), normalizer).eval()
+
+
 def head_step(task: str, steps: int) -> dict:
     """Seconds per step of the grid's head at batch 64, by part (see the module docstring)."""
     from manipforce_lite.model import FeatureWindowDataset
@@ -76,8 +87,7 @@ def head_step(task: str, steps: int) -> dict:
 
     from bench_train import _synthetic_store
 
-    spec = GridSpec.from_profile(get_profile("full"))
-    config = FMTConfig.preset("lite", **{**spec.head_model(task), "freeze_backbone": True})
+    config = _grid_config(task, freeze_backbone=True)
     with tempfile.TemporaryDirectory() as tmp:
         episodes = load_episodes(_synthetic_store(Path(tmp) / "train.zarr"))
     normalizer = Normalizer.fit(episodes)
@@ -121,10 +131,8 @@ def head_step(task: str, steps: int) -> dict:
 
 def trial(task: str, trials: int, duration_s: float, n_action_steps: int) -> dict:
     """Seconds per simulated second of a trial, by part (see the module docstring)."""
-    spec = GridSpec.from_profile(get_profile("full"))
-    config = FMTConfig.preset("lite", **spec.head_model(task))
-    normalizer = Normalizer(np.r_[np.zeros(9), 0.04], np.r_[np.full(9, 1e-4), 1e-4], np.zeros(6), np.ones(6))
-    policy = FMTPolicy(config, normalizer).eval()
+    policy = _grid_policy(task)
+    config = policy.config
     timers = Timers()
     originals = [(device.Device, "step", timers.wrap(device.Device, "step", "physics")),
                  (Collector, "render_wrist", timers.wrap(Collector, "render_wrist", "rendering")),
@@ -154,10 +162,8 @@ def trial(task: str, trials: int, duration_s: float, n_action_steps: int) -> dic
 
 def inference(task: str, batches=(1, 4, 8, 16), calls: int = 5) -> dict:
     """Milliseconds per sample of the grid's policy's ``predict_action`` at each batch size."""
-    spec = GridSpec.from_profile(get_profile("full"))
-    config = FMTConfig.preset("lite", **spec.head_model(task))
-    normalizer = Normalizer(np.r_[np.zeros(9), 0.04], np.r_[np.full(9, 1e-4), 1e-4], np.zeros(6), np.ones(6))
-    policy = FMTPolicy(config, normalizer).eval()
+    policy = _grid_policy(task)
+    config = policy.config
     out = {}
     for n in batches:
         px = config.image_px

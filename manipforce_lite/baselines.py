@@ -133,14 +133,14 @@ def search_blind_scripts(task, seeds: list[int], tool: ToolParams, *, n_points: 
     table["stage1_lenient"] = [c[1] for c in stage1]
     if any(not 1 <= n <= n_points for n in prefixes):
         raise ValueError(f"prefixes {prefixes} must lie in 1..n_points ({n_points})")
-    best = list(dict.fromkeys(i for n in (*prefixes, n_points) for i in _top(table.iloc[:n], keep)))
-    stage2 = _evaluate_points(task, [scripts[i] for i in best], seeds, tool, max_duration_s, n_action_steps, workers,
+    kept = list(dict.fromkeys(i for n in (*prefixes, n_points) for i in _top(table.iloc[:n], keep)))
+    stage2 = _evaluate_points(task, [scripts[i] for i in kept], seeds, tool, max_duration_s, n_action_steps, workers,
                               executor)
     for column in ("successes", "lenient", "trials"):
         table[column] = pd.NA
-    for i, (strict, lenient) in zip(best, stage2):
+    for i, (strict, lenient) in zip(kept, stage2):
         table.loc[i, ["successes", "lenient", "trials"]] = [strict, lenient, len(seeds)]
-    ranked = table.loc[best].sort_values(["successes", "lenient"], ascending=False, kind="stable")
+    ranked = table.loc[kept].sort_values(["successes", "lenient"], ascending=False, kind="stable")
     return scripts[int(ranked.index[0])], table
 
 

@@ -496,7 +496,7 @@ class Grid:
             self._write_manifest()
 
     # --- running ---
-    def _plan(self, only: str | Collection[str] | None = None) -> list[tuple[Cell, bool]]:
+    def plan(self, only: str | Collection[str] | None = None) -> list[tuple[Cell, bool]]:
         """(cell, fresh) for each cell a :meth:`run` would run, in plan order. Fresh cells are
         those asked for (``only``: the cells whose name contains it, or those it names, a
         collection of names; all without it) or that they need, transitively, and are not
@@ -531,8 +531,8 @@ class Grid:
         return [(c, c.name in fresh) for c in cells if c.name in fresh or c.name in rebuild]
 
     def pending(self, only: str | Collection[str] | None = None) -> list[Cell]:
-        """The cells a :meth:`run` would run, in plan order (see :meth:`_plan`)."""
-        return [cell for cell, _ in self._plan(only)]
+        """The cells a :meth:`run` would run, in plan order (see :meth:`plan`)."""
+        return [cell for cell, _ in self.plan(only)]
 
     def run(self, only: str | Collection[str] | None = None, log: Callable[[str], None] = print,
             budget_s: float | None = None, progress: bool = False) -> list[Cell]:
@@ -543,7 +543,7 @@ class Grid:
         ``progress``: a progress bar inside each cell (recording, training steps, trials)."""
         self._progress = progress
         self.verify()
-        todo = self._plan(only)
+        todo = self.plan(only)
         if any(cell.kind == "trials" and fresh for cell, fresh in todo):
             self.check_protocol()
         ran = []
@@ -552,7 +552,7 @@ class Grid:
             rates = self.seconds_per_unit()
 
             def cost(c: Cell, fresh_: bool) -> float:  # restoring a summary costs nothing
-                return 0.0 if not fresh_ and c.kind in _RESTORABLE else self.estimate_s(c, rates)
+                return 0.0 if self.restores(c, fresh_) else self.estimate_s(c, rates)
 
             estimate_s = cost(cell, fresh)
             if budget_s is not None and ran and time.perf_counter() - started_run + estimate_s > budget_s:
@@ -564,25 +564,36 @@ class Grid:
             log(f"[{k + 1}/{len(todo)}] {cell.name} (about {estimate_s / 60:.0f} min; "
                 f"{left_s / 3600:.1f} h left with it{how})")
             settings = self.settings(cell)
-            if not fresh and cell.kind in _RESTORABLE:
-                self._restore(cell)
+            if self.restores(cell, fresh):
+                self.restore(cell)
                 log("    restored from the summary")
                 ran.append(cell)
                 continue
-            started = time.perf_counter()
-            detail = self._run_cell(cell)
-            seconds = time.perf_counter() - started
-            units, unit = self._work(cell)
-            stamp = time.time_ns() if fresh else self._summary_marker(cell.name)["stamp"]
-            marker = {"settings": settings, "seconds": seconds, "stamp": stamp,
-                      "work": {"units": units, "unit": unit}, "result": detail,
-                      "provenance": provenance(cell.kind, cell.task)}
-            write_json_atomic(self.root / self._marker_name(cell.name), marker)
-            if fresh:
-                self._summarize(cell, marker)
+            detail, seconds, where = self.run_cell(cell)
+            self.finish(cell, fresh, settings, detail, seconds, where)
             log(f"    done in {seconds:.0f} s: {detail}")
             ran.append(cell)
         return ran
+
+    def run_cell(self, cell: Cell) -> tuple[str, float, dict]:
+        """Run one cell's work here, writing its outputs under ``root`` but no marker: (the line
+        saying what came out, its run time in s, its :func:`~manipforce_lite.provenance.provenance`).
+        What a cluster's worker does with a cell (:mod:`manipforce_lite.cluster`)."""
+        started = time.perf_counter()
+        detail = self._run_cell(cell)
+        return detail, time.perf_counter() - started, provenance(cell.kind, cell.task)
+
+    def finish(self, cell: Cell, fresh: bool, settings: dict, detail: str, seconds: float, where: dict) -> None:
+        """Record a cell that has run: its marker under ``root`` and, for a fresh cell, its summary.
+        ``settings`` are those it ran with (:meth:`settings` when it started); a rebuilt cell keeps
+        its summary's stamp, so what was measured on its outputs stays valid."""
+        units, unit = self._work(cell)
+        stamp = time.time_ns() if fresh else self._summary_marker(cell.name)["stamp"]
+        marker = {"settings": settings, "seconds": seconds, "stamp": stamp,
+                  "work": {"units": units, "unit": unit}, "result": detail, "provenance": where}
+        write_json_atomic(self.root / self._marker_name(cell.name), marker)
+        if fresh:
+            self._summarize(cell, marker)
 
     def _summary_files(self, cell: Cell) -> list[str]:
         return [f"{cell.task}/{f.format(method=cell.method)}" for f in _SUMMARY_FILES[cell.kind]]
@@ -607,7 +618,14 @@ class Grid:
         if cell.kind == "trials":  # the three tables, as far as the grid has got
             self.write_tables()
 
-    def _restore(self, cell: Cell) -> None:
+    @staticmethod
+    def restores(cell: Cell, fresh: bool) -> bool:
+        """Whether a planned cell is rebuilt by copying its summary back (a done blind or trials
+        cell: its summary is all it writes) rather than by running it."""
+        return not fresh and cell.kind in _RESTORABLE
+
+    def restore(self, cell: Cell) -> None:
+        """Rebuild a done cell under ``root`` from its summary (see :meth:`restores`)."""
         for name in self._summary_files(cell):
             write_bytes_atomic(self.root / name, (self.results_dir / name).read_bytes())
         write_json_atomic(self.root / self._marker_name(cell.name), self._summary_marker(cell.name))

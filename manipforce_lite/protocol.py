@@ -34,7 +34,8 @@ class ProtocolError(ValueError):
 
 
 def spec_dict(spec) -> dict:
-    """A :class:`~manipforce_lite.grid.GridSpec` as JSON holds it (tuples as lists)."""
+    """A :class:`~manipforce_lite.grid.GridSpec` (or any dataclass of settings, e.g. a RolloutSpec)
+    as JSON holds it (nested dataclasses as dicts, tuples as lists)."""
     return json.loads(json.dumps(dataclasses.asdict(spec)))
 
 

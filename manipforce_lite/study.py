@@ -26,10 +26,11 @@ from pathlib import Path
 
 from .config import DEVELOPMENT_SEEDS
 from .files import write_bytes_atomic, write_json_atomic
+from .protocol import spec_dict
 from .sim.env import RolloutSpec
 from .sim.rollout import EXECUTOR_OPTIONS, executor_options
 
-__all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "spec_json", "fork_grid",
+__all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "fork_grid",
            "demonstrator_under_noise", "run_executor_study", "executor_table", "recipe_table", "markdown_study"]
 
 # The recipe's levers, each one change of the grid's spec that trains every policy alike (FMT and
@@ -89,11 +90,6 @@ def demonstrator_under_noise(task: str, noises: dict, seeds: Sequence[int]):
             rows.append({"task": task, "noise": name, "successes": sum(r.success for r in results),
                          "trials": len(results), "failures": "; ".join(f"{k} {broken.count(k)}" for k in sorted(set(broken)))})
     return pd.DataFrame(rows)
-
-
-def spec_json(spec: RolloutSpec) -> dict:
-    """A RolloutSpec as plain JSON values (nested dataclasses as dicts, tuples as lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(spec)))
 
 
 # What a demos and an encoder cell leave under their task's folder.
@@ -161,7 +157,7 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
             for name, spec in specs.items():
                 path = out_dir / task / method / f"{name}.csv"
                 about = {"task": task, "method": method, "executor": name, "seeds": [int(s) for s in seeds],
-                         "spec": spec_json(spec), "policy": str(folder), "n_envs": n_envs}
+                         "spec": spec_dict(spec), "policy": str(folder), "n_envs": n_envs}
                 info = path.with_suffix(".json")
                 if path.exists() and info.exists() and {k: v for k, v in json.loads(info.read_text()).items()
                                                         if k != "seconds"} == about:
@@ -250,6 +246,8 @@ def markdown_study(table, methods: Sequence[str] = ("fmt_seed0", "rgb_only_seed0
     """An :func:`executor_table` (or :func:`recipe_table`) as one markdown table: a row per task
     and executor (and recipe), per method its successes, the McNemar p-value against the
     baseline, the damage and the seconds per trial (of them in the policy's calls)."""
+    import pandas as pd
+
     keys = [k for k in ("task", "recipe", "executor") if k in table.columns]
     header = keys + [f"{m} {what}" for m in methods for what in ("successes", "p", "damage", "s/trial")]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -261,7 +259,7 @@ def markdown_study(table, methods: Sequence[str] = ("fmt_seed0", "rgb_only_seed0
                 cells += [""] * 4
                 continue
             r = rows.iloc[0]
-            p = "" if r["p_vs_baseline"] is None or r["p_vs_baseline"] != r["p_vs_baseline"] else f"{r['p_vs_baseline']:.2g}"
+            p = "" if pd.isna(r["p_vs_baseline"]) else f"{r['p_vs_baseline']:.2g}"
             cells += [f"{r['successes']}/{r['trials']}", p, r["damage"] or "",
                       f"{r['wall_s_per_trial']:.1f} ({r['inference_s_per_trial']:.1f})"]
         lines.append("| " + " | ".join(str(c) for c in cells) + " |")
