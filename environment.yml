@@ -32,5 +32,6 @@ dependencies:
       - hypothesis>=6.100
       - pyarrow>=15
       - av>=12
+      - ray>=2.40
       - jupyterlab>=4.2
       - ipywidgets>=8

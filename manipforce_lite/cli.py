@@ -44,6 +44,16 @@ def _fraction(text: str) -> float:
     return value
 
 
+def _device(text: str) -> str:
+    """A torch device this machine has (train.resolve_device: cpu, cuda, cuda:<n>, auto)."""
+    from .train import resolve_device
+
+    try:
+        return resolve_device(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def _writable_file(text: str) -> str:
     """A file path whose folder exists or can be made, and can be written: checked before a
     run whose results would otherwise be lost at the end."""
@@ -160,7 +170,7 @@ def _add_train(commands) -> None:
     tr.add_argument("--val-every", type=_at_least(1), default=100, help="steps between validations")
     tr.add_argument("--val-fraction", type=_fraction, default=0.1)
     tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--device", default="cpu")
+    tr.add_argument("--device", type=_device, default="cpu", help="cpu, cuda, cuda:<n> or auto (a GPU where there is one)")
     tr.set_defaults(run=_train)
 
 
@@ -190,6 +200,8 @@ def _add_evaluate(commands) -> None:
     ev.add_argument("--max-duration", type=_positive_float, default=15.0, help="seconds per trial")
     ev.add_argument("--seeds", choices=["development", "report"], default="development",
                     help="development seeds while tuning; report seeds only for a final table, under --protocol")
+    ev.add_argument("--device", type=_device, default="cpu", help="where the policy's inference runs: cpu, cuda, "
+                                                                  "cuda:<n> or auto (a GPU where there is one)")
     ev.add_argument("--protocol", default=None, help="with --seeds report: the committed protocol.json whose report "
                                                      "seeds to run on (the first --trials of them)")
     ev.set_defaults(run=_evaluate)
@@ -231,6 +243,14 @@ def _add_grid(commands) -> None:
     gr.add_argument("--notes", action="store_true", help="print, per task, the facts the README's 'Reading the "
                                                         "tables' rests on (per-seed counts, damage, release times), "
                                                         "after verifying the results; run nothing")
+    gr.add_argument("--executor", choices=["local", "ray"], default="local",
+                    help="local: one cell after another in this process; ray: every cell a Ray task on the cluster "
+                         "at --address, as soon as the cells it needs are done (needs the 'cluster' extra; --root on "
+                         "a filesystem every node shares)")
+    gr.add_argument("--address", default=None, help="with --executor ray: the cluster's address ('auto': the one "
+                                                    "this node belongs to; default: a local cluster on this machine)")
+    gr.add_argument("--device", default="cpu", help="where trainings and policies' trials run: cpu, cuda, cuda:<n> "
+                                                    "or auto (a GPU where there is one)")
     gr.add_argument("--register", action="store_true", help="write the profile's protocol.json into the results "
                                                            "folder (commit it before the report trials run); run nothing")
     gr.set_defaults(run=_grid)
@@ -389,10 +409,18 @@ def _grid(args) -> None:
     else:
         spec = GridSpec.from_profile(get_profile(profile))
     options = {"--profile": args.profile, "--root": args.root, "--results": args.results, "--only": args.only,
-               "--hours": args.hours}
+               "--hours": args.hours, "--executor": None if args.executor == "local" else args.executor,
+               "--address": args.address, "--device": None if args.device == "cpu" else args.device}
     command = shlex.join(["manipforce-lite", "grid", *(f"{k}={v}" for k, v in options.items() if v is not None)])
     grid = Grid(spec, args.root or runs_dir(profile) / "grid", results_dir=results,
-                about={"profile": profile, "command": command})
+                about={"profile": profile, "command": command}, device=args.device)
+    if args.executor == "local":  # a cluster's workers may have the GPU that this machine lacks
+        from .train import resolve_device
+
+        try:
+            resolve_device(args.device)
+        except ValueError as error:
+            raise SystemExit(str(error)) from None
     if args.register:
         if results is None:
             raise SystemExit("--register needs a results folder")
@@ -433,7 +461,14 @@ def _grid(args) -> None:
     from .files import write_bytes_atomic
     from .viz import plot_grid_tables
 
-    grid.run(only=args.only, budget_s=None if args.hours is None else args.hours * 3600)
+    if args.executor == "ray":
+        from .cluster import run_on_ray
+
+        if args.hours is not None:
+            raise SystemExit("--hours budgets a local run; on a cluster, stop the driver (rerun to continue)")
+        run_on_ray(grid, only=args.only, address=args.address)
+    else:
+        grid.run(only=args.only, budget_s=None if args.hours is None else args.hours * 3600)
     tables = grid.tables()
     paths = grid.write_tables(tables=tables)
     png = io.BytesIO()
@@ -475,7 +510,8 @@ def _evaluate(args) -> None:
     if args.expert:
         trials = evaluate_expert(args.task, seeds, progress=True)
     else:
-        policy = load_policy(args.policy).eval() if args.policy else blind_policy(load_blind_script(args.task, args.blind))
+        policy = load_policy(args.policy, map_location=args.device).eval() if args.policy else \
+            blind_policy(load_blind_script(args.task, args.blind))
         trials = evaluate_policy(policy, args.task, seeds, _tool(args.tool_from),
                                  RolloutSpec(max_duration_s=args.max_duration), progress=True)
     write_bytes_atomic(args.out, trials.to_csv(index=False).encode())

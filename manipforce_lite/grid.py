@@ -61,7 +61,7 @@ from .files import write_bytes_atomic, write_json_atomic
 from .hardware import FT_NATIVE_RATE_HZ
 from .provenance import git_state, machine, provenance
 from .sim.collect import TargetNoise
-from .train import TrainSpec
+from .train import TrainSpec, resolve_device
 
 __all__ = ["BlindSearchSizes", "GridSpec", "Cell", "Grid", "RATE_VARIANTS_HZ"]
 
@@ -313,7 +313,9 @@ class Grid:
     where cells count as done from when their outputs are not under ``root``; ``about``: what
     the manifest there says of the run besides its commit and machine (e.g. the profile and
     the command); ``protocol``: the protocol file report trials run under
-    (:mod:`manipforce_lite.protocol`; default: ``results_dir/protocol.json``).
+    (:mod:`manipforce_lite.protocol`; default: ``results_dir/protocol.json``); ``device``: where
+    the trainings and the policies' trials run (:func:`~manipforce_lite.train.resolve_device`;
+    not a setting of the cells: a marker records it, beside the machine, where it is not the CPU).
 
     >>> grid = Grid(spec, "runs/grid/quick", results_dir="data/results/quick")  # doctest: +SKIP
     >>> grid.run(budget_s=2.5 * 3600)                                             # doctest: +SKIP
@@ -321,8 +323,8 @@ class Grid:
     """
 
     def __init__(self, spec: GridSpec, root: str | Path, results_dir: str | Path | None = None,
-                 about: dict | None = None, protocol: str | Path | None = None):
-        self.spec, self.root = spec, Path(root)
+                 about: dict | None = None, protocol: str | Path | None = None, device: str = "cpu"):
+        self.spec, self.root, self.device = spec, Path(root), device
         self.results_dir = Path(results_dir) if results_dir is not None else None
         self.protocol_path = Path(protocol) if protocol is not None else \
             self.results_dir / "protocol.json" if self.results_dir is not None else None
@@ -581,7 +583,13 @@ class Grid:
         What a cluster's worker does with a cell (:mod:`manipforce_lite.cluster`)."""
         started = time.perf_counter()
         detail = self._run_cell(cell)
-        return detail, time.perf_counter() - started, provenance(cell.kind, cell.task)
+        where = provenance(cell.kind, cell.task)
+        device = resolve_device(self.device)
+        if device != "cpu" and self.uses_device(cell):
+            import torch
+
+            where["device"] = f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
+        return detail, time.perf_counter() - started, where
 
     def finish(self, cell: Cell, fresh: bool, settings: dict, detail: str, seconds: float, where: dict) -> None:
         """Record a cell that has run: its marker under ``root`` and, for a fresh cell, its summary.
@@ -617,6 +625,11 @@ class Grid:
         self._write_manifest()
         if cell.kind == "trials":  # the three tables, as far as the grid has got
             self.write_tables()
+
+    @staticmethod
+    def uses_device(cell: Cell) -> bool:
+        """Whether the cell's work runs on the grid's ``device``: a training, or a policy's trials (its inference)."""
+        return cell.kind in ("encoder", "train") or (cell.kind == "trials" and cell.method not in ("expert", "blind"))
 
     @staticmethod
     def restores(cell: Cell, fresh: bool) -> bool:
@@ -750,7 +763,8 @@ class Grid:
         from .variants import train_variant
 
         _, history = train_variant(self._store(cell.task), cell.variant, folder,
-                                   dataclasses.replace(train, seed=cell.training_seed), fresh_if_changed=True,
+                                   dataclasses.replace(train, seed=cell.training_seed, device=self.device),
+                                   fresh_if_changed=True,
                                    progress=self._progress, image_encoder_from=encoder,
                                    fine_tune_encoder=cell.kind == "train" and cell.task in self.spec.fine_tune_tasks,
                                    **self._model_overrides(cell))
@@ -775,7 +789,8 @@ class Grid:
         else:
             folder = self.task_dir(cell.task)
             policy = blind_policy(load_blind_script(cell.task, folder / "blind.json"), spec.n_action_steps) \
-                if cell.method == "blind" else load_policy(folder / cell.method / "policy").eval()
+                if cell.method == "blind" else \
+                load_policy(folder / cell.method / "policy", map_location=resolve_device(self.device)).eval()
             trials = evaluate_policy(policy, cell.task, seeds, self.tool(cell.task), spec, progress=self._progress,
                                      n_envs=1 if cell.method == "blind" else self.spec.trial_envs)
         write_bytes_atomic(self.trials_path(cell.task, cell.method), trials.to_csv(index=False).encode())

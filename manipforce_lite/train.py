@@ -26,7 +26,7 @@ import os
 import tempfile
 import time
 import warnings
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
@@ -34,9 +34,27 @@ import torch
 from .files import FILE_MODE, write_json_atomic
 from .model import FMTPolicy, save_policy
 
-__all__ = ["TrainSpec", "EMA", "lr_factor", "run_key", "checkpoint_key", "read_checkpoint", "train"]
+__all__ = ["resolve_device", "TrainSpec", "EMA", "lr_factor", "run_key", "checkpoint_key", "read_checkpoint", "train"]
 
 CHECKPOINT, PREVIOUS_CHECKPOINT = "last.pt", "previous.pt"
+
+
+def resolve_device(device: str) -> str:
+    """The torch device ``device`` names: ``cpu``, ``cuda`` or ``cuda:<n>``, or ``auto`` (the first
+    GPU where torch sees one, else the CPU). ValueError for a GPU this machine does not have, or
+    a name of none of these forms."""
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cpu":
+        return device
+    kind, _, index = device.partition(":")
+    if kind != "cuda" or (index and not index.isdigit()):
+        raise ValueError(f"device {device!r}: choose cpu, cuda, cuda:<n> or auto")
+    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    if count <= int(index or 0):
+        raise ValueError(f"device {device!r}: torch sees {count} CUDA device(s) on this machine "
+                         f"(torch {torch.__version__}, built for CUDA {torch.version.cuda}); use cpu or auto")
+    return device
 
 
 @dataclass(frozen=True)
@@ -55,7 +73,7 @@ class TrainSpec:
     val_every: int = 100
     checkpoint_every: int = 100
     seed: int = 0
-    device: str = "cpu"
+    device: str = "cpu"  # or cuda, cuda:<n>, auto (resolve_device): weights differ in the last bits between devices
 
     def __post_init__(self) -> None:
         if self.steps < 1 or self.batch_size < 1:
@@ -247,6 +265,8 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    # The device the run is keyed on (run_key): a run resumes only on the kind of device it began on.
+    spec = replace(spec, device=resolve_device(spec.device))
     device = spec.device
     policy.to(device).train()
     trainable = [p for p in policy.parameters() if p.requires_grad]

@@ -11,7 +11,7 @@ import torch
 
 from .model import FeatureWindowDataset, FMTConfig, FMTPolicy, copy_image_encoder, load_policy
 from .recording import RecordingStore
-from .train import TrainSpec, checkpoint_key, run_key, train
+from .train import TrainSpec, checkpoint_key, resolve_device, run_key, train
 from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
 
 __all__ = ["VARIANTS", "ACTION_SOURCES", "TABLE_I_VARIANTS", "variant_config", "load_episodes", "image_size_overrides",
@@ -112,6 +112,7 @@ def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec
         copy_image_encoder(policy, load_policy(image_encoder_from))
         data_id += f":encoder {_weights_digest(policy.image_encoder)}" + \
             (":fine-tuned" if fine_tune_encoder else f":copies {n_shifted_copies}")
+    policy.to(resolve_device(spec.device))  # the frozen encoder's features are cached on the training device
 
     def windows(ids, training):
         data = WindowDataset([episodes[i] for i in ids], config.window_spec(), normalizer, image_px=config.image_px,

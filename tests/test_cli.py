@@ -120,6 +120,15 @@ def test_grid_tables_prints_the_shipped_summaries_as_markdown(tmp_path, capsys, 
     assert "results/manifest.json: the manifest of another grid" in capsys.readouterr().err
 
 
+def test_grid_refuses_a_device_it_lacks_and_a_budget_on_a_cluster(tmp_path):
+    root = ["--profile", "smoke", "--root", str(tmp_path / "runs"), "--results", "none"]
+    with pytest.raises(SystemExit, match="device 'cuda:3': torch sees"):
+        main(["grid", *root, "--device", "cuda:3"])
+    with pytest.raises(SystemExit, match="--hours budgets a local run"):
+        main(["grid", *root, "--executor", "ray", "--hours", "1"])
+    assert not (tmp_path / "runs").exists()
+
+
 def test_grid_register_writes_the_protocol_once(tmp_path, capsys):
     from manipforce_lite.protocol import Protocol
 
@@ -150,6 +159,10 @@ def test_grid_register_writes_the_protocol_once(tmp_path, capsys):
      "argument --checkpoint-every: must be at least 1, got 0"),
     (["search-blind", "--out", "{tmp}/b.json", "--tool-from", "{tmp}/t.zarr", "--points", "0"],
      "argument --points: must be at least 1, got 0"),
+    (["train", "--data", "{tmp}/t.zarr", "--out", "{tmp}/run", "--steps", "10", "--device", "tpu"],
+     "argument --device: device 'tpu': choose cpu, cuda, cuda:<n> or auto"),
+    (["evaluate", "--expert", "--tool-from", "{tmp}/t.zarr", "--out", "{tmp}/e.csv", "--device", "cuda:7"],
+     "argument --device: device 'cuda:7': torch sees"),
 ])
 def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys, argv, message):
     (tmp_path / "notes.txt").write_text("a file where a folder would be")

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from manipforce_lite.model import FMTConfig, FMTPolicy, load_policy
-from manipforce_lite.train import EMA, TrainSpec, lr_factor, train
+from manipforce_lite.train import EMA, TrainSpec, lr_factor, resolve_device, train
 from manipforce_lite.windowing import EpisodeArrays, Normalizer, WindowDataset, WindowSpec
 
 SMALL = dict(image_px=16, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1, decoder_heads=2, dropout=0.1)
@@ -128,3 +128,13 @@ def test_rotation_deltas_are_scaled_to_the_denoising_range():
     assert varying[3:9].sum() >= 2  # a yaw changes sin (and, barely, cos) components
     assert np.allclose(normalized[:, varying].min(axis=0), -1) and np.allclose(normalized[:, varying].max(axis=0), 1)
     assert np.allclose(Normalizer.fit([episode]).unnormalize_action(normalized), action)
+
+
+def test_devices_resolve_to_what_this_machine_has():
+    assert resolve_device("cpu") == "cpu"
+    assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    for name in ("tpu", "cuda:x", "gpu:0"):
+        with pytest.raises(ValueError, match=f"device '{name}': choose cpu, cuda, cuda:<n> or auto"):
+            resolve_device(name)
+    with pytest.raises(ValueError, match="device 'cuda:64': torch sees"):
+        resolve_device("cuda:64")

@@ -134,8 +134,9 @@ class FMTPolicy(nn.Module):
         observation = self.observation_tokens(obs)
         B = observation.shape[0]
         shape = (B, self.config.horizon, self.config.action_dim)
-        if noise is None:
-            x = torch.randn(shape, generator=generator, device=observation.device, dtype=observation.dtype)
+        if noise is None:  # drawn where the generator lives (the CPU's by default), so every device starts alike
+            x = torch.randn(shape, generator=generator, device=generator.device if generator is not None else "cpu",
+                            dtype=observation.dtype).to(observation.device)
         elif tuple(noise.shape) != shape:
             raise ValueError(f"noise is {tuple(noise.shape)}, the batch's actions {shape}")
         else:
@@ -222,7 +223,7 @@ def load_policy(folder, map_location: str = "cpu") -> FMTPolicy:
         policy.load_state_dict(torch.load(folder / LEGACY_WEIGHTS_FILE, map_location=map_location, weights_only=True))
     else:
         raise FileNotFoundError(f"{folder}: no {WEIGHTS_FILE} (nor {LEGACY_WEIGHTS_FILE}) to load the policy's weights from")
-    return policy
+    return policy.to(map_location)
 
 
 def copy_image_encoder(policy: FMTPolicy, source: FMTPolicy) -> None:
