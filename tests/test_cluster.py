@@ -1,10 +1,10 @@
-"""The grid on a local Ray cluster (``ray.init(num_cpus=2)``): the same summaries as a local run."""
+"""The grid on a local Ray cluster (``ray.init(num_cpus=2)``): scheduling, failures, resource requests
+(the smoke grid's summaries against a local run's: tests/test_grid.py)."""
 
 import json
 import sys
 
 import pytest
-import torch
 
 from manipforce_lite.cluster import CellResources, run_on_ray
 from manipforce_lite.grid import Cell, Grid
@@ -12,8 +12,6 @@ from test_grid import TINY, registered
 
 ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.xdist_group("ray")  # one local cluster, on one worker
-
-ONE_CPU_EACH = CellResources(demos=1, blind=1, encoder=1, train=1, trials=1)
 
 
 @pytest.fixture(scope="module")
@@ -23,43 +21,6 @@ def cluster():
     ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False)
     yield
     ray.shutdown()
-
-
-def _summaries(results_dir):
-    """Every summary file's content, a history without its run time (the one thing that differs)."""
-    out = {}
-    for path in sorted(results_dir.rglob("*")):
-        if path.is_file() and "done" not in path.parts and path.name not in ("manifest.json", "protocol.json"):
-            text = path.read_text()
-            if path.name == "history.json":
-                text = json.dumps({k: v for k, v in json.loads(text).items() if k != "seconds"})
-            out[str(path.relative_to(results_dir))] = text
-    return out
-
-
-def test_the_smoke_grid_on_ray_writes_the_summaries_of_a_local_run(cluster, tmp_path):
-    local = registered(Grid(TINY, tmp_path / "local", results_dir=tmp_path / "local_results"))
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # as each Ray cell of ONE_CPU_EACH runs
-    try:
-        local.run(log=lambda line: None)
-    finally:
-        torch.set_num_threads(threads)
-    grid = registered(Grid(TINY, tmp_path / "ray", results_dir=tmp_path / "ray_results"))
-    lines = []
-    ran = run_on_ray(grid, log=lines.append, resources=ONE_CPU_EACH)
-    assert sorted(c.name for c in ran) == sorted(c.name for c in grid.cells())
-    for k, cell in enumerate(ran):  # each cell finished after what it needs
-        assert set(cell.needs) <= {c.name for c in ran[:k]}, cell.name
-    assert all(done for _, done in grid.status())  # verified: markers, manifest and files agree
-    assert _summaries(grid.results_dir) == _summaries(local.results_dir)
-    ray_tables, local_tables = grid.tables(), local.tables()
-    for name, table in local_tables.items():
-        assert ray_tables[name].equals(table), name
-    marker = json.loads((grid.results_dir / "gear_assembly/done/train_fmt_seed0.json").read_text())
-    assert marker["provenance"]["machine"] and marker["work"]["unit"] == "head_window"
-    assert any(line.startswith("gear_assembly/trials/fmt_seed0: done in") for line in lines)
-    assert run_on_ray(grid, log=lines.append) == []  # finished: nothing runs again
 
 
 class _CountingGrid(Grid):

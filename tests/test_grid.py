@@ -3,6 +3,7 @@ import json
 import shutil
 
 import pytest
+import torch
 
 from manipforce_lite.config import PROFILES, REPORT_SEEDS
 from manipforce_lite.grid import BlindSearchSizes, Grid, GridSpec
@@ -69,7 +70,12 @@ def finished(tmp_path_factory):
     root = tmp_path_factory.mktemp("grid")
     grid = registered(Grid(TINY, root, protocol=root / "protocol.json"))
     lines = []
-    ran = grid.run(log=lines.append)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as each cell of the Ray run below runs, so the two give the same bits
+    try:
+        ran = grid.run(log=lines.append)
+    finally:
+        torch.set_num_threads(threads)
     return grid, ran, lines
 
 
@@ -115,6 +121,45 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
 def test_a_finished_grid_runs_nothing(finished):
     grid, _, _ = finished
     assert grid.pending() == [] and Grid(TINY, grid.root, protocol=grid.protocol_path).run(log=lambda line: None) == []
+
+
+def _summaries(grid: Grid) -> dict[str, str]:
+    """Every cell's summary files under the grid's root, a history without its run time (the one
+    thing in them that differs from run to run)."""
+    out = {}
+    for cell in grid.cells():
+        for name in grid._summary_files(cell):
+            text = (grid.root / name).read_text()
+            if name.endswith("history.json"):
+                text = json.dumps({k: v for k, v in json.loads(text).items() if k != "seconds"})
+            out[name] = text
+    return out
+
+
+@pytest.mark.xdist_group("finished_grid")
+def test_the_grid_on_a_local_ray_cluster_writes_what_a_local_run_writes(finished, tmp_path):
+    ray = pytest.importorskip("ray")
+    from manipforce_lite.cluster import CellResources, run_on_ray
+
+    local, _, _ = finished
+    grid = registered(Grid(TINY, tmp_path / "runs", results_dir=tmp_path / "results"))
+    lines = []
+    ray.init(num_cpus=2, include_dashboard=False, object_store_memory=100 * 2**20, log_to_driver=False)
+    try:
+        ran = run_on_ray(grid, log=lines.append, resources=CellResources(demos=1, blind=1, encoder=1, train=1, trials=1))
+        assert run_on_ray(grid, log=lines.append) == []  # finished: nothing runs again
+    finally:
+        ray.shutdown()
+    assert sorted(c.name for c in ran) == sorted(c.name for c in grid.cells())
+    for k, cell in enumerate(ran):  # each cell finished after what it needs
+        assert set(cell.needs) <= {c.name for c in ran[:k]}, cell.name
+    assert any(line == "gear_assembly/train/fmt_seed0: queued (1 CPU)" for line in lines)
+    assert all(done for _, done in grid.status())  # verified: markers, manifest and summary files agree
+    assert _summaries(grid) == _summaries(local)
+    for name, table in local.tables().items():
+        assert grid.tables()[name].equals(table), name
+    marker = json.loads((grid.results_dir / "gear_assembly/done/train_fmt_seed0.json").read_text())
+    assert marker["provenance"]["machine"] and marker["work"] == {"units": 2 * 4, "unit": "head_window"}
 
 
 def _fake_run(calls):
