@@ -232,7 +232,9 @@ class _Checkpoints:
         ema.model.load_state_dict(state["ema"])
         ema.step = state["ema_step"]
         optimizer.load_state_dict(state["optimizer"])
-        torch.set_rng_state(state["torch_rng"])
+        torch.set_rng_state(state["torch_rng"].cpu())  # loaded onto the training device with the rest
+        if state.get("cuda_rng") is not None:  # the diffusion noise drawn on the GPU
+            torch.cuda.set_rng_state(state["cuda_rng"].cpu(), device)
         return state["step"], json.loads(state["history"])
 
     def save(self, state: dict, history: dict) -> None:
@@ -285,6 +287,7 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
         checkpoints.save({"model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
                           "optimizer": optimizer.state_dict(), "step": step, "history": json.dumps(history),
                           "torch_rng": torch.get_rng_state(), "config": policy.config.to_json(),
+                          "cuda_rng": torch.cuda.get_rng_state(device) if device.startswith("cuda") else None,
                           "train_spec": json.dumps(asdict(spec))}, history)
 
     while step < spec.steps and (stop_after is None or ran < stop_after):
