@@ -251,6 +251,9 @@ def _add_grid(commands) -> None:
                                                     "this node belongs to; default: a local cluster on this machine)")
     gr.add_argument("--device", default="cpu", help="where trainings and policies' trials run: cpu, cuda, cuda:<n> "
                                                     "or auto (a GPU where there is one)")
+    gr.add_argument("--prior", default=None, help="an earlier grid's results folder whose cells' run times estimate "
+                                                  "this one's until it has its own (default: the profile's archive "
+                                                  "in data/results/retired/, where there is one; 'none': constants)")
     gr.add_argument("--register", action="store_true", help="write the profile's protocol.json into the results "
                                                            "folder (commit it before the report trials run); run nothing")
     gr.set_defaults(run=_grid)
@@ -412,8 +415,10 @@ def _grid(args) -> None:
                "--hours": args.hours, "--executor": None if args.executor == "local" else args.executor,
                "--address": args.address, "--device": None if args.device == "cpu" else args.device}
     command = shlex.join(["manipforce-lite", "grid", *(f"{k}={v}" for k, v in options.items() if v is not None)])
+    archives = sorted((repo_root() / "data" / "results" / "retired").glob(f"{profile}_*/*/done"))
+    prior = None if args.prior == "none" else args.prior or (archives[-1].parent.parent if archives else None)
     grid = Grid(spec, args.root or runs_dir(profile) / "grid", results_dir=results,
-                about={"profile": profile, "command": command}, device=args.device)
+                about={"profile": profile, "command": command}, device=args.device, prior=prior)
     if args.executor == "local":  # a cluster's workers may have the GPU that this machine lacks
         from .train import resolve_device
 

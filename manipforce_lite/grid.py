@@ -306,6 +306,29 @@ _SUMMARY_FILES = {"demos": (), "blind": ("blind.json", "blind_search.csv"), "enc
 _RESTORABLE = ("blind", "trials")
 
 
+def _rate_keys(cell: Cell, unit: str) -> list[str]:
+    """The rates a cell's work is measured under, most specific first (the kind's own, ``unit``, aside)."""
+    if cell.kind == "train":
+        group = cell.variant
+    elif cell.kind == "trials":
+        group = cell.method if cell.method in ("expert", "blind") else "policy"
+    else:
+        return [f"{unit}/{cell.task}"]
+    return [f"{unit}/{cell.task}/{group}", f"{unit}/{group}"]
+
+
+def _rates(markers) -> dict[str, float]:
+    """Mean seconds per unit of work under every key of :func:`_rate_keys` (and the plain unit) of
+    the markers that recorded their work (each marker carries its ``cell``; None: not run)."""
+    measured: dict[str, list[float]] = {}
+    for marker in markers:
+        if marker is not None and marker.get("work", {}).get("units"):
+            rate, unit = marker["seconds"] / marker["work"]["units"], marker["work"]["unit"]
+            for key in (unit, *_rate_keys(marker["cell"], unit)):
+                measured.setdefault(key, []).append(rate)
+    return {key: sum(rates) / len(rates) for key, rates in measured.items()}
+
+
 class Grid:
     """The cells of ``spec`` under ``root`` (one folder per task), their state and their run.
 
@@ -316,6 +339,9 @@ class Grid:
     (:mod:`manipforce_lite.protocol`; default: ``results_dir/protocol.json``); ``device``: where
     the trainings and the policies' trials run (:func:`~manipforce_lite.train.resolve_device`;
     not a setting of the cells: a marker records it, beside the machine, where it is not the CPU).
+    ``prior``: the results folder of an earlier grid (e.g. ``data/results/retired/full_900000``)
+    whose cells' recorded run times estimate this grid's until it has its own
+    (:meth:`seconds_per_unit`).
 
     >>> grid = Grid(spec, "runs/grid/quick", results_dir="data/results/quick")  # doctest: +SKIP
     >>> grid.run(budget_s=2.5 * 3600)                                             # doctest: +SKIP
@@ -323,8 +349,9 @@ class Grid:
     """
 
     def __init__(self, spec: GridSpec, root: str | Path, results_dir: str | Path | None = None,
-                 about: dict | None = None, protocol: str | Path | None = None, device: str = "cpu"):
-        self.spec, self.root, self.device = spec, Path(root), device
+                 about: dict | None = None, protocol: str | Path | None = None, device: str = "cpu",
+                 prior: str | Path | None = None):
+        self.spec, self.root, self.device, self.prior = spec, Path(root), device, prior
         self.results_dir = Path(results_dir) if results_dir is not None else None
         self.protocol_path = Path(protocol) if protocol is not None else \
             self.results_dir / "protocol.json" if self.results_dir is not None else None
@@ -583,13 +610,14 @@ class Grid:
         What a cluster's worker does with a cell (:mod:`manipforce_lite.cluster`)."""
         started = time.perf_counter()
         detail = self._run_cell(cell)
+        seconds = time.perf_counter() - started
         where = provenance(cell.kind, cell.task)
         device = resolve_device(self.device)
         if device != "cpu" and self.uses_device(cell):
             import torch
 
             where["device"] = f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
-        return detail, time.perf_counter() - started, where
+        return detail, seconds, where
 
     def finish(self, cell: Cell, fresh: bool, settings: dict, detail: str, seconds: float, where: dict) -> None:
         """Record a cell that has run: its marker under ``root`` and, for a fresh cell, its summary.
@@ -669,26 +697,37 @@ class Grid:
 
     def seconds_per_unit(self) -> dict[str, float]:
         """Seconds per unit of work (a demonstration, a trial, a training window) of the finished
-        cells, per kind of work, falling back to a prior measured on this CPU; for the heads
-        also per variant (``head_window/<variant>``: an RGB-only head costs half of FMT's)."""
-        measured: dict[str, list[float]] = {}
-        for cell in self.cells():
-            marker = self.marker(cell.name)
-            if marker is not None and marker.get("work", {}).get("units"):
-                rate, unit = marker["seconds"] / marker["work"]["units"], marker["work"]["unit"]
-                measured.setdefault(unit, []).append(rate)
-                if cell.kind == "train":
-                    measured.setdefault(f"{unit}/{cell.variant}", []).append(rate)
-        mean = lambda rates: sum(rates) / len(rates)  # noqa: E731
-        return {**{unit: mean(measured[unit]) if unit in measured else prior for unit, prior in _PRIOR_S.items()},
-                **{unit: mean(rates) for unit, rates in measured.items() if "/" in unit}}
+        cells: per kind of work (``head_window``), per variant of a head or method of a trial
+        (``head_window/fmt``, ``trial/policy``: an RGB-only head costs a fraction of FMT's) and
+        per task as well (``head_window/open_lid/fmt``: a long F/T window costs more). The same
+        of the ``prior`` grid's markers, under ``prior/``; a kind that has run nowhere takes a
+        constant measured on the quick gear grid."""
+        measured = _rates({**marker, "cell": cell} if (marker := self.marker(cell.name)) else None
+                          for cell in self.cells())
+        prior = {} if self.prior is None else \
+            {f"prior/{key}": rate for key, rate in _rates(self._prior_markers()).items()}
+        return {**{unit: prior.get(f"prior/{unit}", constant) for unit, constant in _PRIOR_S.items()}, **prior, **measured}
+
+    def _prior_markers(self):
+        """The ``prior`` results folder's markers, each with the cell it is of."""
+        for path in sorted(Path(self.prior).glob("*/done/*.json")):
+            task, kind_method = path.parent.parent.name, path.stem
+            kind, _, method = kind_method.partition("_")
+            marker = self._read(path, f"{task}/{kind}/{method}")
+            variant = method.rsplit("_seed", 1)[0] if kind == "train" else ""
+            yield {**marker, "cell": Cell(kind, task, method, variant)}
 
     def estimate_s(self, cell: Cell, rates: dict[str, float] | None = None) -> float:
-        """A cell's expected run time (s): its work times :meth:`seconds_per_unit` (a head's, its
-        variant's where one has finished)."""
+        """A cell's expected run time (s): its work times :meth:`seconds_per_unit`, the most specific
+        rate there is: per task and variant, then per variant or method, then per kind of work,
+        at each level this grid's before the prior's)."""
         units, unit = self._work(cell)
         rates = rates or self.seconds_per_unit()
-        return units * rates.get(f"{unit}/{cell.variant}", rates[unit])
+        for key in _rate_keys(cell, unit):
+            for found in (key, f"prior/{key}"):
+                if found in rates:
+                    return units * rates[found]
+        return units * rates[unit]
 
     def _work(self, cell: Cell) -> tuple[float, str]:
         s = self.spec

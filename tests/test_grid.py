@@ -251,11 +251,19 @@ def test_only_runs_the_cells_asked_for_and_what_they_need(fake):
 def test_progress_estimates_from_the_finished_cells(fake):
     grid, _ = fake
     rates = grid.seconds_per_unit()
-    heads = {f"head_window/{v}" for v in ("rgb_only", "fmt", "rgb_proprio", "no_embeddings", "ft_30hz")}
-    assert set(rates) == {"demo", "blind_trial", "encoder_window", "head_window", "trial"} | heads
+    variants = ("rgb_only", "fmt", "rgb_proprio", "no_embeddings", "ft_30hz")
+    heads = {f"head_window/{v}" for v in variants} | {f"head_window/gear_assembly/{v}" for v in variants}
+    trials = {f"trial/{m}" for m in ("expert", "blind", "policy")} | \
+        {f"trial/gear_assembly/{m}" for m in ("expert", "blind", "policy")}
+    once = {f"{unit}/gear_assembly" for unit in ("demo", "blind_trial", "encoder_window")}
+    assert set(rates) == {"demo", "blind_trial", "encoder_window", "head_window", "trial"} | heads | trials | once
     assert all(0 <= r < 1e-2 for r in rates.values())  # the instant fake cells, not the priors
     fmt = next(c for c in grid.cells() if c.method == "fmt_seed0")
-    assert grid.estimate_s(fmt, {**rates, "head_window/fmt": 1.0}) == TINY.head.steps * TINY.head.batch_size
+    # The most specific rate counts: the task's variant's, then the variant's.
+    windows = TINY.head.steps * TINY.head.batch_size
+    assert grid.estimate_s(fmt, {**rates, "head_window/gear_assembly/fmt": 1.0}) == windows
+    del rates["head_window/gear_assembly/fmt"]
+    assert grid.estimate_s(fmt, {**rates, "head_window/fmt": 2.0}) == 2 * windows
     lines = []
     grid.forget(["gear_assembly/trials/expert"])
     grid.run(log=lines.append)
@@ -299,6 +307,25 @@ def test_summaries_carry_a_grid_to_a_fresh_machine(fake, tmp_path):
     before = json.loads((summary / "done" / "encoder.json").read_text())
     assert before["settings"] == more.settings(next(c for c in more.cells() if c.kind == "encoder"))
     assert all(done for _, done in more.status()) and more.pending() == []
+
+
+def test_an_earlier_grid_estimates_a_new_one_per_task_and_variant(fake, tmp_path):
+    done, _ = fake  # its summaries: every cell's recorded seconds and work
+    for path in done.results_dir.glob("*/done/*.json"):  # say each cell took 100 s
+        marker = json.loads(path.read_text())
+        path.write_text(json.dumps({**marker, "seconds": 100.0}))
+    bigger = dataclasses.replace(TINY, n_trials=4, head=dataclasses.replace(TINY.head, steps=6))
+    fresh = Grid(bigger, tmp_path / "fresh", prior=done.results_dir)
+    rates = fresh.seconds_per_unit()
+    by_name = {c.name: c for c in fresh.cells()}
+    assert fresh.estimate_s(by_name["gear_assembly/train/fmt_seed0"], rates) == pytest.approx(300.0)  # 3x the steps
+    assert fresh.estimate_s(by_name["gear_assembly/trials/expert"], rates) == pytest.approx(200.0)  # 2x the trials
+    assert fresh.estimate_s(by_name["gear_assembly/demos"], rates) == pytest.approx(100.0)
+    # A task the prior never ran takes the prior's rate of the variant, not the constant.
+    other = Grid(dataclasses.replace(bigger, tasks=("open_lid",), ablation_tasks=(), rate_tasks=()), tmp_path / "o",
+                 prior=done.results_dir)
+    fmt = next(c for c in other.cells() if c.method == "fmt_seed0")
+    assert other.estimate_s(fmt) == pytest.approx(300.0)
 
 
 def test_a_budget_stops_before_a_cell_that_would_not_fit(fake, monkeypatch):
