@@ -107,7 +107,7 @@ def _schedule(grid: Grid, only, log, resources: CellResources, ray) -> list[Cell
     remote_grid.root, remote_grid.results_dir = grid.root.resolve(), None
     on_gpu = _on_gpu(grid.device, ray)
     task = ray.remote(_run_cell)
-    waiting = dict((cell.name, (cell, fresh)) for cell, fresh in todo)
+    waiting = {cell.name: (cell, fresh) for cell, fresh in todo}
     planned, finished, running, ran = set(waiting), set(), {}, []
     error: BaseException | None = None
     while waiting or running:
