@@ -103,7 +103,8 @@ class GridSpec:
         head: every policy (RGB-only included), on the frozen encoder's cached features, with
             ``head_dropout`` and ``head_decoder_layers`` (the lighter head measured in
             ``benchmarks/bench_train.py``), predicting ``head_horizon`` actions (the encoder's 8 by
-            default; the executor runs at most that many of them).
+            default; the executor runs at most that many of them), taking ``head_ft_patch`` F/T
+            samples per token (1, the paper's, by default; FMTConfig.ft_patch).
         ft_windows_s: (task, window s) pairs: the F/T window of that task's policies instead of the
             task's own (``Task.ft_window_s``).
         fine_tune_tasks: the tasks whose heads train the image encoder too, end to end from the
@@ -138,6 +139,7 @@ class GridSpec:
     head_dropout: float = 0.0
     head_decoder_layers: int = 2
     head_horizon: int = 8
+    head_ft_patch: int = 1
     ft_windows_s: tuple[tuple[str, float], ...] = ()
     fine_tune_tasks: tuple[str, ...] = ()
     n_trials: int = 20
@@ -166,7 +168,7 @@ class GridSpec:
             raise ValueError(f"ft_windows_s {self.ft_windows_s} and fine_tune_tasks {self.fine_tune_tasks} must name "
                              f"tasks of {self.tasks}, with positive windows")
         if min(self.n_training_seeds, self.n_variant_training_seeds, self.n_demos, self.n_trials, self.head_horizon,
-               self.trial_envs) < 1 \
+               self.head_ft_patch, self.trial_envs) < 1 \
                 or self.n_variant_training_seeds > self.n_training_seeds or self.max_duration_s <= 0:
             raise ValueError(f"invalid grid sizes: {self}")
         from .sim.rollout import executor_options
@@ -265,6 +267,8 @@ class GridSpec:
         # The recipe's levers enter only where they are set, so grids trained before they existed keep their cells.
         if self.head_horizon != 8:
             model["horizon"] = self.head_horizon
+        if self.head_ft_patch != 1:
+            model["ft_patch"] = self.head_ft_patch
         model.update({"ft_window_s": w for t, w in self.ft_windows_s if t == task})
         return model
 

@@ -35,7 +35,9 @@ __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "fo
 
 # The recipe's levers, each one change of the grid's spec that trains every policy alike (FMT and
 # RGB-only): demonstrations that show recovery (DART) or more of them, a longer action horizon, longer
-# head training, a longer F/T window, the image encoder fine-tuned with the head. DART's noise is one
+# head training, a longer F/T window, the image encoder fine-tuned with the head; and one lever of
+# cost, F/T tokens of 4 samples (a cheaper FMT head where a long window's samples dominate the
+# tokens; RGB-only, which has no F/T tokens, trains as before). DART's noise is one
 # the demonstrator still meets on demonstration seeds 0-9 of the tasks it is most sensitive on (the
 # expert with it, against without: battery insertion 7/10 and 7/10, box flipping 7/10 and 10/10, open
 # lid 10/10 and 10/10; 0.5 deg of rotation broke battery insertion, 3/10): 1 mm, no rotation, 30 % of
@@ -45,6 +47,7 @@ RECIPES = {
     "dart": {"demo_noise": {"amplitude_m": 0.001, "amplitude_deg": 0.0, "fraction": 0.3}},
     "demos_100": {"n_demos": 100},
     "horizon16": {"head_horizon": 16},
+    "ft_patch_4": {"head_ft_patch": 4},
     "head_steps_4000": {"head": {"steps": 4000}},
     "ft_window_1s": {"ft_windows_s": 1.0},
     "fine_tune": {"fine_tune_tasks": True},

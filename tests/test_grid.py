@@ -408,12 +408,13 @@ def test_demonstration_noise_is_a_setting_of_the_demos_only_where_there_is_some(
 def test_the_recipes_levers_change_the_heads_settings_only_where_set():
     plain = Grid(TINY, "unused")
     head = next(c for c in plain.cells() if c.kind == "train")
-    assert "horizon" not in plain.settings(head) and "fine_tune_encoder" not in plain.settings(head)
+    assert not {"horizon", "fine_tune_encoder", "ft_patch"} & set(plain.settings(head))
     levers = dataclasses.replace(TINY, head_horizon=16, ft_windows_s=(("gear_assembly", 0.25),),
-                                 fine_tune_tasks=("gear_assembly",))
+                                 fine_tune_tasks=("gear_assembly",), head_ft_patch=4)
     grid = Grid(levers, "unused")
     settings = grid.settings(next(c for c in grid.cells() if c.kind == "train"))
-    assert (settings["horizon"], settings["ft_window_s"], settings["fine_tune_encoder"]) == (16, 0.25, True)
+    assert (settings["horizon"], settings["ft_window_s"], settings["fine_tune_encoder"], settings["ft_patch"]) == \
+        (16, 0.25, True, 4)
     assert "horizon" not in grid.settings(next(c for c in grid.cells() if c.kind == "encoder"))
     from manipforce_lite.protocol import spec_dict
 

@@ -79,6 +79,35 @@ def test_a_longer_ft_window_adds_ft_tokens_and_keeps_the_frames_at_its_end():
         torch.testing.assert_close(frames[0], embedding.frequency[-8])
 
 
+def test_ft_patches_make_one_token_of_each_run_of_samples():
+    from manipforce_lite.model.encoders import FTEncoder
+
+    policy = _policy(ft_window_s=0.5, ft_patch=4)
+    c = policy.config
+    assert (c.n_ft, c.n_ft_tokens, c.n_ft_frame_tokens) == (101, 26, 2)  # 101 samples padded to 104
+    assert c.n_obs_tokens == 2 * 4 * 2 + 26 and policy.fusion.embedding.frequency.shape == (26, 32)
+    ft = torch.randn(1, 101, 6, generator=torch.Generator().manual_seed(1))
+    encoder = policy.ft_encoder
+    with torch.no_grad():
+        tokens = encoder(ft)
+        assert tokens.shape == (1, 26, 32)
+        # The padding repeats the first sample: the same as a window that held it three more times.
+        torch.testing.assert_close(tokens, encoder(torch.cat([ft[:, :1].expand(-1, 3, -1), ft], dim=1)))
+        # A sample reaches only its own token: sample 101 - 5 = 96 (padded index 99) is in token 24.
+        bumped = ft.clone()
+        bumped[0, 96] += 1.0
+        changed = (encoder(bumped) - tokens).abs().amax(dim=-1)[0] > 0
+        assert changed.nonzero().flatten().tolist() == [24]
+        assert policy.observation_tokens(_obs(c)).shape == (2, c.n_obs_tokens, 32)
+        assert policy.predict_action(_obs(c), generator=torch.Generator().manual_seed(0)).shape == (2, 8, 10)
+    # One token per sample is the paper's encoder: the parameters of a policy saved before patches existed.
+    assert [n for n, _ in FTEncoder(FMTConfig(**SMALL)).named_parameters()] == \
+        ["conv.weight", "conv.bias", "norm.weight", "norm.bias", "residual.weight", "residual.bias"]
+    assert FMTConfig(**SMALL).n_ft_tokens == FMTConfig(**SMALL).n_ft == 8
+    with pytest.raises(ValueError, match="ft_patch must be at least 1"):
+        FMTConfig(ft_patch=0)
+
+
 def test_gradient_reaches_every_trainable_parameter():
     policy = _policy().train()
     batch = _obs(policy.config, batch=3)

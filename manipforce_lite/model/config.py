@@ -33,6 +33,10 @@ class FMTConfig:
         ft_antialias: below the sensor's rate, each F/T slot is the mean of the native samples
             over its 1/r (True, a boxcar low-pass) or the latest native sample (False: plain
             decimation); the same in training windows and at execution.
+        ft_patch: F/T samples per token. 1, the paper's: a token per sample. p > 1: each p
+            consecutive samples embedded as one token (the window padded at its oldest end by
+            repeating its first sample), so a 0.5 s window at 200 Hz makes 26 tokens, not 101:
+            a cheaper fusion and diffusion-head memory where long windows dominate the tokens.
         ft_channels: 6 (force, torque).
         d_model: token width d. n_heads: attention heads of the fusion. cross_attention_blocks: depth.
         decoder_layers, decoder_heads, dropout: the transformer diffusion head.
@@ -60,6 +64,7 @@ class FMTConfig:
     ft_rate_hz: float = FT_NATIVE_RATE_HZ
     ft_window_s: float | None = None
     ft_antialias: bool = True
+    ft_patch: int = 1
     ft_channels: int = 6
     d_model: int = 128
     n_heads: int = 4
@@ -82,6 +87,8 @@ class FMTConfig:
             raise ValueError(f"image_encoder must be 'lite' or 'dinov2', got {self.image_encoder!r}")
         if self.image_encoder == "dinov2" and self.image_px % self.patch_px:
             raise ValueError(f"image_px ({self.image_px}) must be a multiple of patch_px ({self.patch_px})")
+        if self.ft_patch < 1:
+            raise ValueError(f"ft_patch must be at least 1 (F/T samples per token), got {self.ft_patch}")
         if self.d_model % self.n_heads or self.d_model % self.decoder_heads:
             raise ValueError(f"d_model ({self.d_model}) must be divisible by the head counts")
 
@@ -113,6 +120,16 @@ class FMTConfig:
         return self.window_spec().n_ft
 
     @property
+    def n_ft_tokens(self) -> int:
+        """F/T tokens: ceil(T_ft / ft_patch) (T_ft with the paper's token per sample)."""
+        return -(-self.n_ft // self.ft_patch)
+
+    @property
+    def n_ft_frame_tokens(self) -> int:
+        """The last F/T tokens, those that hold the samples spanning the observed frames."""
+        return -(-self.window_spec().n_ft_frames // self.ft_patch)
+
+    @property
     def n_image_tokens(self) -> int:
         """L, tokens per image."""
         side = self.lite_grid if self.image_encoder == "lite" else self.image_px // self.patch_px
@@ -120,9 +137,9 @@ class FMTConfig:
 
     @property
     def n_obs_tokens(self) -> int:
-        """(cameras L T_img + T_ft) x d observation tokens (2 L T_img + T_ft in the paper), plus
-        T_img pose tokens with ``use_proprio``."""
-        return (self.n_cameras * self.n_image_tokens * self.n_obs_frames + (self.n_ft if self.use_ft else 0)
+        """(cameras L T_img + T_ft) x d observation tokens (2 L T_img + T_ft in the paper; the F/T
+        tokens :attr:`n_ft_tokens` in general), plus T_img pose tokens with ``use_proprio``."""
+        return (self.n_cameras * self.n_image_tokens * self.n_obs_frames + (self.n_ft_tokens if self.use_ft else 0)
                 + (self.n_obs_frames if self.use_proprio else 0))
 
     def to_json(self) -> str:

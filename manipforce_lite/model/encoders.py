@@ -152,19 +152,30 @@ def build_image_encoder(config: FMTConfig) -> nn.Module:
 
 
 class FTEncoder(nn.Module):
-    """(B, T_ft, 6) -> (B, T_ft, d): a 1-D convolution over time (kernel 3, to d channels),
+    """(B, T_ft, 6) -> (B, T_tok, d): a 1-D convolution over time (kernel 3, to d channels),
     normalization and GELU, plus a linear map of each raw sample as a residual, so a single
-    sample's value survives the temporal smoothing."""
+    sample's value survives the temporal smoothing. With ``config.ft_patch`` p > 1 the same on
+    patches: T_tok = ceil(T_ft / p) tokens, the window padded at its oldest end by repeating its
+    first sample, the convolution's kernel and stride p, the residual a linear map of the
+    patch's p raw samples."""
 
     def __init__(self, config: FMTConfig):
         super().__init__()
-        self.conv = nn.Conv1d(config.ft_channels, config.d_model, kernel_size=3, padding=1)
+        self.patch = config.ft_patch
+        if self.patch == 1:
+            self.conv = nn.Conv1d(config.ft_channels, config.d_model, kernel_size=3, padding=1)
+        else:
+            self.conv = nn.Conv1d(config.ft_channels, config.d_model, kernel_size=self.patch, stride=self.patch)
         self.norm = nn.LayerNorm(config.d_model)
-        self.residual = nn.Linear(config.ft_channels, config.d_model)
+        self.residual = nn.Linear(config.ft_channels * self.patch, config.d_model)
 
     def forward(self, ft: torch.Tensor) -> torch.Tensor:
+        pad = -ft.shape[1] % self.patch
+        if pad:
+            ft = torch.cat([ft[:, :1].expand(-1, pad, -1), ft], dim=1)
         x = self.conv(ft.transpose(1, 2)).transpose(1, 2)
-        return F.gelu(self.norm(x)) + self.residual(ft)
+        B, T, C = ft.shape
+        return F.gelu(self.norm(x)) + self.residual(ft.reshape(B, T // self.patch, self.patch * C))
 
 
 class PoseEncoder(nn.Module):

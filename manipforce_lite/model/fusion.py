@@ -34,7 +34,7 @@ class MultimodalEmbedding(nn.Module):
         d, L = config.d_model, config.n_image_tokens
         self.config = config
         self.spatial = nn.Parameter(torch.randn(config.n_cameras, L, d) * 0.02)
-        self.frequency = nn.Parameter(torch.randn(config.n_ft, d) * 0.02)
+        self.frequency = nn.Parameter(torch.randn(config.n_ft_tokens, d) * 0.02)
         self.modality = nn.Parameter(torch.randn(config.n_cameras + 1, d) * 0.02)
         # The tracked pose (rgb_proprio): a modality embedding of its own, per observed frame.
         self.pose = nn.Parameter(torch.randn(config.n_obs_frames, d) * 0.02) if config.use_proprio else None
@@ -43,7 +43,7 @@ class MultimodalEmbedding(nn.Module):
         """(cameras, T_img, L, d): spatial + resampled frequency + modality."""
         c = self.config
         # The frames sit at the end of the F/T window: they share the last samples' times.
-        frames = self.frequency[-c.window_spec().n_ft_frames:]
+        frames = self.frequency[-c.n_ft_frame_tokens:]
         freq = resample_frequency_embedding(frames, c.n_obs_frames, c.freq_align_corners)
         return self.spatial[:, None] + freq[None, :, None] + self.modality[:c.n_cameras, None, None]
 
