@@ -8,13 +8,14 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-__all__ = ["write_json_atomic", "write_bytes_atomic", "FILE_MODE"]
+__all__ = ["write_json_atomic", "write_bytes_atomic", "FILE_MODE", "DIR_MODE"]
 
 # The mode open() gives a new file (0o666 less the umask): mkstemp's temporary files are 0o600,
 # and a file renamed into place keeps its mode, so without this every output were private.
 _umask = os.umask(0)
 os.umask(_umask)
 FILE_MODE = 0o666 & ~_umask
+DIR_MODE = 0o777 & ~_umask  # the same for folders built with mkdtemp (0o700) and renamed into place
 
 
 def write_bytes_atomic(path: str | Path, payload: bytes) -> Path:

@@ -219,6 +219,53 @@ def test_save_and_load_round_trip(tmp_path):
         load_policy(_without_weights(tmp_path))
 
 
+def test_a_damaged_policy_folder_is_refused_naming_the_file(tmp_path):
+    import os
+    import shutil
+
+    from manipforce_lite.model import load_policy, save_policy
+
+    previous = os.umask(0o022)
+    try:
+        save_policy(_policy(), tmp_path / "ok")
+    finally:
+        os.umask(previous)
+    ok = tmp_path / "ok"
+    # Another user may read it, as the umask says (mkdtemp alone makes the folder 0700).
+    assert (ok.stat().st_mode & 0o777, (ok / "model.safetensors").stat().st_mode & 0o777) == (0o755, 0o644)
+    assert len(json.loads((ok / "config.json").read_text())["weights_sha256"]) == 64
+
+    def damaged(name, change):
+        folder = tmp_path / name
+        shutil.copytree(ok, folder)
+        change(folder)
+        return folder
+
+    def flip(folder):
+        data = bytearray((folder / "model.safetensors").read_bytes())
+        data[-5] ^= 0x01  # one bit of one weight
+        (folder / "model.safetensors").write_bytes(bytes(data))
+
+    def cut(folder):
+        data = (folder / "model.safetensors").read_bytes()
+        (folder / "model.safetensors").write_bytes(data[:len(data) // 2])
+        config = json.loads((folder / "config.json").read_text())
+        del config["weights_sha256"]  # as a folder saved before the digest existed
+        (folder / "config.json").write_text(json.dumps(config))
+
+    cases = [("flipped", flip, r"flipped/model.safetensors: sha256 .* is not the .* that .*config.json holds"),
+             ("cut", cut, r"cut/model.safetensors: cannot load the weights"),
+             ("config", lambda f: (f / "config.json").write_text("{not json"), r"config/config.json: not a policy's config"),
+             ("fields", lambda f: (f / "config.json").write_text('{"d_model": 32, "colour": 1}'),
+              r"fields/config.json: not a policy's config \(unknown FMTConfig fields \['colour'\]\)"),
+             ("normalizer", lambda f: (f / "normalizer.json").write_text("[]"),
+              r"normalizer/normalizer.json: not a policy's normalizer")]
+    for name, change, message in cases:
+        with pytest.raises(ValueError, match=message):
+            load_policy(damaged(name, change))
+    assert torch.equal(load_policy(ok).head.out.weight, _policy().head.out.weight)
+
+
 def _without_weights(tmp_path):
     folder = tmp_path / "empty"
     folder.mkdir()

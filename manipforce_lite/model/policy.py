@@ -16,6 +16,7 @@ __all__ = ["FMTPolicy", "CAMERAS", "save_policy", "load_policy", "copy_image_enc
 
 CAMERAS = ("cam_wide", "cam_close")
 WEIGHTS_FILE, LEGACY_WEIGHTS_FILE = "model.safetensors", "weights.pt"
+WEIGHTS_DIGEST_KEY = "weights_sha256"  # in config.json, beside the FMTConfig fields
 NORMALIZER_FIELDS = ("action_offset", "action_scale", "ft_mean", "ft_std", "pose_mean", "pose_std")
 
 
@@ -170,27 +171,34 @@ def _check_finite(name: str, values: torch.Tensor) -> None:
 
 
 def save_policy(policy: FMTPolicy, folder) -> None:
-    """Write ``config.json``, ``normalizer.json`` and ``model.safetensors`` (the weights, which
-    load without unpickling anything) into ``folder``, atomically (a new folder is built beside
-    it and renamed over the old one)."""
+    """Write ``config.json`` (the config, and the sha256 of the weights as ``weights_sha256``),
+    ``normalizer.json`` and ``model.safetensors`` (the weights, which load without unpickling
+    anything) into ``folder``, atomically (a new folder is built beside it and renamed over the
+    old one), readable as the user's umask allows."""
+    import hashlib
+    import json
     import os
     import shutil
     import tempfile
     from pathlib import Path
 
-    from ..files import write_bytes_atomic
+    from ..files import DIR_MODE, FILE_MODE, write_bytes_atomic
 
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
     try:
-        write_bytes_atomic(tmp / "config.json", policy.config.to_json().encode())
-        normalizer = Normalizer(**{k: getattr(policy, k).cpu().double().numpy() for k in NORMALIZER_FIELDS
-                                   if hasattr(policy, k)})
-        normalizer.save(tmp / "normalizer.json")
+        os.chmod(tmp, DIR_MODE)
         from safetensors.torch import save_model
 
         save_model(policy, str(tmp / WEIGHTS_FILE))
+        os.chmod(tmp / WEIGHTS_FILE, FILE_MODE)  # safetensors writes it 0600
+        digest = hashlib.sha256((tmp / WEIGHTS_FILE).read_bytes()).hexdigest()
+        config = {**json.loads(policy.config.to_json()), WEIGHTS_DIGEST_KEY: digest}
+        write_bytes_atomic(tmp / "config.json", (json.dumps(config, indent=2) + "\n").encode())
+        normalizer = Normalizer(**{k: getattr(policy, k).cpu().double().numpy() for k in NORMALIZER_FIELDS
+                                   if hasattr(policy, k)})
+        normalizer.save(tmp / "normalizer.json")
         if folder.exists():
             old = folder.with_name(f".{folder.name}.old")
             os.replace(folder, old)
@@ -205,22 +213,47 @@ def save_policy(policy: FMTPolicy, folder) -> None:
 
 def load_policy(folder, map_location: str = "cpu") -> FMTPolicy:
     """The policy saved by :func:`save_policy`; a folder of an earlier version of the kit, with
-    ``weights.pt`` instead of ``model.safetensors``, loads too (``weights_only=True``)."""
+    ``weights.pt`` instead of ``model.safetensors`` or without the weights' sha256, loads too
+    (``weights_only=True``). Every error names the file: an unreadable config or normalizer,
+    weights cut short or of another model, weights whose sha256 is not the one the config holds."""
+    import dataclasses
+    import hashlib
+    import json
     from pathlib import Path
 
     folder = Path(folder)
-    config = FMTConfig.from_json((folder / "config.json").read_text())
+    path = folder / "config.json"
+    try:
+        values = json.loads(path.read_text())
+        digest = values.pop(WEIGHTS_DIGEST_KEY, None)
+        config = FMTConfig.from_json(json.dumps(values))
+    except (OSError, ValueError, TypeError) as error:  # JSONDecodeError is a ValueError
+        raise ValueError(f"{path}: not a policy's config ({error})") from None
     if config.dinov2_weights:  # the saved weights already hold the backbone
-        import dataclasses
-
         config = dataclasses.replace(config, dinov2_weights=None)
-    policy = FMTPolicy(config, Normalizer.load(folder / "normalizer.json"))
-    if (folder / WEIGHTS_FILE).exists():
+    path = folder / "normalizer.json"
+    try:
+        normalizer = Normalizer.load(path)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as error:
+        raise ValueError(f"{path}: not a policy's normalizer ({type(error).__name__}: {error})") from None
+    policy = FMTPolicy(config, normalizer)
+    weights, legacy = folder / WEIGHTS_FILE, folder / LEGACY_WEIGHTS_FILE
+    if weights.exists():
         from safetensors.torch import load_model
 
-        load_model(policy, str(folder / WEIGHTS_FILE), device=map_location)
-    elif (folder / LEGACY_WEIGHTS_FILE).exists():
-        policy.load_state_dict(torch.load(folder / LEGACY_WEIGHTS_FILE, map_location=map_location, weights_only=True))
+        found = hashlib.sha256(weights.read_bytes()).hexdigest()
+        if digest is not None and found != digest:
+            raise ValueError(f"{weights}: sha256 {found[:16]}... is not the {digest[:16]}... that {folder / 'config.json'} "
+                             f"holds: the weights were changed or damaged after they were saved")
+        try:
+            load_model(policy, str(weights), device=map_location)
+        except Exception as error:  # noqa: BLE001 (safetensors' own error types: a header cut short, other shapes)
+            raise ValueError(f"{weights}: cannot load the weights ({type(error).__name__}: {error})") from None
+    elif legacy.exists():
+        try:
+            policy.load_state_dict(torch.load(legacy, map_location=map_location, weights_only=True))
+        except Exception as error:  # noqa: BLE001 (a torn pickle raises any of several types)
+            raise ValueError(f"{legacy}: cannot load the weights ({type(error).__name__}: {error})") from None
     else:
         raise FileNotFoundError(f"{folder}: no {WEIGHTS_FILE} (nor {LEGACY_WEIGHTS_FILE}) to load the policy's weights from")
     return policy.to(map_location)
