@@ -12,6 +12,7 @@ import argparse
 import json
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 from .config import MAIN_TASK, PROFILES, hardware_dir, runs_dir
@@ -65,6 +66,10 @@ def _writable_file(text: str) -> str:
         folder = folder.parent
     if not folder.is_dir() or not os.access(folder, os.W_OK):
         raise argparse.ArgumentTypeError(f"cannot write {text}: {folder} is not a writable folder")
+    try:  # a file there, for real: permission bits do not stop root, a read-only filesystem does
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as error:
+        raise argparse.ArgumentTypeError(f"cannot write {text}: {folder}: {error.strerror}") from None
     return text
 
 

@@ -225,10 +225,19 @@ class RecordingStore:
                 if fcntl is not None:
                     fcntl.flock(lock, fcntl.LOCK_UN)
 
-    def append(self, episode: Episode) -> int:
-        """Validate and append one episode atomically; returns its index."""
+    def append(self, episode: Episode, unless_present: tuple[str, ...] = ()) -> int:
+        """Validate and append one episode atomically; returns its index. ``unless_present``:
+        metadata keys (e.g. ``("kind", "seed")``) that identify the episode; when a committed
+        episode already has the same values, nothing is appended and its index is returned.
+        The check runs under the write lock, so two writers recording the same seed into one
+        store commit it once."""
         validate_episode(episode, self.schema, f"{self.path}, new episode")
         with self._writing():
+            if unless_present:
+                wanted = {key: _jsonable(episode.meta.get(key)) for key in unless_present}
+                for entry in self._index:
+                    if all(entry["meta"].get(key) == value for key, value in wanted.items()):
+                        return entry["id"]
             return self._append(episode)
 
     def _append(self, episode: Episode) -> int:
@@ -311,6 +320,16 @@ class RecordingStore:
                 self.episode(i)
             except RecordingError as e:
                 problems.append(str(e))
+        rows: dict[str, list[tuple[int, int, int]]] = {}
+        for entry in self._index:
+            for name, (start, end) in entry["streams"].items():
+                rows.setdefault(name, []).append((start, end, entry["id"]))
+        for name, ranges in sorted(rows.items()):
+            ranges.sort()
+            for (start_a, end_a, a), (start_b, end_b, b) in zip(ranges, ranges[1:]):
+                if start_b < end_a:  # each episode's rows are its own: an index written by hand, or two writers
+                    problems.append(f"{self.path}: episodes {a} and {b} share rows {start_b}-{min(end_a, end_b)} of "
+                                    f"stream {name!r}")
         return problems
 
     def fingerprint(self) -> str:

@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -140,6 +142,20 @@ def test_grid_register_writes_the_protocol_once(tmp_path, capsys):
     (tmp_path / "gear_assembly" / "done" / "trials_expert.json").write_text("{}")
     with pytest.raises(SystemExit, match="holds report trials already"):
         main(["grid", "--profile", "smoke", "--results", str(tmp_path), "--register"])
+
+
+def test_an_output_on_a_filesystem_that_refuses_writes_is_refused_before_any_trial(tmp_path, capsys, monkeypatch):
+    import errno
+    import tempfile
+
+    def read_only(*args, **kwargs):  # what a read-only mount answers, whatever the permission bits say
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS))
+
+    monkeypatch.setattr(tempfile, "TemporaryFile", read_only)
+    with pytest.raises(SystemExit):
+        main(["evaluate", "--expert", "--tool-from", str(tmp_path / "t.zarr"), "--out", str(tmp_path / "out" / "e.csv")])
+    assert f"cannot write {tmp_path}/out/e.csv: {tmp_path}: Read-only file system" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("argv, message", [

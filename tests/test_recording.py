@@ -73,6 +73,27 @@ def test_two_writers_never_lose_each_others_episodes(tmp_path):
         assert np.array_equal(store.stream(i, "ft_raw").data, _episode(i, n_ft=n_ft, n_cam=8 if n_ft == 50 else 5)["ft_raw"].data)
 
 
+def test_two_writers_recording_one_seed_commit_it_once(tmp_path):
+    RecordingStore.create(tmp_path / "s.zarr")
+    first, second = RecordingStore.open(tmp_path / "s.zarr"), RecordingStore.open(tmp_path / "s.zarr")
+    # Both looked before either appended (as two collect processes do): the lock decides.
+    assert first.append(_episode(3), unless_present=("kind", "seed")) == 0
+    assert second.append(_episode(3), unless_present=("kind", "seed")) == 0
+    assert second.append(_episode(4), unless_present=("kind", "seed")) == 1
+    assert [RecordingStore.open(tmp_path / "s.zarr").meta(i)["seed"] for i in range(2)] == [3, 4]
+
+
+def test_validate_finds_episodes_sharing_rows(tmp_path):
+    path = tmp_path / "s.zarr"
+    store = RecordingStore.create(path)
+    store.append(_episode(0, n_ft=40))
+    store.append(_episode(1, n_ft=40))
+    index = json.loads((path / "index.json").read_text())
+    index["episodes"][1]["streams"]["ft_raw"] = [0, 40]  # episode 0's rows: each episode reads as valid alone
+    (path / "index.json").write_text(json.dumps(index))
+    assert RecordingStore.open(path).validate() == [f"{path}: episodes 0 and 1 share rows 0-40 of stream 'ft_raw'"]
+
+
 def test_a_crash_mid_append_loses_that_episode_only(tmp_path, monkeypatch):
     path = tmp_path / "s.zarr"
     store = RecordingStore.create(path)

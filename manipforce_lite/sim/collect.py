@@ -416,12 +416,14 @@ def collect_demonstrations(task: str | Task, n_episodes: int, out_path, *, first
 
     store = RecordingStore.create(out_path, exist_ok=True)
     kinds = [store.meta(i).get("kind") for i in range(len(store))]
+    # What is already there is skipped here, and again under the store's lock when appending
+    # (another process may be recording into the same store).
     if calibration and "calibration" not in kinds:
-        store.append(record_calibration(first_seed, recorder=recorder))
+        store.append(record_calibration(first_seed, recorder=recorder), unless_present=("kind",))
     done = {store.meta(i).get("seed") for i in range(len(store)) if store.meta(i).get("kind") == "demonstration"}
     seeds = [s for s in range(first_seed, first_seed + n_episodes) if s not in done]
     task = get_task(task) if isinstance(task, str) else task
     with Collector(task, recorder) as collector:
         for seed in tqdm(seeds, desc=f"{task.name} demonstrations", disable=not progress, unit="demo", mininterval=1.0):
-            store.append(collector.run(seed, noise).episode)
+            store.append(collector.run(seed, noise).episode, unless_present=("kind", "seed"))
     return store
