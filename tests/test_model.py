@@ -147,6 +147,19 @@ def test_predict_action_refuses_a_non_finite_input_by_name_and_index(name, index
         policy.predict_action(obs)
 
 
+def test_predict_action_refuses_pixels_and_casts_float64():
+    policy = _policy()
+    obs = _obs(policy.config)
+    with pytest.raises(ValueError, match=r"cam_wide: torch.uint8 images; the policy takes floats in \[0, 1\]"):
+        policy.predict_action(dict(obs, cam_wide=(obs["cam_wide"] * 255).to(torch.uint8)))
+    with pytest.raises(ValueError, match=r"cam_close: values 0.00\d+ to 25\d(\.\d+)?; the policy takes images in \[0, 1\]"):
+        policy.predict_action(dict(obs, cam_close=obs["cam_close"] * 255))
+    # F/T from numpy (float64) is cast: the same chunk as the float32 input gives.
+    a = policy.predict_action(obs, generator=torch.Generator().manual_seed(0))
+    b = policy.predict_action(dict(obs, ft=obs["ft"].double()), generator=torch.Generator().manual_seed(0))
+    assert torch.equal(a, b)
+
+
 def test_dinov2_weights_load_from_a_local_folder_with_resampled_patches(tmp_path):
     from transformers import Dinov2Config, Dinov2Model
 

@@ -123,11 +123,18 @@ class FMTPolicy(nn.Module):
         rotation_6d. ``noise``: the (B, H, 10) sample DDIM starts from (default: drawn from
         ``generator``; the sampling itself is deterministic), so each of a batch's samples can
         come from its own generator. A NaN or infinite input (one would turn the whole chunk
-        into NaN) is a ValueError naming the input and the index of its first such value."""
+        into NaN) is a ValueError naming the input and the index of its first such value, and so
+        are images that are not floats in [0, 1] (uint8 pixels, or 0-255 as floats); F/T, pose
+        and features of another float type (float64 from numpy) are cast to the policy's."""
         for name in (*CAMERAS, "image_features", "ft", "pose"):
             if name in obs:
                 _check_finite(name, obs[name])
-        obs = dict(obs)
+        for camera in CAMERAS:
+            if camera in obs:
+                _check_unit_range(camera, obs[camera])
+        dtype = self.ft_mean.dtype
+        obs = {k: v.to(dtype) if torch.is_tensor(v) and v.is_floating_point() and v.dtype != dtype else v
+               for k, v in obs.items()}
         if self.config.use_ft:
             obs["ft"] = self.normalize_ft(obs["ft"])
         if self.config.use_proprio:
@@ -168,6 +175,15 @@ def _check_finite(name: str, values: torch.Tensor) -> None:
             index = tuple(int(i) for i in bad.nonzero()[0])
             raise ValueError(f"{name}: {values[index].item()} at index {index} of a batch of shape "
                              f"{tuple(values.shape)}; the policy's inputs must be finite")
+
+
+def _check_unit_range(name: str, images: torch.Tensor) -> None:
+    if not images.is_floating_point():
+        raise ValueError(f"{name}: {images.dtype} images; the policy takes floats in [0, 1] (uint8 pixels / 255)")
+    low, high = float(images.min()), float(images.max())
+    if low < 0.0 or high > 1.0:
+        raise ValueError(f"{name}: values {low:.4g} to {high:.4g}; the policy takes images in [0, 1] "
+                         f"(pixels 0-255 divided by 255)")
 
 
 def save_policy(policy: FMTPolicy, folder) -> None:
