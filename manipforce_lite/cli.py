@@ -2,7 +2,8 @@
 record demonstrations (``collect``), process them into a training store (``process``), train a
 policy (``train``), search a task's blind scripts
 (``search-blind``), evaluate a policy, a blind script or the expert in simulation
-(``evaluate``), export a store as a LeRobot dataset (``export-lerobot``), run the paper's
+(``evaluate``), export a store as a LeRobot dataset (``export-lerobot``), import a store of the
+official release (``import``), run the paper's
 experiments (``grid``), compare executors on development seeds (``study``), render the executed
 notebooks as HTML (``book``), print the device's marker sheets (``markers``)."""
 
@@ -77,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="manipforce-lite", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     for add in (_add_reproduce, _add_book, _add_markers, _add_collect, _add_process, _add_train,
-                _add_export_lerobot, _add_evaluate, _add_search_blind, _add_grid, _add_study):
+                _add_export_lerobot, _add_import, _add_evaluate, _add_search_blind, _add_grid, _add_study):
         add(commands)
     args = parser.parse_args(argv)
     from .protocol import ProtocolError
@@ -189,6 +190,27 @@ def _add_export_lerobot(commands) -> None:
                     help="the F/T window's span (default: the observed frames', 1/30 s)")
     ex.add_argument("--task-text", default=None, help="the task's description (default: from its name)")
     ex.set_defaults(run=_export_lerobot)
+
+
+def _add_import(commands) -> None:
+    im = commands.add_parser("import", help="convert a store of the official ManipForce release (its converter's "
+                                            "data/ and meta/ groups) into a kit training store; every check passes "
+                                            "before anything is written")
+    im.add_argument("release", help="the release's zarr store")
+    im.add_argument("out", help="training store to create (must not exist)")
+    im.add_argument("--gripper-open-m", type=_positive_float, default=0.08,
+                    help="the opening the release's gripper state 1 (open) stands for, m")
+    im.add_argument("--gripper-closed-m", type=_at_least(0.0, float), default=0.0,
+                    help="the opening its state 0 (closed) stands for, m")
+    im.set_defaults(run=_import)
+
+
+def _import(args) -> None:
+    from .importers import import_official_store
+
+    store = import_official_store(args.release, args.out, gripper_open_m=args.gripper_open_m,
+                                  gripper_closed_m=args.gripper_closed_m)
+    print(f"{args.out}: {len(store)} episodes of {args.release}")
 
 
 def _add_evaluate(commands) -> None:

@@ -60,6 +60,9 @@ __all__ = ["digits_to_milliseconds", "digits_to_seconds", "read_official_store",
 
 _REQUIRED = ("data/handeye_cam_1", "data/handeye_cam_2", "data/action", "data/img_timestamps", "data/ft_data",
              "data/ft_timestamps", "meta/episode_ends", "meta/episode_ft_ends")
+# How far an episode's F/T may start or end from its images, in image periods (the two recorders
+# start and stop within a frame or two of each other).
+MAX_SPAN_OFFSET_FRAMES = 3
 _MIN_DIGIT_STAMP = 10 ** 16  # YYYYMMDDHHMMSSmmm: 17 digits from the year 1000 on
 
 
@@ -198,6 +201,7 @@ def read_official_store(path: str | Path, *, gripper_open_m: float = 0.08,
                                               _untie(ft_ms, f"{where}, data/ft_timestamps"))
         t0 = min(img_ms[0], ft_ms[0])
         img_t, ft_t = (img_ms - t0) / 1000.0, (ft_ms - t0) / 1000.0
+        _check_spans(img_t, ft_t, where)
         raw = np.asarray(data["action"][start:end], dtype=np.float64)
         ft = np.asarray(data["ft_data"][ft_start:ft_end], dtype=np.float64)
         for name, values in (("action", raw), ("ft_data", ft)):
@@ -223,6 +227,20 @@ def read_official_store(path: str | Path, *, gripper_open_m: float = 0.08,
             meta["ft_gripping_bias_subtracted"] = [float(v) for v in biases[e]]
         episodes.append(Episode(streams, meta))
     return episodes
+
+
+def _check_spans(img_t: np.ndarray, ft_t: np.ndarray, where: str) -> None:
+    """ValueError when an episode's F/T starts or ends more than MAX_SPAN_OFFSET_FRAMES image
+    periods away from its images: ends arrays that do not match put one episode's samples in
+    another (meta/episode_ft_ends against meta/episode_ends)."""
+    period = float(np.median(np.diff(img_t))) if len(img_t) > 1 else 1 / 30
+    slack = MAX_SPAN_OFFSET_FRAMES * period
+    for what, ft, img in (("starts", ft_t[0], img_t[0]), ("ends", ft_t[-1], img_t[-1])):
+        if abs(ft - img) > slack:
+            side = "before" if ft < img else "after"
+            raise ValueError(f"{where}: its F/T {what} {abs(ft - img):.3g} s {side} its images (more than "
+                             f"{MAX_SPAN_OFFSET_FRAMES} frames): do meta/episode_ft_ends and meta/episode_ends "
+                             f"cut the streams at the same episodes?")
 
 
 def _trajectory(data, start: int, end: int, raw: np.ndarray, dR: np.ndarray, where: str):

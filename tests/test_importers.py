@@ -8,6 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from manipforce_lite.geometry import integrate_pose_deltas, matrix_from_rotation_6d, transform_from_pose7
 from manipforce_lite.importers import digits_to_milliseconds, digits_to_seconds, import_official_store
+from manipforce_lite.recording import RecordingStore
 from manipforce_lite.windowing import EpisodeArrays, WindowSpec, window_index
 
 
@@ -135,6 +136,26 @@ def test_bad_episode_ends_name_the_array_and_the_episode(release, tmp_path, ends
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
         import_official_store(path, tmp_path / "kit.zarr")
     assert not (tmp_path / "kit.zarr").exists()  # nothing written
+
+
+def test_ft_ends_that_cut_another_episode_are_refused(release, tmp_path):
+    path, _ = release
+    group = zarr.open_group(str(path), mode="a")
+    group["meta/episode_ft_ends"][:] = np.array([100, 125, 275], dtype=np.int64)  # episode 0 takes 30 of episode 1's
+    with pytest.raises(ValueError, match=r"episode 0: its F/T ends .* s after its images \(more than 3 frames\): "
+                                         r"do meta/episode_ft_ends and meta/episode_ends"):
+        import_official_store(path, tmp_path / "kit.zarr")
+    assert not (tmp_path / "kit.zarr").exists()
+
+
+def test_the_command_line_imports_a_release_store(release, tmp_path, capsys):
+    from manipforce_lite.cli import main
+
+    path, recordings = release
+    assert main(["import", str(path), str(tmp_path / "kit.zarr"), "--gripper-open-m", "0.06"]) == 0
+    assert f"kit.zarr: {len(recordings)} episodes of {path}" in capsys.readouterr().out
+    store = RecordingStore.open(tmp_path / "kit.zarr")
+    assert len(store) == 3 and store.stream(0, "gripper_width").data.max() == pytest.approx(0.06)
 
 
 def test_stamps_going_back_are_refused(release, tmp_path):
