@@ -29,7 +29,7 @@ import numpy as np
 
 from .files import write_json_atomic
 
-__all__ = ["STANDARD_GRAVITY_MPS2", "ToolParams", "identify_tool", "gravity_wrench", "compensate",
+__all__ = ["STANDARD_GRAVITY_MPS2", "CompensationWarning", "ToolParams", "identify_tool", "gravity_wrench", "compensate",
            "gravity_from_accelerometer", "to_sensor_frame", "estimate_gravity", "GravityFilter",
            "compensate_with_imu", "compensate_with_gravity", "find_static_intervals", "mean_in_intervals"]
 
@@ -40,6 +40,14 @@ MASS_RANGE_KG = (0.01, 20.0)
 MAX_COM_DISTANCE_M = 0.5
 # How far F/T stamps may lie outside the IMU's clock (its gravity is held constant out there).
 MAX_IMU_EXTRAPOLATION_S = 0.1
+# A recording this long (samples, 1 s at 200 Hz) has moments of free motion, where the compensated
+# force reads about zero: its quietest tenth reading over half the tool's weight means the
+# compensation itself is wrong (compensate's check).
+MIN_CHECKED_SAMPLES = 200
+
+
+class CompensationWarning(UserWarning):
+    """A compensated recording that reads as if its units, column order or a sign were wrong."""
 
 
 def _rows(name: str, array, width: int) -> np.ndarray:
@@ -200,7 +208,19 @@ def compensate(wrench: np.ndarray, gravity_sensor: np.ndarray, tool: ToolParams)
         raise ValueError(f"wrench and gravity_sensor must have the same length, got {len(W)} and {len(G)}")
     _check_gravity_norms(G, 0.2, "an estimate of gravity, not the raw specific force of a moving tool")
     bias = np.concatenate([tool.force_bias_n, tool.torque_bias_nm])
-    return W - gravity_wrench(G, tool) - bias
+    contact = W - gravity_wrench(G, tool) - bias
+    weight_n = tool.mass_kg * STANDARD_GRAVITY_MPS2
+    if len(contact) >= MIN_CHECKED_SAMPLES and weight_n > 1.0:
+        quiet_n = float(np.quantile(np.linalg.norm(contact[:, :3], axis=1), 0.1))
+        if quiet_n > 0.5 * weight_n:
+            import warnings
+
+            warnings.warn(f"the compensated force of these {len(contact)} samples never falls below {quiet_n:.3g} N "
+                          f"(its quietest tenth), over half the tool's weight ({weight_n:.3g} N), though the tool "
+                          f"must have moved freely some of the time: is the wrench in N and Nm (not mN), force "
+                          f"then torque, and gravity the accelerometer's reading negated (+9.81 m/s^2 up at rest "
+                          f"is -g)?", CompensationWarning, stacklevel=2)
+    return contact
 
 
 def gravity_from_accelerometer(specific_force: np.ndarray) -> np.ndarray:

@@ -199,6 +199,26 @@ def test_compensate_with_imu_across_clocks():
         gravity.compensate_with_imu(ft_t - 100.0, wrench, imu_t, accel, gyro, np.eye(3), TOOL)
 
 
+def test_a_recording_compensated_with_wrong_units_columns_or_gravity_sign_is_named(recwarn):
+    # 2 s at 200 Hz of a tool turning freely, pressed with 20 N (three times its weight) 60 % of the time.
+    n = 400
+    R = np.stack([rotation_about_axis(np.array([1.0, 0.3, 0.0]), a) for a in np.linspace(0, 1.2, n)])
+    g_sensor, wrench = static_readings(R)
+    wrench[: int(0.6 * n), 2] += 20.0
+    t = np.arange(n) * 0.005
+    contact = gravity.compensate(wrench, g_sensor, TOOL)  # the right one: silent (a warning fails the test)
+    assert np.allclose(contact[: int(0.6 * n), 2], 20.0) and np.allclose(contact[int(0.6 * n):], 0.0, atol=1e-9)
+    swapped = np.concatenate([wrench[:, 3:], wrench[:, :3]], axis=1)
+    accel = -g_sensor  # what the accelerometer reads at rest (specific force, +g up)
+    for wrong in (dict(wrench=wrench * 1000.0), dict(wrench=swapped)):
+        with pytest.warns(gravity.CompensationWarning, match="never falls below .* over half the tool's weight"):
+            gravity.compensate(wrong["wrench"], g_sensor, TOOL)
+    with pytest.warns(gravity.CompensationWarning, match=r"gravity the accelerometer's reading negated"):
+        gravity.compensate_with_imu(t, wrench, t, -accel, np.zeros_like(accel), np.eye(3), TOOL)  # sign flipped
+    # A short window (the policy's, every frame) is not judged: it may all be contact.
+    gravity.compensate(wrench[:50] * 1000.0, g_sensor[:50], TOOL)
+
+
 @settings(max_examples=20)
 @given(st.lists(st.integers(1, 40), min_size=1, max_size=6), st.integers(0, 1000))
 def test_the_filter_extended_in_pieces_is_the_filter_over_the_whole(pieces, seed):
