@@ -196,11 +196,15 @@ def gravity_wrench(gravity_sensor: np.ndarray, tool: ToolParams) -> np.ndarray:
     return np.stack([fx, fy, fz, cy * fz - cz * fy, cz * fx - cx * fz, cx * fy - cy * fx], axis=1)
 
 
-def compensate(wrench: np.ndarray, gravity_sensor: np.ndarray, tool: ToolParams) -> np.ndarray:
+def compensate(wrench: np.ndarray, gravity_sensor: np.ndarray, tool: ToolParams, *,
+               recording: bool = True) -> np.ndarray:
     """Contact wrench: raw (N, 6) minus the tool's gravitational wrench and the sensor offsets.
 
     A tool at rest in any pose then reads about zero; what remains is interaction (plus the
     tool's inertial forces while it accelerates, which gravity compensation does not model).
+    ``recording``: the samples are a recording of a task (of 1 s or more, so with moments of
+    free motion), and are judged: a CompensationWarning when even their quietest tenth reads
+    over half the tool's weight. False for a policy's window, which may be contact throughout.
     """
     W = _rows("wrench", wrench, 6)
     G = _rows("gravity_sensor", gravity_sensor, 3)
@@ -210,7 +214,7 @@ def compensate(wrench: np.ndarray, gravity_sensor: np.ndarray, tool: ToolParams)
     bias = np.concatenate([tool.force_bias_n, tool.torque_bias_nm])
     contact = W - gravity_wrench(G, tool) - bias
     weight_n = tool.mass_kg * STANDARD_GRAVITY_MPS2
-    if len(contact) >= MIN_CHECKED_SAMPLES and weight_n > 1.0:
+    if recording and len(contact) >= MIN_CHECKED_SAMPLES and weight_n > 1.0:
         quiet_n = float(np.quantile(np.linalg.norm(contact[:, :3], axis=1), 0.1))
         if quiet_n > 0.5 * weight_n:
             import warnings
@@ -333,17 +337,17 @@ class GravityFilter:
 
 def compensate_with_imu(ft_times_s: np.ndarray, wrench: np.ndarray, imu_times_s: np.ndarray,
                         specific_force: np.ndarray, angular_velocity: np.ndarray, R_ft_imu: np.ndarray,
-                        tool: ToolParams, *, time_constant_s: float = 0.5) -> np.ndarray:
+                        tool: ToolParams, *, time_constant_s: float = 0.5, recording: bool = True) -> np.ndarray:
     """Contact wrench (N, 6) from raw F/T and an IMU on its own clock, the way the kit does it for
     demonstrations and robot execution alike (the paper applies one procedure to both):
     :func:`estimate_gravity` on the IMU clock, linear interpolation to the F/T timestamps
-    (renormalized to |g|), :func:`to_sensor_frame`, :func:`compensate`."""
+    (renormalized to |g|), :func:`to_sensor_frame`, :func:`compensate` (``recording``: its)."""
     g_imu = estimate_gravity(imu_times_s, specific_force, angular_velocity, time_constant_s=time_constant_s)
-    return compensate_with_gravity(ft_times_s, wrench, imu_times_s, g_imu, R_ft_imu, tool)
+    return compensate_with_gravity(ft_times_s, wrench, imu_times_s, g_imu, R_ft_imu, tool, recording=recording)
 
 
 def compensate_with_gravity(ft_times_s: np.ndarray, wrench: np.ndarray, imu_times_s: np.ndarray, g_imu: np.ndarray,
-                            R_ft_imu: np.ndarray, tool: ToolParams) -> np.ndarray:
+                            R_ft_imu: np.ndarray, tool: ToolParams, *, recording: bool = True) -> np.ndarray:
     """:func:`compensate_with_imu` from the IMU's gravity already estimated ((N, 3) on the IMU
     clock, :func:`estimate_gravity` or a :class:`GravityFilter`)."""
     t = np.asarray(ft_times_s, dtype=np.float64)
@@ -359,7 +363,7 @@ def compensate_with_gravity(ft_times_s: np.ndarray, wrench: np.ndarray, imu_time
         raise ValueError("no IMU samples to compensate the F/T with")
     g = np.stack([np.interp(t, imu_times_s, g_imu[:, k]) for k in range(3)], axis=1)
     g = g / np.linalg.norm(g, axis=1, keepdims=True) * STANDARD_GRAVITY_MPS2
-    return compensate(wrench, to_sensor_frame(g, R_ft_imu), tool)
+    return compensate(wrench, to_sensor_frame(g, R_ft_imu), tool, recording=recording)
 
 
 def find_static_intervals(times_s: np.ndarray, specific_force: np.ndarray, angular_velocity: np.ndarray,

@@ -215,8 +215,9 @@ def test_a_recording_compensated_with_wrong_units_columns_or_gravity_sign_is_nam
             gravity.compensate(wrong["wrench"], g_sensor, TOOL)
     with pytest.warns(gravity.CompensationWarning, match=r"gravity the accelerometer's reading negated"):
         gravity.compensate_with_imu(t, wrench, t, -accel, np.zeros_like(accel), np.eye(3), TOOL)  # sign flipped
-    # A short window (the policy's, every frame) is not judged: it may all be contact.
+    # A short window, or a policy's of any length (recording=False), is not judged: it may all be contact.
     gravity.compensate(wrench[:50] * 1000.0, g_sensor[:50], TOOL)
+    gravity.compensate(wrench[:240], g_sensor[:240], TOOL, recording=False)
 
 
 @settings(max_examples=20)

@@ -511,7 +511,7 @@ class ManipForceEnv(gym.Env):
         imu_t, imu = np.array(self._imu_t), np.array(self._imu_raw)
         seen = len(self._gravity_filter)
         g_imu = self._gravity_filter.extend(imu_t[seen:], imu[seen:, :3], imu[seen:, 3:])
-        return compensate_with_gravity(t, raw, imu_t, g_imu, self._R_ft_imu, self.tool)
+        return compensate_with_gravity(t, raw, imu_t, g_imu, self._R_ft_imu, self.tool, recording=False)
 
     def _info(self) -> dict:
         return {"seed": self._seed, "t": self._step * self._dt, "success": self._success_t is not None,
