@@ -33,7 +33,9 @@ their cells as done and recomputes only what a cell still to run needs: blind sc
 trials are restored from the summary, demonstrations and policies are recorded or trained
 again with the same settings and seeds (and keep their stamp, so what was measured on them
 stays valid). ``Grid.run(budget_s=...)`` stops before a cell that would not finish within the
-budget, so a long grid runs in pieces of a few hours.
+budget, so a long grid runs in pieces of a few hours. ``Grid.run`` runs the cells one after
+another in this process; :func:`manipforce_lite.cluster.run_on_ray` runs the same plan on a Ray
+cluster, each cell as soon as what it needs is done.
 
 Every method of a task runs on the same report seeds, so each contrast with FMT is paired, and
 stratified by training seed (:func:`manipforce_lite.evaluate.stratified_mcnemar`).
