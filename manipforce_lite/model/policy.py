@@ -191,14 +191,14 @@ def save_policy(policy: FMTPolicy, folder) -> None:
     ``normalizer.json`` and ``model.safetensors`` (the weights, which load without unpickling
     anything) into ``folder``, atomically (a new folder is built beside it and renamed over the
     old one), readable as the user's umask allows."""
-    import hashlib
     import json
     import os
     import shutil
     import tempfile
     from pathlib import Path
 
-    from ..files import DIR_MODE, FILE_MODE, write_bytes_atomic
+    from ..files import DIR_MODE, FILE_MODE, write_json_atomic
+    from ..provenance import sha256_file
 
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
@@ -209,9 +209,8 @@ def save_policy(policy: FMTPolicy, folder) -> None:
 
         save_model(policy, str(tmp / WEIGHTS_FILE))
         os.chmod(tmp / WEIGHTS_FILE, FILE_MODE)  # safetensors writes it 0600
-        digest = hashlib.sha256((tmp / WEIGHTS_FILE).read_bytes()).hexdigest()
-        config = {**json.loads(policy.config.to_json()), WEIGHTS_DIGEST_KEY: digest}
-        write_bytes_atomic(tmp / "config.json", (json.dumps(config, indent=2) + "\n").encode())
+        write_json_atomic(tmp / "config.json", {**json.loads(policy.config.to_json()),
+                                                WEIGHTS_DIGEST_KEY: sha256_file(tmp / WEIGHTS_FILE)})
         normalizer = Normalizer(**{k: getattr(policy, k).cpu().double().numpy() for k in NORMALIZER_FIELDS
                                    if hasattr(policy, k)})
         normalizer.save(tmp / "normalizer.json")
@@ -233,9 +232,10 @@ def load_policy(folder, map_location: str = "cpu") -> FMTPolicy:
     (``weights_only=True``). Every error names the file: an unreadable config or normalizer,
     weights cut short or of another model, weights whose sha256 is not the one the config holds."""
     import dataclasses
-    import hashlib
     import json
     from pathlib import Path
+
+    from ..provenance import sha256_file
 
     folder = Path(folder)
     path = folder / "config.json"
@@ -257,7 +257,7 @@ def load_policy(folder, map_location: str = "cpu") -> FMTPolicy:
     if weights.exists():
         from safetensors.torch import load_model
 
-        found = hashlib.sha256(weights.read_bytes()).hexdigest()
+        found = sha256_file(weights)
         if digest is not None and found != digest:
             raise ValueError(f"{weights}: sha256 {found[:16]}... is not the {digest[:16]}... that {folder / 'config.json'} "
                              f"holds: the weights were changed or damaged after they were saved")
