@@ -54,9 +54,10 @@ def method_name(variant: str, seed: int) -> str:
     return f"{variant}_seed{seed}"
 
 
-def _executor_setting(spec: GridSpec) -> dict:
+def _executor_setting(spec: GridSpec, task: str) -> dict:
     # A lever added to the spec enters only where it is set, so cells run before it existed stay done.
-    return {"executor": spec.executor} if spec.executor != "replan_8" else {}
+    name = spec.executor_of(task)
+    return {"executor": name} if name != "replan_8" else {}
 
 
 class CellKind:
@@ -152,7 +153,7 @@ class Blind(CellKind):
     def settings(self, grid, cell):
         s = grid.spec
         own = {**dataclasses.asdict(s.blind), "max_duration_s": s.max_duration_s, "seed": s.seed,
-               **_executor_setting(s)}
+               **_executor_setting(s, cell.task)}
         if not s.blind.prefixes:
             del own["prefixes"]
         return own
@@ -292,7 +293,7 @@ class Trials(CellKind):
     def settings(self, grid, cell):
         s = grid.spec
         own = {"n_trials": s.n_trials, "report_start": s.report_start, "max_duration_s": s.max_duration_s,
-               **_executor_setting(s)}
+               **_executor_setting(s, cell.task)}
         if not self.untrained(cell):
             if s.trial_inference_batch is not None:  # then trial_envs is a speed, not a setting
                 own["trial_inference_batch"] = s.trial_inference_batch

@@ -135,6 +135,8 @@ class GridSpec:
         max_duration_s: a trial's time limit.
         executor: how every policy's trials are executed, blind scripts' included: a name of
             :data:`~manipforce_lite.sim.rollout.EXECUTOR_OPTIONS` (``replan_<k>`` for any k).
+        task_executors: (task, executor) pairs: that task's trials, every method's alike, run
+            under that executor instead (a jaw vote that holds a cell may tear a lid's handle).
         trial_envs: a trained policy's trials run this many at once, their inference batched
             (``evaluate_policy(n_envs=...)``: several times cheaper where inference dominates).
             Without ``trial_inference_batch`` the results are those of this number, not
@@ -173,6 +175,7 @@ class GridSpec:
     n_trials: int = 20
     max_duration_s: float = 15.0
     executor: str = "replan_8"
+    task_executors: tuple[tuple[str, str], ...] = ()
     trial_envs: int = 1
     trial_inference_batch: int | None = None
     blind: BlindSearchSizes = BlindSearchSizes()
@@ -199,9 +202,15 @@ class GridSpec:
                 or (self.trial_inference_batch is not None and self.trial_inference_batch < self.trial_envs) \
                 or not 0.0 <= self.head_action_quantile < 0.5 or self.head_action_mu < 0:
             raise ValueError(f"invalid grid sizes: {self}")
-        if executor_options(self.tasks[0], self.max_duration_s, [self.executor])[self.executor].n_action_steps \
-                > self.head_horizon:  # (and an unknown executor is refused there)
-            raise ValueError(f"executor {self.executor} runs more actions a call than the heads' horizon {self.head_horizon}")
+        if not {t for t, _ in self.task_executors} <= set(self.tasks) \
+                or len({t for t, _ in self.task_executors}) < len(self.task_executors):
+            raise ValueError(f"task_executors {self.task_executors} must name tasks of {self.tasks}, each once")
+        for task in self.tasks:
+            name = self.executor_of(task)
+            if executor_options(task, self.max_duration_s, [name])[name].n_action_steps > self.head_horizon:
+                # (and an unknown executor is refused there)
+                raise ValueError(f"executor {name} of {task} runs more actions a call than the heads' horizon "
+                                 f"{self.head_horizon}")
         last = self.report_start + self.n_trials - 1
         if not any(self.report_start in block and last in block for block in (REPORT_SEEDS, *RETIRED_SEEDS)):
             raise ValueError(f"report seeds {self.report_start}-{last} must lie in one block of {REPORT_SEEDS} "
@@ -218,6 +227,8 @@ class GridSpec:
         for name in ("tasks", "ablation_tasks", "ablations", "rate_tasks", "rates", "fine_tune_tasks"):
             if name in values:
                 values[name] = tuple(values[name])
+        if "task_executors" in values:
+            values["task_executors"] = tuple((task, str(name)) for task, name in values["task_executors"])
         if "ft_windows_s" in values:
             values["ft_windows_s"] = tuple((task, float(w)) for task, w in values["ft_windows_s"])
         for name in ("encoder", "head"):
@@ -231,6 +242,10 @@ class GridSpec:
         if "demo_noise" in values:
             values["demo_noise"] = TargetNoise(**values["demo_noise"])
         return cls(**values)
+
+    def executor_of(self, task: str) -> str:
+        """The executor's name that ``task``'s trials run under (``task_executors``, else ``executor``)."""
+        return dict(self.task_executors).get(task, self.executor)
 
     @property
     def retired(self) -> bool:
@@ -644,8 +659,10 @@ class Grid:
 
     # --- what the cells share ---
     def executor(self, task: str):
-        """The RolloutSpec every trial of ``task`` runs under (``spec.executor``, ``spec.max_duration_s``)."""
-        return executor_options(task, self.spec.max_duration_s, [self.spec.executor])[self.spec.executor]
+        """The RolloutSpec every trial of ``task`` runs under (``spec.executor_of(task)``,
+        ``spec.max_duration_s``)."""
+        name = self.spec.executor_of(task)
+        return executor_options(task, self.spec.max_duration_s, [name])[name]
 
     def tool(self, task: str):
         """The tool identified in ``task``'s demonstrations (a ToolParams), which its policies'

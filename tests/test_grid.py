@@ -6,8 +6,13 @@ import pytest
 import torch
 
 from manipforce_lite.config import PROFILES, REPORT_SEEDS
-from manipforce_lite.grid import BlindSearchSizes, Grid, GridSpec
-from manipforce_lite.protocol import Protocol
+from manipforce_lite import cells
+from manipforce_lite.cluster import CellResources, run_on_ray
+from manipforce_lite.grid import RATE_VARIANTS_HZ, BlindSearchSizes, Grid, GridSpec
+from manipforce_lite.model import load_policy
+from manipforce_lite.paper import FIG_8_RATES_HZ
+from manipforce_lite.protocol import Protocol, spec_dict
+from manipforce_lite.sim.collect import TargetNoise
 from manipforce_lite.train import TrainSpec
 
 TINY = GridSpec(tasks=("gear_assembly",), ablation_tasks=("gear_assembly",), ablations=("no_embeddings",),
@@ -53,8 +58,6 @@ def test_grid_spec_refuses_what_it_cannot_run():
 
 
 def test_the_rate_variants_are_the_papers_fig_8_rates():
-    from manipforce_lite.grid import RATE_VARIANTS_HZ
-    from manipforce_lite.paper import FIG_8_RATES_HZ
 
     assert tuple(sorted(RATE_VARIANTS_HZ.values())) == FIG_8_RATES_HZ and RATE_VARIANTS_HZ["fmt"] == FIG_8_RATES_HZ[-1]
 
@@ -115,7 +118,6 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
     assert heights == sorted(tables["table_i"]["success_rate"])
     assert [t.get_text() for t in table_ax.get_xticklabels()] == ["gear_assembly"]
     # Every policy holds the frozen encoder of the task's end-to-end run.
-    from manipforce_lite.model import load_policy
 
     encoder = load_policy(grid.task_dir("gear_assembly") / "encoder" / "policy").image_encoder.state_dict()
     for method in ("rgb_only_seed0", "fmt_seed0"):
@@ -146,7 +148,6 @@ def _summaries(grid: Grid) -> dict[str, str]:
 @pytest.mark.xdist_group("finished_grid")
 def test_the_grid_on_a_local_ray_cluster_writes_what_a_local_run_writes(finished, tmp_path):
     ray = pytest.importorskip("ray")
-    from manipforce_lite.cluster import CellResources, run_on_ray
 
     local, _, _ = finished
     grid = registered(Grid(TINY, tmp_path / "runs", results_dir=tmp_path / "results"))
@@ -204,7 +205,6 @@ def _guide_blocks(heading: str) -> list[str]:
 
 
 def test_the_extending_guides_cell_kind_plans_runs_and_restores(fake, monkeypatch, tmp_path):
-    from manipforce_lite import cells
 
     grid, calls = fake
     monkeypatch.setitem(cells.KINDS, "counts", None)  # the guide's registration is undone after the test
@@ -447,8 +447,6 @@ def test_tables_refuse_to_pool_cells_that_ran_on_different_code(fake):
 
 
 def test_demonstration_noise_is_a_setting_of_the_demos_only_where_there_is_some():
-    from manipforce_lite.protocol import spec_dict
-    from manipforce_lite.sim.collect import TargetNoise
 
     plain = Grid(TINY, "unused")
     assert plain.settings(plain.cells()[0])["n_demos"] == 2 and "demo_noise" not in plain.settings(plain.cells()[0])
@@ -472,11 +470,28 @@ def test_the_recipes_levers_change_the_heads_settings_only_where_set():
     assert (settings["horizon"], settings["ft_window_s"], settings["fine_tune_encoder"], settings["ft_patch"]) == \
         (16, 0.25, True, 4)
     assert "horizon" not in grid.settings(next(c for c in grid.cells() if c.kind == "encoder"))
-    from manipforce_lite.protocol import spec_dict
 
     assert GridSpec.from_dict(spec_dict(levers)) == levers
     with pytest.raises(ValueError, match="must name tasks"):
         dataclasses.replace(TINY, fine_tune_tasks=("open_lid",))
+
+
+def test_a_task_executor_replaces_the_grids_for_that_task_alone():
+    two = dataclasses.replace(TINY, tasks=("gear_assembly", "open_lid"))
+    per_task = Grid(dataclasses.replace(two, task_executors=(("gear_assembly", "vote"),)), "unused")
+    settings = {c.name: per_task.settings(c) for c in per_task.cells() if c.kind in ("trials", "blind")}
+    assert settings["gear_assembly/trials/fmt_seed0"]["executor"] == "vote"
+    assert settings["gear_assembly/blind"]["executor"] == "vote"
+    assert "executor" not in settings["open_lid/trials/fmt_seed0"]
+    assert per_task.executor("gear_assembly").gripper_vote is not None
+    assert per_task.executor("open_lid").gripper_vote is None
+    assert GridSpec.from_dict(spec_dict(per_task.spec)) == per_task.spec
+    with pytest.raises(ValueError, match="must name tasks"):
+        dataclasses.replace(TINY, task_executors=(("open_lid", "vote"),))
+    with pytest.raises(ValueError, match="each once"):
+        dataclasses.replace(TINY, task_executors=(("gear_assembly", "vote"), ("gear_assembly", "replan_4")))
+    with pytest.raises(ValueError, match="replan_12 of gear_assembly runs more actions"):
+        dataclasses.replace(TINY, task_executors=(("gear_assembly", "replan_12"),))
 
 
 def test_the_executor_is_a_setting_of_the_trials_only_where_set():
