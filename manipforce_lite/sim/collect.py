@@ -247,18 +247,11 @@ class Collector:
         control_every = int(round(1.0 / (recorder.control_rate_hz if recorder else FT_NATIVE_RATE_HZ) / dt))
         record = recorder is not None
         if record:
-            cam_steps = [set(_clock(horizon, recorder.camera_rate_hz, rng, recorder.camera_jitter_s,
-                                    recorder.camera_drop_prob).tolist()) for _ in range(2)]
-            ticks = {"ft": _clock(horizon, recorder.ft.rate_hz, rng), "imu": _clock(horizon, recorder.imu.rate_hz, rng),
-                     "tracker": _clock(horizon, recorder.tracker_rate_hz, rng, 0.001),
-                     "truth": _clock(horizon, recorder.truth_rate_hz, rng)}
-            ticks = {name: set(steps.tolist()) for name, steps in ticks.items()}
+            cam_steps, ticks = self._clocks(horizon, rng)
             buffers: dict[str, tuple[list, list]] = {name: ([], []) for name in RAW_SCHEMA}
             T_cube_in_ft = self.hardware.transform("ft", "cube")
             T_cam_world = np.linalg.inv(self.camera.T_world_cam)
         perturb = noise.schedule(horizon, np.random.default_rng(seed + 50_000)) if noise and noise.active else None
-        T_ft_tcp = self.hardware.transform("ft", "tcp")
-        T_tcp_ft = np.linalg.inv(T_ft_tcp)
         self._expert_target = None
         phases, forces = [], []
         sensor = OverloadMonitor(self.hardware.ft_sensor)
@@ -267,22 +260,11 @@ class Collector:
         while step * dt < horizon and not expert.done:
             t = step * dt
             if step % control_every == 0:
-                g = device.gravity_in_ft()
-                carried = device.wrench()
-                sensor.update(t, carried)
-                felt = carried - gravity_wrench(g[None], tool_params)[0]
-                payload = task.payload_kg()
-                if payload:
-                    felt -= gravity_wrench(g[None], ToolParams(payload, tcp_in_ft))[0]
+                felt = self._felt_wrench(t, sensor, tool_params, tcp_in_ft)
                 forces.append(float(np.linalg.norm(felt[:3])))
                 if success_t is None and task.success():
                     success_t = t
-                target, width = expert(t, felt)
-                if perturb is not None:  # the offset turns and shifts about the TCP
-                    self._expert_target = target
-                    target = target @ T_ft_tcp @ perturb.transform(t) @ T_tcp_ft
-                device.set_target(target)
-                device.set_gripper_width(width)
+                self._command(expert, t, felt, perturb)
                 if not phases or phases[-1][0] != getattr(expert, "phase", ""):
                     phases.append((getattr(expert, "phase", ""), round(t, 3)))
             device.step()
@@ -298,26 +280,69 @@ class Collector:
                 "duration_s": duration, "phases": phases, "events": events}
         if perturb is not None:
             meta["target_noise"] = dataclasses.asdict(noise)
-        outcome = {"lenient_success": task.lenient_success() and not sensor.overloaded,
-                   "time_to_success_s": None if sensor.overloaded else
-                   success_t if success_t is not None or not task.success() else duration,
-                   "mean_force_n": float(np.mean(forces)) if forces else 0.0,
-                   "peak_force_n": float(np.max(forces)) if forces else 0.0, "events": events}
+        outcome = {**self._outcome(sensor, success_t, duration, forces), "events": events}
         if not record:
             return EpisodeResult(Episode({}, meta), success, duration, phases, **outcome)
+        meta["recorder"] = {"wrist_px": recorder.wrist_px, "tracker": recorder.tracker,
+                            "T_world_tracker": self.camera.T_world_cam.tolist()}
+        return EpisodeResult(Episode(self._streams(buffers, rng), meta), success, duration, phases, **outcome)
+
+    def _command(self, expert, t: float, felt: np.ndarray, perturb) -> None:
+        """Send the demonstrator's target and width to the device, the target offset by DART's
+        perturbation (``perturb``, about the TCP) where there is one."""
+        target, width = expert(t, felt)
+        if perturb is not None:
+            self._expert_target = target
+            T_ft_tcp = self.hardware.transform("ft", "tcp")
+            target = target @ T_ft_tcp @ perturb.transform(t) @ np.linalg.inv(T_ft_tcp)
+        self.device.set_target(target)
+        self.device.set_gripper_width(width)
+
+    def _outcome(self, sensor: OverloadMonitor, success_t: float | None, duration_s: float,
+                 forces_n: list[float]) -> dict:
+        """The episode's lenient success, time to success (s) and mean and peak felt force (N)."""
+        done = self.task.success()
+        return {"lenient_success": self.task.lenient_success() and not sensor.overloaded,
+                "time_to_success_s": None if sensor.overloaded else
+                success_t if success_t is not None or not done else duration_s,
+                "mean_force_n": float(np.mean(forces_n)) if forces_n else 0.0,
+                "peak_force_n": float(np.max(forces_n)) if forces_n else 0.0}
+
+    def _clocks(self, horizon: float, rng: np.random.Generator) -> tuple[list[set], dict[str, set]]:
+        """The physics steps at which each camera (a set each) and each other stream sample."""
+        recorder = self.recorder
+        cam_steps = [set(_clock(horizon, recorder.camera_rate_hz, rng, recorder.camera_jitter_s,
+                                recorder.camera_drop_prob).tolist()) for _ in range(2)]
+        ticks = {"ft": _clock(horizon, recorder.ft.rate_hz, rng), "imu": _clock(horizon, recorder.imu.rate_hz, rng),
+                 "tracker": _clock(horizon, recorder.tracker_rate_hz, rng, 0.001),
+                 "truth": _clock(horizon, recorder.truth_rate_hz, rng)}
+        return cam_steps, {name: set(steps.tolist()) for name, steps in ticks.items()}
+
+    def _felt_wrench(self, t: float, sensor: OverloadMonitor, tool: ToolParams, tcp_in_ft: np.ndarray) -> np.ndarray:
+        """The wrench (6,) in the F/T frame that the demonstrator feels: the sensor's reading
+        less the tool's and any carried payload's weight (the sensor's overload watch updated)."""
+        g = self.device.gravity_in_ft()
+        carried = self.device.wrench()
+        sensor.update(t, carried)
+        felt = carried - gravity_wrench(g[None], tool)[0]
+        payload = self.task.payload_kg()
+        if payload:
+            felt -= gravity_wrench(g[None], ToolParams(payload, tcp_in_ft))[0]
+        return felt
+
+    def _streams(self, buffers: dict[str, tuple[list, list]], rng: np.random.Generator) -> dict[str, Stream]:
+        """The recorded streams, the F/T and IMU samples with their sensors' noise."""
         streams = {}
         for name, (times, values) in buffers.items():
             if not times:
                 continue
             values = np.array(values)
             if name == "ft_raw":
-                values = recorder.ft.measure(values, rng)[0]
+                values = self.recorder.ft.measure(values, rng)[0]
             elif name == "imu":
-                values = np.concatenate(recorder.imu.measure(values[:, :3], values[:, 3:], rng), axis=1)
+                values = np.concatenate(self.recorder.imu.measure(values[:, :3], values[:, 3:], rng), axis=1)
             streams[name] = Stream(np.array(times), values.astype(np.uint8 if name.startswith("cam") else np.float64))
-        meta["recorder"] = {"wrist_px": recorder.wrist_px, "tracker": recorder.tracker,
-                            "T_world_tracker": self.camera.T_world_cam.tolist()}
-        return EpisodeResult(Episode(streams, meta), success, duration, phases, **outcome)
+        return streams
 
     def _sample(self, step, t, ticks, cam_steps, buffers, rng, T_cam_world, T_cube_in_ft) -> None:
         """Read every stream whose clock ticks at this physics step."""
