@@ -64,8 +64,8 @@ import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 from . import register_task
-from .common import (Z, GiveDetector, LowPass, PressingHand, TaskBase, add_grasp_weld, script_phase, set_contact,
-                     set_weld_pose, turned, yaw_quaternion)
+from .common import (HARD_SOLIMP, Z, GiveDetector, LowPass, PressingHand, TaskBase, add_grasp_weld, script_phase,
+                     set_contact, set_weld_pose, turned, yaw_quaternion)
 
 __all__ = ["BatteryDisassemblyConfig", "BatteryDisassemblyEpisode", "BatteryDisassembly", "BatteryDisassemblyExpert",
            "BatteryDisassemblyBlindScript"]
@@ -181,85 +181,10 @@ class BatteryDisassembly(TaskBase):
 
     # --- scene ---
     def build(self, spec: mujoco.MjSpec) -> None:
-        c = self.config
-        length, width = c.cell_size_m
-        thick_max = c.thickness_range_m[1]
-        deep = thick_max + c.pocket_depth_m  # the deepest floor, below the tray's top
-        dark, tray_rgba, cell_rgba, steel = [0.12, 0.12, 0.13, 1], [0.35, 0.37, 0.4, 1], [0.2, 0.22, 0.3, 1], [0.75, 0.76, 0.8, 1]
-        solimp = [0.95, 0.99, 0.0005, 0.5, 2.0]
-        # The tray: a mocap body at the hinge line on the tray's top, so each episode moves it
-        # (and its floor) without recompiling.
-        tray = spec.worldbody.add_body(name="tray", mocap=True, pos=[*c.nominal_xy_m, c.tray_top_m])
-        rim = 0.006
-        for name, pos, size in (
-                ("tray_base", [length / 2 + c.gap_m / 2, 0, -(c.tray_top_m + deep) / 2],
-                 [length / 2 + c.gap_m / 2 + rim, width / 2 + rim, (c.tray_top_m - deep) / 2]),
-                ("tray_back", [-rim / 2, 0, -c.tray_top_m / 2], [rim / 2, width / 2 + rim, c.tray_top_m / 2]),
-                ("tray_left", [length / 2 + c.gap_m / 2, width / 2 + rim / 2, -c.tray_top_m / 2],
-                 [length / 2 + c.gap_m / 2, rim / 2, c.tray_top_m / 2]),
-                ("tray_right", [length / 2 + c.gap_m / 2, -width / 2 - rim / 2, -c.tray_top_m / 2],
-                 [length / 2 + c.gap_m / 2, rim / 2, c.tray_top_m / 2])):
-            geom = tray.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size, rgba=tray_rgba)
-            geom.contype = geom.conaffinity = 0
-        # The wall across the gap and the floor (its pocket under the cell): real contacts with
-        # the blade. The floor is placed per episode (the cell's thickness).
-        wall = tray.add_geom(name="tray_wall", type=mujoco.mjtGeom.mjGEOM_BOX,
-                             pos=[length + c.gap_m + rim / 2, 0, -(deep + 0.004) / 2],
-                             size=[rim / 2, width / 2, (deep + 0.004) / 2], rgba=tray_rgba)
-        floor_x, floor_half_x = length + (c.gap_m - c.pocket_under_m) / 2, (c.gap_m + c.pocket_under_m) / 2
-        floor = tray.add_geom(name="tray_floor", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[floor_x, 0, -0.01],
-                              size=[floor_half_x, width / 2, 0.002], rgba=dark)
-        for geom in (wall, floor):
-            set_contact(geom, c.contact_solref, solimp, c.friction)
-            geom.contype = geom.conaffinity = 0
-        # What the floor carries: a touch sensor over its top (placed with it).
-        tray.add_site(name="floor_top", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[floor_x, 0, -0.008],
-                      size=[floor_half_x - 0.0002, width / 2, 0.0008], rgba=[0, 0, 0, 0])
-        spec.add_sensor(name="floor_touch", type=mujoco.mjtSensor.mjSENS_TOUCH, objtype=mujoco.mjtObj.mjOBJ_SITE,
-                        objname="floor_top")
-        # The cell, on a hinge along its far top edge (positive angles lift its near end).
-        cell = tray.add_body(name="cell")
-        cell.mass, cell.ipos = c.cell_mass_kg, [length / 2, 0, -0.004]
-        cell.inertia = c.cell_mass_kg / 12 * np.array([width**2 + 0.008**2, length**2 + 0.008**2, length**2 + width**2])
-        cell.explicitinertial = True
-        hinge = cell.add_joint(name="cell_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0],
-                               range=[0.0, np.degrees(c.flex_slack_range_m[1] / length)],
-                               limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=c.hinge_damping_n_m_s)
-        # Hard stops: the tray's bottom under a clipped cell, the flex cable at its slack.
-        hinge.solref_limit, hinge.solimp_limit = [0.002, 1.0], [0.999, 0.999, 0.001, 0.5, 2.0]
-        # The cell's collision box is as thick as the thickest cell (placed per episode by its
-        # bottom: only its bottom and face meet the blade); what the cameras see is its top.
-        body = cell.add_geom(name="cell", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -thick_max / 2],
-                             size=[length / 2, width / 2, thick_max / 2], rgba=cell_rgba)
-        set_contact(body, c.contact_solref, solimp, c.friction, hidden=True, massless=True)
-        body.contype = body.conaffinity = 0
-        look = cell.add_geom(name="cell_look", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -0.004],
-                             size=[length / 2, width / 2, 0.004], rgba=cell_rgba, mass=0.0)
-        look.contype = look.conaffinity = 0
-        label = cell.add_geom(name="cell_label", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, 0.0002],
-                              size=[length / 3, width / 3, 0.0002], rgba=[0.85, 0.8, 0.3, 1], mass=0.0)
-        label.contype = label.conaffinity = 0
-        spec.add_sensor(name="flex_limit", type=mujoco.mjtSensor.mjSENS_JOINTLIMITFRC,
-                        objtype=mujoco.mjtObj.mjOBJ_JOINT, objname="cell_hinge")
-        # The blade, clamped in the jaws (a weld to the tool), its frame the TCP's.
-        blade = spec.worldbody.add_body(name="blade")
-        blade.add_freejoint(name="blade_free")
-        half = c.blade_thickness_m / 2
-        span = c.blade_below_tcp_m + c.blade_above_tcp_m
-        shank = blade.add_geom(name="blade", type=mujoco.mjtGeom.mjGEOM_BOX,
-                               pos=[0, 0, (c.blade_below_tcp_m - c.blade_above_tcp_m) / 2],
-                               size=[half, c.blade_width_m / 2, span / 2], rgba=steel, mass=c.blade_mass_kg)
-        hook = blade.add_geom(name="hook", type=mujoco.mjtGeom.mjGEOM_BOX,
-                              pos=[-half - c.hook_length_m / 2, 0, c.blade_below_tcp_m - c.hook_thickness_m / 2],
-                              size=[c.hook_length_m / 2, c.blade_width_m / 2, c.hook_thickness_m / 2], rgba=steel,
-                              mass=0.0)
-        for geom in (shank, hook):
-            set_contact(geom, c.contact_solref, solimp, c.friction)
-            geom.contype = geom.conaffinity = 0
-            for other in ("cell", "tray_floor", "tray_wall"):
-                spec.add_pair(geomname1=geom.name, geomname2=other, condim=3,
-                              friction=[c.friction, c.friction, 0.005, 0.0001, 0.0001])
-        add_grasp_weld(spec, "blade")
+        tray = spec.worldbody.add_body(name="tray", mocap=True, pos=[*self.config.nominal_xy_m, self.config.tray_top_m])
+        _add_tray(spec, self.config, tray)
+        _add_cell(spec, self.config, tray)
+        _add_blade(spec, self.config)
 
     def bind(self, model: mujoco.MjModel, data: mujoco.MjData, device) -> None:
         super().bind(model, data, device)
@@ -557,3 +482,91 @@ class BatteryDisassemblyExpert(PressingHand):
         elif self.phase == "give_up":
             self.done = True
         return self._to_ft(self._target), self.task.config.blade_thickness_m
+
+
+def _add_tray(spec: mujoco.MjSpec, c: BatteryDisassemblyConfig, tray) -> None:
+    """The tray's walls (seen only), the wall across the gap and the floor (real contacts
+    with the blade), and the floor's touch sensor. ``tray``: a mocap body at the hinge line on
+    the tray's top, so each episode moves it (and its floor) without recompiling."""
+    length, width = c.cell_size_m
+    deep = c.thickness_range_m[1] + c.pocket_depth_m  # the deepest floor, below the tray's top
+    dark, tray_rgba = [0.12, 0.12, 0.13, 1], [0.35, 0.37, 0.4, 1]
+    rim = 0.006
+    for name, pos, size in (
+            ("tray_base", [length / 2 + c.gap_m / 2, 0, -(c.tray_top_m + deep) / 2],
+             [length / 2 + c.gap_m / 2 + rim, width / 2 + rim, (c.tray_top_m - deep) / 2]),
+            ("tray_back", [-rim / 2, 0, -c.tray_top_m / 2], [rim / 2, width / 2 + rim, c.tray_top_m / 2]),
+            ("tray_left", [length / 2 + c.gap_m / 2, width / 2 + rim / 2, -c.tray_top_m / 2],
+             [length / 2 + c.gap_m / 2, rim / 2, c.tray_top_m / 2]),
+            ("tray_right", [length / 2 + c.gap_m / 2, -width / 2 - rim / 2, -c.tray_top_m / 2],
+             [length / 2 + c.gap_m / 2, rim / 2, c.tray_top_m / 2])):
+        geom = tray.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX, pos=pos, size=size, rgba=tray_rgba)
+        geom.contype = geom.conaffinity = 0
+    # The floor is placed per episode (the cell's thickness); its pocket is under the cell.
+    wall = tray.add_geom(name="tray_wall", type=mujoco.mjtGeom.mjGEOM_BOX,
+                         pos=[length + c.gap_m + rim / 2, 0, -(deep + 0.004) / 2],
+                         size=[rim / 2, width / 2, (deep + 0.004) / 2], rgba=tray_rgba)
+    floor_x, floor_half_x = length + (c.gap_m - c.pocket_under_m) / 2, (c.gap_m + c.pocket_under_m) / 2
+    floor = tray.add_geom(name="tray_floor", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[floor_x, 0, -0.01],
+                          size=[floor_half_x, width / 2, 0.002], rgba=dark)
+    for geom in (wall, floor):
+        set_contact(geom, c.contact_solref, HARD_SOLIMP, c.friction)
+        geom.contype = geom.conaffinity = 0
+    tray.add_site(name="floor_top", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[floor_x, 0, -0.008],
+                  size=[floor_half_x - 0.0002, width / 2, 0.0008], rgba=[0, 0, 0, 0])
+    spec.add_sensor(name="floor_touch", type=mujoco.mjtSensor.mjSENS_TOUCH, objtype=mujoco.mjtObj.mjOBJ_SITE,
+                    objname="floor_top")
+
+
+def _add_cell(spec: mujoco.MjSpec, c: BatteryDisassemblyConfig, tray) -> None:
+    """The cell, on a hinge along its far top edge (positive angles lift its near end), with
+    the flex cable's limit sensor."""
+    length, width = c.cell_size_m
+    thick_max = c.thickness_range_m[1]
+    cell_rgba = [0.2, 0.22, 0.3, 1]
+    cell = tray.add_body(name="cell")
+    cell.mass, cell.ipos = c.cell_mass_kg, [length / 2, 0, -0.004]
+    cell.inertia = c.cell_mass_kg / 12 * np.array([width**2 + 0.008**2, length**2 + 0.008**2, length**2 + width**2])
+    cell.explicitinertial = True
+    hinge = cell.add_joint(name="cell_hinge", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0],
+                           range=[0.0, np.degrees(c.flex_slack_range_m[1] / length)],
+                           limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=c.hinge_damping_n_m_s)
+    # Hard stops: the tray's bottom under a clipped cell, the flex cable at its slack.
+    hinge.solref_limit, hinge.solimp_limit = [0.002, 1.0], [0.999, 0.999, 0.001, 0.5, 2.0]
+    # The cell's collision box is as thick as the thickest cell (placed per episode by its
+    # bottom: only its bottom and face meet the blade); what the cameras see is its top.
+    body = cell.add_geom(name="cell", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -thick_max / 2],
+                         size=[length / 2, width / 2, thick_max / 2], rgba=cell_rgba)
+    set_contact(body, c.contact_solref, HARD_SOLIMP, c.friction, hidden=True, massless=True)
+    body.contype = body.conaffinity = 0
+    look = cell.add_geom(name="cell_look", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -0.004],
+                         size=[length / 2, width / 2, 0.004], rgba=cell_rgba, mass=0.0)
+    look.contype = look.conaffinity = 0
+    label = cell.add_geom(name="cell_label", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, 0.0002],
+                          size=[length / 3, width / 3, 0.0002], rgba=[0.85, 0.8, 0.3, 1], mass=0.0)
+    label.contype = label.conaffinity = 0
+    spec.add_sensor(name="flex_limit", type=mujoco.mjtSensor.mjSENS_JOINTLIMITFRC,
+                    objtype=mujoco.mjtObj.mjOBJ_JOINT, objname="cell_hinge")
+
+
+def _add_blade(spec: mujoco.MjSpec, c: BatteryDisassemblyConfig) -> None:
+    """The blade, clamped in the jaws (a weld to the tool), its frame the TCP's, with its hook."""
+    steel = [0.75, 0.76, 0.8, 1]
+    blade = spec.worldbody.add_body(name="blade")
+    blade.add_freejoint(name="blade_free")
+    half = c.blade_thickness_m / 2
+    span = c.blade_below_tcp_m + c.blade_above_tcp_m
+    shank = blade.add_geom(name="blade", type=mujoco.mjtGeom.mjGEOM_BOX,
+                           pos=[0, 0, (c.blade_below_tcp_m - c.blade_above_tcp_m) / 2],
+                           size=[half, c.blade_width_m / 2, span / 2], rgba=steel, mass=c.blade_mass_kg)
+    hook = blade.add_geom(name="hook", type=mujoco.mjtGeom.mjGEOM_BOX,
+                          pos=[-half - c.hook_length_m / 2, 0, c.blade_below_tcp_m - c.hook_thickness_m / 2],
+                          size=[c.hook_length_m / 2, c.blade_width_m / 2, c.hook_thickness_m / 2], rgba=steel,
+                          mass=0.0)
+    for geom in (shank, hook):
+        set_contact(geom, c.contact_solref, HARD_SOLIMP, c.friction)
+        geom.contype = geom.conaffinity = 0
+        for other in ("cell", "tray_floor", "tray_wall"):
+            spec.add_pair(geomname1=geom.name, geomname2=other, condim=3,
+                          friction=[c.friction, c.friction, 0.005, 0.0001, 0.0001])
+    add_grasp_weld(spec, "blade")

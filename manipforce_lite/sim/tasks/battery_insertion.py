@@ -65,8 +65,8 @@ import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 from . import register_task
-from .common import (Z, GiveDetector, LowPass, PressingHand, TaskBase, add_grasp_weld, set_contact, set_weld_pose,
-                     yaw_quaternion)
+from .common import (HARD_SOLIMP, Z, GiveDetector, LowPass, PressingHand, TaskBase, add_grasp_weld, set_contact,
+                     set_weld_pose, yaw_quaternion)
 
 __all__ = ["BatteryConfig", "BatteryEpisode", "BatteryInsertion", "BatteryExpert", "BatteryBlindScript"]
 
@@ -213,66 +213,9 @@ class BatteryInsertion(TaskBase):
         # camera's view: 16 facets instead of MuJoCo's 28 render 20 % faster on a CPU and look the
         # same at 96 px (recording 4.8x -> 5.9x real time, benchmarks/bench_collect.py).
         spec.visual.quality.numslices = 16
-        c = self.config
-        r, length = c.radius_m, c.length_m
-        dark, grey, metal, cell_rgba = [0.25, 0.25, 0.27, 1], [0.7, 0.7, 0.72, 1], [0.8, 0.8, 0.75, 1], [0.15, 0.5, 0.3, 1]
-        fixture_rgba = [0.75, 0.5, 0.25, 1]
-        # The holder: a mocap body on the seated cell's axis at its negative end, so each
-        # episode can move it without recompiling.
-        holder = spec.worldbody.add_body(name="holder", mocap=True, pos=[*c.nominal_xy_m, 0.0])
-        cradle = holder.add_geom(name="cradle", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -r - 0.006],
-                                 size=[length / 2 + 0.006, r + 0.002, 0.006], rgba=dark)
-        spring = holder.add_geom(name="spring", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[-0.004, 0, 0],
-                                 quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[0.8 * r, 0.004], rgba=metal)
-        # The fixture the cradle stands on (reaching into the table at every height), on a work
-        # mat with a 2 cm grid. The wrist cameras turn with the cell about its negative end, so
-        # the cradle, hidden behind the cell, barely moves in view; the mat fills their view
-        # around the jaws, and its grid turning and sliding shows the hand's tilt as a person
-        # sees it (the rim passed at 8 deg, the ribs reached near 0 deg).
-        fixture = holder.add_geom(name="fixture", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -r - 0.022],
-                                  size=[length / 2 + 0.025, 0.035, 0.010], rgba=fixture_rgba)
-        spec.add_texture(name="work_mat", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
-                         width=64, height=64, rgb1=[0.28, 0.36, 0.44], rgb2=[0.5, 0.58, 0.64])
-        mat = spec.add_material(name="work_mat", texrepeat=[25.0, 25.0], texuniform=True)
-        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "work_mat"
-        work_mat = spec.worldbody.add_geom(name="work_mat", type=mujoco.mjtGeom.mjGEOM_PLANE, material="work_mat",
-                                           pos=[*c.nominal_xy_m, 0.0005], size=[0.15, 0.15, 0.01])
-        for geom in (cradle, spring, fixture, work_mat):
-            geom.contype = geom.conaffinity = 0
-        # The positive terminal's cup: real contact, on its own mocap body (its face moves with
-        # the episode's compression).
-        terminal = spec.worldbody.add_body(name="terminal", mocap=True, pos=[*c.nominal_xy_m, 0.0])
-        cup = set_contact(terminal.add_geom(name="terminal_cup", type=mujoco.mjtGeom.mjGEOM_BOX,
-                                            pos=[0.0015, 0, -r + c.terminal_rim_m / 2],
-                                            size=[0.0015, 0.8 * r, c.terminal_rim_m / 2], rgba=grey),
-                          c.contact_solref, [0.95, 0.99, 0.0005, 0.5, 2.0], c.terminal_friction)
-        # The spring's plate on a slide joint (positive: compressed, toward -x), the cell on a
-        # hinge about its negative end on the plate (positive: the positive end up).
-        plate = holder.add_body(name="spring_plate")
-        slide = plate.add_joint(name="spring", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[-1, 0, 0],
-                                range=[0.0, c.spring_travel_m], limited=mujoco.mjtLimited.mjLIMITED_TRUE)
-        plate.add_geom(name="plate", type=mujoco.mjtGeom.mjGEOM_CYLINDER, quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0],
-                       size=[0.8 * r, 0.0005], rgba=metal, mass=0.001, contype=0, conaffinity=0)
-        cell = plate.add_body(name="cell")
-        tilt = cell.add_joint(name="tilt", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0], range=[0.0, 45.0],
-                              limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=1e-4)  # the spec's angles are degrees
-        for joint in (slide, tilt):  # hard stops, as in the open-lid task
-            joint.solref_limit, joint.solimp_limit = [0.002, 1.0], [0.999, 0.999, 0.001, 0.5, 2.0]
-        body = set_contact(cell.add_geom(name="cell", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[length / 2, 0, 0],
-                                         quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[r, length / 2],
-                                         rgba=cell_rgba, mass=c.mass_kg), c.contact_solref,
-                           [0.95, 0.99, 0.0005, 0.5, 2.0], c.friction)
-        # The cell touches the terminal only: the jaws hold it by the grasp weld, and their pads'
-        # contacts on it would be forces inside the grasp.
-        for geom in (cup, body):
-            geom.contype = geom.conaffinity = 2
-        cell.add_geom(name="cell_cap", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[length + 0.0008, 0, 0],
-                      quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[0.35 * r, 0.0008], rgba=metal,
-                      mass=0.0, contype=0, conaffinity=0)
-        for name, joint in (("spring_limit", "spring"), ("floor_limit", "tilt")):
-            spec.add_sensor(name=name, type=mujoco.mjtSensor.mjSENS_JOINTLIMITFRC, objtype=mujoco.mjtObj.mjOBJ_JOINT,
-                            objname=joint)
-        add_grasp_weld(spec, "cell")
+        holder = _add_holder(spec, self.config)
+        cup = _add_terminal(spec, self.config)
+        _add_cell(spec, self.config, holder, cup)
 
     def bind(self, model: mujoco.MjModel, data: mujoco.MjData, device) -> None:
         super().bind(model, data, device)
@@ -601,3 +544,76 @@ class BatteryExpert(PressingHand):
             self.done = True
         self._last_tilt = tilt
         return self._to_ft(self._target), width
+
+
+def _add_holder(spec: mujoco.MjSpec, c: BatteryConfig) -> mujoco.MjsBody:
+    """The holder (a mocap body on the seated cell's axis at its negative end, so each episode can
+    move it without recompiling), its cradle, spring and fixture, and the work mat; all seen only."""
+    r, length = c.radius_m, c.length_m
+    dark, metal, fixture_rgba = [0.25, 0.25, 0.27, 1], [0.8, 0.8, 0.75, 1], [0.75, 0.5, 0.25, 1]
+    holder = spec.worldbody.add_body(name="holder", mocap=True, pos=[*c.nominal_xy_m, 0.0])
+    cradle = holder.add_geom(name="cradle", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -r - 0.006],
+                             size=[length / 2 + 0.006, r + 0.002, 0.006], rgba=dark)
+    spring = holder.add_geom(name="spring", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[-0.004, 0, 0],
+                             quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[0.8 * r, 0.004], rgba=metal)
+    # The fixture the cradle stands on (reaching into the table at every height), on a work
+    # mat with a 2 cm grid. The wrist cameras turn with the cell about its negative end, so
+    # the cradle, hidden behind the cell, barely moves in view; the mat fills their view
+    # around the jaws, and its grid turning and sliding shows the hand's tilt as a person
+    # sees it (the rim passed at 8 deg, the ribs reached near 0 deg).
+    fixture = holder.add_geom(name="fixture", type=mujoco.mjtGeom.mjGEOM_BOX, pos=[length / 2, 0, -r - 0.022],
+                              size=[length / 2 + 0.025, 0.035, 0.010], rgba=fixture_rgba)
+    spec.add_texture(name="work_mat", type=mujoco.mjtTexture.mjTEXTURE_2D, builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER,
+                     width=64, height=64, rgb1=[0.28, 0.36, 0.44], rgb2=[0.5, 0.58, 0.64])
+    mat = spec.add_material(name="work_mat", texrepeat=[25.0, 25.0], texuniform=True)
+    mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = "work_mat"
+    work_mat = spec.worldbody.add_geom(name="work_mat", type=mujoco.mjtGeom.mjGEOM_PLANE, material="work_mat",
+                                       pos=[*c.nominal_xy_m, 0.0005], size=[0.15, 0.15, 0.01])
+    for geom in (cradle, spring, fixture, work_mat):
+        geom.contype = geom.conaffinity = 0
+    return holder
+
+
+def _add_terminal(spec: mujoco.MjSpec, c: BatteryConfig) -> mujoco.MjsGeom:
+    """The positive terminal's cup: real contact, on its own mocap body (its face moves with the
+    episode's compression)."""
+    r, grey = c.radius_m, [0.7, 0.7, 0.72, 1]
+    terminal = spec.worldbody.add_body(name="terminal", mocap=True, pos=[*c.nominal_xy_m, 0.0])
+    cup = set_contact(terminal.add_geom(name="terminal_cup", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                        pos=[0.0015, 0, -r + c.terminal_rim_m / 2],
+                                        size=[0.0015, 0.8 * r, c.terminal_rim_m / 2], rgba=grey),
+                      c.contact_solref, HARD_SOLIMP, c.terminal_friction)
+    return cup
+
+
+def _add_cell(spec: mujoco.MjSpec, c: BatteryConfig, holder, cup) -> None:
+    """The spring's plate on a slide joint (positive: compressed, toward -x), the cell on a hinge
+    about its negative end on the plate (positive: the positive end up), their limit sensors and
+    the grasp."""
+    r, length = c.radius_m, c.length_m
+    metal, cell_rgba = [0.8, 0.8, 0.75, 1], [0.15, 0.5, 0.3, 1]
+    plate = holder.add_body(name="spring_plate")
+    slide = plate.add_joint(name="spring", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[-1, 0, 0],
+                            range=[0.0, c.spring_travel_m], limited=mujoco.mjtLimited.mjLIMITED_TRUE)
+    plate.add_geom(name="plate", type=mujoco.mjtGeom.mjGEOM_CYLINDER, quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0],
+                   size=[0.8 * r, 0.0005], rgba=metal, mass=0.001, contype=0, conaffinity=0)
+    cell = plate.add_body(name="cell")
+    tilt = cell.add_joint(name="tilt", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, -1, 0], range=[0.0, 45.0],
+                          limited=mujoco.mjtLimited.mjLIMITED_TRUE, damping=1e-4)  # the spec's angles are degrees
+    for joint in (slide, tilt):  # hard stops, as in the open-lid task
+        joint.solref_limit, joint.solimp_limit = [0.002, 1.0], [0.999, 0.999, 0.001, 0.5, 2.0]
+    body = set_contact(cell.add_geom(name="cell", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[length / 2, 0, 0],
+                                     quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[r, length / 2],
+                                     rgba=cell_rgba, mass=c.mass_kg), c.contact_solref,
+                       HARD_SOLIMP, c.friction)
+    # The cell touches the terminal only: the jaws hold it by the grasp weld, and their pads'
+    # contacts on it would be forces inside the grasp.
+    for geom in (cup, body):
+        geom.contype = geom.conaffinity = 2
+    cell.add_geom(name="cell_cap", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[length + 0.0008, 0, 0],
+                  quat=[np.cos(np.pi / 4), 0, np.sin(np.pi / 4), 0], size=[0.35 * r, 0.0008], rgba=metal,
+                  mass=0.0, contype=0, conaffinity=0)
+    for name, joint in (("spring_limit", "spring"), ("floor_limit", "tilt")):
+        spec.add_sensor(name=name, type=mujoco.mjtSensor.mjSENS_JOINTLIMITFRC, objtype=mujoco.mjtObj.mjOBJ_JOINT,
+                        objname=joint)
+    add_grasp_weld(spec, "cell")

@@ -57,6 +57,10 @@ def heading(T: np.ndarray) -> float:
     return float(np.arctan2(T[1, 0], T[0, 0]))
 
 
+# The impedance of every task's hard contacts: stiff from the first 0.5 mm of penetration.
+HARD_SOLIMP = (0.95, 0.99, 0.0005, 0.5, 2.0)
+
+
 def set_contact(geom, solref, solimp, friction: float, *, hidden: bool = False, massless: bool = False):
     """Contact settings of a task's collision geom. ``hidden``: collision only (group 3; a
     visual mesh shows the shape); ``massless``: the geom adds no mass, so force sensors on its

@@ -58,8 +58,8 @@ import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 from . import register_task
-from .common import (DOWN, Z, LowPass, PressingHand, TaskBase, add_grasp_weld, heading, script_phase, set_contact,
-                     set_weld_pose, turned, yaw_quaternion)
+from .common import (DOWN, HARD_SOLIMP, Z, LowPass, PressingHand, TaskBase, add_grasp_weld, heading, script_phase,
+                     set_contact, set_weld_pose, turned, yaw_quaternion)
 
 __all__ = ["GearAssemblyConfig", "EpisodeParams", "GearAssembly", "GearExpert", "GearBlindScript"]
 
@@ -227,86 +227,12 @@ class GearAssembly(TaskBase):
     # --- scene ---
     def build(self, spec: mujoco.MjSpec) -> None:
         c = self.config
-        solref = list(c.contact_solref)
-        solimp = [0.95, 0.99, 0.0005, 0.5, 2.0]
 
         def collide(geom, hidden: bool = False, massless: bool = False):
-            return set_contact(geom, solref, solimp, c.friction, hidden=hidden, massless=massless)
+            return set_contact(geom, c.contact_solref, HARD_SOLIMP, c.friction, hidden=hidden, massless=massless)
 
-        # The fixture: a mocap body, so each episode can move it without recompiling; its top
-        # stands on a riser that reaches into the table at every height.
-        fixture = spec.worldbody.add_body(name="shaft", mocap=True, pos=[*c.nominal_xy_m, 0.0])
-        steel, brass, dark = [0.55, 0.57, 0.6, 1], [0.78, 0.62, 0.25, 1], [0.3, 0.3, 0.32, 1]
-        riser = fixture.add_geom(name="fixture_riser", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[0, 0, -0.01],
-                                 size=[c.base_radius_m, 0.01], rgba=dark)
-        riser.contype = riser.conaffinity = 0
-        # Base and shaft on one body, the key on another: each body's force and torque sensors
-        # read what the gear puts on it.
-        seat = fixture.add_body(name="seat")
-        seat.add_site(name="seat_site", pos=[0, 0, c.base_height_m], group=4)
-        collide(seat.add_geom(name="shaft_base", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                              pos=[0, 0, c.base_height_m / 2], size=[c.base_radius_m, c.base_height_m / 2],
-                              rgba=steel), massless=True)
-        top = c.shaft_top_z_m - c.chamfer_m
-        collide(seat.add_geom(name="shaft", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                              pos=[0, 0, (c.base_height_m + top) / 2],
-                              size=[c.shaft_radius_m, (top - c.base_height_m) / 2], rgba=steel), massless=True)
-        _frustum_mesh(spec, "shaft_chamfer", c.shaft_radius_m, c.shaft_radius_m - c.chamfer_m, c.chamfer_m)
-        collide(seat.add_geom(name="shaft_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="shaft_chamfer",
-                              pos=[0, 0, top], rgba=steel), massless=True)
-        key = fixture.add_body(name="key")
-        key.add_site(name="key_site", pos=[0, 0, c.base_height_m], group=4)  # on the shaft's axis
-        key_top = c.key_top_z_m - c.key_chamfer_m
-        key_inner = c.shaft_radius_m - 0.001
-        key_outer = c.shaft_radius_m + c.key_protrusion_m
-        collide(key.add_geom(name="key", type=mujoco.mjtGeom.mjGEOM_BOX,
-                             pos=[(key_inner + key_outer) / 2, 0, (c.base_height_m + key_top) / 2],
-                             size=[(key_outer - key_inner) / 2, c.key_width_m / 2, (key_top - c.base_height_m) / 2],
-                             rgba=steel), massless=True)
-        _wedge_mesh(spec, "key_roof", c.key_width_m, key_outer - key_inner, c.key_chamfer_m)
-        collide(key.add_geom(name="key_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="key_roof",
-                             pos=[key_inner, 0, key_top], rgba=steel), massless=True)
-        for body, site in (("seat", "seat_site"), ("key", "key_site")):
-            for kind, suffix in ((mujoco.mjtSensor.mjSENS_FORCE, "force"), (mujoco.mjtSensor.mjSENS_TORQUE, "torque")):
-                spec.add_sensor(name=f"{body}_{suffix}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
-
-        # Gear: a free body; bore = ring of boxes, keyway along the gear's +x.
-        gear = spec.worldbody.add_body(name="gear")
-        gear.add_freejoint(name="gear_free")
-        gear.explicitinertial = True
-        gear.mass = c.gear_mass_kg
-        gear.inertia = [c.gear_mass_kg * (3 * c.gear_radius_m ** 2 + c.gear_thickness_m ** 2) / 12] * 2 + \
-            [c.gear_mass_kg * c.gear_radius_m ** 2 / 2]
-        bore = c.shaft_radius_m + c.clearance_m / 2
-        wall = 0.006
-        half_t = c.gear_thickness_m / 2
-        slot = (c.key_width_m + c.clearance_m) / 2
-        n_ring = 24
-        for k in range(n_ring):
-            angle = 2 * np.pi * k / n_ring
-            if abs(np.angle(np.exp(1j * angle))) < np.deg2rad(20):
-                continue  # the keyway
-            r = bore + wall / 2
-            collide(gear.add_geom(name=f"gear_ring_{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                                  pos=[r * np.cos(angle), r * np.sin(angle), 0], size=[wall / 2, 0.00155, half_t],
-                                  quat=yaw_quaternion(angle), rgba=brass), hidden=True)
-        keyway_floor = c.shaft_radius_m + c.key_protrusion_m + c.clearance_m
-        outer = bore + wall
-        for sign in (-1, 1):
-            collide(gear.add_geom(name=f"gear_keyway_wall_{'lr'[sign > 0]}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                                  pos=[(bore * 0.96 + outer) / 2, sign * (slot + 0.0015), 0],
-                                  size=[(outer - bore * 0.96) / 2, 0.0015, half_t], rgba=brass), hidden=True)
-        collide(gear.add_geom(name="gear_keyway_floor", type=mujoco.mjtGeom.mjGEOM_BOX,
-                              pos=[(keyway_floor + outer) / 2, 0, 0], size=[(outer - keyway_floor) / 2, slot, half_t],
-                              rgba=brass), hidden=True)
-        # What the cameras see: one mesh, a toothed ring with the keyed bore (no collision).
-        _gear_mesh(spec, "gear_visual", bore, c.gear_radius_m, half_t, slot, keyway_floor)
-        visual = gear.add_geom(name="gear_visual", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="gear_visual", rgba=brass)
-        visual.contype = visual.conaffinity = 0
-        visual.group = 1
-        # Grasp: the fingertips hold the gear's rim; a weld stands in for their friction (its
-        # relative pose, the gear's yaw in the hand, is set per episode in reset()).
-        add_grasp_weld(spec, "gear")
+        _add_fixture(spec, c, collide)
+        _add_gear(spec, c, collide)
 
     def bind(self, model: mujoco.MjModel, data: mujoco.MjData, device) -> None:
         super().bind(model, data, device)
@@ -587,3 +513,84 @@ class GearExpert(PressingHand):
             width = 0.07
         return self._to_ft(self._target), width
 
+
+def _add_fixture(spec: mujoco.MjSpec, c: GearAssemblyConfig, collide) -> None:
+    """The shaft's fixture: riser, base, shaft and key, with their bodies' force sensors."""
+    # The fixture: a mocap body, so each episode can move it without recompiling; its top
+    # stands on a riser that reaches into the table at every height.
+    fixture = spec.worldbody.add_body(name="shaft", mocap=True, pos=[*c.nominal_xy_m, 0.0])
+    steel, dark = [0.55, 0.57, 0.6, 1], [0.3, 0.3, 0.32, 1]
+    riser = fixture.add_geom(name="fixture_riser", type=mujoco.mjtGeom.mjGEOM_CYLINDER, pos=[0, 0, -0.01],
+                             size=[c.base_radius_m, 0.01], rgba=dark)
+    riser.contype = riser.conaffinity = 0
+    # Base and shaft on one body, the key on another: each body's force and torque sensors
+    # read what the gear puts on it.
+    seat = fixture.add_body(name="seat")
+    seat.add_site(name="seat_site", pos=[0, 0, c.base_height_m], group=4)
+    collide(seat.add_geom(name="shaft_base", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                          pos=[0, 0, c.base_height_m / 2], size=[c.base_radius_m, c.base_height_m / 2],
+                          rgba=steel), massless=True)
+    top = c.shaft_top_z_m - c.chamfer_m
+    collide(seat.add_geom(name="shaft", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                          pos=[0, 0, (c.base_height_m + top) / 2],
+                          size=[c.shaft_radius_m, (top - c.base_height_m) / 2], rgba=steel), massless=True)
+    _frustum_mesh(spec, "shaft_chamfer", c.shaft_radius_m, c.shaft_radius_m - c.chamfer_m, c.chamfer_m)
+    collide(seat.add_geom(name="shaft_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="shaft_chamfer",
+                          pos=[0, 0, top], rgba=steel), massless=True)
+    key = fixture.add_body(name="key")
+    key.add_site(name="key_site", pos=[0, 0, c.base_height_m], group=4)  # on the shaft's axis
+    key_top = c.key_top_z_m - c.key_chamfer_m
+    key_inner = c.shaft_radius_m - 0.001
+    key_outer = c.shaft_radius_m + c.key_protrusion_m
+    collide(key.add_geom(name="key", type=mujoco.mjtGeom.mjGEOM_BOX,
+                         pos=[(key_inner + key_outer) / 2, 0, (c.base_height_m + key_top) / 2],
+                         size=[(key_outer - key_inner) / 2, c.key_width_m / 2, (key_top - c.base_height_m) / 2],
+                         rgba=steel), massless=True)
+    _wedge_mesh(spec, "key_roof", c.key_width_m, key_outer - key_inner, c.key_chamfer_m)
+    collide(key.add_geom(name="key_tip", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="key_roof",
+                         pos=[key_inner, 0, key_top], rgba=steel), massless=True)
+    for body, site in (("seat", "seat_site"), ("key", "key_site")):
+        for kind, suffix in ((mujoco.mjtSensor.mjSENS_FORCE, "force"), (mujoco.mjtSensor.mjSENS_TORQUE, "torque")):
+            spec.add_sensor(name=f"{body}_{suffix}", type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname=site)
+
+
+def _add_gear(spec: mujoco.MjSpec, c: GearAssemblyConfig, collide) -> None:
+    """The gear: a free body whose bore is a ring of boxes, its keyway along +x, and its look."""
+    brass = [0.78, 0.62, 0.25, 1]
+    # Gear: a free body; bore = ring of boxes, keyway along the gear's +x.
+    gear = spec.worldbody.add_body(name="gear")
+    gear.add_freejoint(name="gear_free")
+    gear.explicitinertial = True
+    gear.mass = c.gear_mass_kg
+    gear.inertia = [c.gear_mass_kg * (3 * c.gear_radius_m ** 2 + c.gear_thickness_m ** 2) / 12] * 2 + \
+        [c.gear_mass_kg * c.gear_radius_m ** 2 / 2]
+    bore = c.shaft_radius_m + c.clearance_m / 2
+    wall = 0.006
+    half_t = c.gear_thickness_m / 2
+    slot = (c.key_width_m + c.clearance_m) / 2
+    n_ring = 24
+    for k in range(n_ring):
+        angle = 2 * np.pi * k / n_ring
+        if abs(np.angle(np.exp(1j * angle))) < np.deg2rad(20):
+            continue  # the keyway
+        r = bore + wall / 2
+        collide(gear.add_geom(name=f"gear_ring_{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                              pos=[r * np.cos(angle), r * np.sin(angle), 0], size=[wall / 2, 0.00155, half_t],
+                              quat=yaw_quaternion(angle), rgba=brass), hidden=True)
+    keyway_floor = c.shaft_radius_m + c.key_protrusion_m + c.clearance_m
+    outer = bore + wall
+    for sign in (-1, 1):
+        collide(gear.add_geom(name=f"gear_keyway_wall_{'lr'[sign > 0]}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                              pos=[(bore * 0.96 + outer) / 2, sign * (slot + 0.0015), 0],
+                              size=[(outer - bore * 0.96) / 2, 0.0015, half_t], rgba=brass), hidden=True)
+    collide(gear.add_geom(name="gear_keyway_floor", type=mujoco.mjtGeom.mjGEOM_BOX,
+                          pos=[(keyway_floor + outer) / 2, 0, 0], size=[(outer - keyway_floor) / 2, slot, half_t],
+                          rgba=brass), hidden=True)
+    # What the cameras see: one mesh, a toothed ring with the keyed bore (no collision).
+    _gear_mesh(spec, "gear_visual", bore, c.gear_radius_m, half_t, slot, keyway_floor)
+    visual = gear.add_geom(name="gear_visual", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="gear_visual", rgba=brass)
+    visual.contype = visual.conaffinity = 0
+    visual.group = 1
+    # Grasp: the fingertips hold the gear's rim; a weld stands in for their friction (its
+    # relative pose, the gear's yaw in the hand, is set per episode in reset()).
+    add_grasp_weld(spec, "gear")

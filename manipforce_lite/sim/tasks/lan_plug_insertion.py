@@ -57,7 +57,7 @@ import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 from . import register_task
-from .common import (DOWN, Z, LowPass, TaskBase, UntilItGives, add_grasp_weld, set_contact, set_weld_pose,
+from .common import (DOWN, HARD_SOLIMP, Z, LowPass, TaskBase, UntilItGives, add_grasp_weld, set_contact, set_weld_pose,
                      stroke_script, turned, yaw_quaternion)
 
 __all__ = ["LanPlugConfig", "LanPlugEpisode", "LanPlugInsertion", "LanPlugExpert", "LanPlugBlindScript"]
@@ -165,7 +165,7 @@ class LanPlugInsertion(TaskBase):
     # --- scene ---
     def build(self, spec: mujoco.MjSpec) -> None:
         c = self.config
-        solref, solimp = c.contact_solref, [0.95, 0.99, 0.0005, 0.5, 2.0]
+        solref, solimp = c.contact_solref, HARD_SOLIMP
         grey, dark, clear, blue = [0.75, 0.76, 0.78, 1], [0.3, 0.3, 0.32, 1], [0.85, 0.86, 0.8, 1], [0.2, 0.4, 0.75, 1]
         # The jack: a mocap body at the fixture's top, so each episode can move it without
         # recompiling; it stands on a riser that reaches into the table at every height.
