@@ -75,7 +75,6 @@ def _export(store: Path, work: Path) -> list[Path]:
 
 # --- inside LeRobot's environment ---
 def probe(exports: list[Path], steps: int) -> int:
-    import numpy as np
     from lerobot.configs.default import DatasetConfig
     from lerobot.configs.train import TrainPipelineConfig
     from lerobot.datasets.dataset_tools import delete_episodes, merge_datasets, split_dataset

@@ -58,32 +58,25 @@ from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-import pandas as pd
 import torch
 
-from .cells import KINDS, Cell, method_name
+from .cells import KINDS, Cell
 from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS, RETIRED_SEEDS
-from .files import write_bytes_atomic
+from .costs import CostModel
 from .gravity import ToolParams
-from .hardware import FT_NATIVE_RATE_HZ
 from .protocol import Protocol, ProtocolError, spec_dict
 from .provenance import git_state, machine, provenance
-from .records import CellRecords, marker_name, read_marker
+from .records import CellRecords, marker_name
 from .recording import RecordingStore
-from .report import check_pooling, grid_tables, markdown_tables
+from .report import grid_tables, grid_trials, write_grid_tables
 from .results import verify_results
 from .sim.collect import TargetNoise
 from .sim.rollout import executor_options
 from .sim.tasks import TASKS
 from .train import TrainSpec, resolve_device
-from .variants import VARIANTS, model_overrides
+from .variants import RATE_VARIANTS_HZ, VARIANTS, model_overrides
 
 __all__ = ["BlindSearchSizes", "GridSpec", "Cell", "Grid", "RATE_VARIANTS_HZ"]
-
-# Fig. 8's variants and their F/T rates (those of VARIANTS that set one); FMT is the native-rate point.
-RATE_VARIANTS_HZ: dict[str, float] = {**{name: switches["ft_rate_hz"] for name, switches in VARIANTS.items()
-                                         if "ft_rate_hz" in switches}, "fmt": FT_NATIVE_RATE_HZ}
-
 
 @dataclass(frozen=True)
 class BlindSearchSizes:
@@ -323,40 +316,31 @@ class GridSpec:
         return list(range(self.report_start, self.report_start + self.n_trials))
 
 
-def _rate_keys(cell: Cell, unit: str) -> list[str]:
-    """The rates a cell's work is measured under, most specific first (the kind's own, ``unit``, aside)."""
-    group = KINDS[cell.kind].rate_group(cell)
-    if group is None:
-        return [f"{unit}/{cell.task}"]
-    return [f"{unit}/{cell.task}/{group}", f"{unit}/{group}"]
-
-
-def _rates(markers) -> dict[str, float]:
-    """Mean seconds per unit of work under every key of :func:`_rate_keys` (and the plain unit) of
-    the markers that recorded their work (each marker carries its ``cell``; None: not run)."""
-    measured: dict[str, list[float]] = {}
-    for marker in markers:
-        if marker is not None and marker.get("work", {}).get("units"):
-            rate, unit = marker["seconds"] / marker["work"]["units"], marker["work"]["unit"]
-            for key in (unit, *_rate_keys(marker["cell"], unit)):
-                measured.setdefault(key, []).append(rate)
-    return {key: sum(rates) / len(rates) for key, rates in measured.items()}
+def _with_needs(names: set[str], by_name: dict[str, Cell], keep: Callable[[str], bool]) -> set[str]:
+    """The cells of ``names`` that ``keep`` accepts, and what they need, transitively, as far as
+    ``keep`` accepts it."""
+    out: set[str] = set()
+    stack = list(names)
+    while stack:
+        name = stack.pop()
+        if name in out or not keep(name):
+            continue
+        out.add(name)
+        stack.extend(by_name[name].needs)
+    return out
 
 
 class Grid:
     """The cells of ``spec`` under ``root`` (one folder per task), their state and their run.
 
-    ``results_dir``: where each finished cell's summary goes (see the module's docstring), and
-    where cells count as done from when their outputs are not under ``root``; ``about``: what
-    the manifest there says of the run besides its commit and machine (e.g. the profile and
-    the command); ``protocol``: the protocol file report trials run under
-    (:mod:`manipforce_lite.protocol`; default: ``results_dir/protocol.json``); ``device``: where
-    the trainings and the policies' trials run (:func:`~manipforce_lite.train.resolve_device`;
-    not a setting of the cells: a marker records it, beside the machine, where it is not the CPU).
-    ``prior``: the results folder of an earlier grid (e.g. ``data/results/retired/full_900000``),
-    or several, most relevant first, whose cells' recorded run times estimate this grid's until
-    it has its own, a rate the first lacks coming from the next (:meth:`seconds_per_unit`). What each kind of cell does is its :mod:`~manipforce_lite.cells`
-    class; the markers and summaries are kept by ``records`` (:mod:`~manipforce_lite.records`).
+    ``results_dir``: where each finished cell's summary goes, and where a cell counts as done
+    from when its outputs are not under ``root``; ``about``: what its manifest says of the run
+    besides commit and machine (the profile, the command); ``protocol``: the protocol file report
+    trials run under (default ``results_dir/protocol.json``); ``device``: where trainings and the
+    policies' trials run (not a cell setting: a marker records it); ``prior``: earlier grids'
+    results folders, most relevant first, whose recorded run times estimate this grid's until it
+    has its own (:mod:`~manipforce_lite.costs`). What each kind of cell does is its class in
+    :mod:`~manipforce_lite.cells`; markers and summaries are kept by ``records``.
 
     >>> grid = Grid(spec, "runs/grid/quick", results_dir="data/results/quick")  # doctest: +SKIP
     >>> grid.run(budget_s=2.5 * 3600)                                             # doctest: +SKIP
@@ -488,25 +472,14 @@ class Grid:
             unknown = set(only) - set(by_name)
             if unknown:
                 raise ValueError(f"no cells called {sorted(unknown)} in this grid (its cells: Grid.cells())")
-        wanted = {c.name for c in cells if only is None or (only in c.name if isinstance(only, str) else c.name in only)}
-        stack = list(wanted)
-        while stack:
-            for need in by_name[stack.pop()].needs:
-                if need not in wanted:
-                    wanted.add(need)
-                    stack.append(need)
+        asked = {c.name for c in cells if only is None or (only in c.name if isinstance(only, str) else c.name in only)}
+        wanted = _with_needs(asked, by_name, lambda name: True)
         fresh: set[str] = set()
-        for cell in cells:
+        for cell in cells:  # in plan order, so a cell sees whether what it needs is fresh
             if cell.name in wanted and (not self.is_done(cell) or fresh.intersection(cell.needs)):
                 fresh.add(cell.name)
-        rebuild: set[str] = set()
-        stack = [need for name in fresh for need in by_name[name].needs]
-        while stack:
-            name = stack.pop()
-            if name in fresh or name in rebuild or self.is_local(by_name[name]):
-                continue
-            rebuild.add(name)
-            stack.extend(by_name[name].needs)
+        needed = {need for name in fresh for need in by_name[name].needs} - fresh
+        rebuild = _with_needs(needed, by_name, lambda name: name not in fresh and not self.is_local(by_name[name]))
         return [(c, c.name in fresh) for c in cells if c.name in fresh or c.name in rebuild]
 
     def pending(self, only: str | Collection[str] | None = None) -> list[Cell]:
@@ -617,45 +590,14 @@ class Grid:
                   "report_seeds": [report[0], report[-1]], "blind_search_seeds": [blind[0], blind[-1]]}
         self.records.write_manifest([c.name for c in self.cells()], header, spec_dict(self.spec))
 
-    # --- cost ---
+    # --- cost (manipforce_lite.costs) ---
     def seconds_per_unit(self) -> dict[str, float]:
-        """Seconds per unit of work (a demonstration, a trial, a training window) of the finished
-        cells: per kind of work (``head_window``), per variant of a head or method of a trial
-        (``head_window/fmt``, ``trial/policy``: an RGB-only head costs a fraction of FMT's) and
-        per task as well (``head_window/open_lid/fmt``: a long F/T window costs more). The same
-        of the ``prior`` grids' markers, under ``prior/``; a kind that has run nowhere takes its
-        constant measured on the quick gear grid (``CellKind.prior_s``)."""
-        measured = _rates({**marker, "cell": cell} if (marker := self.marker(cell.name)) else None
-                          for cell in self.cells())
-        prior: dict[str, float] = {}
-        for folder in self.priors:  # the first prior that measured a rate gives it
-            for key, rate in _rates(self._prior_markers(folder)).items():
-                prior.setdefault(f"prior/{key}", rate)
-        constants = {kind.unit: prior.get(f"prior/{kind.unit}", kind.prior_s) for kind in KINDS.values()}
-        return {**constants, **prior, **measured}
-
-    @staticmethod
-    def _prior_markers(folder: Path):
-        """An earlier grid's markers (under ``folder``), each with the cell it is of."""
-        for path in sorted(folder.glob("*/done/*.json")):
-            task, kind_method = path.parent.parent.name, path.stem
-            kind, _, method = kind_method.partition("_")
-            marker = read_marker(path, f"{task}/{kind}/{method}")
-            variant = method.rsplit("_seed", 1)[0] if kind == "train" else ""
-            yield {**marker, "cell": Cell(kind, task, method, variant)}
+        """:meth:`~manipforce_lite.costs.CostModel.seconds_per_unit` of this grid's cells."""
+        return CostModel(self).seconds_per_unit()
 
     def estimate_s(self, cell: Cell, rates: dict[str, float] | None = None) -> float:
-        """A cell's expected run time (s): its work times :meth:`seconds_per_unit`, the most specific
-        rate there is: per task and variant, then per variant or method, then per kind of work,
-        at each level this grid's before the prior's)."""
-        kind = KINDS[cell.kind]
-        units, unit = kind.work(self.spec, cell), kind.unit
-        rates = rates or self.seconds_per_unit()
-        for key in _rate_keys(cell, unit):
-            for found in (key, f"prior/{key}"):
-                if found in rates:
-                    return units * rates[found]
-        return units * rates[unit]
+        """:meth:`~manipforce_lite.costs.CostModel.estimate_s`: a cell's expected run time (s)."""
+        return CostModel(self).estimate_s(cell, rates)
 
     # --- what the cells share ---
     def executor(self, task: str):
@@ -669,46 +611,16 @@ class Grid:
         F/T is compensated with."""
         return ToolParams.from_dict(self.store(task).meta(0)["tool"])
 
-    # --- results ---
+    # --- results (manipforce_lite.report) ---
     def trials(self, task: str, method: str):
-        """The trials table of a finished trials cell, from the summary or else ``root``; None if it
-        has not run on this grid's report seeds (a table of another size is not this grid's)."""
-        name = Path(task) / "trials" / f"{method}.csv"
-        for folder in (self.results_dir, self.root):
-            if folder is not None and (folder / name).exists():
-                table = pd.read_csv(folder / name)
-                return table if list(table["seed"]) == self.spec.report_seeds() else None
-        return None
-
-    def seed_trials(self, task: str, variant: str, n_seeds: int | None = None) -> dict:
-        """{training seed (None for the untrained): trials table} of ``variant`` that have run
-        (of its first ``n_seeds`` training seeds, with that)."""
-        if variant in ("expert", "blind"):
-            trials = self.trials(task, variant)
-            return {} if trials is None else {None: trials}
-        found = {seed: self.trials(task, method_name(variant, seed))
-                 for seed in self.spec.training_seeds(variant)[:n_seeds]}
-        return {seed: t for seed, t in found.items() if t is not None}
+        """:func:`~manipforce_lite.report.grid_trials`: a finished trials cell's table, or None."""
+        return grid_trials(self, task, method)
 
     def tables(self) -> dict:
         """Table I, Fig. 7 and Fig. 8 from the trials that have run (:func:`manipforce_lite.report.grid_tables`)."""
         return grid_tables(self)
 
-    def check_pooling(self) -> None:
-        """ValueError unless the finished trials of each task may be pooled (:func:`manipforce_lite.report.check_pooling`)."""
-        check_pooling(self)
-
     def write_tables(self, out_dir: str | Path | None = None, tables: dict | None = None) -> dict[str, Path]:
-        """The three tables (``tables``, default :meth:`tables`) as CSVs (``table_i.csv``,
-        ``fig_7.csv``, ``fig_8.csv``) and as markdown with the paper's numbers beside them
-        (``tables.md``, :func:`manipforce_lite.report.markdown_tables`) in ``out_dir`` (default:
-        ``results_dir``, else the grid's root); their paths, by table name and ``markdown``."""
-        out = Path(out_dir) if out_dir is not None else (self.results_dir or self.root)
-        tables = tables if tables is not None else self.tables()
-        paths = {}
-        for name, table in tables.items():
-            paths[name] = write_bytes_atomic(out / f"{name}.csv", table.to_csv(index=False).encode())
-        protocol = self.protocol()
-        paths["markdown"] = write_bytes_atomic(out / "tables.md", markdown_tables(
-            tables, protocol.min_effect if protocol is not None else 0.2).encode())
-        return paths
+        """:func:`~manipforce_lite.report.write_grid_tables`: the tables as CSVs and markdown in
+        ``out_dir`` (default: ``results_dir``, else the grid's root); their paths."""
+        return write_grid_tables(self, out_dir, tables)

@@ -14,10 +14,42 @@ row per task, each variant with its p-value against FMT.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
+import numpy as np
+import pandas as pd
+
+from .cells import method_name
+from .evaluate import detectable_effect, mcnemar_power, paired_successes, stratified_mcnemar, summarize
+from .files import write_bytes_atomic
 from .paper import FIG_8_GEAR_SUCCESS_BY_RATE_HZ, TABLE_I
+from .variants import RATE_VARIANTS_HZ
 
-__all__ = ["grid_tables", "check_pooling", "markdown_tables", "format_p", "reading_notes"]
+__all__ = ["grid_trials", "seed_trials", "grid_tables", "check_pooling", "markdown_tables", "write_grid_tables",
+           "format_p", "reading_notes"]
+
+
+def grid_trials(grid, task: str, method: str) -> pd.DataFrame | None:
+    """The trials table of one of ``grid``'s finished trials cells, from its summary or else its
+    root; None if it has not run on the grid's report seeds (a table of another size is not the
+    grid's)."""
+    name = Path(task) / "trials" / f"{method}.csv"
+    for folder in (grid.results_dir, grid.root):
+        if folder is not None and (folder / name).exists():
+            table = pd.read_csv(folder / name)
+            return table if list(table["seed"]) == grid.spec.report_seeds() else None
+    return None
+
+
+def seed_trials(grid, task: str, variant: str, n_seeds: int | None = None) -> dict:
+    """{training seed (None for the untrained): trials table} of ``variant`` that have run (of its
+    first ``n_seeds`` training seeds, with that)."""
+    if variant in ("expert", "blind"):
+        trials = grid_trials(grid, task, variant)
+        return {} if trials is None else {None: trials}
+    found = {seed: grid_trials(grid, task, method_name(variant, seed))
+             for seed in grid.spec.training_seeds(variant)[:n_seeds]}
+    return {seed: t for seed, t in found.items() if t is not None}
 
 
 def grid_tables(grid) -> dict:
@@ -34,10 +66,6 @@ def grid_tables(grid) -> dict:
     ``detectable_effect`` (the difference it detects with the protocol's power);
     ``events_observed``: the fraction of the trials with a decisive event in which the event
     fell inside an F/T window the policy was shown (None for a method without one)."""
-    import pandas as pd
-
-    from .grid import RATE_VARIANTS_HZ
-
     grid.verify()
     check_pooling(grid)
     rows = {"table_i": [], "fig_7": [], "fig_8": []}
@@ -62,11 +90,7 @@ def grid_tables(grid) -> dict:
 def _row(grid, task: str, variant: str, n_seeds: int | None = None) -> dict | None:
     """One table row (see :func:`grid_tables`), None if none of ``variant``'s trials has run;
     ``n_seeds``: of the first training seeds only."""
-    import pandas as pd
-
-    from .evaluate import detectable_effect, mcnemar_power, paired_successes, stratified_mcnemar, summarize
-
-    seeds = grid.seed_trials(task, variant, n_seeds)
+    seeds = seed_trials(grid, task, variant, n_seeds)
     if not seeds:
         return None
     s = summarize(pd.concat(list(seeds.values()), ignore_index=True))
@@ -77,7 +101,7 @@ def _row(grid, task: str, variant: str, n_seeds: int | None = None) -> dict | No
            "lenient_rate": s["lenient_rate"], "mcnemar_p_vs_fmt": None, "pairs": None, "difference_vs_fmt": None,
            "difference_low": None, "difference_high": None, "power_at_min_effect": None, "detectable_effect": None,
            "damage": ", ".join(f"{k}: {n}" for k, n in s["damage"].items()), "events_observed": s["events_observed"]}
-    fmt = grid.seed_trials(task, "fmt")
+    fmt = seed_trials(grid, task, "fmt")
     if variant == "fmt" or not fmt:
         return row
     strata = [(fmt[k], seeds[None if None in seeds else k]) for k in fmt if None in seeds or k in seeds]
@@ -104,7 +128,7 @@ def check_pooling(grid) -> None:
     for task in grid.spec.tasks:
         seen: dict[str, dict[str, list[str]]] = {}
         for cell in grid.cells():
-            if cell.task != task or cell.kind != "trials" or grid.trials(task, cell.method) is None:
+            if cell.task != task or cell.kind != "trials" or grid_trials(grid, task, cell.method) is None:
                 continue
             untrained = cell.method in ("expert", "blind")
             for name in [cell.name] + ([] if untrained else [f"{task}/train/{cell.method}"]):
@@ -249,8 +273,6 @@ _LABELS = {"expert": "expert", "blind": "blind script", "rgb_only": "RGB-only", 
 
 def _median(values) -> str:
     """The median of the values there are, two decimals; 'none' without any."""
-    import numpy as np
-
     values = [float(v) for v in values if not _missing(v)]
     return f"{np.median(values):.2f}" if values else "none"
 
@@ -262,16 +284,12 @@ def reading_notes(grid) -> str:
     successes per training seed, what broke (pooled counts), the median time it let go and its
     median mean contact force (pooled over its seeds), and for FMT the share of trials whose
     decisive event fell inside an observed F/T window. Markdown, one list per task."""
-    import pandas as pd
-
-    from .evaluate import summarize
-
     lines = []
     for task in grid.spec.tasks:
         lines.append(f"**{task}**\n")
         fmt_seeds = None
         for variant, label in _LABELS.items():
-            seeds = grid.seed_trials(task, variant)
+            seeds = seed_trials(grid, task, variant)
             if not seeds:
                 continue
             trials = pd.concat(list(seeds.values()), ignore_index=True)
@@ -296,3 +314,19 @@ def reading_notes(grid) -> str:
                          f"{grid.spec.n_trials} (a fresh run on another CPU is judged against it)")
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def write_grid_tables(grid, out_dir: str | Path | None = None, tables: dict | None = None) -> dict[str, Path]:
+    """``grid``'s three tables (``tables``, default :func:`grid_tables`) as CSVs (``table_i.csv``,
+    ``fig_7.csv``, ``fig_8.csv``) and as markdown with the paper's numbers beside them
+    (``tables.md``, :func:`markdown_tables`) in ``out_dir`` (default: the grid's ``results_dir``,
+    else its root); their paths, by table name and ``markdown``."""
+    out = Path(out_dir) if out_dir is not None else (grid.results_dir or grid.root)
+    tables = tables if tables is not None else grid_tables(grid)
+    paths = {}
+    for name, table in tables.items():
+        paths[name] = write_bytes_atomic(out / f"{name}.csv", table.to_csv(index=False).encode())
+    protocol = grid.protocol()
+    paths["markdown"] = write_bytes_atomic(out / "tables.md", markdown_tables(
+        tables, protocol.min_effect if protocol is not None else 0.2).encode())
+    return paths

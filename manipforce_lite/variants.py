@@ -9,13 +9,14 @@ from pathlib import Path
 
 import torch
 
+from .hardware import FT_NATIVE_RATE_HZ
 from .model import FeatureWindowDataset, FMTConfig, FMTPolicy, copy_image_encoder, load_policy
 from .recording import RecordingStore
 from .train import TrainSpec, checkpoint_key, resolve_device, run_key, train
 from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
 
-__all__ = ["VARIANTS", "ACTION_SOURCES", "TABLE_I_VARIANTS", "variant_config", "load_episodes", "image_size_overrides",
-           "model_overrides", "train_variant"]
+__all__ = ["VARIANTS", "RATE_VARIANTS_HZ", "ACTION_SOURCES", "TABLE_I_VARIANTS", "variant_config", "load_episodes",
+           "image_size_overrides", "model_overrides", "train_variant"]
 
 # Switches on FMTConfig: Table I (fmt, rgb_only, and the rgb_proprio check), Fig. 7 (the ablations),
 # Fig. 8 (the F/T rates).
@@ -29,6 +30,10 @@ VARIANTS: dict[str, dict] = {
     "ft_60hz": {"ft_rate_hz": 60.0},
     "ft_120hz": {"ft_rate_hz": 120.0},
 }
+
+# Fig. 8's variants and their F/T rates (those of VARIANTS that set one); FMT is the native-rate point.
+RATE_VARIANTS_HZ: dict[str, float] = {**{name: switches["ft_rate_hz"] for name, switches in VARIANTS.items()
+                                         if "ft_rate_hz" in switches}, "fmt": FT_NATIVE_RATE_HZ}
 
 # Which stream of a training episode becomes the action: the paper's deltas of the tracked TCP,
 # or the deltas of the target the demonstrator commanded (recorded only in simulation).

@@ -113,7 +113,7 @@ def test_the_export_carries_what_lerobot_normalizes_splits_and_seeks_by(tmp_path
 def test_odd_image_sizes_are_refused_before_anything_is_written(tmp_path):
     store = _training_store(tmp_path / "train.zarr", n_episodes=1, px=33)
     with pytest.raises(ValueError, match="H.264 .* needs even sizes"):
-        export_lerobot(RecordingStore.open(tmp_path / "train.zarr"), tmp_path / "lerobot")
+        export_lerobot(store, tmp_path / "lerobot")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["train.zarr"]
 
 

@@ -252,8 +252,8 @@ class BoxFlipping(TaskBase):
         needed = mass * _G * d_com / (c.pads_friction * height - pads_back)
         crush = needed * rng.uniform(*c.crush_ratio_range) + c.crush_offset_n
         gap = rng.uniform(*c.start_gap_range_m)
-        self.params = p = BoxFlippingEpisode(box_xy, box_yaw, device_yaw, pads_back, pads_side, gap, mass, com, needed,
-                                             crush, float(np.arctan2(d_com, height / 2)))
+        self.params = BoxFlippingEpisode(box_xy, box_yaw, device_yaw, pads_back, pads_side, gap, mass, com, needed,
+                                         crush, float(np.arctan2(d_com, height / 2)))
         mujoco.mj_resetData(m, d)
         m.body_mass[self._box] = mass
         m.body_ipos[self._box] = [com, 0.0, 0.0]

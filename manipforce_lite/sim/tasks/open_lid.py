@@ -238,8 +238,8 @@ class OpenLid(TaskBase):
         friction = rng.uniform(*c.hinge_friction_range_n_m)
         depth = c.box_size_m[0]
         pop_pull = (release * depth + friction + c.lid_mass_kg * _G * depth / 2) / c.lever_m  # moments at the ring
-        self.params = p = OpenLidEpisode(box_xy, box_yaw, fixture_z, slack, release, friction, pop_pull,
-                                         pop_pull + rng.uniform(*c.tear_margin_range_n), device_yaw)
+        self.params = OpenLidEpisode(box_xy, box_yaw, fixture_z, slack, release, friction, pop_pull,
+                                      pop_pull + rng.uniform(*c.tear_margin_range_n), device_yaw)
         mujoco.mj_resetData(m, d)
         m.jnt_range[self._slide] = [0.0, slack]
         m.dof_frictionloss[self._hinge_dof] = friction
