@@ -29,7 +29,7 @@ from .variants import train_variant
 if TYPE_CHECKING:
     from .grid import Grid, GridSpec
 
-__all__ = ["Cell", "CellKind", "Demos", "Blind", "Encoder", "Train", "Trials", "KINDS", "method_name"]
+__all__ = ["Cell", "CellKind", "Demos", "Blind", "Encoder", "Train", "Trials", "KINDS", "method_name", "plan_cells"]
 
 
 @dataclass(frozen=True)
@@ -58,6 +58,17 @@ def _executor_setting(spec: GridSpec, task: str) -> dict:
     # A lever added to the spec enters only where it is set, so cells run before it existed stay done.
     name = spec.executor_of(task)
     return {"executor": name} if name != "replan_8" else {}
+
+
+def plan_cells(spec: GridSpec) -> list[Cell]:
+    """Every cell of ``spec``, each after the cells it needs (task by task, kind by kind: :data:`KINDS`)."""
+    cells = []
+    for task in spec.tasks:
+        planned: dict[str, list[Cell]] = {}
+        for name, kind in KINDS.items():
+            planned[name] = kind.cells(spec, task, planned)
+            cells += planned[name]
+    return cells
 
 
 class CellKind:
@@ -167,7 +178,7 @@ class Blind(CellKind):
         best, table = search_blind_scripts(cell.task, DEVELOPMENT_SEEDS.seeds(b.n_seeds, offset=1000),
                                            grid.tool(cell.task), n_points=b.n_points, first_seeds=b.first_seeds,
                                            keep=b.keep, max_duration_s=grid.spec.max_duration_s, seed=grid.spec.seed,
-                                           executor=grid.executor(cell.task), workers=2, prefixes=b.prefixes)
+                                           executor=grid.spec.rollout_spec(cell.task), workers=2, prefixes=b.prefixes)
         folder = grid.task_dir(cell.task)
         write_bytes_atomic(folder / "blind_search.csv", table.to_csv(index=False).encode())
         write_json_atomic(folder / "blind.json", dataclasses.asdict(best))
@@ -311,7 +322,7 @@ class Trials(CellKind):
         return not self.untrained(cell)
 
     def run(self, grid, cell):
-        s, seeds, spec = grid.spec, grid.spec.report_seeds(), grid.executor(cell.task)
+        s, seeds, spec = grid.spec, grid.spec.report_seeds(), grid.spec.rollout_spec(cell.task)
         if cell.method == "expert":
             trials = evaluate_expert(cell.task, seeds, progress=grid.progress)
         elif cell.method == "blind":

@@ -56,7 +56,7 @@ class CellResources:
         """Ray's ``options`` for ``cell``: ``num_cpus``, and ``num_gpus`` where it runs on a GPU."""
         # A kind without a field here asks for its class's CPUs (CellKind.cpus).
         options = {"num_cpus": getattr(self, cell.kind, KINDS[cell.kind].cpus)}
-        if on_gpu and Grid.uses_device(cell):
+        if on_gpu and KINDS[cell.kind].uses_device(cell):
             options["num_gpus"] = self.gpus_per_trials if cell.kind == "trials" else self.gpus_per_training
         return options
 

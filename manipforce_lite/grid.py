@@ -60,7 +60,7 @@ from pathlib import Path
 
 import torch
 
-from .cells import KINDS, Cell
+from .cells import KINDS, Cell, plan_cells
 from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS, RETIRED_SEEDS
 from .costs import CostModel
 from .gravity import ToolParams
@@ -240,6 +240,11 @@ class GridSpec:
         """The executor's name that ``task``'s trials run under (``task_executors``, else ``executor``)."""
         return dict(self.task_executors).get(task, self.executor)
 
+    def rollout_spec(self, task: str):
+        """The RolloutSpec every trial of ``task`` runs under (its executor, ``max_duration_s``)."""
+        name = self.executor_of(task)
+        return executor_options(task, self.max_duration_s, [name])[name]
+
     @property
     def retired(self) -> bool:
         """Whether the report seeds are retired ones (an archive's)."""
@@ -316,6 +321,15 @@ class GridSpec:
         return list(range(self.report_start, self.report_start + self.n_trials))
 
 
+def _manifest_header(spec: GridSpec, about: dict) -> dict:
+    """What a results folder's manifest says of the run: ``about``, this checkout's commit, the
+    machine, and the report and blind-search seeds' ranges."""
+    report, blind = spec.report_seeds(), DEVELOPMENT_SEEDS.seeds(spec.blind.n_seeds, offset=1000)
+    here = git_state()
+    return {**about, "commit": here["commit"], "dirty": here["dirty"], "machine": machine(),
+            "report_seeds": [report[0], report[-1]], "blind_search_seeds": [blind[0], blind[-1]]}
+
+
 def _with_needs(names: set[str], by_name: dict[str, Cell], keep: Callable[[str], bool]) -> set[str]:
     """The cells of ``names`` that ``keep`` accepts, and what they need, transitively, as far as
     ``keep`` accepts it."""
@@ -339,8 +353,7 @@ class Grid:
     trials run under (default ``results_dir/protocol.json``); ``device``: where trainings and the
     policies' trials run (not a cell setting: a marker records it); ``prior``: earlier grids'
     results folders, most relevant first, whose recorded run times estimate this grid's until it
-    has its own (:mod:`~manipforce_lite.costs`). What each kind of cell does is its class in
-    :mod:`~manipforce_lite.cells`; markers and summaries are kept by ``records``.
+    has its own (:mod:`~manipforce_lite.costs`). Cell kinds: :mod:`~manipforce_lite.cells`.
 
     >>> grid = Grid(spec, "runs/grid/quick", results_dir="data/results/quick")  # doctest: +SKIP
     >>> grid.run(budget_s=2.5 * 3600)                                             # doctest: +SKIP
@@ -351,8 +364,8 @@ class Grid:
                  about: dict | None = None, protocol: str | Path | None = None, device: str = "cpu",
                  prior: str | Path | Sequence[str | Path] | None = None):
         self.spec, self.root, self.device = spec, Path(root), device
-        self.priors = () if prior is None else (Path(prior),) if isinstance(prior, (str, Path)) else \
-            tuple(Path(p) for p in prior)
+        priors = [] if prior is None else [prior] if isinstance(prior, (str, Path)) else prior
+        self.priors = tuple(Path(p) for p in priors)
         self.results_dir = Path(results_dir) if results_dir is not None else None
         self.protocol_path = Path(protocol) if protocol is not None else \
             self.results_dir / "protocol.json" if self.results_dir is not None else None
@@ -366,14 +379,8 @@ class Grid:
 
     # --- the plan ---
     def cells(self) -> list[Cell]:
-        """Every cell, each after the cells it needs (task by task, kind by kind: :data:`~manipforce_lite.cells.KINDS`)."""
-        cells = []
-        for task in self.spec.tasks:
-            planned: dict[str, list[Cell]] = {}
-            for name, kind in KINDS.items():
-                planned[name] = kind.cells(self.spec, task, planned)
-                cells += planned[name]
-        return cells
+        """Every cell, each after the cells it needs (:func:`~manipforce_lite.cells.plan_cells`)."""
+        return plan_cells(self.spec)
 
     def task_dir(self, task: str) -> Path:
         return self.root / task
@@ -391,17 +398,13 @@ class Grid:
 
     def settings(self, cell: Cell) -> dict:
         """What a cell's result depends on: its own settings (its kind's) and the stamps of the cells it needs."""
-        stamps = {}
-        for name in cell.needs:
-            marker = self.marker(name)
-            stamps[name] = marker["stamp"] if marker else None
+        stamps = {name: marker["stamp"] if (marker := self.marker(name)) else None for name in cell.needs}
         # As the marker holds them (JSON: tuples become lists), so the two compare equal.
         return json.loads(json.dumps({"cell": cell.name, **KINDS[cell.kind].settings(self, cell), "needs": stamps}))
 
     def marker(self, name: str) -> dict | None:
-        """The marker of the cell called ``name`` that counts (its settings, run time in
-        ``seconds``, ``result`` line and stamp): the summary's where there is one (what was
-        measured), else the one under ``root``; None if the cell has not run."""
+        """The marker that counts of the cell called ``name``: the summary's (what was measured),
+        else the one under ``root``; None if the cell has not run."""
         return self.records.marker(name)
 
     def is_done(self, cell: Cell) -> bool:
@@ -410,7 +413,7 @@ class Grid:
         return marker is not None and marker["settings"] == self.settings(cell)
 
     def is_local(self, cell: Cell) -> bool:
-        """Whether the cell's outputs, with its current settings, are under ``root`` (what a cell that needs it reads)."""
+        """Whether the cell's outputs, with its current settings, are under ``root`` (what a cell needing it reads)."""
         local, summary = self.records.local(cell.name), self.records.summary(cell.name)
         return local is not None and local["settings"] == self.settings(cell) and \
             (summary is None or summary["stamp"] == local["stamp"])
@@ -423,20 +426,16 @@ class Grid:
     # --- pre-registration and tamper evidence ---
     def protocol(self):
         """The grid's :class:`~manipforce_lite.protocol.Protocol`, or None without a protocol file."""
-        return Protocol.load(self.protocol_path) if self.protocol_path is not None and self.protocol_path.exists() \
-            else None
+        path = self.protocol_path
+        return Protocol.load(path) if path is not None and path.exists() else None
 
     def check_protocol(self) -> None:
-        """ProtocolError unless report trials may run: a protocol file for this spec (naming the
-        fields that differ), registered before the fact unless the report seeds are retired."""
+        """ProtocolError unless report trials may run: a protocol file that matches the spec
+        (:meth:`~manipforce_lite.protocol.Protocol.check`)."""
         if self.protocol_path is None:
             raise ProtocolError("report trials run only under a committed protocol: give the grid a results_dir "
                                 "holding protocol.json, or protocol=<file>")
-        protocol = Protocol.load(self.protocol_path)
-        protocol.check(self.spec, self.protocol_path)
-        if self.spec.retired and protocol.registered != "after the fact":
-            raise ProtocolError(f"{self.protocol_path}: report seeds {self.spec.report_start}.. are retired "
-                                f"({RETIRED_SEEDS}); only an archive registered 'after the fact' may run on them")
+        Protocol.load(self.protocol_path).check(self.spec, self.protocol_path)
 
     def verify(self) -> None:
         """:func:`~manipforce_lite.results.verify_results` on ``results_dir`` (nothing without one):
@@ -445,9 +444,8 @@ class Grid:
             verify_results(self.results_dir, {marker_name(c.name): c.name for c in self.cells()}, spec_dict(self.spec))
 
     def forget(self, names: Collection[str]) -> None:
-        """Drop the cells called ``names`` (their markers, under ``root`` and in ``results_dir``,
-        and their summary files there) and rewrite the manifest, so they run again; the way to
-        redo a cell in a results folder without it reading as tampered with."""
+        """Drop the cells called ``names`` (markers and summaries) and rewrite the manifest, so they
+        run again: how a cell in a results folder is redone without reading as tampered with."""
         by_name = {c.name: c for c in self.cells()}
         unknown = set(names) - set(by_name)
         if unknown:
@@ -460,12 +458,10 @@ class Grid:
 
     # --- running ---
     def plan(self, only: str | Collection[str] | None = None) -> list[tuple[Cell, bool]]:
-        """(cell, fresh) for each cell a :meth:`run` would run, in plan order. Fresh cells are
-        those asked for (``only``: the cells whose name contains it, or those it names, a
-        collection of names; all without it) or that they need, transitively, and are not
-        done, and those downstream of a fresh cell (its new result changes their inputs). The
-        others rebuild, under ``root``, the outputs of a done cell that a fresh cell reads,
-        keeping its stamp."""
+        """(cell, fresh) for each cell a :meth:`run` would run, in plan order. Fresh: not done and
+        asked for (``only``: a substring of their names, or a collection of names) or needed by
+        those, or downstream of a fresh cell. The others rebuild, under ``root`` and keeping
+        their stamp, the outputs of a done cell that a fresh cell reads."""
         cells = self.cells()
         by_name = {c.name: c for c in cells}
         if only is not None and not isinstance(only, str):
@@ -488,11 +484,10 @@ class Grid:
 
     def run(self, only: str | Collection[str] | None = None, log: Callable[[str], None] = print,
             budget_s: float | None = None, progress: bool = False) -> list[Cell]:
-        """Run the :meth:`pending` cells; returns those that ran. Each finished cell's marker is
-        written at once (and its summary, with a ``results_dir``), so an interruption loses at
-        most the cell that was running (and not its training checkpoints). With ``budget_s``, a
-        cell whose estimate would end past the budget is not started (the first always is).
-        ``progress``: a progress bar inside each cell (recording, training steps, trials)."""
+        """Run the :meth:`pending` cells; returns those that ran. Each finished cell's marker (and
+        summary) is written at once, so an interruption loses at most the running cell (not its
+        training checkpoints). With ``budget_s``, a cell whose estimate would end past the budget
+        is not started (the first always is). ``progress``: a progress bar inside each cell."""
         self.progress = progress
         self.verify()
         todo = self.plan(only)
@@ -502,41 +497,34 @@ class Grid:
         started_run = time.perf_counter()
         for k, (cell, fresh) in enumerate(todo):
             rates = self.seconds_per_unit()
-
-            def cost(c: Cell, fresh_: bool) -> float:  # restoring a summary costs nothing
-                return 0.0 if self.restores(c, fresh_) else self.estimate_s(c, rates)
-
-            estimate_s = cost(cell, fresh)
-            if budget_s is not None and ran and time.perf_counter() - started_run + estimate_s > budget_s:
-                log(f"stopping before {cell.name}: about {estimate_s / 60:.0f} min would pass the budget of "
+            cost_s = [0.0 if self.restores(c, f) else self.estimate_s(c, rates) for c, f in todo[k:]]
+            if budget_s is not None and ran and time.perf_counter() - started_run + cost_s[0] > budget_s:
+                log(f"stopping before {cell.name}: about {cost_s[0] / 60:.0f} min would pass the budget of "
                     f"{budget_s / 3600:.1f} h; run again to continue")
                 break
-            left_s = sum(cost(c, f) for c, f in todo[k:])
             how = "" if fresh else ", rebuilt from its summary's settings"
-            log(f"[{k + 1}/{len(todo)}] {cell.name} (about {estimate_s / 60:.0f} min; "
-                f"{left_s / 3600:.1f} h left with it{how})")
-            settings = self.settings(cell)
+            log(f"[{k + 1}/{len(todo)}] {cell.name} (about {cost_s[0] / 60:.0f} min; {sum(cost_s) / 3600:.1f} h "
+                f"left with it{how})")
             if self.restores(cell, fresh):
                 self.restore(cell)
                 log("    restored from the summary")
-                ran.append(cell)
-                continue
-            detail, seconds, where = self.run_cell(cell)
-            self.finish(cell, fresh, settings, detail, seconds, where)
-            log(f"    done in {seconds:.0f} s: {detail}")
+            else:
+                settings = self.settings(cell)
+                detail, seconds, where = self.run_cell(cell)
+                self.finish(cell, fresh, settings, detail, seconds, where)
+                log(f"    done in {seconds:.0f} s: {detail}")
             ran.append(cell)
         return ran
 
     def run_cell(self, cell: Cell) -> tuple[str, float, dict]:
-        """Run one cell's work here, writing its outputs under ``root`` but no marker: (the line
-        saying what came out, its run time in s, its :func:`~manipforce_lite.provenance.provenance`).
-        What a cluster's worker does with a cell (:mod:`manipforce_lite.cluster`)."""
+        """Run one cell's work here (a cluster worker's job), its outputs under ``root``, no marker:
+        (the line saying what came out, its run time in s, its provenance)."""
         started = time.perf_counter()
         detail = self._run_cell(cell)
         seconds = time.perf_counter() - started
         where = provenance(KINDS[cell.kind].code_groups, cell.task)
         device = resolve_device(self.device)
-        if device != "cpu" and self.uses_device(cell):
+        if device != "cpu" and KINDS[cell.kind].uses_device(cell):
             where["device"] = f"{device} ({torch.cuda.get_device_name(torch.device(device))})"
         return detail, seconds, where
 
@@ -545,10 +533,8 @@ class Grid:
         return KINDS[cell.kind].run(self, cell)
 
     def finish(self, cell: Cell, fresh: bool, settings: dict, detail: str, seconds: float, where: dict) -> None:
-        """Record a cell that has run: its marker under ``root`` and, for a fresh cell, its summary
-        (then the manifest and, after trials, the tables). ``settings`` are those it ran with
-        (:meth:`settings` when it started); a rebuilt cell keeps its summary's stamp, so what was
-        measured on its outputs stays valid."""
+        """Record a cell that ran with ``settings``: its marker and, if fresh, its summary, the
+        manifest and the tables; a rebuilt cell keeps its summary's stamp (what was measured stays valid)."""
         kind = KINDS[cell.kind]
         stamp = time.time_ns() if fresh else self.records.summary(cell.name)["stamp"]
         marker = {"settings": settings, "seconds": seconds, "stamp": stamp,
@@ -565,11 +551,6 @@ class Grid:
         return [f"{cell.task}/{f.format(method=cell.method)}" for f in KINDS[cell.kind].summary_files]
 
     @staticmethod
-    def uses_device(cell: Cell) -> bool:
-        """Whether the cell's work runs on the grid's ``device``: a training, or a policy's trials (its inference)."""
-        return KINDS[cell.kind].uses_device(cell)
-
-    @staticmethod
     def restores(cell: Cell, fresh: bool) -> bool:
         """Whether a planned cell is rebuilt by copying its summary back (a done blind or trials
         cell: its summary is all it writes) rather than by running it."""
@@ -580,15 +561,9 @@ class Grid:
         self.records.restore(cell.name, self.summary_files(cell))
 
     def _write_manifest(self) -> None:
-        """``results_dir/manifest.json`` (:meth:`CellRecords.write_manifest`): the grid's sizes and
-        seeds, every commit its cells ran at, this run's commit and machine, and each summarized
-        cell's run time, result, commit and marker sha256 (:mod:`manipforce_lite.results`)."""
-        report = self.spec.report_seeds()
-        blind = DEVELOPMENT_SEEDS.seeds(self.spec.blind.n_seeds, offset=1000)
-        here = git_state()
-        header = {**self.about, "commit": here["commit"], "dirty": here["dirty"], "machine": machine(),
-                  "report_seeds": [report[0], report[-1]], "blind_search_seeds": [blind[0], blind[-1]]}
-        self.records.write_manifest([c.name for c in self.cells()], header, spec_dict(self.spec))
+        """``results_dir/manifest.json`` (:meth:`CellRecords.write_manifest`, :mod:`manipforce_lite.results`)."""
+        self.records.write_manifest([c.name for c in self.cells()], _manifest_header(self.spec, self.about),
+                                    spec_dict(self.spec))
 
     # --- cost (manipforce_lite.costs) ---
     def seconds_per_unit(self) -> dict[str, float]:
@@ -600,15 +575,8 @@ class Grid:
         return CostModel(self).estimate_s(cell, rates)
 
     # --- what the cells share ---
-    def executor(self, task: str):
-        """The RolloutSpec every trial of ``task`` runs under (``spec.executor_of(task)``,
-        ``spec.max_duration_s``)."""
-        name = self.spec.executor_of(task)
-        return executor_options(task, self.spec.max_duration_s, [name])[name]
-
     def tool(self, task: str):
-        """The tool identified in ``task``'s demonstrations (a ToolParams), which its policies'
-        F/T is compensated with."""
+        """The ToolParams identified in ``task``'s demonstrations (its policies' F/T compensation)."""
         return ToolParams.from_dict(self.store(task).meta(0)["tool"])
 
     # --- results (manipforce_lite.report) ---

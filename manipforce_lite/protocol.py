@@ -148,7 +148,12 @@ class Protocol:
     def check(self, spec, source: str | Path = "protocol") -> None:
         """ProtocolError naming ``source`` and every field that differs, unless ``spec`` is the
         protocol's grid, or one task's cells of it at its sizes (:meth:`GridSpec.for_task`: the
-        notebooks' grid, which runs chapter 08 on any task with the registered recipe)."""
+        notebooks' grid, which runs chapter 08 on any task with the registered recipe), and
+        unless the report seeds are retired ones and the protocol an archive's, registered
+        after the fact."""
+        if spec.retired and self.registered != "after the fact":
+            raise ProtocolError(f"{source}: report seeds {spec.report_start}.. are retired; only an archive "
+                                f"registered 'after the fact' may run on them")
         registered = self.spec()
         if spec_sha256(spec) == spec_sha256(registered):
             return

@@ -483,8 +483,8 @@ def test_a_task_executor_replaces_the_grids_for_that_task_alone():
     assert settings["gear_assembly/trials/fmt_seed0"]["executor"] == "vote"
     assert settings["gear_assembly/blind"]["executor"] == "vote"
     assert "executor" not in settings["open_lid/trials/fmt_seed0"]
-    assert per_task.executor("gear_assembly").gripper_vote is not None
-    assert per_task.executor("open_lid").gripper_vote is None
+    assert per_task.spec.rollout_spec("gear_assembly").gripper_vote is not None
+    assert per_task.spec.rollout_spec("open_lid").gripper_vote is None
     assert GridSpec.from_dict(spec_dict(per_task.spec)) == per_task.spec
     with pytest.raises(ValueError, match="must name tasks"):
         dataclasses.replace(TINY, task_executors=(("open_lid", "vote"),))
@@ -497,10 +497,10 @@ def test_a_task_executor_replaces_the_grids_for_that_task_alone():
 def test_the_executor_is_a_setting_of_the_trials_only_where_set():
     plain = Grid(TINY, "unused")
     trials = next(c for c in plain.cells() if c.kind == "trials")
-    assert "executor" not in plain.settings(trials) and plain.executor("gear_assembly").n_action_steps == 8
+    assert "executor" not in plain.settings(trials) and plain.spec.rollout_spec("gear_assembly").n_action_steps == 8
     voted = Grid(dataclasses.replace(TINY, executor="official"), "unused")
     assert voted.settings(trials)["executor"] == "official"
-    assert voted.executor("gear_assembly").gripper_vote is not None and voted.executor("gear_assembly").max_duration_s == 0.2
+    assert voted.spec.rollout_spec("gear_assembly").gripper_vote is not None and voted.spec.rollout_spec("gear_assembly").max_duration_s == 0.2
     with pytest.raises(ValueError, match="unknown executor"):
         dataclasses.replace(TINY, executor="fastest")
     with pytest.raises(ValueError, match="more actions a call than the heads' horizon"):
