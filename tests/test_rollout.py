@@ -4,10 +4,11 @@ import pytest
 import torch
 
 from manipforce_lite.evaluate import evaluate_policy, summarize, wilson_interval
-from manipforce_lite.geometry import rotation_about_axis, rotation_angle
+from manipforce_lite.geometry import encode_pose_delta, rotation_about_axis, rotation_angle
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.model import FMTConfig, FMTPolicy
 from manipforce_lite.sim.collect import Collector, RecorderSpec
+from manipforce_lite.sim.env import next_target
 from manipforce_lite.sim.rollout import ActionSchedule, RolloutSpec, rollout
 from manipforce_lite.sim.tasks import get_task
 from manipforce_lite.windowing import Normalizer, event_observed
@@ -284,13 +285,12 @@ def test_delta_scales_stretch_each_tcp_axis_of_the_predicted_step(collector):
     np.testing.assert_allclose(R.T @ scaled, (R.T @ plain) * [2.0, 2.0, 0.5], atol=2e-6)
     with pytest.raises(ValueError, match="delta scales must be >= 0"):
         RolloutSpec(rotation_scale_z=-1.0)
-    from manipforce_lite.sim.env import ManipForceEnv
-
-    env = ManipForceEnv(collector=collector, observation=FMTConfig(image_px=32), tool=TOOL,
-                        rollout_spec=RolloutSpec(**scales), observes=False)
-    z_axis, tilt_axis = np.array([0.0, 0, 1]), np.array([1.0, 0, 0])
-    assert rotation_angle(env._scaled(np.zeros(3), rotation_about_axis(z_axis, 0.01))[1]) == pytest.approx(0.03)
-    assert rotation_angle(env._scaled(np.zeros(3), rotation_about_axis(tilt_axis, 0.01))[1]) == pytest.approx(0.01)
+    # A turn about the TCP's z (its axis) is scaled by rotation_scale_z, a tilt by rotation_scale_xy.
+    for axis, scaled_rad in (([0.0, 0, 1], 0.03), ([1.0, 0, 0], 0.01)):
+        action = np.append(encode_pose_delta(np.zeros(3), rotation_about_axis(np.array(axis), 0.01)), 0.04)
+        target = next_target(np.eye(4), np.eye(4), action, RolloutSpec(**scales))
+        assert rotation_angle(target[:3, :3]) == pytest.approx(scaled_rad)
+        assert np.allclose(target[:3, 3], 0.0)
 
 
 def test_the_gripper_vote_switches_only_when_most_recent_predictions_agree():

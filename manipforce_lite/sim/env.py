@@ -50,7 +50,8 @@ from .collect import Collector, RecorderSpec, check_stable
 from .sensors import FTSensorSpec, IMUSpec, OverloadMonitor
 from .tasks import TASKS, Task, get_task
 
-__all__ = ["GripperVote", "official_executor", "RolloutSpec", "RolloutResult", "FT_SOURCES", "ManipForceEnv", "ENV_IDS"]
+__all__ = ["GripperVote", "official_executor", "RolloutSpec", "RolloutResult", "FT_SOURCES", "ManipForceEnv", "ENV_IDS",
+           "dataset_observation_spaces", "next_target"]
 
 FT_SOURCES = ("measured", "zeroed", "shuffled", "other_trial")
 
@@ -240,6 +241,37 @@ _STEP_M, _MAX_WIDTH_M = 0.02, 0.08
 _TRACKER_RANGE_M = 5.0  # the observed state's position bound (tracker frame)
 
 
+class _WrenchRecord:
+    """An episode's F/T and IMU samples as the sensors reported them, and the contact wrench they
+    give, compensated as the demonstrations were (the IMU's gravity filter, ``R_ft_imu``, the
+    identified ``tool``)."""
+
+    def __init__(self, R_ft_imu: np.ndarray, tool: ToolParams):
+        self._R_ft_imu, self._tool = R_ft_imu, tool
+        self._t: list[float] = []
+        self._ft: list[np.ndarray] = []
+        self._imu: list[np.ndarray] = []
+        self._gravity_filter = GravityFilter()
+
+    def add(self, t: float, ft: np.ndarray, imu: np.ndarray) -> None:
+        """One sample at ``t`` (s) of both: the raw (6,) wrench, the (6,) specific force and rate."""
+        self._t.append(t)
+        self._ft.append(ft)
+        self._imu.append(imu)
+
+    def contact(self) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) times (s) and (N, 6) contact wrench (F/T frame, N and Nm) so far, as
+        ``compensate_with_gravity`` gives it. The gravity filter runs only over the samples since
+        the last call (a whole record's run at every frame made observations cost six times the physics)."""
+        t = np.array(self._t)
+        if not self._t:
+            return t, np.zeros((0, 6))
+        imu = np.array(self._imu)
+        seen = len(self._gravity_filter)
+        g_imu = self._gravity_filter.extend(t[seen:], imu[seen:, :3], imu[seen:, 3:])
+        return t, compensate_with_gravity(t, np.array(self._ft), t, g_imu, self._R_ft_imu, self._tool, recording=False)
+
+
 class ManipForceEnv(gym.Env):
     """One task of the kit as a Gymnasium environment (see the module docstring).
 
@@ -272,32 +304,17 @@ class ManipForceEnv(gym.Env):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         spec = rollout_spec
-        if spec.ft_source == "other_trial" and ft_donor is None:
-            raise ValueError("ft_source 'other_trial' needs an ft_donor (another trial's F/T)")
-        if spec.gripper_vote is not None:
-            if gripper_widths_m is None:
-                raise ValueError("a gripper vote needs gripper_widths_m, the demonstrations' (holding, opening) widths")
-            if not 0 <= gripper_widths_m[0] <= gripper_widths_m[1]:
-                raise ValueError(f"gripper_widths_m must be (holding, opening) with 0 <= holding <= opening, "
-                                 f"got {gripper_widths_m}")
+        _check_executor_inputs(spec, ft_donor, gripper_widths_m)
         self.gripper_widths_m = gripper_widths_m
         self.config = observation if observation is not None else FMTConfig()
         self.rollout_spec, self.observes, self.ft_donor, self.on_frame = spec, observes, ft_donor, on_frame
         self.render_mode = render_mode
         self._own_collector = collector is None
-        if collector is None:
-            task = get_task(task) if isinstance(task, str) else task
-            collector = Collector(task, RecorderSpec(wrist_px=self.config.image_px) if observes else None)
-        elif observes and (collector.recorder is None or collector.recorder.wrist_px != self.config.image_px):
-            raise ValueError(f"wrist images are {getattr(collector.recorder, 'wrist_px', None)} px, the "
-                             f"observation's are {self.config.image_px} px")
+        collector = _scene(task, collector, self.config.image_px if observes else None)
         self.collector, self.task, self.device = collector, collector.task, collector.device
-        if tool is None:
-            truth = self.device.tool_inertia()
-            tool = ToolParams(truth.mass_kg, truth.com_m)
-        self.tool = tool
+        truth = self.device.tool_inertia()
+        self.tool = tool if tool is not None else ToolParams(truth.mass_kg, truth.com_m)
         hw = collector.hardware
-        self._R_ft_imu = hw.rotation("ft", "imu")
         self._T_ft_tcp = hw.transform("ft", "tcp")
         self._T_tcp_ft = np.linalg.inv(self._T_ft_tcp)
         self._T_tracker_world = np.linalg.inv(collector.camera.T_world_cam)
@@ -310,32 +327,14 @@ class ManipForceEnv(gym.Env):
         self._gripper_gain = 1.0 - np.exp(-1.0 / (self.config.image_rate_hz * gripper_s)) if gripper_s > 0 else 1.0
         self.action_space = spaces.Box(np.array([-_STEP_M] * 3 + [-1.0] * 6 + [0.0], np.float32),
                                        np.array([_STEP_M] * 3 + [1.0] * 6 + [_MAX_WIDTH_M], np.float32))
-        self.observation_space = spaces.Dict(self._observation_spaces())
+        self.observation_space = spaces.Dict(
+            dataset_observation_spaces(self.config, hw.ft_sensor, spec.max_duration_s) if observes else {})
         self._seed: int | None = None
-
-    def _observation_spaces(self) -> dict:
-        """The spaces of :meth:`dataset_observation`: the exported dataset's features, one frame."""
-        if not self.observes:
-            return {}
-        c = self.config
-        image = spaces.Box(0, 255, (3, c.image_px, c.image_px), np.uint8)
-        # Bounds a trial cannot leave: the tracker sees metres around it; past its rated range the sensor ends
-        # the trial (twice it: the compensated wrench differs from the raw by the tool's weight).
-        pose = np.array([_TRACKER_RANGE_M] * 3 + [1.0] * 6, np.float32)
-        sensor = self.collector.hardware.ft_sensor
-        wrench = np.tile(2.0 * np.array([sensor.rated_force_n] * 3 + [sensor.rated_torque_nm] * 3, np.float32), c.n_ft)
-        last_frame_s = self.rollout_spec.max_duration_s + 1.0 / c.image_rate_hz
-        return {**{f"observation.images.{camera}": image for camera in CAMERAS},
-                "observation.state": spaces.Box(-pose, pose, (9,), np.float32),
-                "observation.environment_state": spaces.Box(-wrench, wrench, (c.n_ft * c.ft_channels,), np.float32),
-                "observation.ft_padded": spaces.Box(0.0, 1.0, (c.n_ft,), np.float32),
-                "observation.time_s": spaces.Box(0.0, last_frame_s, (1,), np.float64)}
 
     # --- Gymnasium API ---
     def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
-        """Start an episode of the task from ``seed`` (its randomization, hidden parameters and
-        sensor noise all derive from it; default: a development seed drawn from the
-        environment's generator); returns the first observation and ``info``."""
+        """Start an episode from ``seed`` (randomization, hidden parameters and sensor noise derive
+        from it; default: a development seed from the environment's generator): (observation, info)."""
         super().reset(seed=seed)
         if seed is None:
             block = DEVELOPMENT_SEEDS
@@ -344,9 +343,8 @@ class ManipForceEnv(gym.Env):
         return self._dataset_observation_or_empty(), self._info()
 
     def begin(self, seed: int) -> None:
-        """Start an episode from ``seed`` as :meth:`reset` does, without building an observation
-        (:func:`~manipforce_lite.sim.rollout.rollout` builds one when its policy plans: every
-        observation shown counts for ``event_observed``)."""
+        """:meth:`reset` without an observation (``rollout`` builds one when its policy plans: each counts
+        for ``event_observed``)."""
         task, device = self.task, self.device
         task.reset(seed)
         self._seed = seed
@@ -357,8 +355,7 @@ class ManipForceEnv(gym.Env):
         self._frames = {camera: [] for camera in CAMERAS}
         self._poses: list[np.ndarray] = []
         self._frame_t: list[float] = []
-        self._ft_t, self._ft_raw, self._imu_t, self._imu_raw = [], [], [], []
-        self._gravity_filter = GravityFilter()
+        self._wrench = _WrenchRecord(self.collector.hardware.rotation("ft", "imu"), self.tool)
         self._target_tcp = device.target_pose() @ self._T_ft_tcp
         self._log = {"t": [], "target_tcp": [], "tcp": [], "width": []}
         self._observed_t: list[float] = []
@@ -401,21 +398,12 @@ class ManipForceEnv(gym.Env):
 
     # --- the executor, one frame at a time ---
     def act(self, action: np.ndarray) -> bool:
-        """Apply a (10,) action at the current frame: accumulate it onto the target within the
-        limits, command the jaws (releasing a grasped part above the release width), log;
-        returns True when the episode ends here (success, the sensor overloaded, or decided and
-        settled)."""
+        """Apply a (10,) action at this frame (:func:`next_target`; the jaws, releasing a grasped
+        part above the release width); True when the episode ends here (success, the sensor
+        overloaded, or decided and settled)."""
         spec, device, task = self.rollout_spec, self.device, self.task
         t = self._step * self._dt
-        dp, dR = decode_pose_delta(action[:9])
-        dp, dR = self._scaled(dp, dR)
-        target = self._target_tcp @ make_transform(dR, dp)
-        offset = target[:3, 3] - device.tcp_pose()[:3, 3]
-        distance = np.linalg.norm(offset)
-        if distance > spec.max_target_offset_m:
-            target[:3, 3] -= offset * (1 - spec.max_target_offset_m / distance)
-        target[:3, :3] = _limit_rotation(device.tcp_pose()[:3, :3], target[:3, :3], spec.max_target_rotation_rad)
-        self._target_tcp = target
+        self._target_tcp = target = next_target(self._target_tcp, device.tcp_pose(), action, spec)
         width = float(np.clip(action[9], 0.0, _MAX_WIDTH_M))
         if self._latch is not None:
             width = self._latch.command(width)
@@ -441,19 +429,8 @@ class ManipForceEnv(gym.Env):
             self._decided_t = t
         return self._decided_t is not None and t - self._decided_t >= spec.settle_after_decided_s
 
-    def _scaled(self, dp: np.ndarray, dR: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """A TCP-frame delta (m, rotation matrix) scaled per axis by the spec's delta scales."""
-        spec = self.rollout_spec
-        if (spec.position_scale_xy, spec.position_scale_z, spec.rotation_scale_xy, spec.rotation_scale_z) == (1, 1, 1, 1):
-            return dp, dR
-        dp = dp * np.array([spec.position_scale_xy, spec.position_scale_xy, spec.position_scale_z])
-        rotvec = Rotation.from_matrix(dR).as_rotvec() * np.array(
-            [spec.rotation_scale_xy, spec.rotation_scale_xy, spec.rotation_scale_z])
-        return dp, Rotation.from_rotvec(rotvec).as_matrix()
-
     def advance(self) -> bool:
-        """Run the physics to the next frame (sampling the sensors on their clocks, rendering the
-        frame); False when the time limit came first."""
+        """Run the physics to the next frame (sensors on their clocks); False at the time limit."""
         while True:
             self.device.step()
             self.task.after_step()
@@ -470,11 +447,9 @@ class ManipForceEnv(gym.Env):
         if self._step % self._ft_every == 0:
             carried = device.wrench()
             self._sensor.update(t, carried)
-            self._ft_t.append(t)
-            self._ft_raw.append(spec.ft.measure(carried[None], rng)[0][0])
-            self._imu_t.append(t)
+            ft = spec.ft.measure(carried[None], rng)[0][0]
             a, g = spec.imu.measure(device.specific_force()[None], device.angular_velocity()[None], rng)
-            self._imu_raw.append(np.concatenate([a[0], g[0]]))
+            self._wrench.add(t, ft, np.concatenate([a[0], g[0]]))
         if self._step % self._frame_every:
             return False
         self._frame_t.append(t)
@@ -522,35 +497,8 @@ class ManipForceEnv(gym.Env):
         return self.dataset_observation() if self.observes else {}
 
     def _ft_window(self) -> tuple[np.ndarray, np.ndarray]:
-        """(1, T_ft, 6) F/T window shown to the policy now, by ``rollout_spec.ft_source``, and its
-        (1, T_ft) padding flags (windowing.select_ft's)."""
-        config, spec = self.config, self.rollout_spec
-        now = self._frame_t[-1]
-        if spec.ft_source == "other_trial":
-            donor = self.ft_donor
-            anchor = min(now, donor.ft_time_s[-1])
-            return select_ft(donor, np.array([max(anchor, donor.ft_time_s[0])]), config.window_spec())
-        t, raw = np.array(self._ft_t), np.array(self._ft_raw)
-        contact = self._compensated(t, raw)
-        arrays = EpisodeArrays(np.array([now]), {}, t, contact, np.zeros((0, 10)), "rollout")
-        anchor = now
-        if spec.ft_source == "shuffled":
-            # A whole window from another moment of this trial: the F/T is real and self-consistent,
-            # only its timing relative to the images is broken. The earliest anchor with a full window:
-            earliest = min(t[0] + (config.n_ft - 1) / config.ft_rate_hz, now)
-            latest = now - spec.shuffle_min_lag_s if now - spec.shuffle_min_lag_s > earliest else now
-            anchor = float(self._rng.uniform(earliest, latest))
-        window, padded = select_ft(arrays, np.array([anchor]), config.window_spec())
-        return (np.zeros_like(window) if spec.ft_source == "zeroed" else window), padded
-
-    def _compensated(self, t: np.ndarray, raw: np.ndarray) -> np.ndarray:
-        """The contact wrench of the F/T so far, as ``compensate_with_imu`` gives it; the IMU's
-        gravity filter only runs over the samples since the last call (a whole record's run at
-        every frame made an episode's observations cost six times its physics)."""
-        imu_t, imu = np.array(self._imu_t), np.array(self._imu_raw)
-        seen = len(self._gravity_filter)
-        g_imu = self._gravity_filter.extend(imu_t[seen:], imu[seen:, :3], imu[seen:, 3:])
-        return compensate_with_gravity(t, raw, imu_t, g_imu, self._R_ft_imu, self.tool, recording=False)
+        """(1, T_ft, 6) F/T window shown to the policy now and its (1, T_ft) padding flags (:func:`ft_window`)."""
+        return ft_window(self._frame_t[-1], self._wrench, self.config, self.rollout_spec, self.ft_donor, self._rng)
 
     def _info(self) -> dict:
         return {"seed": self._seed, "t": self._step * self._dt, "success": self._success_t is not None,
@@ -558,16 +506,13 @@ class ManipForceEnv(gym.Env):
                 "events": self._sensor.events(self.task.events())}
 
     def result(self) -> RolloutResult:
-        """The episode so far as a :class:`RolloutResult` (raises if the simulation went
-        unstable); ``plan_t`` holds the times of the observations shown."""
+        """The episode so far (raises if the simulation went unstable); ``plan_t``: when observations were shown."""
         task = self.task
         check_stable(self.collector.data, f"{task.name} seed {self._seed}, rollout")
-        contact = np.zeros((0, 6))
-        if self._ft_raw:
-            contact = self._compensated(np.array(self._ft_t), np.array(self._ft_raw))
+        ft_t, contact = self._wrench.contact()
         forces = np.linalg.norm(contact[:, :3], axis=1)
         log = {k: np.array(v) for k, v in self._log.items()}
-        log.update(ft_t=np.array(self._ft_t), plan_t=np.array(self._observed_t), contact_wrench=contact)
+        log.update(ft_t=ft_t, plan_t=np.array(self._observed_t), contact_wrench=contact)
         overloaded = self._sensor.overloaded
         success = (self._success_t is not None or task.success()) and not overloaded
         events = self._sensor.events(task.events())
@@ -576,6 +521,89 @@ class ManipForceEnv(gym.Env):
         return RolloutResult(success, self._success_t, float(np.mean(forces)) if len(forces) else 0.0,
                              float(np.max(forces)) if len(forces) else 0.0, self._step * self._dt, self._released_t,
                              task.lenient_success() and not overloaded, events, log, seen)
+
+
+def _scene(task: str | Task, collector: Collector | None, wrist_px: int | None) -> Collector:
+    """``collector`` (checked to render ``wrist_px`` images, None: it need not render), or a new
+    scene of ``task`` that renders them."""
+    if collector is None:
+        task = get_task(task) if isinstance(task, str) else task
+        return Collector(task, RecorderSpec(wrist_px=wrist_px) if wrist_px is not None else None)
+    if wrist_px is not None and (collector.recorder is None or collector.recorder.wrist_px != wrist_px):
+        raise ValueError(f"wrist images are {getattr(collector.recorder, 'wrist_px', None)} px, the "
+                         f"observation's are {wrist_px} px")
+    return collector
+
+
+def ft_window(now_s: float, wrench: _WrenchRecord, config: FMTConfig, spec: RolloutSpec,
+              donor: EpisodeArrays | None, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """(1, T_ft, 6) F/T window ending at ``now_s`` and its (1, T_ft) padding flags
+    (windowing.select_ft's), by ``spec.ft_source``: the episode's compensated ``wrench``, zeros
+    in its shape, a window from another moment of it (drawn from ``rng``), or ``donor``'s."""
+    if spec.ft_source == "other_trial":
+        anchor = min(now_s, donor.ft_time_s[-1])
+        return select_ft(donor, np.array([max(anchor, donor.ft_time_s[0])]), config.window_spec())
+    t, contact = wrench.contact()
+    arrays = EpisodeArrays(np.array([now_s]), {}, t, contact, np.zeros((0, 10)), "rollout")
+    anchor = now_s
+    if spec.ft_source == "shuffled":
+        # A whole window from another moment of this trial: the F/T is real and self-consistent,
+        # only its timing relative to the images is broken. The earliest anchor with a full window:
+        earliest = min(t[0] + (config.n_ft - 1) / config.ft_rate_hz, now_s)
+        latest = now_s - spec.shuffle_min_lag_s if now_s - spec.shuffle_min_lag_s > earliest else now_s
+        anchor = float(rng.uniform(earliest, latest))
+    window, padded = select_ft(arrays, np.array([anchor]), config.window_spec())
+    return (np.zeros_like(window) if spec.ft_source == "zeroed" else window), padded
+
+
+def _check_executor_inputs(spec: RolloutSpec, ft_donor, gripper_widths_m) -> None:
+    """ValueError unless the executor has what its spec needs: a donor's F/T for ``other_trial``,
+    the demonstrations' (holding, opening) widths for a gripper vote."""
+    if spec.ft_source == "other_trial" and ft_donor is None:
+        raise ValueError("ft_source 'other_trial' needs an ft_donor (another trial's F/T)")
+    if spec.gripper_vote is not None:
+        if gripper_widths_m is None:
+            raise ValueError("a gripper vote needs gripper_widths_m, the demonstrations' (holding, opening) widths")
+        if not 0 <= gripper_widths_m[0] <= gripper_widths_m[1]:
+            raise ValueError(f"gripper_widths_m must be (holding, opening) with 0 <= holding <= opening, "
+                             f"got {gripper_widths_m}")
+
+
+def dataset_observation_spaces(config: FMTConfig, sensor, max_duration_s: float) -> dict[str, spaces.Box]:
+    """The spaces of :meth:`ManipForceEnv.dataset_observation` (the exported dataset's features,
+    one frame) for observations laid out by ``config``, the F/T ``sensor`` (its rated range) and
+    episodes of at most ``max_duration_s``."""
+    c = config
+    image = spaces.Box(0, 255, (3, c.image_px, c.image_px), np.uint8)
+    # Bounds a trial cannot leave: the tracker sees metres around it; past its rated range the sensor ends
+    # the trial (twice it: the compensated wrench differs from the raw by the tool's weight).
+    pose = np.array([_TRACKER_RANGE_M] * 3 + [1.0] * 6, np.float32)
+    wrench = np.tile(2.0 * np.array([sensor.rated_force_n] * 3 + [sensor.rated_torque_nm] * 3, np.float32), c.n_ft)
+    last_frame_s = max_duration_s + 1.0 / c.image_rate_hz
+    return {**{f"observation.images.{camera}": image for camera in CAMERAS},
+            "observation.state": spaces.Box(-pose, pose, (9,), np.float32),
+            "observation.environment_state": spaces.Box(-wrench, wrench, (c.n_ft * c.ft_channels,), np.float32),
+            "observation.ft_padded": spaces.Box(0.0, 1.0, (c.n_ft,), np.float32),
+            "observation.time_s": spaces.Box(0.0, last_frame_s, (1,), np.float64)}
+
+
+def next_target(target_tcp: np.ndarray, tcp: np.ndarray, action: np.ndarray, spec: RolloutSpec) -> np.ndarray:
+    """The controller's next TCP target (4, 4, world frame): the (10,) action's TCP-frame delta,
+    scaled per axis by the spec's delta scales, accumulated onto ``target_tcp``, then held within
+    ``spec.max_target_offset_m`` and ``max_target_rotation_rad`` of the measured ``tcp``."""
+    dp, dR = decode_pose_delta(action[:9])
+    if (spec.position_scale_xy, spec.position_scale_z, spec.rotation_scale_xy, spec.rotation_scale_z) != (1, 1, 1, 1):
+        dp = dp * np.array([spec.position_scale_xy, spec.position_scale_xy, spec.position_scale_z])
+        rotvec = Rotation.from_matrix(dR).as_rotvec() * np.array(
+            [spec.rotation_scale_xy, spec.rotation_scale_xy, spec.rotation_scale_z])
+        dR = Rotation.from_rotvec(rotvec).as_matrix()
+    target = target_tcp @ make_transform(dR, dp)
+    offset = target[:3, 3] - tcp[:3, 3]
+    distance = np.linalg.norm(offset)
+    if distance > spec.max_target_offset_m:
+        target[:3, 3] -= offset * (1 - spec.max_target_offset_m / distance)
+    target[:3, :3] = _limit_rotation(tcp[:3, :3], target[:3, :3], spec.max_target_rotation_rad)
+    return target
 
 
 def _limit_rotation(R_tcp: np.ndarray, R_target: np.ndarray, max_angle_rad: float) -> np.ndarray:
