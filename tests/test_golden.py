@@ -1,14 +1,16 @@
 """Golden outputs: numbers a refactor must not change.
 
-Each expert's episode (seed 0, not recorded), gear's under DART noise, one recorded gear demonstration, FMT's forward
-pass and sampled chunk (random weights, seed 0) and one closed-loop rollout of that policy are
-reduced to a few statistics and compared with ``tests/golden.json``. A change that is meant to
+Each expert's episode (seed 0, not recorded), gear's under DART noise, one recorded gear
+demonstration, FMT's forward pass and sampled chunk (random weights, seed 0), one closed-loop
+rollout of that policy and a few training steps are reduced to a few statistics and compared
+with ``tests/golden.json``. A change that is meant to
 change them (a task's physics fixed, the model's layout changed) regenerates the file with
-``python tests/test_golden.py`` and says so in its commit.
+``PYTHONPATH=tests python tests/test_golden.py`` and says so in its commit.
 """
 
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +22,10 @@ from manipforce_lite.model import FMTConfig, FMTPolicy
 from manipforce_lite.sim.collect import Collector, RecorderSpec, TargetNoise
 from manipforce_lite.sim.rollout import RolloutSpec, rollout
 from manipforce_lite.sim.tasks import TASKS, get_task
+from manipforce_lite.train import TrainSpec, train
 from manipforce_lite.windowing import Normalizer
+from test_train import _dataset as train_dataset
+from test_train import _policy as train_policy
 
 GOLDEN = Path(__file__).with_name("golden.json")
 SMALL = dict(image_px=32, lite_grid=2, d_model=32, n_heads=2, decoder_layers=1, decoder_heads=2, dropout=0.0)
@@ -81,10 +86,20 @@ def closed_loop() -> dict:
     return {"tcp": _stats(result.log["tcp"]), "target_tcp": _stats(result.log["target_tcp"])}
 
 
+def training(tmp: Path) -> dict:
+    """A few steps of the training loop on test_train's synthetic windows: losses, learning rates
+    and the validation loss."""
+    dataset, norm = train_dataset()
+    spec = TrainSpec(steps=6, batch_size=8, lr=1e-3, warmup_steps=2, val_every=3, checkpoint_every=3)
+    history = train(train_policy(norm), dataset, spec, tmp / "run", val_set=dataset, progress=False)
+    return {key: history[key] for key in ("loss", "lr", "val_loss")}
+
+
 def measure() -> dict:
     return {"experts": {task: expert_episode(task) for task in sorted(TASKS)},
             "noisy_expert": expert_episode("gear_assembly", NOISE),
-            "demonstration": recorded_demonstration(), "model": model_outputs(), "rollout": closed_loop()}
+            "demonstration": recorded_demonstration(), "model": model_outputs(), "rollout": closed_loop(),
+            "training": training(Path(tempfile.mkdtemp()))}
 
 
 @pytest.fixture(scope="module")
@@ -123,6 +138,10 @@ def test_a_recorded_demonstration_is_unchanged(golden):
 
 def test_fmts_forward_pass_and_sampled_chunk_are_unchanged(golden):
     _close(model_outputs(), golden["model"], "model")
+
+
+def test_a_few_training_steps_are_unchanged(golden, tmp_path):
+    _close(training(tmp_path), golden["training"], "training")
 
 
 def test_one_closed_loop_rollout_is_unchanged(golden):
