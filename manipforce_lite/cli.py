@@ -442,6 +442,38 @@ def _train(args) -> None:
 
 
 def _grid(args) -> None:
+    grid, results = _grid_of(args)
+    if args.executor == "local":  # a cluster's workers may have the GPU that this machine lacks
+        from .train import resolve_device
+
+        try:
+            resolve_device(args.device)
+        except ValueError as error:
+            raise SystemExit(str(error)) from None
+    if args.register:
+        _register(grid.spec, results)
+    elif args.notes:
+        from .report import reading_notes
+
+        grid.verify()
+        print(reading_notes(grid), end="")
+    elif args.tables:
+        _print_tables(grid, results)
+    elif args.status:
+        grid.verify()
+        status = grid.status()
+        rates = grid.seconds_per_unit()
+        for cell, done in status:
+            print(f"{'done' if done else '    '}  {cell.name}")
+        left = grid.pending(args.only)
+        print(f"{sum(done for _, done in status)} of {len(status)} cells done; about "
+              f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
+    else:
+        _run_grid(grid, args)
+
+
+def _grid_of(args):
+    """The grid the ``grid`` command's arguments name, and its results folder (None: none)."""
     import shlex
 
     from .config import get_profile, repo_root, runs_dir
@@ -464,48 +496,36 @@ def _grid(args) -> None:
     prior = None if args.prior == "none" else args.prior or _archive(profile)
     grid = Grid(spec, args.root or runs_dir(profile) / "grid", results_dir=results,
                 about={"profile": profile, "command": command}, device=args.device, prior=prior)
-    if args.executor == "local":  # a cluster's workers may have the GPU that this machine lacks
-        from .train import resolve_device
+    return grid, results
 
-        try:
-            resolve_device(args.device)
-        except ValueError as error:
-            raise SystemExit(str(error)) from None
-    if args.register:
-        if results is None:
-            raise SystemExit("--register needs a results folder")
-        if any(results.glob("*/done/trials_*.json")):
-            raise SystemExit(f"{results}: holds report trials already; a new design's protocol goes into a fresh "
-                             f"results folder (move these to an archive first)")
-        print(Protocol.for_spec(spec).save(results / "protocol.json"))
-        return
-    if args.notes:
-        from .report import reading_notes
 
-        grid.verify()
-        print(reading_notes(grid), end="")
-        return
-    if args.tables:
-        from .report import markdown_tables
+def _register(spec, results: Path | None) -> None:
+    """Write ``spec``'s protocol into a results folder without report trials."""
+    from .protocol import Protocol
 
-        tables = grid.tables()
-        protocol = grid.protocol()
-        print(markdown_tables(tables, protocol.min_effect if protocol else 0.2), end="")
-        if results is not None and (results / "manifest.json").exists():
-            commits = json.loads((results / "manifest.json").read_text()).get("commits", {})
-            print(f"\ncells ran at {len(commits)} commits: "
-                  + ", ".join(f"{c[:10]} ({n})" for c, n in sorted(commits.items(), key=lambda kv: -kv[1])))
-        return
-    if args.status:
-        grid.verify()
-        status = grid.status()
-        rates = grid.seconds_per_unit()
-        for cell, done in status:
-            print(f"{'done' if done else '    '}  {cell.name}")
-        left = grid.pending(args.only)
-        print(f"{sum(done for _, done in status)} of {len(status)} cells done; about "
-              f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
-        return
+    if results is None:
+        raise SystemExit("--register needs a results folder")
+    if any(results.glob("*/done/trials_*.json")):
+        raise SystemExit(f"{results}: holds report trials already; a new design's protocol goes into a fresh "
+                         f"results folder (move these to an archive first)")
+    print(Protocol.for_spec(spec).save(results / "protocol.json"))
+
+
+def _print_tables(grid, results: Path | None) -> None:
+    """The grid's tables as markdown, and the commits its cells ran at."""
+    from .report import markdown_tables
+
+    tables = grid.tables()
+    protocol = grid.protocol()
+    print(markdown_tables(tables, protocol.min_effect if protocol else 0.2), end="")
+    if results is not None and (results / "manifest.json").exists():
+        commits = json.loads((results / "manifest.json").read_text()).get("commits", {})
+        print(f"\ncells ran at {len(commits)} commits: "
+              + ", ".join(f"{c[:10]} ({n})" for c, n in sorted(commits.items(), key=lambda kv: -kv[1])))
+
+
+def _run_grid(grid, args) -> None:
+    """Run the grid here or on Ray, then write and print its tables and draw them."""
     import io
 
     from .files import write_bytes_atomic

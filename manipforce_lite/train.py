@@ -119,6 +119,22 @@ def _batches(dataset, batch_size: int, seed: int, epoch: int, skip: int = 0):
         yield dataset.batch(order[b * batch_size:(b + 1) * batch_size])
 
 
+def _endless_batches(dataset, batch_size: int, seed: int, epoch: int, skip: int = 0):
+    """:func:`_batches` epoch after epoch, from batch ``skip`` of ``epoch``."""
+    while True:
+        yield from _batches(dataset, batch_size, seed, epoch, skip)
+        epoch, skip = epoch + 1, 0
+
+
+def _checkpoint(policy: FMTPolicy, ema: EMA, optimizer, step: int, history: dict, spec: TrainSpec) -> dict:
+    """Everything a run resumes from, bit for bit: weights, EMA, optimizer, RNG states, history."""
+    cuda = spec.device.startswith("cuda")
+    return {"model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
+            "optimizer": optimizer.state_dict(), "step": step, "history": json.dumps(history),
+            "torch_rng": torch.get_rng_state(), "config": policy.config.to_json(),
+            "cuda_rng": torch.cuda.get_rng_state(spec.device) if cuda else None, "train_spec": json.dumps(asdict(spec))}
+
+
 def _to(batch: dict, device: str) -> dict:
     return {k: v.to(device) for k, v in batch.items()}
 
@@ -279,32 +295,17 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
     torch.manual_seed(spec.seed)
     checkpoints = _Checkpoints(out_dir, run_key(policy, train_set, spec, data_id))
     step, history = checkpoints.restore(policy, ema, optimizer, device) if resume else (0, _new_history())
-    per_epoch = max(1, len(train_set) // spec.batch_size)
-    epoch, skip = divmod(step, per_epoch)
-    batches = _batches(train_set, spec.batch_size, spec.seed, epoch, skip)  # skip what was already used
+    # Resumed, the batches skip what was already used.
+    batches = _endless_batches(train_set, spec.batch_size, spec.seed,
+                               *divmod(step, max(1, len(train_set) // spec.batch_size)))
     started, ran = time.perf_counter(), 0
     bar = tqdm(total=spec.steps, initial=step, disable=not progress, desc="training", unit="step", mininterval=1.0)
-
-    def save() -> None:
-        checkpoints.save({"model": policy.state_dict(), "ema": ema.model.state_dict(), "ema_step": ema.step,
-                          "optimizer": optimizer.state_dict(), "step": step, "history": json.dumps(history),
-                          "torch_rng": torch.get_rng_state(), "config": policy.config.to_json(),
-                          "cuda_rng": torch.cuda.get_rng_state(device) if device.startswith("cuda") else None,
-                          "train_spec": json.dumps(asdict(spec))}, history)
-
     while step < spec.steps and (stop_after is None or ran < stop_after):
-        try:
-            batch = next(batches)
-        except StopIteration:
-            epoch += 1
-            batches = _batches(train_set, spec.batch_size, spec.seed, epoch)
-            continue
         lr = spec.lr * lr_factor(step, spec.warmup_steps, spec.steps)
-        loss = _optimizer_step(policy, _to(batch, device), optimizer, trainable, lr, spec.grad_clip_norm)
+        loss = _optimizer_step(policy, _to(next(batches), device), optimizer, trainable, lr, spec.grad_clip_norm)
         ema.update(policy)
-        history["step"].append(step)
-        history["loss"].append(loss)
-        history["lr"].append(lr)
+        for key, value in (("step", step), ("loss", loss), ("lr", lr)):
+            history[key].append(value)
         step += 1
         ran += 1
         bar.update(1)
@@ -314,10 +315,10 @@ def train(policy: FMTPolicy, train_set, spec: TrainSpec, out_dir: str | Path, *,
         if step % spec.checkpoint_every == 0 or step == spec.steps:
             history["seconds"] += time.perf_counter() - started
             started = time.perf_counter()
-            save()
+            checkpoints.save(_checkpoint(policy, ema, optimizer, step, history, spec), history)
     bar.close()
     history["seconds"] += time.perf_counter() - started
-    save()
+    checkpoints.save(_checkpoint(policy, ema, optimizer, step, history, spec), history)
     if step >= spec.steps:
         save_policy(ema.model, out_dir / "policy")
     return history
