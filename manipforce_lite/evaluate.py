@@ -184,21 +184,19 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
     import time
 
     import pandas as pd
-    import torch
     from tqdm.auto import tqdm
 
     from .sim.collect import Collector, RecorderSpec
-    from .sim.rollout import RolloutSpec, rollout, rollout_batch
+    from .sim.rollout import RolloutSpec
 
     spec = spec or RolloutSpec()
     if spec.ft_source == "other_trial" and not ft_donors:
         raise ValueError("ft_source 'other_trial' needs ft_donors (other trials' F/T)")
     seeds = [int(s) for s in seeds]
     n_envs = len(collectors) if collectors else n_envs
-    if n_envs < 1:
-        raise ValueError(f"n_envs must be at least 1, got {n_envs}")
-    if inference_batch is not None and inference_batch < n_envs:
-        raise ValueError(f"inference_batch {inference_batch} is less than n_envs {n_envs}")
+    if n_envs < 1 or (inference_batch is not None and inference_batch < n_envs):
+        raise ValueError(f"n_envs must be at least 1 and inference_batch (if any) at least n_envs, got n_envs "
+                         f"{n_envs}, inference_batch {inference_batch}")
     name = task if isinstance(task, str) else task.name
     recorder = RecorderSpec(wrist_px=policy.config.image_px) if getattr(policy, "observes", True) else None
     own = not collectors
@@ -214,16 +212,9 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
         for first in range(0, len(seeds), n_envs):
             group = seeds[first:first + n_envs]
             started = time.perf_counter()
-            if n_envs == 1 and inference_batch is None:
-                torch.manual_seed(group[0])
-                if hasattr(policy, "reset"):
-                    policy.reset()
-                results = [rollout(policy, collectors[0].task, group[0], tool, spec, collector=collectors[0],
-                                   ft_donor=donors[first])]
-            else:
-                results = rollout_batch(policy, collectors[:len(group)], group, tool, spec,
-                                        ft_donors=donors[first:first + n_envs] if donors[first] is not None else None,
-                                        inference_batch=inference_batch)
+            alone = n_envs == 1 and inference_batch is None
+            results = _run_trials(policy, collectors[:len(group)], group, tool, spec, donors[first:first + n_envs],
+                                  inference_batch, alone)
             wall_s = (time.perf_counter() - started) / len(group)
             for seed, r in zip(group, results):
                 cost = {"policy_calls": r.policy_calls, "inference_s": r.inference_s, "wall_s": wall_s} if timing else {}
@@ -237,6 +228,22 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
             for collector in collectors:
                 collector.close()
     return pd.DataFrame(rows)
+
+
+def _run_trials(policy, collectors, seeds, tool, spec, donors, inference_batch, alone: bool):
+    """The RolloutResults of ``seeds``, one per collector: ``alone``, one trial (torch seeded with
+    its seed, the policy reset), else batched (``rollout_batch``, even a batch of one)."""
+    import torch
+
+    from .sim.rollout import rollout, rollout_batch
+
+    if alone:
+        torch.manual_seed(seeds[0])
+        if hasattr(policy, "reset"):
+            policy.reset()
+        return [rollout(policy, collectors[0].task, seeds[0], tool, spec, collector=collectors[0], ft_donor=donors[0])]
+    return rollout_batch(policy, collectors, seeds, tool, spec, inference_batch=inference_batch,
+                         ft_donors=donors if donors[0] is not None else None)
 
 
 def evaluate_expert(task, seeds, *, progress: bool = False):

@@ -207,65 +207,74 @@ def markdown_tables(tables: dict, min_effect: float = 0.2) -> str:
     ``detectable_effect``, ``events_observed``; Fig. 8's with ``ft_rate_hz``) as three markdown
     tables, each with a header line saying what its counts and p-values are and whether the
     pre-registered ``min_effect`` could have been detected. A table without rows is left out."""
-    parts = []
-    table_i = tables["table_i"]
-    if len(table_i):
-        seeds = int(table_i["training_seeds"].max())
-        parts.append(
-            "Table I: successes (Wilson 95 % interval)"
-            + (f"; trained methods pooled over their training seeds (up to {seeds}, each seed's count in brackets)"
-               if seeds > 1 else "")
-            + "; p: exact McNemar against FMT on the same report seeds"
-            + (", stratified by training seed" if seeds > 1 else "")
-            + "; detects: the difference in success rates the contrast detects with 80 % power; events: FMT's "
-              "trials whose decisive event fell inside an F/T window the policy was shown." + _power_note(table_i, min_effect)
-            + "\n")
-        parts.append("| task | expert | blind script | RGB-only | RGB + pose | FMT | p: RGB-only / RGB + pose / blind "
-                     "| detects | events (FMT) | paper FMT / RGB-only |\n"
-                     "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-        for task, group in table_i.groupby("task", sort=False):
-            rows = {r["method"]: r for _, r in group.iterrows()}
-            cell = {v: _count_cell(rows[v]) if v in rows else "" for v in ("expert", "blind", "rgb_only", "rgb_proprio", "fmt")}
-            p = {v: format_p(rows[v]["mcnemar_p_vs_fmt"]) if v in rows else "" for v in ("rgb_only", "rgb_proprio", "blind")}
-            detects = {v: _detectable(rows[v]) if v in rows else "" for v in ("rgb_only", "rgb_proprio", "blind")}
-            seen = rows["fmt"].get("events_observed") if "fmt" in rows else None
-            events = "" if _missing(seen) else f"{100 * seen:.0f} %"
-            paper = TABLE_I.get(task, {})
-            parts.append(f"| {task} | {cell['expert']} | {cell['blind']} | {cell['rgb_only']} | {cell['rgb_proprio']} "
-                         f"| {cell['fmt']} | {p['rgb_only']} / {p['rgb_proprio']} / {p['blind']} "
-                         f"| {detects['rgb_only']} / {detects['rgb_proprio']} / {detects['blind']} | {events} "
-                         f"| {paper.get('fmt', float('nan')):.2f} / {paper.get('rgb_only', float('nan')):.2f} |")
+    parts = _table_i_markdown(tables["table_i"], min_effect) if len(tables["table_i"]) else []
     for name, title, key, by_rate in (("fig_7", "Fig. 7: ablations", "method", False),
                                       ("fig_8", "Fig. 8: F/T rate", "ft_rate_hz", True)):
-        table = tables[name]
-        if not len(table):
-            continue
-        columns = list(dict.fromkeys(table[key]))
-        columns = sorted(columns) if by_rate else columns  # rates rising; FMT first among the ablations
-        heads = [f"{c:g} Hz" if by_rate else str(c) for c in columns]
-        seeds = int(table["training_seeds"].max())
-        pooled = f"pooled over {seeds} training seeds (each seed's in brackets)" if seeds > 1 else "of one training seed"
-        parts.append(f"\n{title}: successes {pooled}; p: exact McNemar against FMT, the "
-                     f"{'200 Hz point' if by_rate else 'first column'}, on the same report seeds"
-                     f"{', stratified by training seed' if seeds > 1 else ''}." + _power_note(table, min_effect) + "\n")
-        parts.append("| task | " + " | ".join(heads) + (" | paper |" if by_rate else " |"))
-        parts.append("| --- |" + " --- |" * (len(heads) + by_rate))
-        for task, group in table.groupby("task", sort=False):
-            rows = group.set_index(key)
-            cells = []
-            for c in columns:
-                if c not in rows.index:
-                    cells.append("")
-                    continue
-                row = rows.loc[c]
-                p, detects = format_p(row["mcnemar_p_vs_fmt"]), _detectable(row)
-                each = f" ({', '.join(str(row['per_seed']).split())})" if _seeds(row) > 1 else ""
-                cells.append(_count(row) + each + (f" (p {p}; detects {detects})" if p else ""))
-            paper = ""
-            if by_rate and task == "gear_assembly":
-                paper = " ... ".join(f"{v:.2f} at {hz:g} Hz" for hz, v in sorted(FIG_8_GEAR_SUCCESS_BY_RATE_HZ.items()))
-            parts.append(f"| {task} | " + " | ".join(cells) + (f" | {paper} |" if by_rate else " |"))
+        if len(tables[name]):
+            parts += _figure_markdown(tables[name], title, key, by_rate, min_effect)
     return "\n".join(parts) + ("\n" if parts else "")
+
+
+def _table_i_markdown(table_i, min_effect: float) -> list[str]:
+    """Table I's markdown lines (:func:`markdown_tables`)."""
+    parts = []
+    seeds = int(table_i["training_seeds"].max())
+    parts.append(
+        "Table I: successes (Wilson 95 % interval)"
+        + (f"; trained methods pooled over their training seeds (up to {seeds}, each seed's count in brackets)"
+           if seeds > 1 else "")
+        + "; p: exact McNemar against FMT on the same report seeds"
+        + (", stratified by training seed" if seeds > 1 else "")
+        + "; detects: the difference in success rates the contrast detects with 80 % power; events: FMT's "
+          "trials whose decisive event fell inside an F/T window the policy was shown." + _power_note(table_i, min_effect)
+        + "\n")
+    parts.append("| task | expert | blind script | RGB-only | RGB + pose | FMT | p: RGB-only / RGB + pose / blind "
+                 "| detects | events (FMT) | paper FMT / RGB-only |\n"
+                 "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for task, group in table_i.groupby("task", sort=False):
+        rows = {r["method"]: r for _, r in group.iterrows()}
+        cell = {v: _count_cell(rows[v]) if v in rows else "" for v in ("expert", "blind", "rgb_only", "rgb_proprio", "fmt")}
+        p = {v: format_p(rows[v]["mcnemar_p_vs_fmt"]) if v in rows else "" for v in ("rgb_only", "rgb_proprio", "blind")}
+        detects = {v: _detectable(rows[v]) if v in rows else "" for v in ("rgb_only", "rgb_proprio", "blind")}
+        seen = rows["fmt"].get("events_observed") if "fmt" in rows else None
+        events = "" if _missing(seen) else f"{100 * seen:.0f} %"
+        paper = TABLE_I.get(task, {})
+        parts.append(f"| {task} | {cell['expert']} | {cell['blind']} | {cell['rgb_only']} | {cell['rgb_proprio']} "
+                     f"| {cell['fmt']} | {p['rgb_only']} / {p['rgb_proprio']} / {p['blind']} "
+                     f"| {detects['rgb_only']} / {detects['rgb_proprio']} / {detects['blind']} | {events} "
+                     f"| {paper.get('fmt', float('nan')):.2f} / {paper.get('rgb_only', float('nan')):.2f} |")
+    return parts
+
+
+def _figure_markdown(table, title: str, key: str, by_rate: bool, min_effect: float) -> list[str]:
+    """Fig. 7's or Fig. 8's markdown lines (:func:`markdown_tables`): a column per ``key`` value."""
+    parts = []
+    columns = list(dict.fromkeys(table[key]))
+    columns = sorted(columns) if by_rate else columns  # rates rising; FMT first among the ablations
+    heads = [f"{c:g} Hz" if by_rate else str(c) for c in columns]
+    seeds = int(table["training_seeds"].max())
+    pooled = f"pooled over {seeds} training seeds (each seed's in brackets)" if seeds > 1 else "of one training seed"
+    parts.append(f"\n{title}: successes {pooled}; p: exact McNemar against FMT, the "
+                 f"{'200 Hz point' if by_rate else 'first column'}, on the same report seeds"
+                 f"{', stratified by training seed' if seeds > 1 else ''}." + _power_note(table, min_effect) + "\n")
+    parts.append("| task | " + " | ".join(heads) + (" | paper |" if by_rate else " |"))
+    parts.append("| --- |" + " --- |" * (len(heads) + by_rate))
+    for task, group in table.groupby("task", sort=False):
+        rows = group.set_index(key)
+        cells = []
+        for c in columns:
+            if c not in rows.index:
+                cells.append("")
+                continue
+            row = rows.loc[c]
+            p, detects = format_p(row["mcnemar_p_vs_fmt"]), _detectable(row)
+            each = f" ({', '.join(str(row['per_seed']).split())})" if _seeds(row) > 1 else ""
+            cells.append(_count(row) + each + (f" (p {p}; detects {detects})" if p else ""))
+        paper = ""
+        if by_rate and task == "gear_assembly":
+            paper = " ... ".join(f"{v:.2f} at {hz:g} Hz" for hz, v in sorted(FIG_8_GEAR_SUCCESS_BY_RATE_HZ.items()))
+        parts.append(f"| {task} | " + " | ".join(cells) + (f" | {paper} |" if by_rate else " |"))
+    return parts
 
 
 _LABELS = {"expert": "expert", "blind": "blind script", "rgb_only": "RGB-only", "rgb_proprio": "RGB + pose", "fmt": "FMT"}
