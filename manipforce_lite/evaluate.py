@@ -165,22 +165,18 @@ def _task(task):
 
 def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, timing: bool = False,
                     n_envs: int = 1, inference_batch: int | None = None, collectors=None, progress: bool = False):
-    """Run ``policy`` on ``task`` (a name, or a task object with its own config) for each seed (development or report seeds, never a
-    demonstration's); returns a pandas DataFrame, one row per trial (columns: module docstring).
+    """Run ``policy`` on ``task`` (a name, or a task object) for each seed (development or report
+    seeds, never a demonstration's): a pandas DataFrame, one row per trial (module docstring).
 
-    ``ft_donors``: episodes (windowing.EpisodeArrays) whose F/T is shown to the policy instead of
-    its own, trial k taking donor k modulo their number, for ``spec.ft_source == "other_trial"``.
-    Each trial seeds torch's RNG (the diffusion noise) with its seed, so a trial can be rerun
-    alone (for a video) and gives the same result. ``n_envs`` > 1 runs that many trials at once
-    with the policy's inference batched (``sim.rollout.rollout_batch``; an FMTPolicy only): the
-    same noise per trial, the same statistics, several times cheaper where inference dominates,
-    but not bit-identical to trials run alone; with ``inference_batch`` (at least ``n_envs``),
-    every policy call is padded to that many rows and a trial's result is the same for any
-    ``n_envs``, 1 included (``rollout_batch``). ``collectors``: compiled scenes of the task to
-    reuse (their wrist cameras at the policy's image size; as many as ``n_envs``), left open.
-    ``timing`` adds each trial's cost, which varies from machine to machine: ``policy_calls``,
-    ``inference_s`` (wall-clock seconds in them) and ``wall_s`` (the whole trial's; with
-    ``n_envs`` > 1, its share of its batch's)."""
+    ``ft_donors``: episodes whose F/T trial k is shown instead of its own (donor k modulo their
+    number), for ``spec.ft_source == "other_trial"``. Each trial seeds torch's RNG (the diffusion
+    noise) with its seed, so it can be rerun alone with the same result. ``n_envs`` > 1 runs that
+    many trials at once, their inference batched (``rollout_batch``; an FMTPolicy only): the same
+    statistics, several times cheaper, not bit-identical to trials alone unless every call is
+    padded to ``inference_batch`` rows (then any ``n_envs`` gives the same trials). ``collectors``:
+    compiled scenes to reuse (at the policy's image size; as many as ``n_envs``), left open.
+    ``timing`` adds each trial's cost (it varies by machine): ``policy_calls``, ``inference_s``
+    and ``wall_s`` (with ``n_envs`` > 1, its share of its batch's)."""
     import time
 
     import pandas as pd
@@ -206,13 +202,12 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
         raise ValueError(f"the collectors' scenes are of {sorted({c.task.name for c in collectors})}, not {name}")
     donors = [ft_donors[k % len(ft_donors)] for k in range(len(seeds))] if spec.ft_source == "other_trial" \
         else [None] * len(seeds)
-    rows = []
+    rows, alone = [], n_envs == 1 and inference_batch is None
     try:
         bar = tqdm(total=len(seeds), disable=not progress, desc=f"evaluating on {name}", unit="trial", mininterval=1.0)
         for first in range(0, len(seeds), n_envs):
             group = seeds[first:first + n_envs]
             started = time.perf_counter()
-            alone = n_envs == 1 and inference_batch is None
             results = _run_trials(policy, collectors[:len(group)], group, tool, spec, donors[first:first + n_envs],
                                   inference_batch, alone)
             wall_s = (time.perf_counter() - started) / len(group)
@@ -224,9 +219,8 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
             bar.update(len(group))
         bar.close()
     finally:
-        if own:
-            for collector in collectors:
-                collector.close()
+        for collector in collectors if own else []:
+            collector.close()
     return pd.DataFrame(rows)
 
 

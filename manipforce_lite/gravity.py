@@ -139,6 +139,31 @@ def identify_tool(gravity_sensor: np.ndarray, wrench: np.ndarray, *, min_spread:
         ValueError: on wrong shapes, NaN, mismatched N, fewer than 3 poses, gravity not in m/s^2,
             poses that do not excite the sensor, or a non-positive mass (reversed sign convention).
     """
+    G, W = _static_poses(gravity_sensor, wrench, min_spread)
+    n = len(G)
+
+    # Force: F_i = m g_i + b_F  ->  [g_i  I] [m, b_F]
+    A_force = np.concatenate([G[:, :, None], np.broadcast_to(np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 4)
+    x_force, *_ = np.linalg.lstsq(A_force, W[:, :3].reshape(-1), rcond=None)
+    # Torque: tau_i = c x g_i + b_tau = -[g_i]_x c + b_tau  ->  [-[g_i]_x  I] [c, b_tau]
+    A_torque = np.concatenate([-_skew(G), np.broadcast_to(np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 6)
+    x_torque, *_ = np.linalg.lstsq(A_torque, W[:, 3:].reshape(-1), rcond=None)
+
+    mass = float(x_force[0])
+    res_force = A_force @ x_force - W[:, :3].reshape(-1)
+    res_torque = A_torque @ x_torque - W[:, 3:].reshape(-1)
+    com = x_torque[:3] / mass
+    force_rms = float(np.sqrt(np.mean(res_force ** 2)))
+    _check_fit(mass, com, force_rms)
+    return ToolParams(mass_kg=mass, com_m=com, force_bias_n=x_force[1:],
+                      torque_bias_nm=x_torque[3:],
+                      force_residual_rms_n=force_rms,
+                      torque_residual_rms_nm=float(np.sqrt(np.mean(res_torque ** 2))), n_poses=n)
+
+
+def _static_poses(gravity_sensor: np.ndarray, wrench: np.ndarray, min_spread: float) -> tuple[np.ndarray, np.ndarray]:
+    """The (N, 3) gravity and (N, 6) wrench rows of :func:`identify_tool`, checked: as many of
+    each, at least 3, gravity in m/s^2, directions spread over two axes at least."""
     G = _rows("gravity_sensor", gravity_sensor, 3)
     W = _rows("wrench", wrench, 6)
     n = len(G)
@@ -152,22 +177,16 @@ def identify_tool(gravity_sensor: np.ndarray, wrench: np.ndarray, *, min_spread:
         raise ValueError(f"the {n} poses do not excite all axes: gravity directions spread "
                          f"{spreads[0]:.3f} and {spreads[1]:.3f} (need both >= {min_spread}), so "
                          f"they nearly lie on one line; add poses tilted about another axis")
+    return G, W
 
-    # Force: F_i = m g_i + b_F  ->  [g_i  I] [m, b_F]
-    A_force = np.concatenate([G[:, :, None], np.broadcast_to(np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 4)
-    x_force, *_ = np.linalg.lstsq(A_force, W[:, :3].reshape(-1), rcond=None)
-    # Torque: tau_i = c x g_i + b_tau = -[g_i]_x c + b_tau  ->  [-[g_i]_x  I] [c, b_tau]
-    A_torque = np.concatenate([-_skew(G), np.broadcast_to(np.eye(3), (n, 3, 3))], axis=2).reshape(3 * n, 6)
-    x_torque, *_ = np.linalg.lstsq(A_torque, W[:, 3:].reshape(-1), rcond=None)
 
-    mass = float(x_force[0])
+def _check_fit(mass: float, com: np.ndarray, force_rms: float) -> None:
+    """ValueError unless the fit is a hand-held tool's: a positive mass in range, a centre of mass
+    near the sensor, a force fit within a fifth of the weight (a unit, sign or column mistake
+    gives masses and lever arms far off)."""
     if mass <= 0:
         raise ValueError(f"identified mass is {mass:.4f} kg <= 0: a tool at rest should read +m g_ft; "
                          f"is the wrench sign convention reversed?")
-    res_force = A_force @ x_force - W[:, :3].reshape(-1)
-    res_torque = A_torque @ x_torque - W[:, 3:].reshape(-1)
-    com = x_torque[:3] / mass
-    # What a hand-held tool can be: a unit or column mistake gives masses and lever arms far off.
     if not MASS_RANGE_KG[0] <= mass <= MASS_RANGE_KG[1]:
         raise ValueError(f"identified mass is {mass:.4g} kg, outside {MASS_RANGE_KG} kg for a hand-held tool: is "
                          f"the wrench in N and Nm (not mN, N mm or lbf)?")
@@ -175,15 +194,10 @@ def identify_tool(gravity_sensor: np.ndarray, wrench: np.ndarray, *, min_spread:
         raise ValueError(f"identified centre of mass {np.round(com, 4).tolist()} m is {np.linalg.norm(com):.3g} m "
                          f"from the sensor (at most {MAX_COM_DISTANCE_M} m): are the columns force (N) then "
                          f"torque (Nm), and the torque in Nm (not N mm)?")
-    force_rms = float(np.sqrt(np.mean(res_force ** 2)))
     if force_rms > 0.2 * mass * STANDARD_GRAVITY_MPS2:
         raise ValueError(f"the force fit leaves {force_rms:.3g} N RMS, over a fifth of the tool's weight "
                          f"({mass * STANDARD_GRAVITY_MPS2:.3g} N): were the poses static, and the rows of "
                          f"gravity_sensor and wrench taken at the same poses?")
-    return ToolParams(mass_kg=mass, com_m=com, force_bias_n=x_force[1:],
-                      torque_bias_nm=x_torque[3:],
-                      force_residual_rms_n=force_rms,
-                      torque_residual_rms_nm=float(np.sqrt(np.mean(res_torque ** 2))), n_poses=n)
 
 
 def gravity_wrench(gravity_sensor: np.ndarray, tool: ToolParams) -> np.ndarray:

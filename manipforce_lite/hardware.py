@@ -131,6 +131,35 @@ def _vector(value, n: int, where: str) -> np.ndarray:
     return array
 
 
+def _frame_tree(frames: dict) -> tuple[dict[str, str | None], dict[str, np.ndarray]]:
+    """Each frame's parent and (4, 4) pose in it from frames.yaml's ``frames``; ValueError unless
+    they form one tree rooted at ``ft``."""
+    parents: dict[str, str | None] = {}
+    poses: dict[str, np.ndarray] = {}
+    for name, entry in frames.items():
+        parents[name] = entry.get("parent")
+        if parents[name] is None:
+            poses[name] = np.eye(4)
+        else:
+            pos = _vector(entry["pos"], 3, f"frames.{name}.pos")
+            rpy = _vector(entry["rpy_deg"], 3, f"frames.{name}.rpy_deg")
+            poses[name] = make_transform(matrix_from_rpy_deg(rpy), pos)
+    roots = [n for n, p in parents.items() if p is None]
+    if roots != ["ft"]:
+        raise ValueError(f"frames must have exactly one root, 'ft'; roots found: {roots}")
+    for name in parents:
+        seen = {name}
+        parent = parents[name]
+        while parent is not None:
+            if parent not in parents:
+                raise ValueError(f"frames.{name}: unknown parent {parent!r}")
+            if parent in seen:
+                raise ValueError(f"frames.{name}: cycle through {parent!r}")
+            seen.add(parent)
+            parent = parents[parent]
+    return parents, poses
+
+
 def load_hardware(path: str | Path | None = None) -> DeviceHardware:
     """Read frames.yaml (default: hardware/frames.yaml of the kit) into a :class:`DeviceHardware`.
 
@@ -145,29 +174,7 @@ def load_hardware(path: str | Path | None = None) -> DeviceHardware:
     try:
         if raw.get("schema_version") != SCHEMA_VERSION:
             raise ValueError(f"schema_version must be {SCHEMA_VERSION}, got {raw.get('schema_version')!r}")
-        parents: dict[str, str | None] = {}
-        poses: dict[str, np.ndarray] = {}
-        for name, entry in raw["frames"].items():
-            parents[name] = entry.get("parent")
-            if parents[name] is None:
-                poses[name] = np.eye(4)
-            else:
-                pos = _vector(entry["pos"], 3, f"frames.{name}.pos")
-                rpy = _vector(entry["rpy_deg"], 3, f"frames.{name}.rpy_deg")
-                poses[name] = make_transform(matrix_from_rpy_deg(rpy), pos)
-        roots = [n for n, p in parents.items() if p is None]
-        if roots != ["ft"]:
-            raise ValueError(f"frames must have exactly one root, 'ft'; roots found: {roots}")
-        for name in parents:
-            seen = {name}
-            parent = parents[name]
-            while parent is not None:
-                if parent not in parents:
-                    raise ValueError(f"frames.{name}: unknown parent {parent!r}")
-                if parent in seen:
-                    raise ValueError(f"frames.{name}: cycle through {parent!r}")
-                seen.add(parent)
-                parent = parents[parent]
+        parents, poses = _frame_tree(raw["frames"])
         tool = ToolInertia(float(raw["tool"]["mass_kg"]), _vector(raw["tool"]["com_m"], 3, "tool.com_m"))
         g = raw["gripper"]
         gripper = GripperSpec(float(g["max_width_m"]), float(g["jaw_mass_kg"]),

@@ -168,24 +168,9 @@ def read_official_store(path: str | Path, *, gripper_open_m: float = 0.08,
     ``gripper_closed_m``: the opening the release's gripper state 1 (open) and 0 (closed) stand
     for; states in between (interpolated frames) map linearly."""
     path = Path(path)
-    try:
-        group = zarr.open_group(str(path), mode="r")
-    except Exception as e:
-        raise ValueError(f"{path}: not a zarr store ({e})") from None
-    missing = [k for k in _REQUIRED if k not in group]
-    if missing:
-        flat = "handeye_cam_1" in group and "data" not in group
-        raise ValueError(f"{path}: not in the release's layout, missing {missing}"
-                         + (" (the release keeps its arrays under data/)" if flat else ""))
+    group = _open_release(path)
     data = group["data"]
     n_img, n_ft = data["handeye_cam_1"].shape[0], data["ft_data"].shape[0]
-    for name, rows in (("handeye_cam_2", n_img), ("action", n_img), ("img_timestamps", n_img),
-                       ("ft_timestamps", n_ft), *((k, n_img) for k in ("state",) if k in data)):
-        if data[name].shape[0] != rows:
-            raise ValueError(f"{path}/data/{name}: {data[name].shape[0]} rows, expected {rows}")
-    for name, width in (("action", 8), ("ft_data", 6), ("state", 7)):
-        if name in data and data[name].shape[1:] != (width,):
-            raise ValueError(f"{path}/data/{name}: rows of shape {data[name].shape[1:]}, expected ({width},)")
     img_bounds = _episode_bounds(group["meta/episode_ends"][:], n_img, "meta/episode_ends", path)
     ft_bounds = _episode_bounds(group["meta/episode_ft_ends"][:], n_ft, "meta/episode_ft_ends", path)
     if len(img_bounds) != len(ft_bounds):
@@ -227,6 +212,30 @@ def read_official_store(path: str | Path, *, gripper_open_m: float = 0.08,
             meta["ft_gripping_bias_subtracted"] = [float(v) for v in biases[e]]
         episodes.append(Episode(streams, meta))
     return episodes
+
+
+def _open_release(path: Path):
+    """The release's zarr group at ``path``, checked: its arrays there, with matching row counts
+    and row shapes; ValueError naming the array otherwise."""
+    try:
+        group = zarr.open_group(str(path), mode="r")
+    except Exception as e:
+        raise ValueError(f"{path}: not a zarr store ({e})") from None
+    missing = [k for k in _REQUIRED if k not in group]
+    if missing:
+        flat = "handeye_cam_1" in group and "data" not in group
+        raise ValueError(f"{path}: not in the release's layout, missing {missing}"
+                         + (" (the release keeps its arrays under data/)" if flat else ""))
+    data = group["data"]
+    n_img, n_ft = data["handeye_cam_1"].shape[0], data["ft_data"].shape[0]
+    for name, rows in (("handeye_cam_2", n_img), ("action", n_img), ("img_timestamps", n_img),
+                       ("ft_timestamps", n_ft), *((k, n_img) for k in ("state",) if k in data)):
+        if data[name].shape[0] != rows:
+            raise ValueError(f"{path}/data/{name}: {data[name].shape[0]} rows, expected {rows}")
+    for name, width in (("action", 8), ("ft_data", 6), ("state", 7)):
+        if name in data and data[name].shape[1:] != (width,):
+            raise ValueError(f"{path}/data/{name}: rows of shape {data[name].shape[1:]}, expected ({width},)")
+    return group
 
 
 def _check_spans(img_t: np.ndarray, ft_t: np.ndarray, where: str) -> None:

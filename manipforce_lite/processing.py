@@ -125,12 +125,7 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
     t_img = wide.time_s[keep]
     positions, rotations = interpolate_poses(valid_t, trajectory.positions_m[trajectory.valid],
                                              trajectory.rotations[trajectory.valid], t_img)
-    jaw = raw["jaw_width"]
-    seen = np.isfinite(jaw.data)
-    if not seen.any():
-        raise ValueError(f"episode {raw.meta.get('seed', '?')}: stream 'jaw_width' has no finite sample in "
-                         f"{len(jaw.data)}: the tracker never saw a jaw marker, so the gripper state is unknown")
-    widths = np.interp(t_img, jaw.time_s[seen], jaw.data[seen])
+    widths = _jaw_widths(raw, t_img)
 
     # 3. actions, tracked and commanded
     t_pos, t_rot = _poses_at(raw["target_pose"], T_tracker_world, T_ft_tcp, t_img)  # the commanded TCP
@@ -156,6 +151,17 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
                  "tracker_filled": int(trajectory.filled.sum()), "tracker_rejected": int(trajectory.rejected.sum()),
                  "tool": tool.to_dict()})
     return Episode(streams, meta)
+
+
+def _jaw_widths(raw: Episode, t_img: np.ndarray) -> np.ndarray:
+    """The jaws' opening (m) at the image times ``t_img``, interpolated between the tracker's
+    sightings of the jaw marker; ValueError if it never saw one."""
+    jaw = raw["jaw_width"]
+    seen = np.isfinite(jaw.data)
+    if not seen.any():
+        raise ValueError(f"episode {raw.meta.get('seed', '?')}: stream 'jaw_width' has no finite sample in "
+                         f"{len(jaw.data)}: the tracker never saw a jaw marker, so the gripper state is unknown")
+    return np.interp(t_img, jaw.time_s[seen], jaw.data[seen])
 
 
 def _covered_frames(wide_t: np.ndarray, close_t: np.ndarray, valid_t: np.ndarray, max_gap_s: float,

@@ -157,8 +157,6 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
     from .baselines import blind_policy, load_blind_script
     from .evaluate import evaluate_policy
     from .model import load_policy
-    from .sim.collect import Collector, RecorderSpec
-    from .sim.tasks import get_task
 
     outside = [s for s in seeds if s not in DEVELOPMENT_SEEDS]
     if outside:
@@ -177,9 +175,10 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
             for name, spec in specs.items():
                 path = out_dir / task / method / f"{name}.csv"
                 about = {"task": task, "method": method, "executor": name, "seeds": [int(s) for s in seeds],
-                         "spec": spec_dict(spec), "policy": str(folder), "n_envs": 1 if blind else n_envs}
-                if inference_batch is not None and not blind:  # the padding decides the results, not the trials at once
-                    about = {**{k: v for k, v in about.items() if k != "n_envs"}, "inference_batch": inference_batch}
+                         "spec": spec_dict(spec), "policy": str(folder)}
+                # With padding, it decides the results, not the trials at once.
+                about.update({"inference_batch": inference_batch} if inference_batch is not None and not blind
+                             else {"n_envs": 1 if blind else n_envs})
                 info = path.with_suffix(".json")
                 if path.exists() and info.exists() and {k: v for k, v in json.loads(info.read_text()).items()
                                                         if k != "seconds"} == about:
@@ -190,11 +189,7 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
                     trials = evaluate_policy(script, task, seeds, grid.tool(task), spec, timing=True, progress=progress)
                 else:
                     policy = policy or load_policy(folder).eval()
-                    if not collectors or collectors[0].recorder.wrist_px != policy.config.image_px:
-                        for collector in collectors:
-                            collector.close()
-                        recorder = RecorderSpec(wrist_px=policy.config.image_px)
-                        collectors = [Collector(get_task(task), recorder) for _ in range(min(n_envs, len(seeds)))]
+                    collectors = _scenes(collectors, task, policy.config.image_px, min(n_envs, len(seeds)))
                     trials = evaluate_policy(policy, task, seeds, grid.tool(task), spec, timing=True,
                                              collectors=collectors, inference_batch=inference_batch, progress=progress)
                 write_bytes_atomic(path, trials.to_csv(index=False).encode())
@@ -205,6 +200,19 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
         for collector in collectors:
             collector.close()
     return written
+
+
+def _scenes(collectors: list, task: str, wrist_px: int, n: int) -> list:
+    """``collectors`` if they render ``wrist_px`` images, else ``n`` new scenes of ``task`` that do
+    (the old ones closed)."""
+    from .sim.collect import Collector, RecorderSpec
+    from .sim.tasks import get_task
+
+    if collectors and collectors[0].recorder.wrist_px == wrist_px:
+        return collectors
+    for collector in collectors:
+        collector.close()
+    return [Collector(get_task(task), RecorderSpec(wrist_px=wrist_px)) for _ in range(n)]
 
 
 def executor_table(out_dir: str | Path, baseline: str = "replan_8"):
