@@ -77,7 +77,11 @@ class CellKind:
     estimate until a grid has run cells of the kind); ``summary_files``, its small outputs under
     the task's folder (``{method}`` filled in) that go to the summary; ``restorable``: whether the
     summary is all it writes, so a done cell is copied back rather than run again; ``cpus``: the
-    CPUs (and torch threads) a cluster task of it asks for."""
+    CPUs (and torch threads) a cluster task of it asks for; ``reports``: its cells are report
+    trials, run only under a committed protocol, each finished one redrawing the tables (and on
+    a cluster a share of a GPU is enough for them: inference only); ``shareable``: outputs under
+    the task's folder that a grid forked from this one may hard-link where its cell's settings
+    are the same (:func:`~manipforce_lite.study.fork_grid`)."""
 
     name: ClassVar[str]
     unit: ClassVar[str]
@@ -86,6 +90,8 @@ class CellKind:
     restorable: ClassVar[bool] = False
     cpus: ClassVar[int] = 1
     code_groups: ClassVar[tuple[str, ...]] = ()
+    reports: ClassVar[bool] = False
+    shareable: ClassVar[tuple[str, ...]] = ()
 
     def cells(self, spec: GridSpec, task: str, planned: dict[str, list[Cell]]) -> list[Cell]:
         """This kind's cells of ``task``, given the cells of the kinds before it (``planned``: kind -> cells)."""
@@ -111,12 +117,17 @@ class CellKind:
         """Whether the cell's work runs on the grid's ``device`` (a training, a policy's inference)."""
         return False
 
+    def cell(self, task: str, method: str = "") -> Cell:
+        """This kind's cell of ``task`` and ``method`` (as a marker's file name gives them)."""
+        return Cell(self.name, task, method)
+
 
 class Demos(CellKind):
     """Records the demonstrations and processes them: ``demos.zarr``, ``train.zarr``."""
 
     name, unit, prior_s = "demos", "demo", 2.0
     code_groups = ("task", "sim", "data")
+    shareable = ("demos_sizes.json", "demos.zarr", "train.zarr")
 
     def cells(self, spec, task, planned):
         return [Cell("demos", task)]
@@ -237,6 +248,7 @@ class Encoder(_Training):
 
     name, unit, prior_s = "encoder", "encoder_window", 0.14 / 32
     summary_files = ("encoder/history.json",)
+    shareable = ("encoder",)
 
     def cells(self, spec, task, planned):
         return [Cell("encoder", task, variant="rgb_only", training_seed=spec.seed, needs=(planned["demos"][0].name,))]
@@ -283,13 +295,16 @@ class Train(_Training):
         folder = grid.task_dir(cell.task)
         return self.train(grid, cell, folder / cell.method, folder / "encoder" / "policy")
 
+    def cell(self, task: str, method: str = "") -> Cell:
+        return Cell(self.name, task, method, method.rsplit("_seed", 1)[0])
+
 
 class Trials(CellKind):
     """Runs one method (the expert, the blind script or a trained policy) on the report seeds:
     ``trials/<method>.csv``."""
 
     name, unit, prior_s = "trials", "trial", 2.0
-    summary_files, restorable = ("trials/{method}.csv",), True
+    summary_files, restorable, reports = ("trials/{method}.csv",), True, True
     code_groups = ("task", "sim", "data", "executor", "blind", "model")
 
     @staticmethod

@@ -57,7 +57,7 @@ class CellResources:
         # A kind without a field here asks for its class's CPUs (CellKind.cpus).
         options = {"num_cpus": getattr(self, cell.kind, KINDS[cell.kind].cpus)}
         if on_gpu and KINDS[cell.kind].uses_device(cell):
-            options["num_gpus"] = self.gpus_per_trials if cell.kind == "trials" else self.gpus_per_training
+            options["num_gpus"] = self.gpus_per_trials if KINDS[cell.kind].reports else self.gpus_per_training
         return options
 
 
@@ -102,7 +102,7 @@ def run_on_ray(grid: Grid, only: str | Collection[str] | None = None, log: Calla
 def _schedule(grid: Grid, only, log, resources: CellResources, ray) -> list[Cell]:
     grid.verify()
     todo = grid.plan(only)
-    if any(cell.kind == "trials" and fresh for cell, fresh in todo):
+    if any(KINDS[cell.kind].reports and fresh for cell, fresh in todo):
         grid.check_protocol()
     # What a worker holds: the grid on the absolute root, without the results folder it never writes.
     remote_grid = copy.copy(grid)

@@ -44,8 +44,7 @@ def prior_markers(folder: Path) -> Iterator[dict]:
         task, kind_method = path.parent.parent.name, path.stem
         kind, _, method = kind_method.partition("_")
         marker = read_marker(path, f"{task}/{kind}/{method}")
-        variant = method.rsplit("_seed", 1)[0] if kind == "train" else ""
-        yield {**marker, "cell": Cell(kind, task, method, variant)}
+        yield {**marker, "cell": KINDS[kind].cell(task, method)}
 
 
 class CostModel:

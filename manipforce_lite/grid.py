@@ -491,7 +491,7 @@ class Grid:
         self.progress = progress
         self.verify()
         todo = self.plan(only)
-        if any(cell.kind == "trials" and fresh for cell, fresh in todo):
+        if any(KINDS[cell.kind].reports and fresh for cell, fresh in todo):
             self.check_protocol()
         ran = []
         started_run = time.perf_counter()
@@ -543,7 +543,7 @@ class Grid:
         self.records.write_local(cell.name, marker)
         if fresh and self.records.summarize(cell.name, self.summary_files(cell), marker):
             self._write_manifest()
-            if cell.kind == "trials":  # the three tables, as far as the grid has got
+            if KINDS[cell.kind].reports:  # the three tables, as far as the grid has got
                 self.write_tables()
 
     def summary_files(self, cell: Cell) -> list[str]:

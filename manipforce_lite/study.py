@@ -24,12 +24,21 @@ import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import pandas as pd
+
+from .baselines import blind_policy, load_blind_script
+from .cells import KINDS
 from .config import DEVELOPMENT_SEEDS
+from .evaluate import evaluate_policy, paired_contrast, summarize
 from .files import write_bytes_atomic, write_json_atomic
+from .grid import Grid
+from .model import load_policy
 from .protocol import spec_dict
 from .records import marker_name
+from .sim.collect import Collector, RecorderSpec, TargetNoise
 from .sim.env import RolloutSpec
 from .sim.rollout import EXECUTOR_OPTIONS, executor_options
+from .sim.tasks import get_task
 
 __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "fork_grid",
            "demonstrator_under_noise", "run_executor_study", "executor_table", "recipe_table", "markdown_study"]
@@ -69,8 +78,6 @@ RECIPES = {
 def recipe_spec(base, name: str):
     """``base`` (a GridSpec) with the lever :data:`RECIPES` names: nested fields are replaced field
     by field (``head.steps``), a per-task lever applies to every task of ``base``."""
-    from .sim.collect import TargetNoise
-
     if name not in RECIPES:
         raise ValueError(f"unknown recipe {name!r}; choose among {sorted(RECIPES)}")
     changes = {}
@@ -92,11 +99,6 @@ def demonstrator_under_noise(task: str, noises: dict, seeds: Sequence[int]):
     per named :class:`~manipforce_lite.sim.collect.TargetNoise` of ``noises`` (None: without),
     with successes of ``seeds`` (demonstration seeds: what a recording would keep) and what broke
     in the others (pandas DataFrame)."""
-    import pandas as pd
-
-    from .sim.collect import Collector
-    from .sim.tasks import get_task
-
     rows = []
     with Collector(get_task(task), None) as collector:
         for name, noise in noises.items():
@@ -107,38 +109,32 @@ def demonstrator_under_noise(task: str, noises: dict, seeds: Sequence[int]):
     return pd.DataFrame(rows)
 
 
-# What a demos and an encoder cell leave under their task's folder.
-_SHARED_OUTPUTS = {"demos": ("demos_sizes.json", "demos.zarr", "train.zarr"), "encoder": ("encoder",)}
-
-
 def fork_grid(base, spec, root: str | Path):
     """A :class:`~manipforce_lite.grid.Grid` of ``spec`` under ``root`` that starts from ``base``'s
     finished demonstrations and encoders wherever its own cells have the same settings: their
     outputs and markers are hard-linked (the kit replaces files, never writes into them, so
     neither grid changes the other's), and a lever on the heads retrains only the heads. Its run
     times are estimated from ``base``'s measured ones, then from ``base``'s own priors."""
-    from .grid import Grid
-
     if Path(root).resolve() == base.root.resolve():
         raise ValueError(f"{root}: a fork needs a folder of its own, not its base's")
     grid = Grid(spec, root, prior=(base.root, *base.priors))
-    for kind in ("demos", "encoder"):  # the encoder's settings hold the demos' stamp: demos first
-        for cell in (c for c in grid.cells() if c.kind == kind):
-            theirs = base.records.local(cell.name)
-            if grid.is_done(cell) or theirs is None or theirs["settings"] != grid.settings(cell):
-                continue
-            for name in _SHARED_OUTPUTS[kind]:
-                source, target = base.task_dir(cell.task) / name, grid.task_dir(cell.task) / name
-                target.parent.mkdir(parents=True, exist_ok=True)
-                if source.is_dir():
-                    shutil.rmtree(target, ignore_errors=True)
-                    shutil.copytree(source, target, copy_function=os.link)
-                elif source.exists():
-                    target.unlink(missing_ok=True)
-                    os.link(source, target)
-            marker = Path(root) / marker_name(cell.name)
-            marker.parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(base.root / marker_name(cell.name), marker)
+    for cell in grid.cells():  # in plan order: the encoder's settings hold the demos' stamp
+        theirs = base.records.local(cell.name)
+        if not KINDS[cell.kind].shareable or grid.is_done(cell) or theirs is None \
+                or theirs["settings"] != grid.settings(cell):
+            continue
+        for name in KINDS[cell.kind].shareable:
+            source, target = base.task_dir(cell.task) / name, grid.task_dir(cell.task) / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if source.is_dir():
+                shutil.rmtree(target, ignore_errors=True)
+                shutil.copytree(source, target, copy_function=os.link)
+            elif source.exists():
+                target.unlink(missing_ok=True)
+                os.link(source, target)
+        marker = Path(root) / marker_name(cell.name)
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(base.root / marker_name(cell.name), marker)
     return grid
 
 
@@ -154,10 +150,6 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
     The method ``blind`` is the grid's searched open-loop script (its blind cell), run one trial
     at a time, the baseline beside the policies on the same seeds. Returns the trials files
     written or found; a policy the grid has not trained is an error naming its cell."""
-    from .baselines import blind_policy, load_blind_script
-    from .evaluate import evaluate_policy
-    from .model import load_policy
-
     outside = [s for s in seeds if s not in DEVELOPMENT_SEEDS]
     if outside:
         raise ValueError(f"a study runs on development seeds only ({DEVELOPMENT_SEEDS}); got {outside[:5]}")
@@ -205,9 +197,6 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
 def _scenes(collectors: list, task: str, wrist_px: int, n: int) -> list:
     """``collectors`` if they render ``wrist_px`` images, else ``n`` new scenes of ``task`` that do
     (the old ones closed)."""
-    from .sim.collect import Collector, RecorderSpec
-    from .sim.tasks import get_task
-
     if collectors and collectors[0].recorder.wrist_px == wrist_px:
         return collectors
     for collector in collectors:
@@ -220,10 +209,6 @@ def executor_table(out_dir: str | Path, baseline: str = "replan_8"):
     rate and Wilson 95 % interval, damage counts, per-trial seconds (wall clock, of them in the
     policy's calls) and policy calls, and the exact McNemar test against ``baseline`` on the
     same seeds (``difference_vs_baseline``, ``p_vs_baseline``; empty where it has not run)."""
-    import pandas as pd
-
-    from .evaluate import paired_contrast, summarize
-
     rows, out_dir = [], Path(out_dir)
     for path in sorted(out_dir.glob("*/*/*.csv")):
         task, method, name = path.parent.parent.name, path.parent.name, path.stem
@@ -255,10 +240,6 @@ def recipe_table(out_dirs: dict[str, str | Path], executor: str = "replan_8", ba
     recipe name -> its trials folder), with a ``recipe`` column; ``difference_vs_baseline`` and
     ``p_vs_baseline`` contrast each with the ``baseline`` recipe's policy of the same task and
     method, on the same seeds."""
-    import pandas as pd
-
-    from .evaluate import paired_contrast
-
     rows = []
     for recipe, folder in out_dirs.items():
         table = executor_table(folder)
@@ -280,8 +261,6 @@ def markdown_study(table, methods: Sequence[str] = ("fmt_seed0", "rgb_only_seed0
     """An :func:`executor_table` (or :func:`recipe_table`) as one markdown table: a row per task
     and executor (and recipe), per method its successes, the McNemar p-value against the
     baseline, the damage and the seconds per trial (of them in the policy's calls)."""
-    import pandas as pd
-
     keys = [k for k in ("task", "recipe", "executor") if k in table.columns]
     header = keys + [f"{m} {what}" for m in methods for what in ("successes", "p", "damage", "s/trial")]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
