@@ -12,6 +12,8 @@ any trained policy (``evaluate.evaluate_policy`` with :func:`blind_policy`).
 from __future__ import annotations
 
 import dataclasses
+import json
+import multiprocessing
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -83,7 +85,6 @@ def _run_scripts(task, scripts: list, seeds: list[int], tool: dict, max_duration
 def _evaluate_points(task, scripts, seeds, tool, max_duration_s, n_action_steps, workers, executor=None) -> list:
     if workers <= 1 or len(scripts) < 4 * workers:  # a process costs seconds to start
         return _run_scripts(task, scripts, seeds, tool.to_dict(), max_duration_s, n_action_steps, executor)
-    import multiprocessing
 
     shares = [scripts[k::workers] for k in range(workers)]
     # spawn, not fork: the parent may hold torch threads and GL contexts.
@@ -171,8 +172,6 @@ def search_growth(table, keep: int, sizes: Sequence[int]):
 
 def load_blind_script(task_name: str, path: str | Path):
     """The script a search saved as JSON (its parameters) for ``task_name``'s family."""
-    import json
-
     from .sim.tasks import get_task
 
     values = json.loads(Path(path).read_text())

@@ -10,14 +10,20 @@ notebooks as HTML (``book``), print the device's marker sheets (``markers``)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import io
 import json
 import os
+import shlex
 import sys
 import tempfile
 from pathlib import Path
 
-from .config import MAIN_TASK, PROFILES, hardware_dir, runs_dir
+from .config import DEVELOPMENT_SEEDS, MAIN_TASK, PROFILES, get_profile, hardware_dir, repo_root, runs_dir
+from .files import write_bytes_atomic, write_json_atomic
 from .hardware import FT_NATIVE_RATE_HZ
+from .protocol import Protocol, ProtocolError
+from .results import ResultsError
 from .sim.tasks import TASKS
 from .variants import ACTION_SOURCES, VARIANTS
 
@@ -81,8 +87,6 @@ def main(argv: list[str] | None = None) -> int:
                 _add_export_lerobot, _add_import, _add_evaluate, _add_search_blind, _add_grid, _add_study):
         add(commands)
     args = parser.parse_args(argv)
-    from .protocol import ProtocolError
-    from .results import ResultsError
 
     try:
         args.run(args)
@@ -321,14 +325,11 @@ def _add_study(commands) -> None:
 def _archive(profile: str) -> Path | None:
     """The profile's latest archived grid (``data/results/retired/<profile>_*/``), whose cells' run
     times estimate a grid's (None if there is none)."""
-    from .config import repo_root
-
     archives = sorted((repo_root() / "data" / "results" / "retired").glob(f"{profile}_*/*/done"))
     return archives[-1].parent.parent if archives else None
 
 
 def _study(args) -> None:
-    from .config import DEVELOPMENT_SEEDS, get_profile, repo_root
     from .grid import Grid, GridSpec
     from .study import (executor_options, executor_table, fork_grid, markdown_study, recipe_spec, recipe_table,
                         run_executor_study)
@@ -474,11 +475,7 @@ def _grid(args) -> None:
 
 def _grid_of(args):
     """The grid the ``grid`` command's arguments name, and its results folder (None: none)."""
-    import shlex
-
-    from .config import get_profile, repo_root, runs_dir
     from .grid import Grid, GridSpec
-    from .protocol import Protocol
 
     profile = args.profile or ("quick" if args.results in (None, "none") else None)
     results = None if args.results == "none" else \
@@ -501,8 +498,6 @@ def _grid_of(args):
 
 def _register(spec, results: Path | None) -> None:
     """Write ``spec``'s protocol into a results folder without report trials."""
-    from .protocol import Protocol
-
     if results is None:
         raise SystemExit("--register needs a results folder")
     if any(results.glob("*/done/trials_*.json")):
@@ -526,9 +521,6 @@ def _print_tables(grid, results: Path | None) -> None:
 
 def _run_grid(grid, args) -> None:
     """Run the grid here or on Ray, then write and print its tables and draw them."""
-    import io
-
-    from .files import write_bytes_atomic
     from .viz import plot_grid_tables
 
     if args.executor == "ray":
@@ -559,9 +551,7 @@ def _tool(store_path: str):
 
 def _evaluate(args) -> None:
     from .baselines import blind_policy, load_blind_script
-    from .config import DEVELOPMENT_SEEDS
     from .evaluate import evaluate_expert, evaluate_policy, summarize
-    from .files import write_bytes_atomic
     from .model import load_policy
     from .sim.rollout import RolloutSpec
 
@@ -592,11 +582,7 @@ def _evaluate(args) -> None:
 
 
 def _search_blind(args) -> None:
-    import dataclasses
-
     from .baselines import search_blind_scripts
-    from .config import DEVELOPMENT_SEEDS
-    from .files import write_bytes_atomic, write_json_atomic
 
     seeds = DEVELOPMENT_SEEDS.seeds(args.seeds, offset=1000)
     prefixes = [int(n) for n in args.prefixes.split(",") if n]

@@ -13,6 +13,7 @@ event). Tables and figures show strict success; the CSVs keep both.
 from __future__ import annotations
 
 import functools
+import time
 
 import numpy as np
 
@@ -177,8 +178,6 @@ def evaluate_policy(policy, task, seeds, tool, spec=None, *, ft_donors=None, tim
     compiled scenes to reuse (at the policy's image size; as many as ``n_envs``), left open.
     ``timing`` adds each trial's cost (it varies by machine): ``policy_calls``, ``inference_s``
     and ``wall_s`` (with ``n_envs`` > 1, its share of its batch's)."""
-    import time
-
     import pandas as pd
     from tqdm.auto import tqdm
 

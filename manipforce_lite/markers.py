@@ -17,6 +17,7 @@ import numpy as np
 import yaml
 
 from .config import hardware_dir
+from .files import write_bytes_atomic
 from .geometry import make_transform
 
 __all__ = ["CubeFace", "CharucoSpec", "MarkerLayout", "load_marker_layout", "marker_image", "marker_corners",
@@ -334,8 +335,6 @@ def write_print_sheets(out_dir: str | Path, layout: MarkerLayout | None = None, 
     on A4. Print at 100 % (no "fit to page") and check the 50 mm bar."""
     from matplotlib.figure import Figure
     from PIL import Image
-
-    from .files import write_bytes_atomic
 
     layout = layout or load_marker_layout()
     px_per_mm = dpi / 25.4

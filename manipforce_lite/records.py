@@ -15,6 +15,7 @@ from collections.abc import Iterable
 from pathlib import Path
 
 from .files import write_bytes_atomic, write_json_atomic
+from .results import digest
 
 __all__ = ["CellRecords", "marker_name"]
 
@@ -59,8 +60,6 @@ class CellRecords:
         """Copy ``files`` (paths under ``root``) and the marker, with the files' sha256, to
         ``results_dir``, the marker last: a summary counts only once its files are there. False
         (nothing written) without a results folder."""
-        from .results import digest
-
         if self.results_dir is None:
             return False
         digests = {}
@@ -91,8 +90,6 @@ class CellRecords:
         """``results_dir/manifest.json``: ``header`` (what the grid says of itself: commit, machine,
         seeds), ``commits`` (commit -> how many summarized cells ran at it), the grid's ``spec`` and
         each summarized cell's run time, result, commit and marker sha256."""
-        from .results import digest
-
         cells, commits = {}, {}
         for name in cell_names:
             path = self.results_dir / marker_name(name)

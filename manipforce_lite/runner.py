@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import ast
+import json
+import re
 import time
 from pathlib import Path
 
-from .config import MAIN_TASK, PROFILES, data_dir, repo_root, runs_dir
+from .config import MAIN_TASK, PROFILES, data_dir, get_profile, repo_root, runs_dir
 
 __all__ = ["notebook_paths", "chapter_table", "run_notebook", "run_all", "notebook_grid", "training_store",
            "task_model", "profile_model", "grid_tables", "results_table"]
@@ -24,10 +27,6 @@ def chapter_table(results_dir: str | Path, notebooks_dir: str | Path | None = No
     learning goals its first cell lists, how many exercises its reference answers hold
     (``notebooks/solutions/chNN.py``, a function each), its last run time from its results JSON
     in ``results_dir`` (``last run [s]``: None where it has not run) and its opening paragraph."""
-    import ast
-    import json
-    import re
-
     import pandas as pd
 
     from .book import notebook_summary, notebook_title
@@ -88,8 +87,6 @@ def run_all(profile: str, output_dir: str | Path | None = None, *, seed: int | N
     first task, then the chapters that take a task (03 on) on each of its other tasks
     (``Profile.tasks``); (output, seconds) each. With ``task``, those chapters on that task only;
     ``progress``: papermill's bar over each notebook's cells."""
-    from .config import get_profile
-
     if task is not None:
         runs = [(task, True)]
     else:  # (the task passed to the notebooks, only the chapters that take one)
@@ -159,8 +156,6 @@ def grid_tables(profile, root: str | Path, shipped_dir: str | Path | None = None
     kit's shipped results (``shipped_dir``, default ``data/results/<profile>/``, written by
     ``manipforce-lite grid`` with their ``manifest.json``), labelled as not computed here; the
     partial grid of ``root`` where nothing is shipped."""
-    import json
-
     from .grid import Grid, GridSpec
 
     spec = GridSpec.from_profile(profile)
@@ -180,8 +175,6 @@ def results_table(out_dir: str | Path) -> str:
     """The evaluation's results (notebook 08's JSON in ``out_dir``) as a text table: Table I with
     its baselines and the paired McNemar p-value of FMT against each, the ablations and F/T rates,
     the force diagnostics; '' if notebook 08 has not run."""
-    import json
-
     path = Path(out_dir) / "08_mujoco_evaluation.json"
     if not path.exists():
         return ""

@@ -4,6 +4,7 @@ and one function that trains any of them on a training store, shared by notebook
 
 from __future__ import annotations
 
+import hashlib
 import shutil
 from pathlib import Path
 
@@ -132,8 +133,6 @@ def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec
 
 def _weights_digest(module: torch.nn.Module) -> str:
     """A short hash of a module's weights: which encoder a run was trained on."""
-    import hashlib
-
     digest = hashlib.sha256()
     for name, tensor in sorted(module.state_dict().items()):
         digest.update(name.encode())

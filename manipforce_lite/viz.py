@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 from collections.abc import Sequence
 
 import matplotlib.pyplot as plt
 import mujoco
 import numpy as np
+
+from .paper import FIG_8_GEAR_SUCCESS_BY_RATE_HZ, TABLE_I
 
 __all__ = ["render_cameras", "show_images", "plot_compensation", "draw_tracking", "frames_html", "plot_grid_tables"]
 
@@ -111,9 +115,6 @@ def frames_html(frames: dict[str, np.ndarray], *, scale_m: float = 0.05, boxes: 
     The page needs no server or network to view; the meshcat server started to build it is
     shut down before returning.
     """
-    import contextlib
-    import io
-
     import meshcat
     import meshcat.geometry as g
 
@@ -139,8 +140,6 @@ def plot_grid_tables(tables: dict):
     ``task``, ``method``, ``success_rate``, ``ci95_low``, ``ci95_high``; Fig. 8's with
     ``ft_rate_hz``) as one figure of three panels, each rate with its Wilson 95 % interval, the
     paper's real-robot numbers beside them (black squares). Returns the figure."""
-    from .paper import FIG_8_GEAR_SUCCESS_BY_RATE_HZ, TABLE_I
-
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.2), gridspec_kw={"width_ratios": [1.6, 1, 1]})
 
     def bars(ax, table, group: str, members: str) -> dict[str, float]:

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .files import write_json_atomic
+from .geometry import pose9_from_transform, transform_from_pose7
 from .hardware import FT_NATIVE_RATE_HZ
 from .recording import Episode, RecordingStore
 
@@ -151,8 +152,6 @@ class EpisodeArrays:
                      actions: str = "action"):
         """From a training episode (processing.TRAINING_SCHEMA). ``actions``: "action" (from the
         tracked TCP, the paper's) or "target_action" (from the demonstrator's commanded target)."""
-        from .geometry import pose9_from_transform, transform_from_pose7
-
         if actions not in ("action", "target_action"):
             raise ValueError(f"actions must be 'action' or 'target_action', got {actions!r}")
         tcp = episode["tcp_pose"]

@@ -2,12 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
+from ..files import DIR_MODE, FILE_MODE, write_json_atomic
+from ..provenance import sha256_file
 from ..windowing import Normalizer
 from .config import FMTConfig
 from .encoders import FTEncoder, PoseEncoder, build_image_encoder
@@ -223,15 +231,6 @@ def save_policy(policy: FMTPolicy, folder) -> None:
     ``normalizer.json`` and ``model.safetensors`` (the weights, which load without unpickling
     anything) into ``folder``, atomically (a new folder is built beside it and renamed over the
     old one), readable as the user's umask allows."""
-    import json
-    import os
-    import shutil
-    import tempfile
-    from pathlib import Path
-
-    from ..files import DIR_MODE, FILE_MODE, write_json_atomic
-    from ..provenance import sha256_file
-
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}."))
@@ -265,12 +264,6 @@ def load_policy(folder, map_location: str = "cpu") -> FMTPolicy:
     ``weights.pt`` instead of ``model.safetensors`` or without the weights' sha256, loads too
     (``weights_only=True``). Every error names the file: an unreadable config or normalizer,
     weights cut short or of another model, weights whose sha256 is not the one the config holds."""
-    import dataclasses
-    import json
-    from pathlib import Path
-
-    from ..provenance import sha256_file
-
     folder = Path(folder)
     path = folder / "config.json"
     try:
