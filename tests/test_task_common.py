@@ -113,6 +113,19 @@ def test_every_task_keeps_the_interface(name):
         assert 0 < np.abs(task.object_pose() - before).max() < 0.01
 
 
+@pytest.mark.parametrize("name", sorted(TASKS))
+def test_each_demonstrators_phases_are_its_tables(name):
+    """Every phase a demonstration goes through has a handler in its expert's phase table, and
+    the demonstration ends in one that ends it."""
+    with Collector(get_task(name), None) as c:
+        result = c.run(1)
+        table = type(c.task.expert(1)).PHASES
+    visited = [phase for phase, _ in result.phases]
+    assert set(visited) <= set(table), f"phases without a handler: {set(visited) - set(table)}"
+    assert visited[-1] in ("release", "lift", "hold"), f"ended in {visited[-1]}"
+    assert "give_up" in table and all(callable(handler) for handler in table.values())
+
+
 def test_a_give_is_a_fall_from_a_recent_high():
     give = GiveDetector(window_s=0.05, ratio=0.6)
     t = np.arange(0, 0.2, 0.005)

@@ -433,55 +433,57 @@ class BatteryDisassemblyExpert(PressingHand):
         self._touched = False
         self.popped_t: float | None = None
 
-    def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
-        pull = felt_wrench[2]  # the tool points down: pressing loads -z, pulling up +z
-        if self._target is None:
+    def _sense(self, felt_wrench: np.ndarray) -> None:
+        self._pull = felt_wrench[2]  # the tool points down: pressing loads -z, pulling up +z
+
+    def _width(self, phase: str) -> float:
+        return self.task.config.blade_thickness_m
+
+    def _insert(self, t: float, elapsed: float) -> None:
+        self._touched = self._touched or -self._pull > 0.3
+        if self._touched:
+            self._target[2, 3] = self._pressed_z(-self._pull, self.seat_n)
+        else:
+            self._target[2, 3] -= self.approach_m_per_s / self.control_hz
+        if self._held("seated", self._touched and -self._pull > 0.7 * self.seat_n, t, 0.15):
+            self._hook_from = self._target[:3, 3].copy()
+            self._enter("hook", t)
+
+    def _hook(self, t: float, elapsed: float) -> None:
+        yaw = self.task.params.tray_yaw_rad
+        toward_cell = -np.array([np.cos(yaw), np.sin(yaw)])
+        self._target[:2, 3] = self._hook_from[:2] + min(elapsed / 0.4, 1.0) * self.hook_m * toward_cell
+        self._target[2, 3] = self._pressed_z(-self._pull, self.seat_n)
+        if elapsed > 0.5:
+            self._enter("pry", t)
+
+    def _pry(self, t: float, elapsed: float) -> None:
+        wanted = self.ramp_n_per_s * elapsed
+        # A hand pries at a limited speed: once the clip lets go, it rises no faster.
+        self._target[2, 3] = min(self._pressed_z(-self._pull, -wanted), self._target[2, 3] + self.pry_m_per_s / self.control_hz)
+        if self.popped_t is None and self._felt_pop(t, self._pull, 1.0):
+            self.popped_t = t
+        if self.popped_t is not None and t >= self.popped_t + self.reaction_s:
             self._target = self._tcp()
-        elapsed = t - self._phase_t
-        if self.phase == "insert":
-            self._touched = self._touched or -pull > 0.3
-            if self._touched:
-                self._target[2, 3] = self._pressed_z(-pull, self.seat_n)
-            else:
-                self._target[2, 3] -= self.approach_m_per_s / self.control_hz
-            if self._held("seated", self._touched and -pull > 0.7 * self.seat_n, t, 0.15):
-                self._hook_from = self._target[:3, 3].copy()
-                self._enter("hook", t)
-        elif self.phase == "hook":
-            yaw = self.task.params.tray_yaw_rad
-            toward_cell = -np.array([np.cos(yaw), np.sin(yaw)])
-            self._target[:2, 3] = self._hook_from[:2] + min(elapsed / 0.4, 1.0) * self.hook_m * toward_cell
-            self._target[2, 3] = self._pressed_z(-pull, self.seat_n)
-            if elapsed > 0.5:
-                self._enter("pry", t)
-        elif self.phase == "pry":
-            wanted = self.ramp_n_per_s * elapsed
-            # A hand pries at a limited speed: once the clip lets go, it rises no faster.
-            self._target[2, 3] = min(self._pressed_z(-pull, -wanted), self._target[2, 3] + self.pry_m_per_s / self.control_hz)
-            if self.popped_t is None and self._felt_pop(t, pull, 1.0):
-                self.popped_t = t
-            if self.popped_t is not None and t >= self.popped_t + self.reaction_s:
-                self._target = self._tcp()
-                self._enter("ease", t)
-            elif wanted > self.give_up_n:
-                self._enter("give_up", t)
-        elif self.phase == "ease":
-            if elapsed > self.ease_s:
-                self._lift_pull, self._lift_from = pull, self._target[2, 3]
-                self._enter("lift", t)
-        elif self.phase == "lift":
-            self._target[2, 3] += self.lift_m_per_s / self.control_hz
-            if self._held("taut", pull > self._lift_pull + 0.6, t, 0.03):
-                self._target = self._tcp()
-                self._enter("hold", t)
-            elif self._target[2, 3] - self._lift_from > 0.03:
-                self._enter("give_up", t)
-        elif self.phase == "hold":
-            if elapsed > 0.5:
-                self.done = True
-        elif self.phase == "give_up":
-            self.done = True
-        return self._to_ft(self._target), self.task.config.blade_thickness_m
+            self._enter("ease", t)
+        elif wanted > self.give_up_n:
+            self._enter("give_up", t)
+
+    def _ease(self, t: float, elapsed: float) -> None:
+        if elapsed > self.ease_s:
+            self._lift_pull, self._lift_from = self._pull, self._target[2, 3]
+            self._enter("lift", t)
+
+    def _lift(self, t: float, elapsed: float) -> None:
+        self._target[2, 3] += self.lift_m_per_s / self.control_hz
+        if self._held("taut", self._pull > self._lift_pull + 0.6, t, 0.03):
+            self._target = self._tcp()
+            self._enter("hold", t)
+        elif self._target[2, 3] - self._lift_from > 0.03:
+            self._enter("give_up", t)
+
+    PHASES = {"insert": _insert, "hook": _hook, "pry": _pry, "ease": _ease, "lift": _lift,
+              "hold": PressingHand._hold_still, "give_up": PressingHand._give_up}
 
 
 def _add_tray(spec: mujoco.MjSpec, c: BatteryDisassemblyConfig, tray) -> None:

@@ -498,52 +498,57 @@ class BatteryExpert(PressingHand):
         fell below 60 % of its highest over the last 50 ms."""
         return self._felt_give(t, moment, 0.8 * effort_n_m)
 
-    def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
-        axial = felt_wrench[1]  # the spring pushes the cell toward its positive end: the tool's +y
+    def _sense(self, felt_wrench: np.ndarray) -> None:
+        self._axial = felt_wrench[1]  # the spring pushes the cell toward its positive end: the tool's +y
         # What resists the swing: the felt moment about the cell's negative end (the pivot, whose
         # own force has no moment there).
-        moment = float(self.task.event_signal(felt_wrench))
-        if self._target is None:
-            self._target = self._tcp()
-        elapsed = t - self._phase_t
-        tilt = self._tilt()
-        width = 2 * self.task.config.radius_m
-        falling = self._last_tilt is not None and (self._last_tilt - tilt) * self.control_hz > np.deg2rad(1.0)
-        if self.phase == "press":
-            if not falling:
-                self._press_t += 1.0 / self.control_hz
-            self._press_n = 0.5 + self.press_ramp_n_per_s * self._press_t
-            self._step(axial, self._press_n, self.fast_effort_n_m)
-            if tilt < self.rim_clear_rad:
-                self._enter("swing", t)
-            elif self._press_n > self.give_up_n:
-                self._enter("give_up", t)
-        elif self.phase in ("swing", "snap"):
-            effort = self.fast_effort_n_m if tilt > self.slow_below_rad else self.effort_n_m
-            if self.phase == "snap":
-                effort = self.effort_n_m + self.snap_ramp_n_m_per_s * elapsed
-            self._step(axial, self._press_n, effort)
-            if self.phase == "snap" and self.clicked_t is None and self._felt_click(t, moment, effort):
-                self.clicked_t = t
-            if self.clicked_t is not None and t >= self.clicked_t + self.reaction_s:
-                self._enter("ease", t)
-            elif self.phase == "swing" and self._held("stopped", not falling, t, 0.1):
-                self._enter("snap", t)
-            elif effort > self.give_up_n_m:
-                self._enter("give_up", t)
-        elif self.phase == "ease":
-            self._step(axial, self.ease_n, 0.0)
-            if elapsed > self.ease_s:
-                self.task.release()
-                self._enter("release", t)
-        elif self.phase == "release":
-            width = 0.025
-            if elapsed > 0.5:
-                self.done = True
-        elif self.phase == "give_up":
-            self.done = True
-        self._last_tilt = tilt
-        return self._to_ft(self._target), width
+        self._moment = float(self.task.event_signal(felt_wrench))
+        self._tilt_rad = self._tilt()
+        self._falling = self._last_tilt is not None \
+            and (self._last_tilt - self._tilt_rad) * self.control_hz > np.deg2rad(1.0)
+
+    def _after_step(self) -> None:
+        self._last_tilt = self._tilt_rad
+
+    def _width(self, phase: str) -> float:
+        return 0.025 if phase == "release" else 2 * self.task.config.radius_m
+
+    def _press(self, t: float, elapsed: float) -> None:
+        if not self._falling:
+            self._press_t += 1.0 / self.control_hz
+        self._press_n = 0.5 + self.press_ramp_n_per_s * self._press_t
+        self._step(self._axial, self._press_n, self.fast_effort_n_m)
+        if self._tilt_rad < self.rim_clear_rad:
+            self._enter("swing", t)
+        elif self._press_n > self.give_up_n:
+            self._enter("give_up", t)
+
+    def _swing(self, t: float, elapsed: float) -> None:
+        effort = self.fast_effort_n_m if self._tilt_rad > self.slow_below_rad else self.effort_n_m
+        self._step(self._axial, self._press_n, effort)
+        if self._held("stopped", not self._falling, t, 0.1):
+            self._enter("snap", t)
+        elif effort > self.give_up_n_m:
+            self._enter("give_up", t)
+
+    def _snap(self, t: float, elapsed: float) -> None:
+        effort = self.effort_n_m + self.snap_ramp_n_m_per_s * elapsed
+        self._step(self._axial, self._press_n, effort)
+        if self.clicked_t is None and self._felt_click(t, self._moment, effort):
+            self.clicked_t = t
+        if self.clicked_t is not None and t >= self.clicked_t + self.reaction_s:
+            self._enter("ease", t)
+        elif effort > self.give_up_n_m:
+            self._enter("give_up", t)
+
+    def _ease(self, t: float, elapsed: float) -> None:
+        self._step(self._axial, self.ease_n, 0.0)
+        if elapsed > self.ease_s:
+            self.task.release()
+            self._enter("release", t)
+
+    PHASES = {"press": _press, "swing": _swing, "snap": _snap, "ease": _ease,
+              "release": PressingHand._hold_still, "give_up": PressingHand._give_up}
 
 
 def _add_holder(spec: mujoco.MjSpec, c: BatteryConfig) -> mujoco.MjsBody:

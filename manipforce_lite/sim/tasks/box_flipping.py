@@ -467,54 +467,64 @@ class BoxFlippingExpert(PressingHand):
         if depth > limit:
             self._target[:3, 3] += (depth - limit) * normal
 
-    def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
+    def _sense(self, felt_wrench: np.ndarray) -> None:
+        self._press, self._push, self._normal, self._along = self._lid_forces(felt_wrench)
+        # A little ahead of the push it feels, so the press keeps ahead as the push grows.
+        self._wanted_press = max(self.touch_n, max(self._push, 0.0) / self.ratio + self.press_lead_n)
+
+    def _width(self, phase: str) -> float:
+        return 0.0
+
+    def _touch(self, t: float, elapsed: float) -> None:
+        if self._press < 0.05:  # nothing felt yet: lower the hand at its approach speed
+            self._target[:3, 3] -= self.approach_m_per_s / self.control_hz * self._normal
+        else:
+            self._regulated(self.touch_n - self._press, 0.0, self._normal, self._along)
+        if self._held("touching", self._press > 0.8 * self.touch_n, t, 0.1):
+            self._enter("push", t)
+
+    def _push_along(self, t: float, elapsed: float) -> None:
         task = self.task
-        if self._target is None:
-            self._target = self._tcp()
-        elapsed = t - self._phase_t
-        press, push, normal, along = self._lid_forces(felt_wrench)
-        if self.phase in ("touch", "push", "roll", "let_go"):
-            # A little ahead of the push it feels, so the press keeps ahead as the push grows.
-            wanted_press = max(self.touch_n, max(push, 0.0) / self.ratio + self.press_lead_n)
-            if self.phase == "touch":
-                if press < 0.05:  # nothing felt yet: lower the hand at its approach speed
-                    self._target[:3, 3] -= self.approach_m_per_s / self.control_hz * normal
-                else:
-                    self._regulated(self.touch_n - press, 0.0, normal, along)
-                if self._held("touching", press > 0.8 * self.touch_n, t, 0.1):
-                    self._enter("push", t)
-            elif self.phase == "push":
-                # The push grows only while the press keeps ahead of it (a hand presses first).
-                if push <= (self.ratio + 0.05) * press:
-                    self._push_n += self.ramp_n_per_s / self.control_hz
-                self._regulated(wanted_press - press, self._push_n - push, normal, along)
-                if task.angle_rad() > np.radians(task.config.tip_deg):
-                    self._enter("roll", t)
-                    self._roll_t = t
-                elif self._push_n > self.give_up_n:
-                    self._enter("give_up", t)
-            else:
-                easing = self.phase == "let_go"
-                self._regulated((self.ease_n if easing else wanted_press) - press, 0.0, normal, along)
-                axis = task._box_R()[:, 1]  # the pivot edge: z x x, turning the top toward the far edge
-                pivot = task.pivot_m()
-                # The hand turns with the box (the pads stay flat on the lid, their lever the same).
-                # Its turn speeds up over 0.3 s from the start of the roll (no jerk on the box).
-                rate = self.roll_rad_s * (min((t - self._roll_t) / 0.3, 1.0) if self.phase == "roll" else 1.0)
-                turn = rotation_about_unit_axis(axis, rate / self.control_hz)
-                self._target[:3, 3] = pivot + turn @ (self._target[:3, 3] - pivot)
-                self._target[:3, :3] = turn @ self._target[:3, :3]
-                fallen = task.angle_rad() > np.radians(self.let_go_deg)
-                if not easing and (fallen or self._held("reversed", task.angle_rad() > np.radians(30.0) and push < 0.0,
-                                                         t, 0.03)):
-                    self._enter("let_go", t)
-                elif easing and elapsed > self.let_go_s:
-                    self._lift_from, self._lift_dir = self._target[:3, 3].copy(), 0.03 * normal + 0.02 * Z
-                    self._enter("lift", t)
-        elif self.phase == "lift":
-            self._target[:3, 3] = self._lift_from + min(elapsed / 0.5, 1.0) * self._lift_dir
-            if elapsed > 1.3:
-                self.done = True
-        elif self.phase == "give_up":
+        # The push grows only while the press keeps ahead of it (a hand presses first).
+        if self._push <= (self.ratio + 0.05) * self._press:
+            self._push_n += self.ramp_n_per_s / self.control_hz
+        self._regulated(self._wanted_press - self._press, self._push_n - self._push, self._normal, self._along)
+        if task.angle_rad() > np.radians(task.config.tip_deg):
+            self._enter("roll", t)
+            self._roll_t = t
+        elif self._push_n > self.give_up_n:
+            self._enter("give_up", t)
+
+    def _turn_with_box(self, t: float, easing: bool) -> None:
+        """The press regulated (eased while letting go), the hand turned with the box about its far
+        bottom edge (the pads stay flat on the lid, their lever the same), speeding up over 0.3 s
+        from the start of the roll (no jerk on the box)."""
+        task = self.task
+        self._regulated((self.ease_n if easing else self._wanted_press) - self._press, 0.0, self._normal, self._along)
+        axis = task._box_R()[:, 1]  # the pivot edge: z x x, turning the top toward the far edge
+        pivot = task.pivot_m()
+        rate = self.roll_rad_s * (1.0 if easing else min((t - self._roll_t) / 0.3, 1.0))
+        turn = rotation_about_unit_axis(axis, rate / self.control_hz)
+        self._target[:3, 3] = pivot + turn @ (self._target[:3, 3] - pivot)
+        self._target[:3, :3] = turn @ self._target[:3, :3]
+
+    def _roll(self, t: float, elapsed: float) -> None:
+        self._turn_with_box(t, easing=False)
+        angle = self.task.angle_rad()
+        if angle > np.radians(self.let_go_deg) or self._held("reversed", angle > np.radians(30.0) and self._push < 0.0,
+                                                            t, 0.03):
+            self._enter("let_go", t)
+
+    def _let_go(self, t: float, elapsed: float) -> None:
+        self._turn_with_box(t, easing=True)
+        if elapsed > self.let_go_s:
+            self._lift_from, self._lift_dir = self._target[:3, 3].copy(), 0.03 * self._normal + 0.02 * Z
+            self._enter("lift", t)
+
+    def _lift(self, t: float, elapsed: float) -> None:
+        self._target[:3, 3] = self._lift_from + min(elapsed / 0.5, 1.0) * self._lift_dir
+        if elapsed > 1.3:
             self.done = True
-        return self._to_ft(self._target), 0.0
+
+    PHASES = {"touch": _touch, "push": _push_along, "roll": _roll, "let_go": _let_go, "lift": _lift,
+              "give_up": PressingHand._give_up}

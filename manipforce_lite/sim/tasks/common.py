@@ -9,6 +9,9 @@ gripper width (m)] as the policies' (``sim/rollout.py``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import ClassVar
+
 import mujoco
 import numpy as np
 
@@ -155,7 +158,11 @@ class GiveDetector:
 class PressingHand:
     """What a demonstrator's hand does in every task: holds a compliance target, presses along
     the tool axis by feel and waits to be sure of what it feels. Subclasses set ``task`` (with
-    a :class:`TaskBase`) and call :meth:`_start`.
+    a :class:`TaskBase`), call :meth:`_start`, and give their phase table: ``PHASES``, each
+    phase's handler, called as ``handler(self, t, elapsed_s)`` at every control step of that
+    phase (``elapsed_s`` since it began) after :meth:`_sense` has read the felt wrench; a
+    handler moves ``_target`` and may :meth:`_enter` the next phase. :meth:`_width` gives the
+    jaws' opening; ``done`` ends the demonstration.
 
     Integral force control (:meth:`_pressed_z`): the hand moves its target down while it feels
     less than the force it means to press with and up while it feels more (time constant
@@ -166,6 +173,40 @@ class PressingHand:
 
     press_time_constant_s = 0.15
     control_hz = FT_NATIVE_RATE_HZ  # how often the recorder asks the expert (its F/T rate)
+    PHASES: ClassVar[dict[str, Callable[..., None]]] = {}
+
+    def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
+        """One control step at ``t`` (s) on the felt (6,) wrench (F/T frame, compensated): the
+        target (the F/T frame's pose, 4x4) and the jaws' opening (m)."""
+        if self._target is None:
+            self._target = self._tcp()
+            self._begin()
+        self._sense(felt_wrench)
+        phase = self.phase
+        self.PHASES[phase](self, t, t - self._phase_t)
+        self._after_step()
+        return self._to_ft(self._target), self._width(phase)
+
+    def _begin(self) -> None:
+        """At the first step, once the target is the hand's pose."""
+
+    def _sense(self, felt_wrench: np.ndarray) -> None:
+        """Read what this step's handler needs from the felt wrench."""
+
+    def _after_step(self) -> None:
+        """After the handler (what the next step compares with)."""
+
+    def _width(self, phase: str) -> float:
+        """The jaws' opening (m) this step, ``phase`` the one it began in."""
+        raise NotImplementedError
+
+    def _hold_still(self, t: float, elapsed: float) -> None:
+        """Holds its target for 0.5 s, then the demonstration ends (after letting go)."""
+        if elapsed > 0.5:
+            self.done = True
+
+    def _give_up(self, t: float, elapsed: float) -> None:
+        self.done = True
 
     @property
     def stiffness_n_per_m(self) -> float:
@@ -269,43 +310,43 @@ class UntilItGives(PressingHand):
         self._felt_give = GiveDetector()
         self.gave_t: float | None = None  # when it felt the give (s)
 
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        take_up, loading = cls.phases
+        cls.PHASES = {take_up: UntilItGives._take_up, loading: UntilItGives._load_phase, "ease": UntilItGives._ease,
+                      "release": PressingHand._hold_still, "give_up": PressingHand._give_up}
+
     def grip_width_m(self) -> float:
         """The jaws' opening while it holds the part (m)."""
         raise NotImplementedError
 
-    def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
-        axial = -felt_wrench[2]  # the tool points down: pressing along it loads the sensor along -z
-        load = self.direction * axial
-        if self._target is None:
-            self._target = self._tcp()
-        elapsed = t - self._phase_t
-        width = self.grip_width_m()
-        take_up, loading = self.phases
-        if self.phase == take_up:
-            self._target = self._pressed(axial, self.direction * self.take_up_n)
-            if elapsed > 0.15 and self._held(self.watch, load > 0.8 * self.take_up_n, t, 0.1):
-                self._enter(loading, t)
-        elif self.phase == loading:
-            wanted = self.take_up_n + self.ramp_n_per_s * elapsed
-            self._target = self._pressed(axial, self.direction * wanted)
-            if self.gave_t is None and self._felt_give(t, load, 1.0):
-                self.gave_t = t
-            if self.gave_t is not None and t >= self.gave_t + self.reaction_s:
-                self._enter("ease", t)
-            elif wanted > self.give_up_n:
-                self._enter("give_up", t)
-        elif self.phase == "ease":
-            self._target = self._pressed(axial, self.direction * self.ease_n)
-            if elapsed > self.ease_s:
-                self.task.release()
-                self._enter("release", t)
-        elif self.phase == "release":
-            width = 0.02
-            if elapsed > 0.5:
-                self.done = True
-        elif self.phase == "give_up":
-            self.done = True
-        return self._to_ft(self._target), width
+    def _width(self, phase: str) -> float:
+        return 0.02 if phase == "release" else self.grip_width_m()
+
+    def _sense(self, felt_wrench: np.ndarray) -> None:
+        self._axial = -felt_wrench[2]  # the tool points down: pressing along it loads the sensor along -z
+        self._load = self.direction * self._axial
+
+    def _take_up(self, t: float, elapsed: float) -> None:
+        self._target = self._pressed(self._axial, self.direction * self.take_up_n)
+        if elapsed > 0.15 and self._held(self.watch, self._load > 0.8 * self.take_up_n, t, 0.1):
+            self._enter(self.phases[1], t)
+
+    def _load_phase(self, t: float, elapsed: float) -> None:
+        wanted = self.take_up_n + self.ramp_n_per_s * elapsed
+        self._target = self._pressed(self._axial, self.direction * wanted)
+        if self.gave_t is None and self._felt_give(t, self._load, 1.0):
+            self.gave_t = t
+        if self.gave_t is not None and t >= self.gave_t + self.reaction_s:
+            self._enter("ease", t)
+        elif wanted > self.give_up_n:
+            self._enter("give_up", t)
+
+    def _ease(self, t: float, elapsed: float) -> None:
+        self._target = self._pressed(self._axial, self.direction * self.ease_n)
+        if elapsed > self.ease_s:
+            self.task.release()
+            self._enter("release", t)
 
 
 def turned(yaw_rad: float) -> np.ndarray:

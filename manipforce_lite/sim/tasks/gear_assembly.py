@@ -472,46 +472,51 @@ class GearExpert(PressingHand):
         yaw = heading(self._target)
         return turned(yaw + 0.05 * np.angle(np.exp(1j * (heading(self._tcp()) - yaw))))
 
-    def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
-        load = -felt_wrench[2]  # axial: pressing the gear along the tool axis
-        twist = felt_wrench[5]  # about the tool axis, resisting a counterclockwise turn
-        if self._target is None:
-            self._target = self._tcp()
-            self._yaw0 = heading(self._target)
-        elapsed = t - self._phase_t
-        width = 2 * self._c.gear_radius_m
-        loaded = load > self.contact_n
-        if self.phase == "slide":
-            self._target = self._pressed(load, self.press_n)
-            if elapsed > 0.15 and self._held("landed", loaded, t, 0.1):
-                self._enter("align" if self._tilted(felt_wrench, load) else "insert", t)
-        elif self.phase == "align":
-            target = self._pressed(load, self.press_n)
-            target[:3, :3] = self._turn(twist)
-            self._target = target
-            if elapsed > 0.2 and load < self.drop_n:
-                self._stop_turning_t = t + self.reaction_s
-                self._enter("insert", t)
-            elif self._turned_rad > np.deg2rad(80):
-                self._enter("give_up", t)
-        elif self.phase in ("insert", "pause"):
-            target = self._pressed(load, self.press_n)
-            target[:3, :3] = self._turn(twist) if t < self._stop_turning_t else self._unwound()
-            self._target = target
-            if self.phase == "insert":
-                if self._held("seated", load > 0.5 * self.press_n, t, 0.1):
-                    self._enter("pause", t)
-            elif elapsed > 0.2 + self.pause_s:
-                self.task.release()
-                self._enter("release", t)
-        elif self.phase == "release":
-            if elapsed > 0.5:
-                self.done = True
-        elif self.phase == "give_up":
-            self.done = True
-        if self.phase == "release":
-            width = 0.07
-        return self._to_ft(self._target), width
+    def _begin(self) -> None:
+        self._yaw0 = heading(self._target)
+
+    def _sense(self, felt_wrench: np.ndarray) -> None:
+        self._wrench = felt_wrench
+        self._load = -felt_wrench[2]  # axial: pressing the gear along the tool axis
+        self._twist = felt_wrench[5]  # about the tool axis, resisting a counterclockwise turn
+
+    def _width(self, phase: str) -> float:
+        return 0.07 if self.phase == "release" else 2 * self._c.gear_radius_m  # open as soon as it lets go
+
+    def _slide(self, t: float, elapsed: float) -> None:
+        self._target = self._pressed(self._load, self.press_n)
+        if elapsed > 0.15 and self._held("landed", self._load > self.contact_n, t, 0.1):
+            self._enter("align" if self._tilted(self._wrench, self._load) else "insert", t)
+
+    def _align(self, t: float, elapsed: float) -> None:
+        target = self._pressed(self._load, self.press_n)
+        target[:3, :3] = self._turn(self._twist)
+        self._target = target
+        if elapsed > 0.2 and self._load < self.drop_n:
+            self._stop_turning_t = t + self.reaction_s
+            self._enter("insert", t)
+        elif self._turned_rad > np.deg2rad(80):
+            self._enter("give_up", t)
+
+    def _press_on(self, t: float) -> None:
+        """Pressing, turning on until its late reaction to the drop, then unwinding."""
+        target = self._pressed(self._load, self.press_n)
+        target[:3, :3] = self._turn(self._twist) if t < self._stop_turning_t else self._unwound()
+        self._target = target
+
+    def _insert(self, t: float, elapsed: float) -> None:
+        self._press_on(t)
+        if self._held("seated", self._load > 0.5 * self.press_n, t, 0.1):
+            self._enter("pause", t)
+
+    def _pause(self, t: float, elapsed: float) -> None:
+        self._press_on(t)
+        if elapsed > 0.2 + self.pause_s:
+            self.task.release()
+            self._enter("release", t)
+
+    PHASES = {"slide": _slide, "align": _align, "insert": _insert, "pause": _pause,
+              "release": PressingHand._hold_still, "give_up": PressingHand._give_up}
 
 
 def _add_fixture(spec: mujoco.MjSpec, c: GearAssemblyConfig, collide) -> None:
