@@ -24,7 +24,8 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     for seed in range(20):
         task.reset(seed)
         p = task.params
-        assert np.all(np.abs(p.jack_xy_m - c.nominal_xy_m) <= c.jack_xy_range_m) and abs(np.degrees(p.jack_yaw_rad)) <= 20
+        assert np.all(np.abs(p.jack_xy_m - c.nominal_xy_m) <= c.xy_range_m)
+        assert abs(np.degrees(p.jack_yaw_rad)) <= c.yaw_range_deg
         assert 2.5 <= p.snap_force_n <= 10.0 and p.snap_force_n + 1.5 <= p.damage_force_n <= p.snap_force_n + 3.0
         # The plug starts in hand, its tip in the jack's mouth at the drawn depth, not latched.
         assert task.grasped and not task.latched and not task.success() and task.damage is None

@@ -6,8 +6,8 @@ import pytest
 from manipforce_lite.geometry import matrix_from_rotation_6d
 from manipforce_lite.sim.collect import Collector
 from manipforce_lite.sim.tasks import TASKS, Task, get_task, register_task
-from manipforce_lite.sim.tasks.common import (GiveDetector, LowPass, TaskBase, heading, script_phase, stroke_script,
-                                              turned, yaw_quaternion)
+from manipforce_lite.sim.tasks.common import (GiveDetector, LowPass, TaskBase, TaskConfig, heading, script_phase,
+                                              stroke_script, turned, yaw_quaternion)
 
 
 def _protocol_members() -> set[str]:
@@ -35,6 +35,18 @@ def test_every_registered_task_meets_the_interface():
         collector.task.reset(0)
         T = collector.task.object_pose()
         assert T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
+
+
+def test_every_tasks_config_draws_its_placement_the_shared_way():
+    for name in TASKS:
+        config = get_task(name).config
+        assert isinstance(config, TaskConfig), name
+        xy, yaw = config.draw_placement(np.random.default_rng(0))
+        assert np.all(np.abs(xy - np.asarray(config.nominal_xy_m)) <= config.xy_range_m), name
+        assert abs(np.degrees(yaw)) <= config.yaw_range_deg, name
+    narrow = TaskConfig(xy_range_m=0.0, yaw_range_deg=0.0)
+    xy, yaw = narrow.draw_placement(np.random.default_rng(1))
+    assert np.array_equal(xy, np.asarray(narrow.nominal_xy_m)) and yaw == 0.0
 
 
 def test_a_task_name_is_registered_once_and_looked_up_by_name():

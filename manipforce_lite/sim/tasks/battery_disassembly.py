@@ -64,15 +64,15 @@ import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 from . import register_task
-from .common import (HARD_SOLIMP, Z, GiveDetector, LowPass, PressingHand, TaskBase, add_grasp_weld, script_phase,
-                     set_contact, set_weld_pose, turned, yaw_quaternion)
+from .common import (HARD_SOLIMP, Z, GiveDetector, LowPass, PressingHand, TaskBase, TaskConfig, add_grasp_weld,
+                     script_phase, set_contact, set_weld_pose, turned, yaw_quaternion)
 
 __all__ = ["BatteryDisassemblyConfig", "BatteryDisassemblyEpisode", "BatteryDisassembly", "BatteryDisassemblyExpert",
            "BatteryDisassemblyBlindScript"]
 
 
 @dataclass(frozen=True)
-class BatteryDisassemblyConfig:
+class BatteryDisassemblyConfig(TaskConfig):
     """Geometry (metres, kilograms), the clip's curve, limits and randomization. The tray's
     frame: origin at the cell's far top edge (the hinge), x toward the gap, z up; the tray's top
     (and the cell's) is at z = 0, ``tray_top_m`` above the table. The tool's frame is the TCP's
@@ -100,8 +100,6 @@ class BatteryDisassemblyConfig:
     hinge_damping_n_m_s: float = 0.002
     contact_solref: tuple[float, float] = (0.004, 1.0)
     friction: float = 0.3
-    tray_xy_range_m: float = 0.02
-    tray_yaw_range_deg: float = 20.0
     device_yaw_range_deg: float = 3.0  # the blade's heading off the gap's
     nominal_xy_m: tuple[float, float] = (-0.035, 0.02)  # the hinge's middle: the cell's middle near (0, 0.02)
     thickness_range_m: tuple[float, float] = (0.003, 0.018)
@@ -110,7 +108,6 @@ class BatteryDisassemblyConfig:
     retention_range_n: tuple[float, float] = (2.0, 8.0)
     flex_slack_range_m: tuple[float, float] = (0.010, 0.016)
     flex_strength_range_n: tuple[float, float] = (3.0, 6.0)
-    damage_time_constant_s: float = 0.02
 
     @property
     def pop_rad(self) -> float:
@@ -212,8 +209,7 @@ class BatteryDisassembly(TaskBase):
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
         length = c.cell_size_m[0]
-        tray_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.tray_xy_range_m, c.tray_xy_range_m, 2)
-        tray_yaw = np.deg2rad(rng.uniform(-c.tray_yaw_range_deg, c.tray_yaw_range_deg))
+        tray_xy, tray_yaw = c.draw_placement(rng)
         device_yaw = tray_yaw + np.deg2rad(rng.uniform(-c.device_yaw_range_deg, c.device_yaw_range_deg))
         self.params = p = BatteryDisassemblyEpisode(
             tray_xy, tray_yaw, device_yaw, rng.uniform(*c.thickness_range_m), rng.uniform(*c.start_height_range_m),

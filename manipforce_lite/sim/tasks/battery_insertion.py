@@ -65,14 +65,14 @@ import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 from . import register_task
-from .common import (HARD_SOLIMP, Z, GiveDetector, LowPass, PressingHand, TaskBase, add_grasp_weld, set_contact,
-                     set_weld_pose, yaw_quaternion)
+from .common import (HARD_SOLIMP, Z, GiveDetector, LowPass, PressingHand, TaskBase, TaskConfig, add_grasp_weld,
+                     set_contact, set_weld_pose, yaw_quaternion)
 
 __all__ = ["BatteryConfig", "BatteryEpisode", "BatteryInsertion", "BatteryExpert", "BatteryBlindScript"]
 
 
 @dataclass(frozen=True)
-class BatteryConfig:
+class BatteryConfig(TaskConfig):
     """Geometry (metres, kilograms), the ribs' curve, limits and randomization of the task.
     The holder's frame: x along the cradle from the spring's seat toward the terminal, z up, its
     origin on the cell's axis at the negative end when seated; the holder's floor is ``radius``
@@ -88,9 +88,6 @@ class BatteryConfig:
     rib_travel_deg: float = 1.47            # ...and let it through this much lower, onto the floor
     retention_n_m_per_rad: float = 20.0     # the ribs holding the cell down once it is through
     eject_n_m: float = 0.05                 # the spring throwing out a cell let go unclicked
-    holder_xy_range_m: float = 0.02
-    holder_yaw_range_deg: float = 20.0
-    nominal_xy_m: tuple[float, float] = (0.0, 0.02)
     fixture_height_range_m: tuple[float, float] = (0.0, 0.008)
     start_tilt_range_deg: tuple[float, float] = (18.0, 24.0)
     compression_range_m: tuple[float, float] = (0.0015, 0.0045)
@@ -99,7 +96,6 @@ class BatteryConfig:
     rib_force_range_n: tuple[float, float] = (2.0, 6.0)   # at the cell's positive end
     crush_margin_range_n: tuple[float, float] = (1.5, 3.0)  # the coil's crush load above the swing's load
     floor_margin_range_n: tuple[float, float] = (2.5, 4.0)  # the holder's floor cracks this far above the rib force
-    damage_time_constant_s: float = 0.02
     contact_solref: tuple[float, float] = (0.004, 1.0)
     friction: float = 0.3
     terminal_friction: float = 0.1  # nickel-plated cap on the terminal's spring steel
@@ -243,8 +239,7 @@ class BatteryInsertion(TaskBase):
         its negative end on the uncompressed spring."""
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
-        xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.holder_xy_range_m, c.holder_xy_range_m, 2)
-        yaw = np.deg2rad(rng.uniform(-c.holder_yaw_range_deg, c.holder_yaw_range_deg))
+        xy, yaw = c.draw_placement(rng)
         fixture_z = rng.uniform(*c.fixture_height_range_m)
         tilt = np.deg2rad(rng.uniform(*c.start_tilt_range_deg))
         compression, rate = rng.uniform(*c.compression_range_m), rng.uniform(*c.spring_rate_range_n_per_m)

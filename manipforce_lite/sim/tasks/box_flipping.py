@@ -67,7 +67,7 @@ from ...geometry import make_transform, rotation_about_axis, rotation_about_unit
 from ...hardware import load_hardware
 from ..device import FINGERTIP_END_M
 from . import register_task
-from .common import Z, LowPass, PressingHand, TaskBase, script_phase, turned, yaw_quaternion
+from .common import Z, LowPass, PressingHand, TaskBase, TaskConfig, script_phase, turned, yaw_quaternion
 
 __all__ = ["BoxFlippingConfig", "BoxFlippingEpisode", "BoxFlipping", "BoxFlippingExpert", "BoxFlippingBlindScript"]
 
@@ -75,7 +75,7 @@ _G = 9.81
 
 
 @dataclass(frozen=True)
-class BoxFlippingConfig:
+class BoxFlippingConfig(TaskConfig):
     """Geometry (metres, kilograms), friction, limits and randomization. The box's frame: at its
     centre, x toward the far edge (the pivot, the direction of the push), z up."""
 
@@ -89,10 +89,7 @@ class BoxFlippingConfig:
     crush_offset_n: float = 0.8
     pads_back_range_m: tuple[float, float] = (0.010, 0.014)  # the pads' centre behind the far edge
     pads_side_range_m: float = 0.010                          # and off the box's middle (y)
-    box_xy_range_m: float = 0.02
-    box_yaw_range_deg: float = 20.0
     device_yaw_range_deg: float = 5.0  # the hand's heading off the box's
-    nominal_xy_m: tuple[float, float] = (0.0, 0.02)
     damage_time_constant_s: float = 0.05
     slide_limit_m: float = 0.008
     tip_deg: float = 0.5  # turned this far, the box has started to tip (as a person sees it)
@@ -242,8 +239,7 @@ class BoxFlipping(TaskBase):
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
         depth, width, height = c.box_size_m
-        box_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.box_xy_range_m, c.box_xy_range_m, 2)
-        box_yaw = np.deg2rad(rng.uniform(-c.box_yaw_range_deg, c.box_yaw_range_deg))
+        box_xy, box_yaw = c.draw_placement(rng)
         device_yaw = box_yaw + np.deg2rad(rng.uniform(-c.device_yaw_range_deg, c.device_yaw_range_deg))
         pads_back, pads_side = rng.uniform(*c.pads_back_range_m), rng.uniform(-c.pads_side_range_m, c.pads_side_range_m)
         mass = float(np.exp(rng.uniform(*np.log(c.mass_range_kg))))  # log-uniform: as many light boxes as heavy ones

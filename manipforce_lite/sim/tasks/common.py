@@ -10,6 +10,7 @@ gripper width (m)] as the policies' (``sim/rollout.py``).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import ClassVar
 
 import mujoco
@@ -18,11 +19,34 @@ import numpy as np
 from ...geometry import make_transform, rotation_about_axis
 from ...hardware import FT_NATIVE_RATE_HZ
 
-__all__ = ["TaskBase", "Z", "DOWN", "heading", "turned", "yaw_quaternion", "set_contact", "add_grasp_weld", "set_weld_pose", "LowPass", "script_phase",
+__all__ = ["TaskConfig", "TaskBase", "Z", "DOWN", "heading", "turned", "yaw_quaternion", "set_contact", "add_grasp_weld", "set_weld_pose", "LowPass", "script_phase",
            "stroke_script", "GiveDetector", "PressingHand", "UntilItGives"]
 
 Z = np.array([0.0, 0.0, 1.0])
 DOWN = np.diag([1.0, -1.0, -1.0])  # tool axis pointing down, the cube toward the tracker (-y)
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """What every task's config holds (each adds its own parts, ranges and limits after these).
+
+    Attributes:
+        nominal_xy_m: where the task's fixture stands on the table (world x, y; m).
+        xy_range_m: each episode moves it up to this far along x and y (uniform, m).
+        yaw_range_deg: and turns it up to this far about the vertical (uniform, deg).
+        damage_time_constant_s: the low-pass on a load before it is compared with a break limit
+            (a part breaks under a sustained load, not a one-step spike; s).
+    """
+
+    nominal_xy_m: tuple[float, float] = (0.0, 0.02)
+    xy_range_m: float = 0.02
+    yaw_range_deg: float = 20.0
+    damage_time_constant_s: float = 0.02
+
+    def draw_placement(self, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        """An episode's fixture position (2,) (m) and heading (rad), drawn from ``rng`` in that order."""
+        xy = np.asarray(self.nominal_xy_m) + rng.uniform(-self.xy_range_m, self.xy_range_m, 2)
+        return xy, float(np.deg2rad(rng.uniform(-self.yaw_range_deg, self.yaw_range_deg)))
 
 
 class TaskBase:

@@ -58,14 +58,14 @@ import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 from . import register_task
-from .common import (DOWN, HARD_SOLIMP, Z, LowPass, PressingHand, TaskBase, add_grasp_weld, heading, script_phase,
-                     set_contact, set_weld_pose, turned, yaw_quaternion)
+from .common import (DOWN, HARD_SOLIMP, Z, LowPass, PressingHand, TaskBase, TaskConfig, add_grasp_weld, heading,
+                     script_phase, set_contact, set_weld_pose, turned, yaw_quaternion)
 
 __all__ = ["GearAssemblyConfig", "EpisodeParams", "GearAssembly", "GearExpert", "GearBlindScript"]
 
 
 @dataclass(frozen=True)
-class GearAssemblyConfig:
+class GearAssemblyConfig(TaskConfig):
     """Geometry (metres, kilograms), limits and randomization of the task. Heights are above
     the fixture's top, which stands ``fixture_height_range_m`` above the table."""
 
@@ -82,9 +82,6 @@ class GearAssemblyConfig:
     gear_radius_m: float = 0.020
     gear_thickness_m: float = 0.010
     gear_mass_kg: float = 0.03
-    shaft_xy_range_m: float = 0.02
-    shaft_yaw_range_deg: float = 20.0
-    nominal_xy_m: tuple[float, float] = (0.0, 0.02)
     fixture_height_range_m: tuple[float, float] = (0.0, 0.008)
     # Where an episode starts: the gear's bore is on the shaft, its bottom this far below the
     # shaft's top, and its keyway this far clockwise of the key (seen from above). The
@@ -94,7 +91,6 @@ class GearAssemblyConfig:
     start_keyway_offset_range_deg: tuple[float, float] = (10.0, 60.0)
     strip_torque_range_nm: tuple[float, float] = (0.8, 1.5)
     crack_force_range_n: tuple[float, float] = (12.0, 18.0)
-    damage_time_constant_s: float = 0.02
     contact_solref: tuple[float, float] = (0.004, 1.0)
     friction: float = 0.3
 
@@ -254,8 +250,7 @@ class GearAssembly(TaskBase):
         gear starts grasped, its bore concentric with the shaft."""
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
-        shaft_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.shaft_xy_range_m, c.shaft_xy_range_m, 2)
-        shaft_yaw = np.deg2rad(rng.uniform(-c.shaft_yaw_range_deg, c.shaft_yaw_range_deg))
+        shaft_xy, shaft_yaw = c.draw_placement(rng)
         device_yaw = shaft_yaw + np.deg2rad(rng.uniform(-15, 15))
         offset = np.deg2rad(rng.uniform(*c.start_keyway_offset_range_deg))
         engagement = rng.uniform(*c.start_engagement_range_m)

@@ -57,14 +57,14 @@ import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 from . import register_task
-from .common import (DOWN, HARD_SOLIMP, Z, LowPass, TaskBase, UntilItGives, add_grasp_weld, set_contact, set_weld_pose,
-                     stroke_script, turned, yaw_quaternion)
+from .common import (DOWN, HARD_SOLIMP, Z, LowPass, TaskBase, TaskConfig, UntilItGives, add_grasp_weld, set_contact,
+                     set_weld_pose, stroke_script, turned, yaw_quaternion)
 
 __all__ = ["LanPlugConfig", "LanPlugEpisode", "LanPlugInsertion", "LanPlugExpert", "LanPlugBlindScript"]
 
 
 @dataclass(frozen=True)
-class LanPlugConfig:
+class LanPlugConfig(TaskConfig):
     """Geometry (metres, kilograms), the latch's curve, limits and randomization of the task.
     Heights are above the fixture's top, which stands ``fixture_height_range_m`` above the table.
     The plug's section: ``plug_thickness_m`` between the jaws (tool x), ``plug_width_m`` along
@@ -83,14 +83,10 @@ class LanPlugConfig:
     stop_gap_m: float = 0.0003            # from the click to the stop
     retention_n_per_m: float = 20_000.0   # the latched tab holding the plug in while it is held
     loose_damping_n_s_per_m: float = 20.0  # a plug let go unlatched: friction of the tab and the walls
-    jack_xy_range_m: float = 0.02
-    jack_yaw_range_deg: float = 20.0
-    nominal_xy_m: tuple[float, float] = (0.0, 0.02)
     fixture_height_range_m: tuple[float, float] = (0.0, 0.008)
     start_engagement_range_m: tuple[float, float] = (0.002, 0.012)
     snap_force_range_n: tuple[float, float] = (2.5, 10.0)
     damage_margin_range_n: tuple[float, float] = (1.5, 3.0)  # the stop's damage force above the snap force
-    damage_time_constant_s: float = 0.02
     contact_solref: tuple[float, float] = (0.004, 1.0)
     friction: float = 0.3
 
@@ -233,8 +229,7 @@ class LanPlugInsertion(TaskBase):
         plug starts grasped, its tip in the jack's mouth."""
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
-        jack_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.jack_xy_range_m, c.jack_xy_range_m, 2)
-        jack_yaw = np.deg2rad(rng.uniform(-c.jack_yaw_range_deg, c.jack_yaw_range_deg))
+        jack_xy, jack_yaw = c.draw_placement(rng)
         device_yaw = jack_yaw + np.deg2rad(rng.uniform(-15, 15))
         snap = rng.uniform(*c.snap_force_range_n)
         self.params = LanPlugEpisode(jack_xy, jack_yaw, rng.uniform(*c.fixture_height_range_m),

@@ -58,8 +58,8 @@ import numpy as np
 
 from ...geometry import make_transform, rotation_about_axis
 from . import register_task
-from .common import (DOWN, Z, LowPass, TaskBase, UntilItGives, add_grasp_weld, set_weld_pose, stroke_script,
-                     turned, yaw_quaternion)
+from .common import (DOWN, Z, LowPass, TaskBase, TaskConfig, UntilItGives, add_grasp_weld, set_weld_pose,
+                     stroke_script, turned, yaw_quaternion)
 
 __all__ = ["OpenLidConfig", "OpenLidEpisode", "OpenLid", "OpenLidExpert", "OpenLidBlindScript"]
 
@@ -67,7 +67,7 @@ _G = 9.81
 
 
 @dataclass(frozen=True)
-class OpenLidConfig:
+class OpenLidConfig(TaskConfig):
     """Geometry (metres, kilograms), the catch's curve, limits and randomization of the task.
     The box's frame: x from the hinge toward the front (the ring), z up; its top stands
     ``fixture_height_range_m`` above the table. The ring's section: ``ring_thickness_m``
@@ -85,15 +85,11 @@ class OpenLidConfig:
     ramp_m: float = 0.0006                # the hook's ramp, at the lid's front edge
     stay_gap_m: float = 0.0002            # from the pop to the stay, at the front edge
     hinge_damping_n_m_s: float = 0.002
-    box_xy_range_m: float = 0.02
-    box_yaw_range_deg: float = 20.0
-    nominal_xy_m: tuple[float, float] = (0.0, 0.02)
     fixture_height_range_m: tuple[float, float] = (0.0, 0.008)
     slack_range_m: tuple[float, float] = (0.0005, 0.010)
     release_force_range_n: tuple[float, float] = (2.0, 12.0)
     hinge_friction_range_n_m: tuple[float, float] = (0.03, 0.12)
     tear_margin_range_n: tuple[float, float] = (1.5, 3.0)  # the ring's tear force above the pull at the pop
-    damage_time_constant_s: float = 0.02
 
     @property
     def lever_m(self) -> float:
@@ -230,8 +226,7 @@ class OpenLid(TaskBase):
         the lid starts shut and latched, the ring in hand lying on it."""
         c, m, d = self.config, self.model, self.data
         rng = np.random.default_rng(seed)
-        box_xy = np.asarray(c.nominal_xy_m) + rng.uniform(-c.box_xy_range_m, c.box_xy_range_m, 2)
-        box_yaw = np.deg2rad(rng.uniform(-c.box_yaw_range_deg, c.box_yaw_range_deg))
+        box_xy, box_yaw = c.draw_placement(rng)
         device_yaw = box_yaw + np.deg2rad(rng.uniform(-15, 15))
         fixture_z = rng.uniform(*c.fixture_height_range_m)
         slack, release = rng.uniform(*c.slack_range_m), rng.uniform(*c.release_force_range_n)
