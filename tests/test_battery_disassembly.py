@@ -18,16 +18,22 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     task.reset(7)
     first = (task.params.tray_xy_m.copy(), task.params.thickness_m, task.params.retention_n)
     task.reset(7)
-    assert np.array_equal(first[0], task.params.tray_xy_m) and first[1:] == (task.params.thickness_m,
-                                                                             task.params.retention_n)
+    assert np.array_equal(first[0], task.params.tray_xy_m)
+    assert (first[1:] == (task.params.thickness_m,
+                          task.params.retention_n))
     for seed in range(20):
         task.reset(seed)
         p = task.params
-        assert 0.003 <= p.thickness_m <= 0.018 and 0.002 <= p.start_height_m <= 0.006
-        assert 2.0 <= p.retention_n <= 8.0 and 0.010 <= p.flex_slack_m <= 0.016
+        assert 0.003 <= p.thickness_m <= 0.018
+        assert 0.002 <= p.start_height_m <= 0.006
+        assert 2.0 <= p.retention_n <= 8.0
+        assert 0.010 <= p.flex_slack_m <= 0.016
         # The cell starts clipped and flush; the hook hovers over the gap, the floor the cell's
         # thickness and the pocket's depth below the tray's top.
-        assert abs(task.lift_m()) < 1e-9 and not task.popped and task.damage is None and not task.success()
+        assert abs(task.lift_m()) < 1e-9
+        assert not task.popped
+        assert task.damage is None
+        assert not task.success()
         hook = task.hook_bottom_m()
         assert hook[2] - c.tray_top_m == pytest.approx(p.start_height_m, abs=2e-4)
         lo, hi = task.stroke_window_m()
@@ -45,7 +51,8 @@ def test_expert_lifts_the_cell_out_of_its_clip_without_overloading_anything(coll
         # It pressed the floor lightly, and stopped lifting where the cable went taut, far below its strength.
         assert events["peak_floor_load_n"] < 1.5 < events["floor_limit_n"]
         assert events["peak_flex_load_n"] < 1.5 < events["flex_strength_n"]
-        assert task.reached_bottom and task.lift_m() == pytest.approx(task.params.flex_slack_m, abs=5e-4)
+        assert task.reached_bottom
+        assert task.lift_m() == pytest.approx(task.params.flex_slack_m, abs=5e-4)
         # Its answer to the pop, from the pop to the lift, fits the policy's F/T window.
         answer_s = dict(result.phases)["lift"] - events["event_s"]
         assert 0.1 < answer_s <= BatteryDisassemblyExpert.answer_latency_s + 0.01 <= task.ft_window_s
@@ -63,10 +70,12 @@ def test_the_floor_and_the_pop_show_in_the_200_hz_ft():
         pull = ft.data[:, 2] - np.median(ft.data[ft.time_s < 0.3, 2])  # free in the air at the start
         t = ft.time_s
         pressed = pull[(t > phases["hook"] - 0.1) & (t < phases["hook"])]
-        assert np.median(pressed) < -0.5 and np.all(np.abs(pull[t < 0.3]) < 5 * noise_n)
+        assert np.median(pressed) < -0.5
+        assert np.all(np.abs(pull[t < 0.3]) < 5 * noise_n)
         before = np.median(pull[(t > pop - 0.05) & (t < pop)])
         during = pull[(t >= pop) & (t <= pop + 0.02)]
-        assert len(during) >= 3 and before > c.task.params.retention_n * 0.8
+        assert len(during) >= 3
+        assert before > c.task.params.retention_n * 0.8
         assert before - during.min() > 10 * noise_n, (before, during)
 
 
@@ -79,14 +88,20 @@ def test_failure_modes_are_not_success(collector, run_blind):
     assert run_blind(collector, 5, pry_mm=1000 * (hi - lo) / 2 + 8.0, **fitted).success
     # Pushed 4 mm past the window, the hand's spring overloads the floor.
     deep = run_blind(collector, 5, **{**fitted, "insert_mm": 1000 * hi + 4.0}, pry_mm=10.0)
-    assert deep.events["damage"] == "tray overloaded" and not deep.success and not deep.lenient_success
+    assert deep.events["damage"] == "tray overloaded"
+    assert not deep.success
+    assert not deep.lenient_success
     # The hook never slid under the cell: pulled up, the blade leaves the gap without it.
     missed = run_blind(collector, 5, **{**fitted, "hook_mm": 0.0}, pry_mm=30.0)
-    assert missed.events["damage"] == "slipped out" and missed.events["event_s"] is None and not missed.success
+    assert missed.events["damage"] == "slipped out"
+    assert missed.events["event_s"] is None
+    assert not missed.success
     # Lifted on past the cable's slack: torn.
     yanked = run_blind(collector, 5, pry_mm=1000 * task.params.flex_slack_m + 8.0, **fitted)
-    assert yanked.events["event_s"] is not None and yanked.events["damage"] == "flex torn"
-    assert not yanked.success and not yanked.lenient_success
+    assert yanked.events["event_s"] is not None
+    assert yanked.events["damage"] == "flex torn"
+    assert not yanked.success
+    assert not yanked.lenient_success
 
 
 def test_no_single_blind_insertion_fits_every_episode(collector, run_blind):
@@ -106,8 +121,11 @@ def test_no_single_blind_insertion_fits_every_episode(collector, run_blind):
     fitted = dict(insert_mm=1000 * insert, hook_mm=2.7, pry_mm=9.0, pry_s=3.0)
     assert run_blind(collector, middle, **fitted).success
     high = run_blind(collector, deeper, **fitted)
-    assert not high.success and high.events["event_s"] is None and high.events["damage"] in (None, "slipped out")
+    assert not high.success
+    assert high.events["event_s"] is None
+    assert high.events["damage"] in (None, "slipped out")
     pressed = run_blind(collector, shallower, **fitted)
-    assert not pressed.success and pressed.events["damage"] == "tray overloaded"
+    assert not pressed.success
+    assert pressed.events["damage"] == "tray overloaded"
     fits = max(sum(w[0] <= x <= w[1] for w in windows.values()) for x, _ in windows.values())
     assert fits < 0.25 * len(windows)  # 18 % over 1000 seeds

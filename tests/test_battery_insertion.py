@@ -23,15 +23,23 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     for seed in range(20):
         task.reset(seed)
         p = task.params
-        assert 0.0015 <= p.compression_m <= 0.0045 and 800 <= p.spring_rate_n_per_m <= 2000 and 2 <= p.rib_force_n <= 6
-        assert p.swing_load_n + 1.5 <= p.crush_force_n <= p.swing_load_n + 3 and p.rib_force_n + 2.5 <= p.floor_limit_n
+        assert 0.0015 <= p.compression_m <= 0.0045
+        assert 800 <= p.spring_rate_n_per_m <= 2000
+        assert 2 <= p.rib_force_n <= 6
+        assert p.swing_load_n + 1.5 <= p.crush_force_n <= p.swing_load_n + 3
+        assert p.rib_force_n + 2.5 <= p.floor_limit_n
         # The swing needs the compression plus the rim's overhang, at the spring's rate and preload.
         overhang = np.hypot(c.length_m, c.radius_m) - c.length_m
         assert abs(p.swing_load_n - p.preload_n - p.spring_rate_n_per_m * (p.compression_m + overhang)) < 1e-9
         # The cell starts in hand, tilted, on the uncompressed spring (its preload on the stop).
-        assert task.grasped and not task.clicked and not task.success() and task.damage is None
-        assert abs(np.degrees(task.tilt_rad()) - np.degrees(p.start_tilt_rad)) < 1e-9 and task.compression_m() == 0
-        assert 18 <= np.degrees(p.start_tilt_rad) <= 24 and abs(task.spring_load_n() - p.preload_n) < 1e-9
+        assert task.grasped
+        assert not task.clicked
+        assert not task.success()
+        assert task.damage is None
+        assert abs(np.degrees(task.tilt_rad()) - np.degrees(p.start_tilt_rad)) < 1e-9
+        assert task.compression_m() == 0
+        assert 18 <= np.degrees(p.start_tilt_rad) <= 24
+        assert abs(task.spring_load_n() - p.preload_n) < 1e-9
 
 
 def test_expert_seats_the_cell_without_breaking_anything(collector):
@@ -43,7 +51,8 @@ def test_expert_seats_the_cell_without_breaking_anything(collector):
         # Its whole answer, from the event to the fingers opening, fits the policy's F/T window.
         answer_s = dict(result.phases)["release"] - events["event_s"]
         assert 0.05 < answer_s <= BatteryExpert.answer_latency_s + 0.01, answer_s
-        assert events["peak_spring_n"] < events["crush_force_n"] and events["peak_floor_n"] < events["floor_limit_n"]
+        assert events["peak_spring_n"] < events["crush_force_n"]
+        assert events["peak_floor_n"] < events["floor_limit_n"]
         # Seated: on the floor, the spring pressing the cell against the terminal's face.
         assert task.tilt_rad() < task.config.rib_click_rad
         assert task.compression_m() == pytest.approx(task.params.compression_m, abs=2e-4)
@@ -75,29 +84,39 @@ def test_failure_modes_are_not_success(collector, run_blind):
     for _ in range(1000):
         device.step()
         task.after_step()
-    assert task.ejected and not task.success() and not task.lenient_success() and task.decided()
-    assert task.events()["damage"] == "ejected" and np.degrees(task.tilt_rad()) > 30
+    assert task.ejected
+    assert not task.success()
+    assert not task.lenient_success()
+    assert task.decided()
+    assert task.events()["damage"] == "ejected"
+    assert np.degrees(task.tilt_rad()) > 30
     # Pressed far into the spring: the coil is crushed.
     crushed = run_blind(collector, 5, press_mm=15.0, press_s=1.0, swing_deg=20.0, swing_s=1.0, hold_s=0.3, back_mm=0.0)
-    assert crushed.events["damage"] == "spring crushed" and not crushed.success
+    assert crushed.events["damage"] == "spring crushed"
+    assert not crushed.success
     # Not pressed but swung hard, 10 deg past the floor: the rim wedges the cell into the spring
     # and the ribs give, but the swing's overshoot cracks the floor.
     task.reset(5)
     forced = run_blind(collector, 5, press_mm=0.0, press_s=1.0, swing_deg=np.degrees(task.params.start_tilt_rad) + 10,
                     swing_s=1.5, hold_s=0.3, back_mm=0.0)
-    assert forced.events["damage"] == "holder cracked" and not forced.success
+    assert forced.events["damage"] == "holder cracked"
+    assert not forced.success
     # Swung short: the ribs never give and the cell, let go, is thrown out.
     short = run_blind(collector, 5, press_mm=5.0, press_s=1.0, swing_deg=10.0, swing_s=1.5, hold_s=0.3, back_mm=0.0)
-    assert short.events["event_s"] is None and short.events["damage"] == "ejected" and not short.success
+    assert short.events["event_s"] is None
+    assert short.events["damage"] == "ejected"
+    assert not short.success
 
 
 def test_pulled_back_out_the_ribs_let_go(collector):
     task = collector.task
     result = collector.run(11)
-    assert result.success and task.clicked
+    assert result.success
+    assert task.clicked
     task.data.qpos[task._tilt_q] = np.deg2rad(task.config.rib_tilt_deg + 0.5)
     task.after_step()
-    assert not task.clicked and not task.seated()
+    assert not task.clicked
+    assert not task.seated()
 
 
 def test_a_blind_swing_must_match_the_start_and_the_ribs(collector, run_blind):

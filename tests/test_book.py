@@ -37,16 +37,20 @@ def test_the_book_has_a_page_per_notebook_with_its_figures_and_an_index(tmp_path
     assert pages == ["01_gravity.html", "08_eval.html", "docs", "index.html", "open_lid__08_eval.html"]
     text = index.read_text()
     assert text.index("01 · Gravity") < text.index('08 · Evaluation</a>') < text.index("08 · Evaluation (open lid)")
-    assert "What the chapter does, in a line." in text and 'href="docs/glossary.html"' in text
+    assert "What the chapter does, in a line." in text
+    assert 'href="docs/glossary.html"' in text
     page = (index.parent / "01_gravity.html").read_text()
     assert f"data:image/png;base64,{first}" in page  # opens offline
     # Equations as MathML, code left alone, and nothing fetched from elsewhere.
-    assert '<math display="inline" xmlns="http://www.w3.org/1998/Math/MathML"' in page and "<code>$HOME</code>" in page
-    assert not re.search(r"<script[^>]+src=\"https?:", page) and "mathjax" not in page.lower()
+    assert '<math display="inline" xmlns="http://www.w3.org/1998/Math/MathML"' in page
+    assert "<code>$HOME</code>" in page
+    assert not re.search(r"<script[^>]+src=\"https?:", page)
+    assert "mathjax" not in page.lower()
     # The notebooks' links into docs/ reach the book's copies, and the copies link each other.
     assert 'href="docs/glossary.html"' in page
     glossary = (index.parent / "docs" / "glossary.html").read_text()
-    assert 'href="deviations.html"' in glossary and "<math" in glossary
+    assert 'href="deviations.html"' in glossary
+    assert "<math" in glossary
     assert notebook_title(runs / "01_gravity.ipynb") == "01 · Gravity"
     with pytest.raises(ValueError, match="no executed notebooks"):
         build_book(tmp_path / "empty")

@@ -18,11 +18,13 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     task.reset(7)
     first = (task.params.box_xy_m.copy(), task.params.mass_kg, task.params.crush_n)
     task.reset(7)
-    assert np.array_equal(first[0], task.params.box_xy_m) and first[1:] == (task.params.mass_kg, task.params.crush_n)
+    assert np.array_equal(first[0], task.params.box_xy_m)
+    assert first[1:] == (task.params.mass_kg, task.params.crush_n)
     for seed in range(20):
         task.reset(seed)
         p = task.params
-        assert 0.07 <= p.mass_kg <= 0.35 and abs(p.com_offset_m) <= 0.02
+        assert 0.07 <= p.mass_kg <= 0.35
+        assert abs(p.com_offset_m) <= 0.02
         assert p.needed_press_n * 1.1 + 0.8 <= p.crush_n <= p.needed_press_n * 1.4 + 0.8
         # The moment balance at the start: heavier boxes, and centres of mass further from the pivot, need more.
         d_com = c.box_size_m[0] / 2 - p.com_offset_m
@@ -30,9 +32,12 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
                                                                             - p.pads_back_m))
         assert np.degrees(p.balance_rad) == pytest.approx(np.degrees(np.arctan2(d_com, c.box_size_m[2] / 2)))
         # The box lies flat where it was drawn, its mass as drawn; the pads hover 3 mm above the lid.
-        assert abs(task.angle_rad()) < 1e-9 and task.model.body_mass[task._box] == p.mass_kg
+        assert abs(task.angle_rad()) < 1e-9
+        assert task.model.body_mass[task._box] == p.mass_kg
         assert np.linalg.norm(task.object_pose()[:2, 3] - p.box_xy_m) < 1e-9
-        assert task.lid_load_n() == 0.0 and not task.success() and task.damage is None
+        assert task.lid_load_n() == 0.0
+        assert not task.success()
+        assert task.damage is None
         pads_end = collector.device.tcp_pose()[2, 3] - 0.010
         assert pads_end == pytest.approx(c.box_size_m[2] + p.start_gap_m, abs=2e-4)
         assert 0.001 <= p.start_gap_m <= 0.009
@@ -45,13 +50,15 @@ def test_expert_flips_the_box_without_denting_it_and_the_pivot_holds(collector):
         assert result.success and result.lenient_success and events["damage"] is None, (result.phases, events)
         assert [p for p, _ in result.phases] == ["touch", "push", "roll", "let_go", "lift"]
         # On its far side, at rest, the pads off it.
-        assert abs(np.degrees(task.angle_rad()) - 90.0) < 2.0 and task.lid_load_n() == 0.0
+        assert abs(np.degrees(task.angle_rad()) - 90.0) < 2.0
+        assert task.lid_load_n() == 0.0
         # Its press stays under the crush force; above what the pads need (they never slipped off).
         assert task.params.needed_press_n < events["peak_lid_load_n"] < events["crush_n"]
         # Friction held the pivot: it moved a few mm at most before the balance point.
         assert events["pivot_slide_mm"] < 3.0
         # It let go after it felt the push reverse: past the balance point.
-        assert task.past_balance and events["max_angle_deg"] < 100.0
+        assert task.past_balance
+        assert events["max_angle_deg"] < 100.0
 
 
 class _RecordingExpert(BoxFlippingExpert):
@@ -78,7 +85,8 @@ def test_the_press_follows_the_felt_push(collector, monkeypatch):
     expert = experts[0]
     pushing = np.array([(press, push) for phase, press, push in expert.felt if phase in ("push", "roll") and push > 1.0])
     ratio = pushing[:, 1] / pushing[:, 0]
-    assert len(pushing) > 100 and ratio.max() < task.config.pads_friction
+    assert len(pushing) > 100
+    assert ratio.max() < task.config.pads_friction
     assert abs(np.median(ratio) - expert.ratio) < 0.05
 
 
@@ -90,15 +98,21 @@ def test_failure_modes_are_not_success(collector, run_blind):
     gap_mm = 1000 * task.params.start_gap_m
     # Pressing far too lightly: the pads slide over the lid; the box falls back flat.
     light = run_blind(collector, 204, press_mm=gap_mm + 0.3 * 1000 * need / stiffness, roll_deg_s=15.0, roll_deg=90.0)
-    assert light.events["damage"] is None and not light.lenient_success and abs(np.degrees(task.angle_rad())) < 5
+    assert light.events["damage"] is None
+    assert not light.lenient_success
+    assert abs(np.degrees(task.angle_rad())) < 5
     # Pressing far too hard: the lid dents.
     hard = run_blind(collector, 204, press_mm=gap_mm + 1.5 * 1000 * crush / stiffness, roll_deg_s=15.0, roll_deg=90.0)
-    assert hard.events["damage"] == "lid dented" and not hard.success and not hard.lenient_success
+    assert hard.events["damage"] == "lid dented"
+    assert not hard.success
+    assert not hard.lenient_success
     # A box turned past its side is flung over.
     task.reset(204)
     task.set_angle(np.radians(130.0))
     task.after_step()
-    assert task.damage == "flung over" and task.decided() and not task.lenient_success()
+    assert task.damage == "flung over"
+    assert task.decided()
+    assert not task.lenient_success()
 
 
 def test_pushing_the_near_side_slides_the_box(collector):
@@ -123,7 +137,9 @@ def test_pushing_the_near_side_slides_the_box(collector):
         device.step()
         task.after_step()
     moved = np.linalg.norm((task.object_pose()[:3, 3] - start)[:2])
-    assert moved > 0.02 and task.max_angle_rad < np.radians(5.0) and task.damage == "box slid"
+    assert moved > 0.02
+    assert task.max_angle_rad < np.radians(5.0)
+    assert task.damage == "box slid"
 
 
 def test_no_single_blind_press_fits_every_episode(collector, run_blind):
@@ -151,10 +167,12 @@ def test_no_single_blind_press_fits_every_episode(collector, run_blind):
     press_n = flipped.events["peak_lid_load_n"]
     heavier = next(s for s, (need, _, start) in windows.items() if need > press_n + 1.0 and start >= gap)
     slipped = run_blind(collector, heavier, **fitted)
-    assert not slipped.lenient_success and slipped.events["damage"] is None
+    assert not slipped.lenient_success
+    assert slipped.events["damage"] is None
     lighter = next(s for s, (_, crush, start) in windows.items() if crush < press_n - 0.5 and start <= gap)
     dented = run_blind(collector, lighter, **fitted)
-    assert dented.events["damage"] == "lid dented" and not dented.success
+    assert dented.events["damage"] == "lid dented"
+    assert not dented.success
     highest_need = max(need for need, _, _ in windows.values())
     assert sum(crush > highest_need for _, crush, _ in windows.values()) < 0.1 * len(windows)
 

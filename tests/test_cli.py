@@ -41,7 +41,9 @@ def test_train_then_evaluate_from_the_command_line(tmp_path, capsys):
     assert main(["evaluate", "--policy", str(tmp_path / "run" / "policy"), "--trials", "1", "--tool-from",
                  str(tmp_path / "train.zarr"), "--out", str(tmp_path / "trials.csv"), "--max-duration", "0.3"]) == 0
     trials = pd.read_csv(tmp_path / "trials.csv")
-    assert len(trials) == 1 and trials["seed"][0] == 50_000 and not trials["success"][0]  # a development seed
+    assert len(trials) == 1
+    assert trials["seed"][0] == 50_000
+    assert not trials["success"][0]  # a development seed
     assert "gear_assembly: 0/1" in capsys.readouterr().out
 
 
@@ -58,10 +60,15 @@ def test_train_on_a_frozen_encoder_with_a_longer_ft_window_and_a_lighter_head(tm
 
     assert json.loads(torch.load(tmp_path / "fmt" / "last.pt", weights_only=True)["train_spec"])["checkpoint_every"] == 100
     config = json.loads((tmp_path / "fmt" / "policy" / "config.json").read_text())
-    assert config["freeze_backbone"] and config["ft_window_s"] == 0.1 and config["use_ft"]
-    assert config["dropout"] == 0.0 and config["decoder_layers"] == 2 and config["ft_antialias"] is False
+    assert config["freeze_backbone"]
+    assert config["ft_window_s"] == 0.1
+    assert config["use_ft"]
+    assert config["dropout"] == 0.0
+    assert config["decoder_layers"] == 2
+    assert config["ft_antialias"] is False
     rgb = json.loads((tmp_path / "rgb" / "policy" / "config.json").read_text())
-    assert rgb["dropout"] == 0.1 and rgb["decoder_layers"] == 4  # the preset's, when not asked
+    assert rgb["dropout"] == 0.1
+    assert rgb["decoder_layers"] == 4  # the preset's, when not asked
 
 
 def test_blind_search_and_the_baselines_from_the_command_line(tmp_path, capsys):
@@ -70,7 +77,8 @@ def test_blind_search_and_the_baselines_from_the_command_line(tmp_path, capsys):
                  "--points", "2", "--first-seeds", "1", "--keep", "1", "--seeds", "1", "--max-duration", "1.0",
                  "--prefixes", "1"]) == 0
     out = capsys.readouterr().out
-    assert "best of 2 scripts" in out and (tmp_path / "blind.csv").exists()
+    assert "best of 2 scripts" in out
+    assert (tmp_path / "blind.csv").exists()
     assert "best found by search size: 1 points 0/1, 2 points 0/1" in out
     report = ["evaluate", "--blind", str(tmp_path / "blind.json"), "--trials", "1", "--tool-from",
               str(tmp_path / "train.zarr"), "--out", str(tmp_path / "blind_trials.csv"), "--max-duration", "1.0",
@@ -91,14 +99,17 @@ def test_collect_then_process_another_task(tmp_path, capsys):
     assert main(["process", "--raw", str(raw), "--out", str(train)]) == 0
     assert "1 training episodes" in capsys.readouterr().out
     store = RecordingStore.open(train)
-    assert len(store) == 1 and store.meta(0)["task"] == "lan_plug_insertion" and "tool" in store.meta(0)
+    assert len(store) == 1
+    assert store.meta(0)["task"] == "lan_plug_insertion"
+    assert "tool" in store.meta(0)
     assert store.stream(0, "cam_wide").data.shape[1:] == (16, 16, 3)
 
 
 def test_grid_status_lists_the_cells_and_runs_nothing(tmp_path, capsys):
     assert main(["grid", "--profile", "smoke", "--root", str(tmp_path), "--results", "none", "--status"]) == 0
     out = capsys.readouterr().out
-    assert "      gear_assembly/demos\n" in out and "      gear_assembly/trials/fmt_seed0\n" in out
+    assert "      gear_assembly/demos\n" in out
+    assert "      gear_assembly/trials/fmt_seed0\n" in out
     assert "0 of 21 cells done; about" in out
     assert not any(tmp_path.iterdir())  # nothing recorded, trained or written
 
@@ -114,7 +125,8 @@ def test_grid_tables_prints_the_shipped_summaries_as_markdown(tmp_path, capsys, 
     # The results' own grid (from their protocol) without --profile; nothing runs.
     assert main(["grid", "--root", str(tmp_path / "own"), "--results", str(grid.results_dir), "--tables"]) == 0
     out = capsys.readouterr().out
-    assert f"| gear_assembly | 0/{TINY.n_trials} (" in out and "cells ran at 1 commits: " in out
+    assert f"| gear_assembly | 0/{TINY.n_trials} (" in out
+    assert "cells ran at 1 commits: " in out
     assert not (tmp_path / "own").exists()
     # A profile whose spec is not the results' is refused, naming the file, without a traceback.
     assert main(["grid", "--profile", "smoke", "--root", str(tmp_path / "own"), "--results", str(grid.results_dir),
@@ -136,7 +148,8 @@ def test_grid_register_writes_the_protocol_once(tmp_path, capsys):
 
     assert main(["grid", "--profile", "smoke", "--results", str(tmp_path), "--register"]) == 0
     protocol = Protocol.load(tmp_path / "protocol.json")
-    assert protocol.registered == "before" and protocol.spec().report_start == 903_000
+    assert protocol.registered == "before"
+    assert protocol.spec().report_start == 903_000
     assert {"task": "gear_assembly", "method": "no_embeddings", "against": "fmt"} in protocol.contrasts
     (tmp_path / "gear_assembly" / "done").mkdir(parents=True)
     (tmp_path / "gear_assembly" / "done" / "trials_expert.json").write_text("{}")
@@ -184,7 +197,8 @@ def test_bad_arguments_are_refused_before_any_work(tmp_path, capsys, argv, messa
     (tmp_path / "notes.txt").write_text("a file where a folder would be")
     with pytest.raises(SystemExit) as exit_info:
         main([a.replace("{tmp}", str(tmp_path)) for a in argv])
-    assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]  # nothing created
 
 

@@ -48,10 +48,12 @@ def test_a_failed_cell_stops_new_ones_and_keeps_what_finished(cluster, tmp_path)
     at = next(k for k, line in enumerate(lines) if line.startswith(f"{failed}: failed"))
     assert not any("queued" in line for line in lines[at:])  # no cell starts after the failure
     done = {cell.name for cell, is_done in grid.status() if is_done}
-    assert failed not in done and "gear_assembly/train/fmt_seed0" in done  # what finished keeps its marker
+    assert failed not in done
+    assert "gear_assembly/train/fmt_seed0" in done  # what finished keeps its marker
     assert all(line.split(":")[0] in done for line in lines if ": done in" in line)
     left = {cell.name for cell in grid.pending()}  # a rerun runs what is left
-    assert failed in left and not done & left
+    assert failed in left
+    assert not done & left
 
 
 def test_resource_requests():

@@ -21,12 +21,14 @@ def recorded():
 
 def test_expert_succeeds_and_streams_keep_their_own_clocks(recorded):
     result, _ = recorded
-    assert result.success and result.episode.meta["success"]
+    assert result.success
+    assert result.episode.meta["success"]
     phases = [p for p, _ in result.phases]
     assert phases == ["slide", "align", "insert", "pause", "release"]
     ep = result.episode
     rates = {name: 1 / np.median(np.diff(ep[name].time_s)) for name in ep.streams}
-    assert rates["ft_raw"] == pytest.approx(200, rel=0.02) and rates["imu"] == pytest.approx(200, rel=0.02)
+    assert rates["ft_raw"] == pytest.approx(200, rel=0.02)
+    assert rates["imu"] == pytest.approx(200, rel=0.02)
     for name in ("cam_wide", "cam_close", "tracker"):
         assert rates[name] == pytest.approx(30, rel=0.05)
     assert ep["cam_wide"].data.shape[1:] == (32, 32, 3)
@@ -64,7 +66,8 @@ def test_actions_integrate_back_to_the_tracked_trajectory(recorded):
     assert actions.shape == (len(T) - 1, 10)
     dp, dR = decode_pose_delta(actions[:, :9])
     p, R = integrate_pose_deltas(T[0, :3, 3], T[0, :3, :3], dp, dR)
-    assert np.abs(p - T[:, :3, 3]).max() < 1e-12 and np.abs(R - T[:, :3, :3]).max() < 1e-12
+    assert np.abs(p - T[:, :3, 3]).max() < 1e-12
+    assert np.abs(R - T[:, :3, :3]).max() < 1e-12
     assert np.allclose(actions[:, 9], train["gripper_width"].data[1:])
     # Tracked TCP against the truth (the "truth" tracker's noise, smoothed): sub-millimetre.
     T_true = transform_from_pose7(train["truth_tcp_pose"].data)
@@ -80,7 +83,8 @@ def test_close_camera_frames_never_come_from_the_future(recorded):
     close_raw = raw["cam_close"]
     for t, image in zip(train["cam_close"].time_s, train["cam_close"].data):
         matches = np.flatnonzero((close_raw.data == image).all(axis=(1, 2, 3)))
-        assert len(matches) and close_raw.time_s[matches].min() <= t
+        assert len(matches)
+        assert close_raw.time_s[matches].min() <= t
 
 
 def test_store_round_trip_and_processing_of_a_store(recorded, tmp_path):
@@ -89,8 +93,11 @@ def test_store_round_trip_and_processing_of_a_store(recorded, tmp_path):
     raw.append(calibration)
     raw.append(result.episode)
     train = process_store(RecordingStore.open(tmp_path / "raw.zarr"), tmp_path / "train.zarr", HW)
-    assert len(train) == 1 and train.schema_name == "training" and train.validate() == []
-    assert train.meta(0)["seed"] == 7 and train.meta(0)["frames"] == len(train.stream(0, "tcp_pose"))
+    assert len(train) == 1
+    assert train.schema_name == "training"
+    assert train.validate() == []
+    assert train.meta(0)["seed"] == 7
+    assert train.meta(0)["frames"] == len(train.stream(0, "tcp_pose"))
     with pytest.raises(ValueError, match="no calibration episode"):
         empty = RecordingStore.create(tmp_path / "nocal.zarr")
         empty.append(result.episode)
@@ -130,7 +137,8 @@ def test_demonstrations_of_a_task_object_with_its_own_config(tmp_path):
     store = collect_demonstrations(task, 1, tmp_path / "weak.zarr", recorder=RecorderSpec(wrist_px=32),
                                    calibration=False, progress=False)
     demo = store.meta(0)
-    assert demo["task"] == "gear_assembly" and demo["events"]["strip_torque_nm"] == pytest.approx(0.2)
+    assert demo["task"] == "gear_assembly"
+    assert demo["events"]["strip_torque_nm"] == pytest.approx(0.2)
     # The demonstrator's ranges are class attributes: a subclass presses with one force in every demonstration.
     class FirmExpert(GearExpert):
         press_range_n = (3.0, 3.0)
@@ -143,7 +151,8 @@ def test_target_noise_perturbs_whole_segments_smoothly():
     from manipforce_lite.geometry import rotation_angle
     from manipforce_lite.sim.collect import TargetNoise
 
-    assert not TargetNoise().active and not TargetNoise(amplitude_m=0.002).active
+    assert not TargetNoise().active
+    assert not TargetNoise(amplitude_m=0.002).active
     noise = TargetNoise(amplitude_m=0.002, amplitude_deg=1.0, fraction=0.5, segment_s=0.5)
     schedule = noise.schedule(20.0, np.random.default_rng(0))
     assert 0.3 < schedule.perturbed.mean() < 0.7
@@ -171,10 +180,12 @@ def test_a_perturbed_demonstration_records_the_demonstrators_correction(recorded
     noise = TargetNoise(amplitude_m=0.002, amplitude_deg=1.0, fraction=0.5)
     with Collector(get_task("gear_assembly"), RecorderSpec(wrist_px=32)) as collector:
         noisy = collector.run(seed=7, noise=noise)
-    assert "expert_target_pose" not in plain.episode.streams and noisy.episode.meta["target_noise"]["fraction"] == 0.5
+    assert "expert_target_pose" not in plain.episode.streams
+    assert noisy.episode.meta["target_noise"]["fraction"] == 0.5
     executed, expert = noisy.episode["target_pose"].data, noisy.episode["expert_target_pose"].data
     gap_m = np.linalg.norm(executed[:, :3] - expert[:, :3], axis=1)
-    assert 0.0005 < gap_m.max() < 0.01 and np.mean(gap_m < 1e-9) > 0.2  # perturbed for a part of the time only
+    assert 0.0005 < gap_m.max() < 0.01
+    assert np.mean(gap_m < 1e-9) > 0.2  # perturbed for a part of the time only
     train = process_episode(noisy.episode, tool, HW)
     commanded = train["target_action"].data
     executed_only = {k: v for k, v in noisy.episode.streams.items() if k != "expert_target_pose"}
@@ -182,4 +193,5 @@ def test_a_perturbed_demonstration_records_the_demonstrators_correction(recorded
     # The correction differs from the executed target's own motion where the noise acted, and
     # not elsewhere.
     differs = np.linalg.norm(commanded[:, :3] - naive["target_action"].data[:, :3], axis=1)
-    assert differs.max() > 2e-4 and np.mean(differs < 1e-9) > 0.2
+    assert differs.max() > 2e-4
+    assert np.mean(differs < 1e-9) > 0.2

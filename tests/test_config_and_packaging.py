@@ -47,7 +47,8 @@ def test_environment_yml_mirrors_pyproject():
 
 def test_pins_and_forbidden_packages():
     deps = tomllib.loads((repo_root() / "pyproject.toml").read_text())["project"]["dependencies"]
-    assert "torch==2.13.0" in deps and "mujoco==4.0.1" in deps
+    assert "torch==2.13.0" in deps
+    assert "mujoco==4.0.1" in deps
     assert any(d.startswith("opencv-python-headless>=5.1,<5.2") for d in deps)
     assert not {"timm", "torchvision"} & {_name(d) for d in deps}
     makefile = (repo_root() / "Makefile").read_text()
@@ -62,10 +63,12 @@ def test_seed_ranges_are_disjoint_and_bounded():
         assert first.start + first.size <= second.start, (first, second)
     assert REPORT_SEEDS.seeds(3) == [901_000, 901_001, 901_002]
     assert DEVELOPMENT_SEEDS.seeds(2, offset=10) == [50_010, 50_011]
-    assert 901_005 in REPORT_SEEDS and 901_005 not in DEVELOPMENT_SEEDS
+    assert 901_005 in REPORT_SEEDS
+    assert 901_005 not in DEVELOPMENT_SEEDS
     # The seeds looked at before a design was final are retired: in no block a grid may report on.
     for seed in (100_000, 900_000, 900_019):
-        assert all(seed not in block for block in SEED_RANGES) and any(seed in block for block in RETIRED_SEEDS)
+        assert all(seed not in block for block in SEED_RANGES)
+        assert any(seed in block for block in RETIRED_SEEDS)
     # Each profile reports on seeds of its own.
     reports = [set(range(p.evaluation.report_start, p.evaluation.report_start + p.evaluation.n_trials))
                for p in PROFILES.values()]

@@ -128,7 +128,8 @@ def test_marker_textures_are_real_arucos_at_the_modelled_corners():
 def test_wrist_cameras_see_the_fingertips(device):
     images = render_cameras(device.model, device.data, ["device/wide", "device/close"], width_px=96, height_px=96)
     for image in images:
-        assert image.shape == (96, 96, 3) and image.dtype == np.uint8
+        assert image.shape == (96, 96, 3)
+        assert image.dtype == np.uint8
         assert image.std() > 10  # not a blank frame
     # The fingers (dark) are in the middle column of both views.
     for image in images:

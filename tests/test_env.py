@@ -23,7 +23,9 @@ def test_every_task_passes_gymnasiums_env_checker(task):
         obs, info = env.reset(seed=50_000)
         assert obs["observation.images.cam_wide"].shape == (3, 32, 32)  # channel-first, one frame
         assert obs["observation.environment_state"].shape == (SMALL.n_ft * 6,)
-        assert obs["observation.environment_state"].dtype == np.float32 and info["seed"] == 50_000 and not info["success"]
+        assert obs["observation.environment_state"].dtype == np.float32
+        assert info["seed"] == 50_000
+        assert not info["success"]
         assert env.render().shape == (32, 32, 3)
         assert env.spec.max_episode_steps == round(TASKS[task].max_duration_s * 30) + 1
     finally:
@@ -39,13 +41,17 @@ def test_an_episode_steps_frame_by_frame_to_its_time_limit():
         steps, truncated = 0, False
         while not truncated:
             obs, reward, terminated, truncated, info = env.step(hold)
-            assert not terminated and reward == 0.0 and obs["observation.state"].shape == (9,)
+            assert not terminated
+            assert reward == 0.0
+            assert obs["observation.state"].shape == (9,)
             steps += 1
-        assert steps == 16 and info["t"] == pytest.approx(0.5)  # frames at 0, 1/30, ..., 15/30 s, then the limit
+        assert steps == 16
+        assert info["t"] == pytest.approx(0.5)  # frames at 0, 1/30, ..., 15/30 s, then the limit
         with pytest.raises(RuntimeError, match="call reset"):
             env.step(hold)
         result = env.result()
-        assert result.duration_s == pytest.approx(0.5) and len(result.log["t"]) == steps
+        assert result.duration_s == pytest.approx(0.5)
+        assert len(result.log["t"]) == steps
         assert len(result.log["plan_t"]) == steps + 1  # the observations shown: the reset's and each step's
     finally:
         env.close()
@@ -77,7 +83,8 @@ def test_an_observation_is_a_frame_of_the_exported_dataset(tmp_path):
     for key, value in exported.items():
         assert (key, observed[key].shape, observed[key].dtype) == (key, value.shape, value.dtype)
     for padded in (exported["observation.ft_padded"], observed["observation.ft_padded"]):  # the oldest slots only
-        assert padded[-1] == 0.0 and np.all(np.diff(padded) <= 0)
+        assert padded[-1] == 0.0
+        assert np.all(np.diff(padded) <= 0)
 
 
 def test_rollout_is_the_environment_stepped_with_the_policys_actions():
@@ -99,8 +106,10 @@ def test_rollout_is_the_environment_stepped_with_the_policys_actions():
         env.close()
     replay = ReplayPolicy(np.concatenate([actions, np.tile(actions[-1], (10, 1))]), spec.n_action_steps)
     ran = rollout(replay, get_task("lan_plug_insertion"), 50_002, tool, spec)
-    assert ran.duration_s == stepped.duration_s and ran.peak_force_n == stepped.peak_force_n
-    assert np.array_equal(ran.log["tcp"], stepped.log["tcp"]) and ran.events == stepped.events
+    assert ran.duration_s == stepped.duration_s
+    assert ran.peak_force_n == stepped.peak_force_n
+    assert np.array_equal(ran.log["tcp"], stepped.log["tcp"])
+    assert ran.events == stepped.events
 
 
 def _with_sensor_range(collector, rated_force_n: float) -> None:
@@ -118,7 +127,8 @@ def test_a_load_beyond_the_sensors_range_fails_the_trial_at_once():
     collector = Collector(task, RecorderSpec(wrist_px=SMALL.image_px))
     try:
         within = rollout(ReplayPolicy(press, spec.n_action_steps), task, 50_002, None, spec, collector=collector)
-        assert within.events["sensor_overloaded_s"] is None and not within.events["damage"]
+        assert within.events["sensor_overloaded_s"] is None
+        assert not within.events["damage"]
         rated_n = within.events["peak_sensor_force_n"] - 0.3
         _with_sensor_range(collector, rated_n)
         env = ManipForceEnv(task, observation=SMALL, rollout_spec=spec, collector=collector)
@@ -130,8 +140,13 @@ def test_a_load_beyond_the_sensors_range_fails_the_trial_at_once():
         result = env.result()
     finally:
         collector.close()
-    assert terminated and reward == 0.0 and not info["success"] and not info["lenient_success"]
-    assert not result.success and result.time_to_success_s is None and not result.lenient_success
+    assert terminated
+    assert reward == 0.0
+    assert not info["success"]
+    assert not info["lenient_success"]
+    assert not result.success
+    assert result.time_to_success_s is None
+    assert not result.lenient_success
     assert result.events["damage"] == "sensor overloaded"
     assert result.events["sensor_overloaded_s"] < result.duration_s < within.duration_s
     assert rated_n < result.events["peak_sensor_force_n"] <= within.events["peak_sensor_force_n"]
@@ -142,6 +157,10 @@ def test_an_overloaded_demonstration_fails_too():
         fine = collector.run(seed=7)
         _with_sensor_range(collector, fine.events["peak_sensor_force_n"] - 1.0)
         overloaded = collector.run(seed=7)
-    assert fine.success and fine.events["sensor_overloaded_s"] is None
-    assert not overloaded.success and not overloaded.lenient_success and overloaded.time_to_success_s is None
-    assert overloaded.events["damage"] == "sensor overloaded" and overloaded.episode.meta["success"] is False
+    assert fine.success
+    assert fine.events["sensor_overloaded_s"] is None
+    assert not overloaded.success
+    assert not overloaded.lenient_success
+    assert overloaded.time_to_success_s is None
+    assert overloaded.events["damage"] == "sensor overloaded"
+    assert overloaded.episode.meta["success"] is False

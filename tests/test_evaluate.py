@@ -9,7 +9,8 @@ from manipforce_lite.evaluate import (detectable_effect, evaluate_expert, mcnema
 
 def test_wilson_interval():
     low, high = wilson_interval(19, 20)
-    assert 0.76 < low < 0.77 and 0.99 < high <= 1.0
+    assert 0.76 < low < 0.77
+    assert 0.99 < high <= 1.0
     assert wilson_interval(0, 20)[0] == 0.0
     with pytest.raises(ValueError):
         wilson_interval(3, 2)
@@ -46,7 +47,8 @@ def test_the_stratified_test_sums_the_discordant_pairs_of_every_training_seed():
     result = stratified_mcnemar([(a0, b0), (a1, b1)])
     assert (result["a_only"], result["b_only"], result["pairs"]) == (6, 1, 40)
     assert result["p_value"] == pytest.approx(binomtest(6, 7, 0.5).pvalue)
-    assert result["difference"] == pytest.approx(5 / 40) and result["difference_range"] == (0.1, 0.15)
+    assert result["difference"] == pytest.approx(5 / 40)
+    assert result["difference_range"] == (0.1, 0.15)
     # One stratum is the plain exact McNemar.
     assert stratified_mcnemar([(a0, b0)])["p_value"] == mcnemar_exact(a0, b0)["p_value"]
     with pytest.raises(ValueError, match="at least one stratum"):
@@ -82,7 +84,8 @@ def test_paired_contrast_aligns_by_seed_and_refuses_other_seeds():
     b = _trials([1, 2, 3], [True, False, False])  # another order: seed 1 fails for a, succeeds for b
     result = paired_contrast(a, b)
     assert (result["a_only"], result["b_only"], result["both"]) == (2, 1, 0)
-    assert result["rate_a"] == pytest.approx(2 / 3) and result["rate_b"] == pytest.approx(1 / 3)
+    assert result["rate_a"] == pytest.approx(2 / 3)
+    assert result["rate_b"] == pytest.approx(1 / 3)
     with pytest.raises(ValueError, match="same seeds"):
         paired_contrast(a, _trials([1, 2, 4], [True, True, True]))
 
@@ -91,8 +94,10 @@ def test_summary_reports_strict_lenient_and_damage():
     trials = _trials([1, 2, 3, 4], [True, False, False, False], lenient=[True, True, False, False],
                      damage=["", "", "key stripped", "key stripped"])
     s = summarize(trials)
-    assert (s["successes"], s["lenient_successes"]) == (1, 2) and s["success_rate"] == 0.25
-    assert s["damage"] == {"key stripped": 2} and s["peak_force_n"] == 3.0
+    assert (s["successes"], s["lenient_successes"]) == (1, 2)
+    assert s["success_rate"] == 0.25
+    assert s["damage"] == {"key stripped": 2}
+    assert s["peak_force_n"] == 3.0
     assert (s["ci95_low"], s["ci95_high"]) == pytest.approx(wilson_interval(1, 4))
 
 
@@ -107,6 +112,7 @@ def test_summary_counts_the_events_a_policy_observed(tmp_path):
 def test_the_expert_baseline_has_the_trials_columns():
     trials = evaluate_expert("gear_assembly", [50_000, 50_001])
     assert list(trials.columns[:4]) == ["seed", "success", "lenient_success", "damage"]
-    assert trials["success"].all() and (trials["damage"] == "").all()
+    assert trials["success"].all()
+    assert (trials["damage"] == "").all()
     assert (trials["released_s"] < trials["time_to_success_s"] + 1e-9).all()  # placed, then counted
     assert (trials["peak_twist_nm"] < trials["strip_torque_nm"]).all()

@@ -25,10 +25,12 @@ def test_cached_features_are_the_frozen_encoders_and_give_the_same_tokens(tmp_pa
     policy = _policy(freeze_backbone=True).eval()
     windows = _windows(tmp_path, policy, train=False)
     cached = FeatureWindowDataset(windows, policy.image_encoder, n_shifted_copies=2)
-    assert len(cached) == len(windows) and cached.n_copies == 1  # validation: the frames as recorded only
+    assert len(cached) == len(windows)
+    assert cached.n_copies == 1  # validation: the frames as recorded only
     for i in (0, len(windows) // 2, len(windows) - 1):
         item, with_images = cached[i], windows[i]
-        assert "cam_wide" not in item and item["image_features"].shape == (2, 2, 4, 32)  # cameras, T_img, L, d
+        assert "cam_wide" not in item
+        assert item["image_features"].shape == (2, 2, 4, 32)  # cameras, T_img, L, d
         for key in ("ft", "action", "action_is_pad"):
             assert torch.equal(item[key], with_images[key])
         images = {k: with_images[k][None] for k in ("cam_wide", "cam_close")}
@@ -78,7 +80,9 @@ def test_a_variant_trains_on_a_frozen_encoder_of_another_policy(tmp_path):
     spec = TrainSpec(steps=3, batch_size=4, warmup_steps=1, val_every=2)
     policy, history = train_variant(store, "fmt", tmp_path / "run", spec, progress=False,
                                     image_encoder_from=tmp_path / "rgb_policy", n_shifted_copies=1, **SMALL)
-    assert policy.config.freeze_backbone and len(history["loss"]) == 3 and np.isfinite(history["val_loss"]).all()
+    assert policy.config.freeze_backbone
+    assert len(history["loss"]) == 3
+    assert np.isfinite(history["val_loss"]).all()
     for name, value in source.image_encoder.state_dict().items():  # the encoder did not train
         assert torch.equal(policy.image_encoder.state_dict()[name], value), name
     assert policy.parameter_counts()["image_encoder"]["trainable"] == 0
@@ -102,7 +106,8 @@ def test_a_fine_tuned_variant_starts_from_another_policys_encoder_and_trains_it(
     spec = TrainSpec(steps=2, batch_size=4, warmup_steps=0, val_every=2)
     policy, _ = train_variant(store, "fmt", tmp_path / "run", spec, progress=False, image_encoder_from=tmp_path / "rgb_policy",
                               fine_tune_encoder=True, **SMALL)
-    assert not policy.config.freeze_backbone and policy.parameter_counts()["image_encoder"]["trainable"] > 0
+    assert not policy.config.freeze_backbone
+    assert policy.parameter_counts()["image_encoder"]["trainable"] > 0
     moved = [name for name, value in source.image_encoder.state_dict().items()
              if value.is_floating_point() and not torch.equal(policy.image_encoder.state_dict()[name], value)]
     assert moved  # it trained from there

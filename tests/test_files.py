@@ -13,7 +13,9 @@ def test_atomic_writes_have_the_mode_open_gives_and_leave_nothing_behind(tmp_pat
     assert path.read_text() == '{\n  "x": 1\n}\n'
     assert stat.S_IMODE(path.stat().st_mode) == FILE_MODE == 0o666 & ~umask  # not mkstemp's private 0o600
     write_bytes_atomic(path, b"again")
-    assert path.read_bytes() == b"again" and sorted(p.name for p in path.parent.iterdir()) == ["b.json"]
+    assert path.read_bytes() == b"again"
+    assert sorted(p.name for p in path.parent.iterdir()) == ["b.json"]
     with pytest.raises(TypeError):
         write_bytes_atomic(path, "not bytes")  # a failed write keeps the old file, and no temporary
-    assert path.read_bytes() == b"again" and sorted(p.name for p in path.parent.iterdir()) == ["b.json"]
+    assert path.read_bytes() == b"again"
+    assert sorted(p.name for p in path.parent.iterdir()) == ["b.json"]

@@ -20,15 +20,22 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     for seed in (3, 3, 4):
         task.reset(seed)
         draws.append((task.shaft_xy.copy(), task.params.keyway_offset_rad, task.params.strip_torque_nm))
-    assert np.array_equal(draws[0][0], draws[1][0]) and draws[0][1:] == draws[1][1:]
-    assert not np.array_equal(draws[0][0], draws[2][0]) and draws[0][1] != draws[2][1]
+    assert np.array_equal(draws[0][0], draws[1][0])
+    assert draws[0][1:] == draws[1][1:]
+    assert not np.array_equal(draws[0][0], draws[2][0])
+    assert draws[0][1] != draws[2][1]
     offsets = []
     for seed in range(30):
         task.reset(seed)
         p = task.params
-        assert np.all(np.abs(task.shaft_xy - c.nominal_xy_m) <= 0.02) and abs(np.degrees(task.shaft_yaw)) <= 20
-        assert 0.0 <= p.fixture_z_m <= 0.008 and 0.8 <= p.strip_torque_nm <= 1.5 and 12.0 <= p.crack_force_n <= 18.0
-        assert task.grasped and not task.success() and task.damage is None  # the gear starts in hand, intact
+        assert np.all(np.abs(task.shaft_xy - c.nominal_xy_m) <= 0.02)
+        assert abs(np.degrees(task.shaft_yaw)) <= 20
+        assert 0.0 <= p.fixture_z_m <= 0.008
+        assert 0.8 <= p.strip_torque_nm <= 1.5
+        assert 12.0 <= p.crack_force_n <= 18.0
+        assert task.grasped
+        assert not task.success()
+        assert task.damage is None  # the gear starts in hand, intact
         # ... its bore on the shaft (bottom 2-6 mm below the top), the keyway 10-60 deg clockwise of the key.
         T = task.object_pose()
         assert np.linalg.norm(T[:2, 3] - task.shaft_xy) < c.clearance_m
@@ -52,7 +59,8 @@ def test_a_dropped_gear_is_not_placed(collector):
         task.release()
         device.settle(1.0)
         landed.append(task.seated())
-        assert not task.success() and task.lenient_success() == task.seated()
+        assert not task.success()
+        assert task.lenient_success() == task.seated()
     assert not all(landed)  # most stand on the key
 
 
@@ -98,7 +106,8 @@ def test_the_key_blocks_a_misaligned_gear(collector):
     _press_straight_down(collector, 30.0, 0.003)
     assert collector.task.object_pose()[2, 3] > collector.task.params.fixture_z_m + c.key_top_z_m + c.gear_thickness_m / 2 - 0.001
     _press_straight_down(collector, 0.0, 0.003)
-    assert collector.task.seated() and collector.task.damage is None
+    assert collector.task.seated()
+    assert collector.task.damage is None
 
 
 def test_standing_on_the_key_shows_as_a_tilting_moment(collector):
@@ -110,7 +119,8 @@ def test_standing_on_the_key_shows_as_a_tilting_moment(collector):
     on_key = _press_straight_down(collector, 30.0, depth - c.key_height_m) - free
     seated = _press_straight_down(collector, 0.0, depth) - free
     load_on_key, load_seated = -on_key[2], -seated[2]
-    assert load_on_key > 1.0 and load_seated > 1.0
+    assert load_on_key > 1.0
+    assert load_seated > 1.0
     moment = lambda w: np.linalg.norm(w[3:5])  # noqa: E731
     assert moment(on_key) > 0.002 * load_on_key  # measured: about 4 mm x load
     assert moment(seated) < 0.5 * moment(on_key)
@@ -121,7 +131,9 @@ def test_pressing_too_hard_cracks_the_gear(collector):
     strict and lenient, though the gear is where it should be."""
     _press_straight_down(collector, 0.0, 0.014)
     task = collector.task
-    assert task.damage == "gear cracked" and task.seated() and not task.lenient_success()
+    assert task.damage == "gear cracked"
+    assert task.seated()
+    assert not task.lenient_success()
     assert task.peak_axial_n > task.params.crack_force_n
 
 
@@ -130,22 +142,26 @@ def test_turning_past_the_key_strips_it(collector):
     key shears, stops colliding, and the gear turns freely on the shaft."""
     task, device = collector.task, collector.device
     _press_straight_down(collector, 0.0, 0.001)
-    assert task.seated() and task.damage is None
+    assert task.seated()
+    assert task.damage is None
     for k in range(1, 501):
         device.set_target(_pose_over_shaft(task, 10.0 * k / 500, task.config.seated_z_m - 0.001))
         device.step()
         task.after_step()
-    assert task.damage == "key stripped" and task.peak_twist_nm > task.params.strip_torque_nm
+    assert task.damage == "key stripped"
+    assert task.peak_twist_nm > task.params.strip_torque_nm
     assert not task.lenient_success()
     assert task.model.geom_contype[task._key_geoms].max() == 0
     task.reset(0)  # the next episode's key is whole again
-    assert task.damage is None and task.model.geom_contype[task._key_geoms].min() > 0
+    assert task.damage is None
+    assert task.model.geom_contype[task._key_geoms].min() > 0
 
 
 def test_a_keyway_that_starts_aligned_needs_no_turn():
     with Collector(GearAssembly(GearAssemblyConfig(start_keyway_offset_range_deg=(0.0, 0.0))), None) as c:
         result = c.run(3)
-    assert result.success and [p for p, _ in result.phases] == ["slide", "insert", "pause", "release"]
+    assert result.success
+    assert [p for p, _ in result.phases] == ["slide", "insert", "pause", "release"]
 
 
 def test_the_expert_presses_by_feel(collector):
@@ -196,9 +212,13 @@ def test_no_single_blind_turn_fits_every_episode(collector, run_blind):
                   hold_s=0.5)
     assert run_blind(collector, middle, **fitted).success
     too_far = run_blind(collector, smaller, **fitted)
-    assert not too_far.success and too_far.events["damage"] == "key stripped"
+    assert not too_far.success
+    assert too_far.events["damage"] == "key stripped"
     too_short = run_blind(collector, larger, **fitted)
-    assert not too_short.success and not too_short.lenient_success and too_short.events["damage"] is None
+    assert not too_short.success
+    assert not too_short.lenient_success
+    assert too_short.events["damage"] is None
     for seed in (smaller, middle):
         past_all = run_blind(collector, seed, **dict(fitted, turn_deg=70.0))
-        assert not past_all.success and past_all.events["damage"] == "key stripped"
+        assert not past_all.success
+        assert past_all.events["damage"] == "key stripped"

@@ -106,7 +106,8 @@ def test_delta_composition(R0, p0, R1, p1, R2, p2):
 @given(rotations, vectors)
 def test_encode_decode_pose_delta(R, p):
     dp, dR = g.decode_pose_delta(g.encode_pose_delta(p, R))
-    assert np.allclose(dp, p) and np.allclose(dR, R, atol=1e-9)
+    assert np.allclose(dp, p)
+    assert np.allclose(dR, R, atol=1e-9)
     assert g.encode_pose_delta(p, R).shape == (9,)
 
 
@@ -116,7 +117,8 @@ def test_interpolate_poses_endpoints_and_midpoint():
     p, R = g.interpolate_poses(times, np.array([[0, 0, 0], [1.0, 2, 3]]), np.stack([np.eye(3), R1]),
                                np.array([0.0, 0.5, 2.0]))
     assert np.allclose(p, [[0, 0, 0], [0.25, 0.5, 0.75], [1, 2, 3]])
-    assert np.allclose(R[0], np.eye(3)) and np.allclose(R[2], R1)
+    assert np.allclose(R[0], np.eye(3))
+    assert np.allclose(R[2], R1)
     assert np.isclose(g.rotation_angle(R[1]), 0.3)  # slerp: a quarter of the way, a quarter of the angle
     assert np.allclose(R[1], g.rotation_about_axis(np.array([0, 0, 1.0]), 0.3))
 
@@ -141,5 +143,6 @@ def test_validation_errors_name_the_problem():
 def test_pose_errors():
     T = g.make_transform(g.rotation_about_axis(np.array([0, 0, 1.0]), 0.2), np.array([0.01, 0, 0]))
     translation, rotation = g.pose_errors(T, np.eye(4))
-    assert np.isclose(translation, 0.01) and np.isclose(rotation, 0.2)
+    assert np.isclose(translation, 0.01)
+    assert np.isclose(rotation, 0.2)
     assert g.pose_errors(np.stack([T, np.eye(4)]), np.stack([np.eye(4)] * 2))[0].shape == (2,)

@@ -33,7 +33,8 @@ def test_identify_recovers_the_tool_exactly_without_noise():
     assert np.allclose(tool.com_m, TOOL.com_m)
     assert np.allclose(tool.force_bias_n, TOOL.force_bias_n)
     assert np.allclose(tool.torque_bias_nm, TOOL.torque_bias_nm)
-    assert tool.force_residual_rms_n < 1e-10 and tool.n_poses == 6
+    assert tool.force_residual_rms_n < 1e-10
+    assert tool.n_poses == 6
 
 
 def test_identify_with_realistic_noise_meets_the_targets():
@@ -121,8 +122,10 @@ def test_tool_params_save_load_round_trip(tmp_path):
     tool = gravity.identify_tool(g_sensor, wrench)
     tool.save(path)
     loaded = gravity.ToolParams.load(path)
-    assert loaded.mass_kg == tool.mass_kg and np.array_equal(loaded.com_m, tool.com_m)
-    assert np.array_equal(loaded.torque_bias_nm, tool.torque_bias_nm) and loaded.n_poses == 5
+    assert loaded.mass_kg == tool.mass_kg
+    assert np.array_equal(loaded.com_m, tool.com_m)
+    assert np.array_equal(loaded.torque_bias_nm, tool.torque_bias_nm)
+    assert loaded.n_poses == 5
     assert [p.name for p in path.parent.iterdir()] == ["tool.json"]  # no temporary file left
 
 
@@ -175,8 +178,10 @@ def test_static_intervals_and_means():
     accel = np.tile([0.0, 0.0, 9.81], (len(t), 1))
     rests = gravity.find_static_intervals(t, accel, gyro, min_duration_s=0.5)
     assert len(rests) == 2
-    assert rests[0][0] == 0.0 and abs(rests[0][1] - 1.0) < 0.05
-    assert abs(rests[1][0] - 2.0) < 0.05 and rests[1][1] == t[-1]
+    assert rests[0][0] == 0.0
+    assert abs(rests[0][1] - 1.0) < 0.05
+    assert abs(rests[1][0] - 2.0) < 0.05
+    assert rests[1][1] == t[-1]
     values = np.where(t[:, None] < 1.5, 1.0, 3.0)
     assert np.allclose(gravity.mean_in_intervals(t, values, rests)[:, 0], [1.0, 3.0])
     with pytest.raises(ValueError, match="interval 0 .* holds no sample"):
@@ -193,7 +198,8 @@ def test_compensate_with_imu_across_clocks():
     gyro = np.zeros_like(accel)
     wrench = np.tile(static_readings(R[None])[1][0], (len(ft_t), 1))
     contact = gravity.compensate_with_imu(ft_t, wrench, imu_t, accel, gyro, np.eye(3), TOOL)
-    assert contact.shape == (len(ft_t), 6) and np.allclose(contact, 0.0, atol=1e-9)
+    assert contact.shape == (len(ft_t), 6)
+    assert np.allclose(contact, 0.0, atol=1e-9)
 
     with pytest.raises(ValueError, match=r"F/T sample 0 at -99.996 s lies outside the IMU's clock \(0.003-0.993 s\)"):
         gravity.compensate_with_imu(ft_t - 100.0, wrench, imu_t, accel, gyro, np.eye(3), TOOL)
@@ -207,7 +213,8 @@ def test_a_recording_compensated_with_wrong_units_columns_or_gravity_sign_is_nam
     wrench[: int(0.6 * n), 2] += 20.0
     t = np.arange(n) * 0.005
     contact = gravity.compensate(wrench, g_sensor, TOOL)  # the right one: silent (a warning fails the test)
-    assert np.allclose(contact[: int(0.6 * n), 2], 20.0) and np.allclose(contact[int(0.6 * n):], 0.0, atol=1e-9)
+    assert np.allclose(contact[: int(0.6 * n), 2], 20.0)
+    assert np.allclose(contact[int(0.6 * n):], 0.0, atol=1e-9)
     swapped = np.concatenate([wrench[:, 3:], wrench[:, :3]], axis=1)
     accel = -g_sensor  # what the accelerometer reads at rest (specific force, +g up)
     for wrong in (dict(wrench=wrench * 1000.0), dict(wrench=swapped)):
@@ -235,6 +242,7 @@ def test_the_filter_extended_in_pieces_is_the_filter_over_the_whole(pieces, seed
         out = stream.extend(t[start:start + size], accel[start:start + size], gyro[start:start + size])
         start += size
         np.testing.assert_array_equal(out, gravity.estimate_gravity(t[:start], accel[:start], gyro[:start]))
-    assert len(stream) == n and np.array_equal(out, whole)
+    assert len(stream) == n
+    assert np.array_equal(out, whole)
     with pytest.raises(ValueError, match="strictly increasing"):
         stream.extend(t[:1], accel[:1], gyro[:1])  # earlier than what it has

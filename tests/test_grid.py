@@ -59,7 +59,8 @@ def test_grid_spec_refuses_what_it_cannot_run():
 
 def test_the_rate_variants_are_the_papers_fig_8_rates():
 
-    assert tuple(sorted(RATE_VARIANTS_HZ.values())) == FIG_8_RATES_HZ and RATE_VARIANTS_HZ["fmt"] == FIG_8_RATES_HZ[-1]
+    assert tuple(sorted(RATE_VARIANTS_HZ.values())) == FIG_8_RATES_HZ
+    assert RATE_VARIANTS_HZ["fmt"] == FIG_8_RATES_HZ[-1]
 
 
 def test_profiles_give_grids():
@@ -69,9 +70,11 @@ def test_profiles_give_grids():
                                                                PROFILES["quick"].training.batch_size)
     assert (quick.head.steps, quick.head.batch_size) == (2000, 64)
     full = GridSpec.from_profile(PROFILES["full"])
-    assert set(full.rate_tasks) <= set(full.tasks) and full.n_training_seeds == 3
+    assert set(full.rate_tasks) <= set(full.tasks)
+    assert full.n_training_seeds == 3
     # The heads' model: the task's window and image size, and the lighter head.
-    assert full.head_model("open_lid")["ft_window_s"] == 0.5 and "ft_window_s" not in full.head_model("gear_assembly")
+    assert full.head_model("open_lid")["ft_window_s"] == 0.5
+    assert "ft_window_s" not in full.head_model("gear_assembly")
     assert (full.head_model("gear_assembly")["dropout"], full.head_model("gear_assembly")["decoder_layers"]) == (0.0, 2)
 
 
@@ -94,7 +97,8 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
     grid, ran, lines = finished
     assert [c.name for c in ran] == [c.name for c in grid.cells()]
     assert all(done for _, done in grid.status())
-    assert lines[0].startswith(f"[1/{len(ran)}] gear_assembly/demos (about") and "h left with it" in lines[0]
+    assert lines[0].startswith(f"[1/{len(ran)}] gear_assembly/demos (about")
+    assert "h left with it" in lines[0]
     for cell in grid.cells():
         if cell.kind == "trials":
             trials = grid.trials(cell.task, cell.method)
@@ -105,7 +109,8 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
     assert list(tables["fig_8"]["ft_rate_hz"]) == [200.0, 30.0]
     reference = tables["table_i"].set_index("method")
     assert reference["mcnemar_p_vs_fmt"].isna()["fmt"]  # FMT is not contrasted with itself
-    assert 0 <= reference.loc["rgb_only", "mcnemar_p_vs_fmt"] <= 1 and reference.loc["rgb_only", "pairs"] == 2
+    assert 0 <= reference.loc["rgb_only", "mcnemar_p_vs_fmt"] <= 1
+    assert reference.loc["rgb_only", "pairs"] == 2
     paths = grid.write_tables()
     assert sorted(p.name for p in paths.values()) == ["fig_7.csv", "fig_8.csv", "table_i.csv", "tables.md"]
     assert "| gear_assembly |" in paths["markdown"].read_text()
@@ -113,7 +118,8 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
 
     figure = plot_grid_tables(tables)
     table_ax, fig7_ax, fig8_ax = figure.axes
-    assert len(table_ax.patches) == 5 and len(fig7_ax.patches) == 2  # one bar per method (one task)
+    assert len(table_ax.patches) == 5
+    assert len(fig7_ax.patches) == 2  # one bar per method (one task)
     heights = sorted(p.get_height() for p in table_ax.patches)
     assert heights == sorted(tables["table_i"]["success_rate"])
     assert [t.get_text() for t in table_ax.get_xticklabels()] == ["gear_assembly"]
@@ -129,7 +135,8 @@ def test_a_grid_runs_every_cell_and_draws_its_tables(finished):
 @pytest.mark.xdist_group("finished_grid")  # one worker builds the 30 s fixture
 def test_a_finished_grid_runs_nothing(finished):
     grid, _, _ = finished
-    assert grid.pending() == [] and Grid(TINY, grid.root, protocol=grid.protocol_path).run(log=lambda line: None) == []
+    assert grid.pending() == []
+    assert Grid(TINY, grid.root, protocol=grid.protocol_path).run(log=lambda line: None) == []
 
 
 def _summaries(grid: Grid) -> dict[str, str]:
@@ -167,7 +174,8 @@ def test_the_grid_on_a_local_ray_cluster_writes_what_a_local_run_writes(finished
     for name, table in local.tables().items():
         assert grid.tables()[name].equals(table), name
     marker = json.loads((grid.results_dir / "gear_assembly/done/train_fmt_seed0.json").read_text())
-    assert marker["provenance"]["machine"] and marker["work"] == {"units": 2 * 4, "unit": "head_window"}
+    assert marker["provenance"]["machine"]
+    assert marker["work"] == {"units": 2 * 4, "unit": "head_window"}
 
 
 def _fake_run(calls):
@@ -212,11 +220,14 @@ def test_the_extending_guides_cell_kind_plans_runs_and_restores(fake, monkeypatc
     for block in _guide_blocks("A grid cell kind"):
         exec(block, namespace)
     (counts,) = grid.pending()
-    assert counts.name == "gear_assembly/counts" and len(counts.needs) == 7  # expert, blind and 5 policies
+    assert counts.name == "gear_assembly/counts"
+    assert len(counts.needs) == 7  # expert, blind and 5 policies
     assert grid.estimate_s(counts) == pytest.approx(7 * 0.01)
-    assert [c.name for c in grid.run(log=lambda line: None)] == [counts.name] and calls == [counts.name]
+    assert [c.name for c in grid.run(log=lambda line: None)] == [counts.name]
+    assert calls == [counts.name]
     marker = json.loads((grid.results_dir / "gear_assembly/done/counts.json").read_text())
-    assert marker["work"] == {"units": 7, "unit": "trials_file"} and list(marker["files"]) == ["gear_assembly/counts.json"]
+    assert marker["work"] == {"units": 7, "unit": "trials_file"}
+    assert list(marker["files"]) == ["gear_assembly/counts.json"]
     assert all(done for _, done in grid.status())  # summarized and verified like the built-in kinds
     # Its own work (the fixture's cells only count): every fake trial failed.
     assert json.loads(cells.KINDS["counts"].run(grid, counts)) == {c.rsplit("/", 1)[1]: 0 for c in counts.needs}
@@ -224,7 +235,8 @@ def test_the_extending_guides_cell_kind_plans_runs_and_restores(fake, monkeypatc
     fresh = Grid(TINY, tmp_path / "elsewhere", results_dir=grid.results_dir)
     assert fresh.restores(counts, fresh=False)
     fresh.restore(counts)
-    assert (fresh.root / "gear_assembly/counts.json").exists() and fresh.records.local(counts.name) == marker
+    assert (fresh.root / "gear_assembly/counts.json").exists()
+    assert fresh.records.local(counts.name) == marker
     # More trials change its settings and its inputs: it runs again after them.
     more = Grid(dataclasses.replace(TINY, n_trials=3), grid.root, protocol=grid.protocol_path)
     assert more.pending()[-1].name == counts.name
@@ -324,15 +336,20 @@ def test_summaries_carry_a_grid_to_a_fresh_machine(fake, tmp_path):
     # Each finished cell left its summary: marker, blind script, histories, trials; and a manifest.
     summary = grid.results_dir / "gear_assembly"
     assert {p.name for p in (summary / "trials").iterdir()} == {f"{c.method}.csv" for c in grid.cells() if c.kind == "trials"}
-    assert (summary / "blind.json").exists() and (summary / "encoder" / "history.json").exists()
-    assert (summary / "fmt_seed0" / "history.json").exists() and not (summary / "demos.zarr").exists()
+    assert (summary / "blind.json").exists()
+    assert (summary / "encoder" / "history.json").exists()
+    assert (summary / "fmt_seed0" / "history.json").exists()
+    assert not (summary / "demos.zarr").exists()
     manifest = json.loads((grid.results_dir / "manifest.json").read_text())
-    assert manifest["profile"] == "tiny" and manifest["report_seeds"] == [REPORT_SEEDS.start, REPORT_SEEDS.start + 1]
-    assert set(manifest["cells"]) == {c.name for c in grid.cells()} and manifest["machine"]["cpu_count"] >= 1
+    assert manifest["profile"] == "tiny"
+    assert manifest["report_seeds"] == [REPORT_SEEDS.start, REPORT_SEEDS.start + 1]
+    assert set(manifest["cells"]) == {c.name for c in grid.cells()}
+    assert manifest["machine"]["cpu_count"] >= 1
     assert (grid.results_dir / "table_i.csv").exists()  # the tables, rewritten after every trials cell
     # A fresh checkout with the summaries: everything is done, nothing runs, the tables are there.
     fresh = Grid(TINY, tmp_path / "fresh", results_dir=grid.results_dir)
-    assert all(done for _, done in fresh.status()) and fresh.pending() == []
+    assert all(done for _, done in fresh.status())
+    assert fresh.pending() == []
     assert fresh.trials("gear_assembly", "fmt_seed0") is not None
     # Trials to redo there: they run again, on the policies trained again with the same settings
     # (they keep their stamps, so the summaries stay valid); the blind script is restored.
@@ -342,12 +359,14 @@ def test_summaries_carry_a_grid_to_a_fresh_machine(fake, tmp_path):
     ran = more.run(log=lines.append)
     trials = [c.name for c in grid.cells() if c.kind == "trials"]
     rebuilt = [c.name for c in grid.cells() if c.kind in ("demos", "encoder", "train")]
-    assert calls == rebuilt + trials and [c.name for c in ran] == [c.name for c in grid.cells()]
+    assert calls == rebuilt + trials
+    assert [c.name for c in ran] == [c.name for c in grid.cells()]
     assert json.loads((tmp_path / "fresh" / "gear_assembly" / "blind.json").read_text()) == {"cell": "gear_assembly/blind"}
     assert any("rebuilt from its summary" in line for line in lines)
     before = json.loads((summary / "done" / "encoder.json").read_text())
     assert before["settings"] == more.settings(next(c for c in more.cells() if c.kind == "encoder"))
-    assert all(done for _, done in more.status()) and more.pending() == []
+    assert all(done for _, done in more.status())
+    assert more.pending() == []
 
 
 def test_an_earlier_grid_estimates_a_new_one_per_task_and_variant(fake, tmp_path):
@@ -418,12 +437,15 @@ def test_table_i_pools_the_training_seeds(tmp_path, monkeypatch):
     assert table.loc["rgb_only", ["successes", "trials", "per_seed"]].tolist() == [1, 8, "0 1"]
     # Stratified by training seed: 4 + 3 pairs only FMT succeeds, 0 + 1 only RGB-only.
     rgb = table.loc["rgb_only"]
-    assert rgb["mcnemar_p_vs_fmt"] == pytest.approx(2 * 9 / 256) and rgb["pairs"] == 8
+    assert rgb["mcnemar_p_vs_fmt"] == pytest.approx(2 * 9 / 256)
+    assert rgb["pairs"] == 8
     assert rgb["difference_vs_fmt"] == pytest.approx(-6 / 8)
     assert (rgb["difference_low"], rgb["difference_high"]) == (pytest.approx(-1.0), pytest.approx(-0.5))
-    assert 0 < rgb["power_at_min_effect"] < 0.8 and rgb["detectable_effect"] > 0.2  # 8 pairs detect little
+    assert 0 < rgb["power_at_min_effect"] < 0.8
+    assert rgb["detectable_effect"] > 0.2  # 8 pairs detect little
     # The blind script (untrained) is paired with every FMT seed's trials: 8 pairs.
-    assert table.loc["blind", "pairs"] == 8 and pd.isna(table.loc["fmt", "mcnemar_p_vs_fmt"])
+    assert table.loc["blind", "pairs"] == 8
+    assert pd.isna(table.loc["fmt", "mcnemar_p_vs_fmt"])
 
 
 def test_tables_refuse_to_pool_cells_that_ran_on_different_code(fake):
@@ -432,7 +454,8 @@ def test_tables_refuse_to_pool_cells_that_ran_on_different_code(fake):
     local.tables()  # every cell ran on the same code
     marker_path = grid.root / "gear_assembly" / "done" / "trials_blind.json"
     marker = json.loads(marker_path.read_text())
-    assert marker["provenance"]["code"]["task"] and marker["provenance"]["machine"]["cpu_count"] >= 1
+    assert marker["provenance"]["code"]["task"]
+    assert marker["provenance"]["machine"]["cpu_count"] >= 1
     marker["provenance"]["code"]["executor"] = "0" * 16  # the executor changed after the other trials
     marker_path.write_text(json.dumps(marker))
     with pytest.raises(ValueError, match=r"gear_assembly: cells ran on different 'executor' code .*gear_assembly/trials/blind"):
@@ -449,7 +472,8 @@ def test_tables_refuse_to_pool_cells_that_ran_on_different_code(fake):
 def test_demonstration_noise_is_a_setting_of_the_demos_only_where_there_is_some():
 
     plain = Grid(TINY, "unused")
-    assert plain.settings(plain.cells()[0])["n_demos"] == 2 and "demo_noise" not in plain.settings(plain.cells()[0])
+    assert plain.settings(plain.cells()[0])["n_demos"] == 2
+    assert "demo_noise" not in plain.settings(plain.cells()[0])
     noisy_spec = dataclasses.replace(TINY, demo_noise=TargetNoise(amplitude_m=0.002, fraction=0.3))
     noisy = Grid(noisy_spec, "unused")
     assert noisy.settings(noisy.cells()[0])["demo_noise"]["amplitude_m"] == 0.002
@@ -497,10 +521,12 @@ def test_a_task_executor_replaces_the_grids_for_that_task_alone():
 def test_the_executor_is_a_setting_of_the_trials_only_where_set():
     plain = Grid(TINY, "unused")
     trials = next(c for c in plain.cells() if c.kind == "trials")
-    assert "executor" not in plain.settings(trials) and plain.spec.rollout_spec("gear_assembly").n_action_steps == 8
+    assert "executor" not in plain.settings(trials)
+    assert plain.spec.rollout_spec("gear_assembly").n_action_steps == 8
     voted = Grid(dataclasses.replace(TINY, executor="official"), "unused")
     assert voted.settings(trials)["executor"] == "official"
-    assert voted.spec.rollout_spec("gear_assembly").gripper_vote is not None and voted.spec.rollout_spec("gear_assembly").max_duration_s == 0.2
+    assert voted.spec.rollout_spec("gear_assembly").gripper_vote is not None
+    assert voted.spec.rollout_spec("gear_assembly").max_duration_s == 0.2
     with pytest.raises(ValueError, match="unknown executor"):
         dataclasses.replace(TINY, executor="fastest")
     with pytest.raises(ValueError, match="more actions a call than the heads' horizon"):
@@ -508,11 +534,14 @@ def test_the_executor_is_a_setting_of_the_trials_only_where_set():
     assert dataclasses.replace(TINY, executor="replan_12", head_horizon=16).executor == "replan_12"
     batched = Grid(dataclasses.replace(TINY, trial_envs=8), "unused")
     by_method = {c.method: batched.settings(c) for c in batched.cells() if c.kind == "trials"}
-    assert by_method["fmt_seed0"]["trial_envs"] == 8 and "trial_envs" not in by_method["blind"]
+    assert by_method["fmt_seed0"]["trial_envs"] == 8
+    assert "trial_envs" not in by_method["blind"]
     assert "trial_envs" not in plain.settings(trials)
     # Padded calls make trial_envs a speed: the setting is the padding, and a grid at 8 or 2 trials at once is the same.
     padded = [Grid(dataclasses.replace(TINY, trial_envs=n, trial_inference_batch=8), "unused") for n in (8, 2)]
     fmt = [g.settings(next(c for c in g.cells() if c.name.endswith("trials/fmt_seed0"))) for g in padded]
-    assert fmt[0] == fmt[1] and fmt[0]["trial_inference_batch"] == 8 and "trial_envs" not in fmt[0]
+    assert fmt[0] == fmt[1]
+    assert fmt[0]["trial_inference_batch"] == 8
+    assert "trial_envs" not in fmt[0]
     with pytest.raises(ValueError, match="invalid grid sizes"):
         dataclasses.replace(TINY, trial_envs=8, trial_inference_batch=4)

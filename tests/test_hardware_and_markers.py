@@ -14,7 +14,8 @@ def test_frames_compose_and_invert():
     assert np.allclose(T @ hw.transform("imu", "tcp"), np.eye(4))
     assert np.allclose(hw.transform("ft", "imu"), hw.transform("ft", "cam_wide") @ hw.transform("cam_wide", "imu"))
     R = hw.rotation("ft", "imu")
-    assert np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+    assert np.allclose(R.T @ R, np.eye(3))
+    assert np.isclose(np.linalg.det(R), 1.0)
 
 
 def test_cameras_look_at_the_fingertips():
@@ -58,7 +59,8 @@ def test_marker_layout_matches_the_paper():
     assert len({tuple(n) for n in normals.round(6)}) == 5  # five different faces
     for face in layout.faces:
         R = face.T_cube_face[:3, :3]
-        assert np.allclose(R.T @ R, np.eye(3)) and np.isclose(np.linalg.det(R), 1.0)
+        assert np.allclose(R.T @ R, np.eye(3))
+        assert np.isclose(np.linalg.det(R), 1.0)
         assert np.allclose(face.T_cube_face[:3, 3], R[:, 2] * 0.029)  # on the surface, facing out
 
 
@@ -66,17 +68,20 @@ def test_marker_layout_matches_the_paper():
 def test_marker_image_decodes_to_its_id(marker_id):
     layout = load_marker_layout()
     image = marker_image(layout, marker_id, 240, 320)
-    assert image.shape == (320, 320) and image[0, 0] == 255
+    assert image.shape == (320, 320)
+    assert image[0, 0] == 255
     corners, ids, _ = cv2.aruco.ArucoDetector(layout.dictionary).detectMarkers(image)
     assert list(np.asarray(ids).reshape(-1)) == [marker_id]
     # The black edge spans 240 px, centred.
     c = np.asarray(corners[0]).reshape(4, 2)
-    assert np.allclose(c[0], [40, 40], atol=1.5) and np.allclose(c[2], [279, 279], atol=1.5)
+    assert np.allclose(c[0], [40, 40], atol=1.5)
+    assert np.allclose(c[2], [279, 279], atol=1.5)
 
 
 def test_marker_corners_are_in_opencv_order():
     c = marker_corners(0.048)
-    assert np.allclose(c[0], [-0.024, 0.024, 0]) and np.allclose(c[2], [0.024, -0.024, 0])
+    assert np.allclose(c[0], [-0.024, 0.024, 0])
+    assert np.allclose(c[2], [0.024, -0.024, 0])
 
 
 def test_duplicate_marker_ids_are_rejected(tmp_path):
@@ -152,5 +157,6 @@ def test_opencv_camera_matches_rendering():
     for p in targets:
         u, v = camera.project(np.array([p]))[0]
         ys, xs = np.nonzero(red[int(v) - 12:int(v) + 13, int(u) - 12:int(u) + 13])
-        assert abs(xs.mean() + int(u) - 12 - u) < 0.25 and abs(ys.mean() + int(v) - 12 - v) < 0.25
+        assert abs(xs.mean() + int(u) - 12 - u) < 0.25
+        assert abs(ys.mean() + int(v) - 12 - v) < 0.25
     assert np.isclose(fovy_deg_from_intrinsics(camera.K[1, 1], 720), TrackerSpec().fovy_deg)

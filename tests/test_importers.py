@@ -95,13 +95,17 @@ def test_digit_timestamps():
 def test_the_release_layout_imports_exactly(release, tmp_path):
     path, recordings = release
     store = import_official_store(path, tmp_path / "kit.zarr", gripper_open_m=0.08)
-    assert len(store) == 3 and store.validate() == []
+    assert len(store) == 3
+    assert store.validate() == []
     for e, r in enumerate(recordings):
         ep = store.episode(e)
-        assert np.array_equal(ep["cam_wide"].data, r["cam_1"]) and np.array_equal(ep["cam_close"].data, r["cam_2"])
+        assert np.array_equal(ep["cam_wide"].data, r["cam_1"])
+        assert np.array_equal(ep["cam_close"].data, r["cam_2"])
         assert np.allclose(ep["ft"].data, r["ft"], atol=1e-6)  # float32 in the release
-        assert len(ep["ft"]) == len(r["ft_stamps"]) and np.all(np.diff(ep["ft"].time_s) > 0)
-        assert abs(ep.meta["timestamp_resolution_s"] - 0.004) < 1e-12 and ep.meta["ft_gripping_bias_subtracted"] == [0.1] * 6
+        assert len(ep["ft"]) == len(r["ft_stamps"])
+        assert np.all(np.diff(ep["ft"].time_s) > 0)
+        assert abs(ep.meta["timestamp_resolution_s"] - 0.004) < 1e-12
+        assert ep.meta["ft_gripping_bias_subtracted"] == [0.1] * 6
         # Stamps to the 4 ms float64 holds: frames 33.3 ms apart, F/T 5 ms (or 2 ms) apart.
         assert np.allclose(np.diff(ep["cam_wide"].time_s), 0.0333, atol=0.0045)
         ft_step = 0.002 if e == 2 else 0.005
@@ -114,9 +118,11 @@ def test_the_release_layout_imports_exactly(release, tmp_path):
         # ... consistent with the actions: integrated from the first pose they retrace it.
         a = ep["action"].data
         p, R = integrate_pose_deltas(T[0, :3, 3], T[0, :3, :3], a[:, :3], matrix_from_rotation_6d(a[:, 3:9]))
-        assert np.allclose(p, T[:, :3, 3], atol=1e-5) and np.allclose(R, T[:, :3, :3], atol=1e-5)
+        assert np.allclose(p, T[:, :3, 3], atol=1e-5)
+        assert np.allclose(R, T[:, :3, :3], atol=1e-5)
         # The binary gripper state as an opening in metres, the one after each step.
-        assert np.array_equal(ep["gripper_width"].data, 0.08 * r["gripper"]) and np.array_equal(a[:, 9], 0.08 * r["gripper"][1:])
+        assert np.array_equal(ep["gripper_width"].data, 0.08 * r["gripper"])
+        assert np.array_equal(a[:, 9], 0.08 * r["gripper"][1:])
     # Across midnight at :59.998: one clock, no jump.
     assert np.all(np.diff(store.episode(1)["cam_wide"].time_s) < 0.04)
     # An imported episode windows like a simulated one.
@@ -155,7 +161,8 @@ def test_the_command_line_imports_a_release_store(release, tmp_path, capsys):
     assert main(["import", str(path), str(tmp_path / "kit.zarr"), "--gripper-open-m", "0.06"]) == 0
     assert f"kit.zarr: {len(recordings)} episodes of {path}" in capsys.readouterr().out
     store = RecordingStore.open(tmp_path / "kit.zarr")
-    assert len(store) == 3 and store.stream(0, "gripper_width").data.max() == pytest.approx(0.06)
+    assert len(store) == 3
+    assert store.stream(0, "gripper_width").data.max() == pytest.approx(0.06)
 
 
 def test_stamps_going_back_are_refused(release, tmp_path):
@@ -187,7 +194,10 @@ def test_the_extending_guides_dataset_format_trains(tmp_path, monkeypatch):
     for block in section.split("```python\n")[1:]:
         exec(block.split("\n```", 1)[0], namespace)
     store = RecordingStore.open(tmp_path / "my_rig.zarr")
-    assert len(store) == 3 and store.meta(0)["task"] == "my_task"
+    assert len(store) == 3
+    assert store.meta(0)["task"] == "my_task"
     policy, history = namespace["policy"], namespace["history"]
-    assert policy.config.n_ft == 101 and policy.config.image_px == 64 and len(history["loss"]) == 2
+    assert policy.config.n_ft == 101
+    assert policy.config.image_px == 64
+    assert len(history["loss"]) == 2
     assert (tmp_path / "runs" / "my_rig_fmt" / "policy" / "config.json").exists()

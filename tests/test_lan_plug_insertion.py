@@ -20,18 +20,24 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     task.reset(7)
     first = (task.params.jack_xy_m.copy(), task.params.engagement_m, task.params.snap_force_n)
     task.reset(7)
-    assert np.array_equal(first[0], task.params.jack_xy_m) and first[1:] == (task.params.engagement_m, task.params.snap_force_n)
+    assert np.array_equal(first[0], task.params.jack_xy_m)
+    assert first[1:] == (task.params.engagement_m, task.params.snap_force_n)
     for seed in range(20):
         task.reset(seed)
         p = task.params
         assert np.all(np.abs(p.jack_xy_m - c.nominal_xy_m) <= c.xy_range_m)
         assert abs(np.degrees(p.jack_yaw_rad)) <= c.yaw_range_deg
-        assert 2.5 <= p.snap_force_n <= 10.0 and p.snap_force_n + 1.5 <= p.damage_force_n <= p.snap_force_n + 3.0
+        assert 2.5 <= p.snap_force_n <= 10.0
+        assert p.snap_force_n + 1.5 <= p.damage_force_n <= p.snap_force_n + 3.0
         # The plug starts in hand, its tip in the jack's mouth at the drawn depth, not latched.
-        assert task.grasped and not task.latched and not task.success() and task.damage is None
+        assert task.grasped
+        assert not task.latched
+        assert not task.success()
+        assert task.damage is None
         assert abs(task.depth_m() - p.engagement_m) < 1e-4
         T = task.object_pose()
-        assert np.linalg.norm(T[:2, 3] - p.jack_xy_m) < 1e-4 and T[2, 2] > 0.9999
+        assert np.linalg.norm(T[:2, 3] - p.jack_xy_m) < 1e-4
+        assert T[2, 2] > 0.9999
 
 
 def test_expert_succeeds_without_damage(collector):
@@ -44,7 +50,8 @@ def test_expert_succeeds_without_damage(collector):
         answer_s = dict(result.phases)["release"] - events["event_s"]
         assert 0.05 < answer_s <= LanPlugExpert.answer_latency_s + 0.01, answer_s
         # It stops pushing soon after the click: the stop never carries much over the snap force.
-        assert events["event_s"] is not None and events["peak_stop_n"] < events["snap_force_n"] + 1.2 < events["damage_force_n"]
+        assert events["event_s"] is not None
+        assert events["peak_stop_n"] < events["snap_force_n"] + 1.2 < events["damage_force_n"]
 
 
 def test_the_click_is_a_short_transient_in_the_200_hz_ft():
@@ -75,19 +82,26 @@ def test_failure_modes_are_not_success(collector, run_blind):
     for _ in range(1000):
         device.step()
         task.after_step()
-    assert not task.latched and task.depth_m() < task.config.click_depth_m
-    assert not task.success() and not task.lenient_success() and task.decided()
+    assert not task.latched
+    assert task.depth_m() < task.config.click_depth_m
+    assert not task.success()
+    assert not task.lenient_success()
+    assert task.decided()
     # Pushed far past the click: the hand's spring crushes the jack's contacts.
     pushed = run_blind(collector, 5, push_mm=25.0, push_s=2.0, hold_s=0.3, back_mm=5.0)
-    assert pushed.events["event_s"] is not None and pushed.events["damage"] == "jack damaged"
-    assert not pushed.success and not pushed.lenient_success
+    assert pushed.events["event_s"] is not None
+    assert pushed.events["damage"] == "jack damaged"
+    assert not pushed.success
+    assert not pushed.lenient_success
     # Latched but never let go: lenient, not strict.
     task.reset(5)
     lo, hi = task.stroke_window_m()
     script = task.blind_family(push_mm=1000 * (lo + hi) / 2, push_s=2.0, hold_s=0.3, back_mm=0.0)
     held_on = ReplayPolicy(script.actions()[:-15])  # without the last 0.5 s: the jaws never open
     result = rollout(held_on, task, 5, ToolParams(0.7, np.zeros(3)), RolloutSpec(max_duration_s=5.0), collector=collector)
-    assert result.lenient_success and not result.success and task.grasped
+    assert result.lenient_success
+    assert not result.success
+    assert task.grasped
 
 def test_no_single_blind_stroke_fits_every_episode(collector, run_blind):
     """The blind family fails where it must: a stroke that latches the plug in one episode
@@ -107,9 +121,12 @@ def test_no_single_blind_stroke_fits_every_episode(collector, run_blind):
     fitted = dict(push_mm=1000 * stroke, push_s=3.0, hold_s=0.3, back_mm=3.0)
     assert run_blind(collector, middle, **fitted).success
     short = run_blind(collector, longer, **fitted)
-    assert not short.success and short.events["event_s"] is None and short.events["damage"] is None
+    assert not short.success
+    assert short.events["event_s"] is None
+    assert short.events["damage"] is None
     crushed = run_blind(collector, shorter, **fitted)
-    assert not crushed.success and crushed.events["damage"] == "jack damaged"
+    assert not crushed.success
+    assert crushed.events["damage"] == "jack damaged"
     deepest = max(needed.values())
     reaching = sum(w[1] > deepest for w in windows.values())
     assert reaching < 0.1 * len(windows)  # of the episodes, few allow the stroke that clicks them all
@@ -119,6 +136,7 @@ def test_the_cameras_see_little_of_the_click():
     from manipforce_lite.sim.collect import event_pixels
 
     counts = event_pixels("lan_plug_insertion", 64, [50_000, 50_001])
-    assert set(counts) == {"cam_wide", "cam_close"} and all(len(v) == 2 for v in counts.values())
+    assert set(counts) == {"cam_wide", "cam_close"}
+    assert all(len(v) == 2 for v in counts.values())
     assert max(max(v) for v in counts.values()) < 10  # of 4096 pixels
     assert max(event_pixels("lan_plug_insertion", 64, [50_000], threshold=0)["cam_close"]) > 0  # it does move

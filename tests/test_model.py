@@ -29,7 +29,8 @@ def _policy(**overrides):
 def test_config_json_round_trip_and_presets():
     for name in ("lite", "paper"):
         config = FMTConfig.preset(name, ft_rate_hz=60)
-        assert FMTConfig.from_json(config.to_json()) == config and config.n_ft == 3
+        assert FMTConfig.from_json(config.to_json()) == config
+        assert config.n_ft == 3
     paper = FMTConfig.preset("paper")
     assert (paper.n_image_tokens, paper.n_obs_tokens, paper.d_model) == (256, 1032, 768)
     assert [FMTConfig(ft_rate_hz=r).n_ft for r in (30, 60, 120, 200)] == [2, 3, 5, 8]
@@ -46,7 +47,8 @@ def test_switches_change_the_token_set():
         assert full.observation_tokens(obs).shape == (2, full.config.n_obs_tokens, 32)
         rgb = _policy(use_ft=False)
         tokens = rgb.observation_tokens(obs)
-        assert tokens.shape[1] == 2 * 4 * 2 and rgb.ft_encoder is None  # image tokens only
+        assert tokens.shape[1] == 2 * 4 * 2
+        assert rgb.ft_encoder is None  # image tokens only
         # Without cross-attention the image tokens do not depend on F/T; with it they do.
         other = dict(obs, ft=obs["ft"] + 5.0)
         L_img = 2 * 4 * 2
@@ -67,7 +69,8 @@ def test_frequency_embedding_resampling():
 def test_a_longer_ft_window_adds_ft_tokens_and_keeps_the_frames_at_its_end():
     policy = _policy(ft_window_s=0.3)
     c = policy.config
-    assert c.n_ft == 61 and c.n_obs_tokens == 2 * 4 * 2 + 61
+    assert c.n_ft == 61
+    assert c.n_obs_tokens == 2 * 4 * 2 + 61
     with torch.no_grad():
         assert policy.observation_tokens(_obs(c)).shape == (2, c.n_obs_tokens, 32)
         # The two frames get the frequency embedding of the window's last 8 samples (the 33 ms
@@ -85,7 +88,8 @@ def test_ft_patches_make_one_token_of_each_run_of_samples():
     policy = _policy(ft_window_s=0.5, ft_patch=4)
     c = policy.config
     assert (c.n_ft, c.n_ft_tokens, c.n_ft_frame_tokens) == (101, 26, 2)  # 101 samples padded to 104
-    assert c.n_obs_tokens == 2 * 4 * 2 + 26 and policy.fusion.embedding.frequency.shape == (26, 32)
+    assert c.n_obs_tokens == 2 * 4 * 2 + 26
+    assert policy.fusion.embedding.frequency.shape == (26, 32)
     ft = torch.randn(1, 101, 6, generator=torch.Generator().manual_seed(1))
     encoder = policy.ft_encoder
     with torch.no_grad():
@@ -168,7 +172,8 @@ def test_predict_action_is_in_real_units_and_seeded():
     obs = _obs(policy.config, batch=1)
     a = policy.predict_action(obs, generator=torch.Generator().manual_seed(1))
     b = policy.predict_action(obs, generator=torch.Generator().manual_seed(1))
-    assert a.shape == (1, 8, 10) and torch.equal(a, b)
+    assert a.shape == (1, 8, 10)
+    assert torch.equal(a, b)
     assert ((a - 0.5).abs() <= 0.01 + 1e-6).all()  # clip_sample keeps [-1, 1], unnormalized to 0.5 +- 0.01
 
 
@@ -215,7 +220,8 @@ def test_dinov2_weights_load_from_a_local_folder_with_resampled_patches(tmp_path
                                                       num_hidden_layers=1, num_attention_heads=2))
     w_saved = saved.embeddings.patch_embeddings.projection.weight
     w = encoder.backbone.embeddings.patch_embeddings.projection.weight
-    assert w.shape[-1] == 16 and torch.allclose(w, resample_patch_embedding(w_saved, 16))
+    assert w.shape[-1] == 16
+    assert torch.allclose(w, resample_patch_embedding(w_saved, 16))
     # A constant patch gives about the same response with the resampled kernel (area-scaled).
     ratio = w.sum(dim=(1, 2, 3)) / w_saved.sum(dim=(1, 2, 3))
     assert (ratio - 1).abs().median() < 0.1
@@ -257,7 +263,8 @@ def test_a_companded_policy_unnormalizes_as_its_normalizer_and_keeps_it_when_sav
     np.testing.assert_allclose(policy.unnormalize_actions(z).numpy(), norm.unnormalize_action(z.double().numpy()),
                                rtol=1e-5, atol=1e-7)
     low, high = demonstrated_widths(policy)
-    assert np.isclose(low, norm.unnormalize_action(np.full(10, -1.0))[9]) and high > low
+    assert np.isclose(low, norm.unnormalize_action(np.full(10, -1.0))[9])
+    assert high > low
     save_policy(policy, tmp_path / "ckpt")
     assert json.loads((tmp_path / "ckpt" / "normalizer.json").read_text())["action_mu"] == 20.0
     loaded = load_policy(tmp_path / "ckpt").eval()
@@ -284,7 +291,8 @@ def test_save_and_load_round_trip(tmp_path):
     save_policy(policy, tmp_path / "ckpt")  # overwriting keeps one complete checkpoint
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ckpt"]
     loaded = load_policy(tmp_path / "ckpt").eval()
-    assert loaded.config == policy.config and loaded.config.n_ft == 3
+    assert loaded.config == policy.config
+    assert loaded.config.n_ft == 3
     obs = _obs(policy.config, batch=1)
     a = policy.predict_action(obs, generator=torch.Generator().manual_seed(0))
     b = loaded.predict_action(obs, generator=torch.Generator().manual_seed(0))
@@ -293,7 +301,8 @@ def test_save_and_load_round_trip(tmp_path):
     from safetensors.torch import load_file
 
     stored = load_file(tmp_path / "ckpt" / "model.safetensors")  # readable by any safetensors user
-    assert torch.equal(stored["ft_std"], policy.ft_std) and len(stored) <= len(policy.state_dict())
+    assert torch.equal(stored["ft_std"], policy.ft_std)
+    assert len(stored) <= len(policy.state_dict())
     # A folder of the kit's earlier format (weights.pt) loads the same policy.
     legacy = tmp_path / "legacy"
     legacy.mkdir()
@@ -383,7 +392,8 @@ def test_rgb_proprio_reads_the_tracked_pose_in_real_units(tmp_path):
         a = policy.predict_action(obs, generator=torch.Generator().manual_seed(1))
     save_policy(policy, tmp_path / "p")
     loaded = load_policy(tmp_path / "p").eval()
-    assert torch.equal(loaded.pose_mean, policy.pose_mean) and torch.equal(loaded.pose_std, policy.pose_std)
+    assert torch.equal(loaded.pose_mean, policy.pose_mean)
+    assert torch.equal(loaded.pose_std, policy.pose_std)
     with torch.no_grad():
         assert torch.allclose(loaded.predict_action(obs, generator=torch.Generator().manual_seed(1)), a)
     # A policy without the pose keeps the old buffers only (earlier checkpoints load unchanged).
@@ -392,7 +402,8 @@ def test_rgb_proprio_reads_the_tracked_pose_in_real_units(tmp_path):
 
 def test_the_ft_filter_switch_reaches_the_windows_the_model_takes():
     decimated = FMTConfig(ft_rate_hz=30.0, ft_antialias=False)
-    assert FMTConfig(ft_rate_hz=30.0).window_spec().antialias and not decimated.window_spec().antialias
+    assert FMTConfig(ft_rate_hz=30.0).window_spec().antialias
+    assert not decimated.window_spec().antialias
     assert FMTConfig.from_json(decimated.to_json()) == decimated
     legacy = {k: v for k, v in json.loads(FMTConfig().to_json()).items() if k != "ft_antialias"}
     assert FMTConfig.from_json(json.dumps(legacy)).ft_antialias  # saved before the switch existed

@@ -30,7 +30,8 @@ def test_notebook_hygiene(path):
     assert "profile =" in tagged[0].source
     assert ("task =" in tagged[0].source) == (path.name >= "03_")  # chapters 03-08 run on any task
     first = nb.cells[0]
-    assert first.cell_type == "markdown" and "learning goals" in first.source.lower()
+    assert first.cell_type == "markdown"
+    assert "learning goals" in first.source.lower()
     assert "what to try" in nb.cells[-1].source.lower()
 
 
@@ -43,8 +44,10 @@ def test_chapters_03_to_08_run_on_another_task(tmp_path):
     for path in (p for p in NOTEBOOKS if p.name >= "03_"):
         run_notebook(path, "smoke", tmp_path, task="box_flipping")
     demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
-    assert demos["task"] == "box_flipping" and demos["event"] == "tip"
-    assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
+    assert demos["task"] == "box_flipping"
+    assert demos["event"] == "tip"
+    assert demos["demonstrations_successful"] == demos["demonstrations"]
+    assert demos["expert_success"]["rate"] == 1.0
     spectra = demos["force_spectra"]
     assert spectra["box_flipping"]["power_below_5hz"] > 0.9
     assert spectra["box_flipping"]["event_power_above_5hz_over_noise"] < 3.0
@@ -53,7 +56,8 @@ def test_chapters_03_to_08_run_on_another_task(tmp_path):
     store = RecordingStore.open(tmp_path / "grid" / "box_flipping" / "train.zarr")
     assert {store.meta(i)["task"] for i in range(len(store))} == {"box_flipping"}
     evaluation = json.loads((tmp_path / "08_mujoco_evaluation.json").read_text())
-    assert evaluation["task"] == "box_flipping" and evaluation["table_1"]["expert (privileged)"]["success_rate"] == 1.0
+    assert evaluation["task"] == "box_flipping"
+    assert evaluation["table_1"]["expert (privileged)"]["success_rate"] == 1.0
     # Run without the reference answers, every exercise's check refuses the empty answer.
     for path in (p for p in NOTEBOOKS if p.name >= "03_"):
         verdicts = json.loads((tmp_path / f"{path.stem}.json").read_text())["exercises"]
@@ -69,8 +73,10 @@ def test_demonstrations_chapter_runs_on_the_transient_tasks(tmp_path, task):
     on another task above."""
     run_notebook(CHAPTERS[3], "smoke", tmp_path, task=task)
     demos = json.loads((tmp_path / "03_demonstrations.json").read_text())
-    assert demos["task"] == task and demos["event"] in ("pop", "click")
-    assert demos["demonstrations_successful"] == demos["demonstrations"] and demos["expert_success"]["rate"] == 1.0
+    assert demos["task"] == task
+    assert demos["event"] in ("pop", "click")
+    assert demos["demonstrations_successful"] == demos["demonstrations"]
+    assert demos["expert_success"]["rate"] == 1.0
     # The pops (0.2 mm, 0.6 mm) and the click (0.05 deg) are all but invisible to the wrist cameras.
     assert max(demos["event_pixels_over_30_grey_levels"]["64_px"]["cam_close"]) < 20
     assert (tmp_path / "03_event_ft.png").stat().st_size > 0
@@ -82,9 +88,11 @@ def test_00_index_lists_every_chapter_with_its_exercises(tmp_path):
     out = run_notebook(CHAPTERS[0], "smoke", tmp_path)
     nb = nbformat.read(out, as_version=4)
     table = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
-    assert "8 chapters" in table and "(1 of the chapters have run there)" in table
+    assert "8 chapters" in table
+    assert "(1 of the chapters have run there)" in table
     html = "".join(o.get("data", {}).get("text/html", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
-    assert "08 · Robot execution in MuJoCo" in html and "<td>12</td>" in html
+    assert "08 · Robot execution in MuJoCo" in html
+    assert "<td>12</td>" in html
 
 
 def test_01_gravity_compensation_smoke(tmp_path):
@@ -92,7 +100,8 @@ def test_01_gravity_compensation_smoke(tmp_path):
     results = json.loads((tmp_path / "01_gravity_compensation.json").read_text())
     assert results["exercises"]["pick_three"].startswith("correct"), results["exercises"]  # the reference answer
     assert results["exercises"]["identify"].startswith("correct"), results["exercises"]
-    assert results["profile"] == "smoke" and results["seed"] == 0
+    assert results["profile"] == "smoke"
+    assert results["seed"] == 0
     # Identification from the smoke profile's few short rests still meets the issue's targets.
     assert results["mass_error_pct"] < 2.0
     assert results["com_error_mm"] < 2.0
@@ -109,9 +118,11 @@ def test_02_aruco_calibration_smoke(tmp_path):
     results = json.loads((tmp_path / "02_aruco_calibration.json").read_text())
     assert results["exercises"]["intrinsics_from_fovy"].startswith("correct"), results["exercises"]  # the reference
     assert results["exercises"]["project"].startswith("correct"), results["exercises"]
-    assert results["profile"] == "smoke" and results["frames"] > 30
+    assert results["profile"] == "smoke"
+    assert results["frames"] > 30
     # Even eight calibration views and a short path meet the issue's targets.
-    assert results["intrinsics"]["fx_error_pct"] < 0.5 and results["intrinsics"]["rms_px"] < 0.5
+    assert results["intrinsics"]["fx_error_pct"] < 0.5
+    assert results["intrinsics"]["rms_px"] < 0.5
     assert results["cube_joint"]["detection rate"] > 0.7
     assert results["cube_joint"]["median [mm]"] < 1.5
     assert results["cube_joint"]["median [deg]"] < 0.3
@@ -125,11 +136,15 @@ def test_03_demonstrations_smoke(tmp_path):
     results = json.loads((tmp_path / "03_demonstrations.json").read_text())
     assert results["exercises"]["noise_psd"].startswith("correct"), results["exercises"]  # the reference answer
     assert results["exercises"]["stream_clock"].startswith("correct"), results["exercises"]
-    assert results["profile"] == "smoke" and results["demonstrations"] == 2
-    assert results["demonstrations_successful"] == 2 and results["expert_success"]["rate"] == 1.0
-    assert results["expert_success"]["damage"] == {} and results["expert_success"]["seeds"][0] == 50_000
+    assert results["profile"] == "smoke"
+    assert results["demonstrations"] == 2
+    assert results["demonstrations_successful"] == 2
+    assert results["expert_success"]["rate"] == 1.0
+    assert results["expert_success"]["damage"] == {}
+    assert results["expert_success"]["seeds"][0] == 50_000
     # What the wrist cameras see of the 4 mm drop: a few pixels at the profile's 64 px, more at 256.
-    assert results["task"] == "gear_assembly" and results["event"] == "drop"
+    assert results["task"] == "gear_assembly"
+    assert results["event"] == "drop"
     drop = results["event_pixels_over_30_grey_levels"]
     assert max(drop["64_px"]["cam_close"]) < 50 < min(drop["256_px"]["cam_close"])
     assert results["integration_error"] < 1e-9
@@ -147,7 +162,8 @@ def test_03_demonstrations_smoke(tmp_path):
     for name in ("03_streams.png", "03_demo.gif", "03_actions.png", "03_event_ft.png"):
         assert (tmp_path / name).stat().st_size > 0
     store = RecordingStore.open(tmp_path / "grid" / "gear_assembly" / "demos.zarr")  # the experiment grid's demos cell
-    assert store.validate() == [] and [store.meta(i)["kind"] for i in range(len(store))][0] == "calibration"
+    assert store.validate() == []
+    assert [store.meta(i)["kind"] for i in range(len(store))][0] == "calibration"
 
 
 @pytest.mark.notebook
@@ -156,11 +172,14 @@ def test_04_dataset_windowing_smoke(tmp_path):
     results = json.loads((tmp_path / "04_dataset_windowing.json").read_text())
     assert results["exercises"]["boxcar_height"].startswith("correct"), results["exercises"]  # the reference answer
     assert results["t_ft_per_rate"] == {"30": 2, "60": 3, "120": 5, "200": 8}
-    assert results["train_episodes"] >= 1 and results["train_windows"] > 50
+    assert results["train_episodes"] >= 1
+    assert results["train_windows"] > 50
     assert results["index_shortcut_future_fraction"] > 0  # the shortcut's bug is real on this data
     spike = results["spike_seen_n"]
-    assert spike["200 Hz"] > 9 and spike["30 Hz anti-aliased"] > 2
-    assert results["batch_shapes"]["ft"] == [16, 8, 6] and results["batch_shapes"]["action"] == [16, 8, 10]
+    assert spike["200 Hz"] > 9
+    assert spike["30 Hz anti-aliased"] > 2
+    assert results["batch_shapes"]["ft"] == [16, 8, 6]
+    assert results["batch_shapes"]["action"] == [16, 8, 10]
     assert (tmp_path / "04_normalizer.json").stat().st_size > 0
 
 
@@ -173,9 +192,11 @@ def test_05_fmt_model_smoke(tmp_path):
     from manipforce_lite.config import get_profile
 
     side = get_profile("smoke").demos.wrist_px // 16  # the model notebook 06 trains: one token per 16 px
-    assert results["lite_observation_tokens"] == 2 * 2 * side ** 2 + 8 and results["paper_observation_tokens"] == 1032
+    assert results["lite_observation_tokens"] == 2 * 2 * side ** 2 + 8
+    assert results["paper_observation_tokens"] == 1032
     variants = results["variants"]
-    assert variants["RGB-only"]["F/T tokens"] == 0 and variants["F/T at 30 Hz"]["F/T tokens"] == 2
+    assert variants["RGB-only"]["F/T tokens"] == 0
+    assert variants["F/T at 30 Hz"]["F/T tokens"] == 2
     assert not variants["no cross-attention"]["image tokens change with F/T"]
     assert variants["FMT"]["image tokens change with F/T"]
     assert 85 < results["parameters_m"]["paper"]["image_encoder (frozen)"] < 88
@@ -196,11 +217,16 @@ def test_06_training_smoke(chapters_dir):
     assert results["exercises"]["first_step_averaging"].startswith("correct"), results["exercises"]  # the reference
     assert results["exercises"]["diffusion_loss"].startswith("correct"), results["exercises"]
     encoder = "RGB-only end to end (the encoder)"
-    assert set(results["models"]) == {encoder, "FMT", "RGB-only", "RGB + tracked pose"} and results["actions"] == "commanded"
+    assert set(results["models"]) == {encoder, "FMT", "RGB-only", "RGB + tracked pose"}
+    assert results["actions"] == "commanded"
     assert results["models"][encoder]["steps"] == 4  # TrainSizes.steps; the heads: head_steps
     for model in results["models"].values():
-        assert model["steps"] in (2, 4) and np.isfinite(model["val_loss"]) and model["reloaded predicts the same"]
-        assert model["holds the encoder"] and model["last.pt [MB]"] > 0 and model["policy/ [MB]"] > 0
+        assert model["steps"] in (2, 4)
+        assert np.isfinite(model["val_loss"])
+        assert model["reloaded predicts the same"]
+        assert model["holds the encoder"]
+        assert model["last.pt [MB]"] > 0
+        assert model["policy/ [MB]"] > 0
     heads = {k: v for k, v in results["models"].items() if k != encoder}
     assert all(v["steps"] == 2 and v["trained [M]"] < v["parameters [M]"] for v in heads.values())  # the encoder is frozen
     assert results["models"]["RGB-only"]["parameters [M]"] < results["models"]["FMT"]["parameters [M]"]
@@ -217,10 +243,12 @@ def test_07_ablations_smoke(chapters_dir):
     results = json.loads((chapters_dir / "07_ablations.json").read_text())
     assert results["exercises"]["n_ft"].startswith("correct"), results["exercises"]  # the reference answer
     assert results["t_ft_per_rate"] == {"30 Hz": 2, "60 Hz": 3, "120 Hz": 5, "200 Hz": 8}
-    assert results["in_fig_7"] and results["in_fig_8"]  # smoke runs both on gear, as quick does
+    assert results["in_fig_7"]
+    assert results["in_fig_8"]  # smoke runs both on gear, as quick does
     variants = results["variants"]
     assert [variants[k]["T_ft"] for k in ("F/T 30 Hz", "F/T 60 Hz", "F/T 120 Hz", "FMT")] == [2, 3, 5, 8]
-    assert len(variants) == 6 and all(v["steps"] == 2 and np.isfinite(v["validation loss"]) for v in variants.values())
+    assert len(variants) == 6
+    assert all(v["steps"] == 2 and np.isfinite(v["validation loss"]) for v in variants.values())
     assert results["folders"]["FMT"] == "fmt_seed0"  # notebook 06's FMT is the reference
     assert (chapters_dir / "grid" / "gear_assembly" / "no_cross_attention_seed0" / "policy" / "config.json").exists()
 
@@ -237,7 +265,8 @@ def test_08_mujoco_evaluation_smoke(chapters_dir):
     assert list(results["table_1"]) == methods
     for label in methods:
         summary = results["table_1"][label]
-        assert summary["trials"] == 1 and 0.0 <= summary["ci95_low"] <= summary["ci95_high"] <= 1.0
+        assert summary["trials"] == 1
+        assert 0.0 <= summary["ci95_low"] <= summary["ci95_high"] <= 1.0
         assert summary["lenient_rate"] is not None
     assert set(results["table_1_contrasts"]) == set(methods) - {"FMT"}
     assert all(0.0 <= c["p_value"] <= 1.0 and c["pairs"] == 1 for c in results["table_1_contrasts"].values())
@@ -245,11 +274,13 @@ def test_08_mujoco_evaluation_smoke(chapters_dir):
     for name in ("fmt_seed0", "rgb_only_seed0", "rgb_proprio_seed0", "blind", "expert", "ft_30hz_seed0"):
         assert (trials / f"{name}.csv").stat().st_size > 0
     # The blind baseline: searched on development seeds, its best script kept with the search's table.
-    assert results["blind_search"]["seeds"][0] >= 50_000 and results["blind_search"]["seeds"][1] < 100_000
+    assert results["blind_search"]["seeds"][0] >= 50_000
+    assert results["blind_search"]["seeds"][1] < 100_000
     assert set(results["blind_search"]["script"]) == {"slide_mm", "slide_s", "turn_deg", "turn_rate_deg_s", "press_mm",
                                                       "hold_s"}
     assert (chapters_dir / "grid" / "gear_assembly" / "blind_search.csv").stat().st_size > 0
-    assert len(results["ablations"]) == 6 and set(results["ablation_contrasts"]) == set(results["ablations"]) - {"FMT"}
+    assert len(results["ablations"]) == 6
+    assert set(results["ablation_contrasts"]) == set(results["ablations"]) - {"FMT"}
     assert set(results["diagnostics"]) == {"measured", "zeroed", "shuffled", "other_trial"}  # RolloutSpec.ft_source
     assert set(results["diagnostic_contrasts"]) == {"zeroed", "shuffled", "other_trial"}
     assert set(results["replays"]) == {"tracked TCP", "commanded target"}

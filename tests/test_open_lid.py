@@ -20,17 +20,24 @@ def test_reset_is_seeded_and_within_the_ranges(collector):
     task.reset(7)
     first = (task.params.box_xy_m.copy(), task.params.slack_m, task.params.release_force_n)
     task.reset(7)
-    assert np.array_equal(first[0], task.params.box_xy_m) and first[1:] == (task.params.slack_m, task.params.release_force_n)
+    assert np.array_equal(first[0], task.params.box_xy_m)
+    assert first[1:] == (task.params.slack_m, task.params.release_force_n)
     for seed in range(20):
         task.reset(seed)
         p = task.params
-        assert 0.0005 <= p.slack_m <= 0.010 and 2.0 <= p.release_force_n <= 12.0
-        assert 0.03 <= p.hinge_friction_n_m <= 0.12 and p.pop_pull_n + 1.5 <= p.tear_force_n <= p.pop_pull_n + 3.0
+        assert 0.0005 <= p.slack_m <= 0.010
+        assert 2.0 <= p.release_force_n <= 12.0
+        assert 0.03 <= p.hinge_friction_n_m <= 0.12
+        assert p.pop_pull_n + 1.5 <= p.tear_force_n <= p.pop_pull_n + 3.0
         # The pull that pops: the catch's force and the hinge's friction and the lid's weight, at the ring.
         assert p.pop_pull_n > p.release_force_n * c.box_size_m[0] / c.lever_m
         # The lid starts shut and latched, the ring in hand where the box was drawn.
-        assert task.grasped and not task.popped and not task.success() and task.damage is None
-        assert abs(task.angle_rad()) < 1e-9 and task.model.jnt_range[task._slide][1] == p.slack_m
+        assert task.grasped
+        assert not task.popped
+        assert not task.success()
+        assert task.damage is None
+        assert abs(task.angle_rad()) < 1e-9
+        assert task.model.jnt_range[task._slide][1] == p.slack_m
         assert np.linalg.norm(task.data.xpos[task._ring][:2] - p.box_xy_m) < 1e-6
 
 
@@ -44,7 +51,8 @@ def test_expert_pops_the_lid_without_tearing_the_handle(collector):
         answer_s = dict(result.phases)["release"] - events["event_s"]
         assert 0.05 < answer_s <= OpenLidExpert.answer_latency_s + 0.01, answer_s
         # It stops pulling soon after the pop, below the tear force; the lid stays open on its stay.
-        assert events["event_s"] is not None and events["peak_ring_pull_n"] < events["tear_force_n"] - 0.5
+        assert events["event_s"] is not None
+        assert events["peak_ring_pull_n"] < events["tear_force_n"] - 0.5
         assert task.front_lift_m() > task.config.ramp_m
 
 
@@ -76,19 +84,26 @@ def test_failure_modes_are_not_success(collector, run_blind):
     for _ in range(1000):
         device.step()
         task.after_step()
-    assert not task.popped and task.front_lift_m() < task.config.ramp_m
-    assert not task.success() and not task.lenient_success() and task.decided()
+    assert not task.popped
+    assert task.front_lift_m() < task.config.ramp_m
+    assert not task.success()
+    assert not task.lenient_success()
+    assert task.decided()
     # Pulled far past the pop: the hand's spring tears the handle against the stay.
     pulled = run_blind(collector, 5, pull_mm=25.0, pull_s=2.0, hold_s=0.3, back_mm=5.0)
-    assert pulled.events["event_s"] is not None and pulled.events["damage"] == "handle torn"
-    assert not pulled.success and not pulled.lenient_success
+    assert pulled.events["event_s"] is not None
+    assert pulled.events["damage"] == "handle torn"
+    assert not pulled.success
+    assert not pulled.lenient_success
     # Popped but never let go: lenient, not strict.
     task.reset(5)
     lo, hi = task.stroke_window_m()
     script = task.blind_family(pull_mm=1000 * (lo + hi) / 2, pull_s=2.0, hold_s=0.3, back_mm=0.0)
     held_on = ReplayPolicy(script.actions()[:-15])  # without the last 0.5 s: the jaws never open
     result = rollout(held_on, task, 5, ToolParams(0.7, np.zeros(3)), RolloutSpec(max_duration_s=5.0), collector=collector)
-    assert result.lenient_success and not result.success and task.grasped
+    assert result.lenient_success
+    assert not result.success
+    assert task.grasped
 
 
 def test_pushed_shut_the_lid_latches_again(collector, run_blind):
@@ -96,10 +111,12 @@ def test_pushed_shut_the_lid_latches_again(collector, run_blind):
     task.reset(9)
     lo, hi = task.stroke_window_m()
     result = run_blind(collector, 9, pull_mm=1000 * (lo + hi) / 2, pull_s=2.0, hold_s=0.3, back_mm=0.0)
-    assert result.success and task.popped
+    assert result.success
+    assert task.popped
     task.data.qpos[task._hinge_qpos] = 0.0  # the lid pushed shut
     task.after_step()
-    assert not task.popped and not task.success()
+    assert not task.popped
+    assert not task.success()
 
 
 def test_no_single_blind_stroke_fits_every_episode(collector, run_blind):
@@ -120,9 +137,12 @@ def test_no_single_blind_stroke_fits_every_episode(collector, run_blind):
     fitted = dict(pull_mm=1000 * stroke, pull_s=3.0, hold_s=0.3, back_mm=3.0)
     assert run_blind(collector, middle, **fitted).success
     short = run_blind(collector, longer, **fitted)
-    assert not short.success and short.events["event_s"] is None and short.events["damage"] is None
+    assert not short.success
+    assert short.events["event_s"] is None
+    assert short.events["damage"] is None
     torn = run_blind(collector, shorter, **fitted)
-    assert not torn.success and torn.events["damage"] == "handle torn"
+    assert not torn.success
+    assert torn.events["damage"] == "handle torn"
     deepest = max(needed.values())
     reaching = sum(w[1] > deepest for w in windows.values())
     assert reaching < 0.2 * len(windows)  # of the episodes, few allow the stroke that pops them all

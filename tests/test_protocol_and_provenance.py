@@ -13,7 +13,8 @@ from manipforce_lite.protocol import Protocol, ProtocolError, primary_contrasts,
 def test_a_spec_round_trips_through_json():
     for spec in (TINY, GridSpec.from_profile(get_profile("full"))):
         again = GridSpec.from_dict(json.loads(json.dumps(dataclasses.asdict(spec))))
-        assert again == spec and spec_sha256(again) == spec_sha256(spec)
+        assert again == spec
+        assert spec_sha256(again) == spec_sha256(spec)
     with pytest.raises(ValueError, match=r"unknown grid spec fields \['n_tirals'\]"):
         GridSpec.from_dict({"tasks": ["gear_assembly"], "n_tirals": 3})
 
@@ -21,7 +22,9 @@ def test_a_spec_round_trips_through_json():
 def test_the_protocol_names_the_contrasts_and_the_fields_that_differ(tmp_path):
     path = Protocol.for_spec(TINY).save(tmp_path / "protocol.json")
     protocol = Protocol.load(path)
-    assert protocol.registered == "before" and protocol.min_effect == 0.2 and "stratified" in protocol.test
+    assert protocol.registered == "before"
+    assert protocol.min_effect == 0.2
+    assert "stratified" in protocol.test
     assert [c["method"] for c in primary_contrasts(TINY)] == ["rgb_only", "blind", "rgb_proprio", "no_embeddings", "ft_30hz"]
     protocol.check(TINY, path)
     protocol.check(TINY.for_task("gear_assembly"), path)  # one task's cells of it (the notebooks' grid)
@@ -83,7 +86,8 @@ def test_a_cell_records_its_commit_machine_and_code():
     groups = KINDS["trials"].code_groups
     record = provenance.provenance(groups, "gear_assembly")
     assert set(record) == {"commit", "dirty", "machine", "code"}
-    assert set(record["code"]) == set(groups) == set(provenance.CODE_GROUPS) and record["machine"]["cpu_count"] >= 1
+    assert set(record["code"]) == set(groups) == set(provenance.CODE_GROUPS)
+    assert record["machine"]["cpu_count"] >= 1
     assert record["code"]["task"] != provenance.provenance(groups, "open_lid")["code"]["task"]
     assert record["code"]["sim"] == provenance.provenance(groups, "open_lid")["code"]["sim"]
     assert set(provenance.provenance(KINDS["train"].code_groups, "open_lid")["code"]) == {"data", "model"}

@@ -22,7 +22,8 @@ def test_round_trip_keeps_every_stream_and_clock(tmp_path):
     for ep in episodes:
         store.append(ep)
     reopened = RecordingStore.open(tmp_path / "s.zarr")
-    assert len(reopened) == 2 and reopened.meta(1)["seed"] == 1
+    assert len(reopened) == 2
+    assert reopened.meta(1)["seed"] == 1
     for i, ep in enumerate(episodes):
         back = reopened.episode(i)
         for name, stream in ep.streams.items():
@@ -68,7 +69,8 @@ def test_two_writers_never_lose_each_others_episodes(tmp_path):
     assert late.append(_episode(1, n_ft=30, n_cam=5)) == 1  # its index was stale: it reads the committed one first
     assert early.append(_episode(2)) == 2
     store = RecordingStore.open(tmp_path / "s.zarr")
-    assert [store.meta(i)["seed"] for i in range(3)] == [0, 1, 2] and store.validate() == []
+    assert [store.meta(i)["seed"] for i in range(3)] == [0, 1, 2]
+    assert store.validate() == []
     for i, n_ft in enumerate((50, 30, 50)):
         assert np.array_equal(store.stream(i, "ft_raw").data, _episode(i, n_ft=n_ft, n_cam=8 if n_ft == 50 else 5)["ft_raw"].data)
 
@@ -107,7 +109,8 @@ def test_a_crash_mid_append_loses_that_episode_only(tmp_path, monkeypatch):
         store.append(_episode(1))  # rows written, index not
     monkeypatch.undo()
     reopened = RecordingStore.open(path)
-    assert len(reopened) == 1 and reopened.validate() == []
+    assert len(reopened) == 1
+    assert reopened.validate() == []
     reopened.append(_episode(2))  # overwrites the orphaned rows
     assert len(reopened) == 2
     assert np.array_equal(reopened.stream(1, "ft_raw").data, _episode(2)["ft_raw"].data)
@@ -127,7 +130,8 @@ def test_truncated_and_corrupt_stores_give_clear_errors(tmp_path):
     with pytest.raises(RecordingError, match=r"ft_raw/data: holds 60 rows, episode 1 needs rows 40-80"):
         reopened.episode(1)
     problems = reopened.validate()
-    assert len(problems) == 1 and "episode 1" in problems[0]
+    assert len(problems) == 1
+    assert "episode 1" in problems[0]
     with pytest.raises(RecordingError, match="has no stream 'imu'"):
         reopened.stream(0, "imu")
     (path / "index.json").write_text("{not json")
@@ -153,4 +157,5 @@ def test_fingerprint_changes_with_the_recordings(tmp_path):
     empty = a.fingerprint()
     assert RecordingStore.create(tmp_path / "b.zarr").fingerprint() == empty  # same content, same print
     a.append(Episode({"ft_raw": Stream(np.arange(3) / 200, np.zeros((3, 6)))}, {"seed": 1}))
-    assert a.fingerprint() != empty and RecordingStore.open(tmp_path / "a.zarr").fingerprint() == a.fingerprint()
+    assert a.fingerprint() != empty
+    assert RecordingStore.open(tmp_path / "a.zarr").fingerprint() == a.fingerprint()

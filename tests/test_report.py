@@ -33,10 +33,14 @@ def test_markdown_tables_pool_the_seeds_and_put_the_paper_beside():
     row = next(line for line in text.splitlines() if line.startswith("| open_lid |")).split(" | ")
     low, high = wilson_interval(31, 40)
     assert row[1] == f"20/20 ({100 * wilson_interval(20, 20)[0]:.0f}-100 %)"
-    assert row[3].startswith("1/40 (0, 1; ") and row[5] == f"31/40 (19, 12; {100 * low:.0f}-{100 * high:.0f} %)"
-    assert row[4].startswith("2/20 (") and "(2;" not in row[4]  # one training seed: no per-seed counts
-    assert row[6] == "3.0e-09 / 4.0e-04 / 0.001" and row[7] == "0.15 / > 1 / 0.18"
-    assert row[8] == "95 %" and row[9] == "1.00 / 0.20 |"
+    assert row[3].startswith("1/40 (0, 1; ")
+    assert row[5] == f"31/40 (19, 12; {100 * low:.0f}-{100 * high:.0f} %)"
+    assert row[4].startswith("2/20 (")
+    assert "(2;" not in row[4]  # one training seed: no per-seed counts
+    assert row[6] == "3.0e-09 / 4.0e-04 / 0.001"
+    assert row[7] == "0.15 / > 1 / 0.18"
+    assert row[8] == "95 %"
+    assert row[9] == "1.00 / 0.20 |"
     # Whether the pre-registered effect was detectable: 2 of the 3 contrasts had 80 % power.
     assert "A difference of 0.2 was detectable (80 % power at the observed discordance) in 2 of 3 contrasts" in text
     assert "Fig. 7" not in text  # no ablations: no table

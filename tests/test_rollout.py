@@ -48,18 +48,21 @@ def test_actions_accumulate_on_the_target_not_the_measured_pose(collector):
     assert result.log["tcp"][-1, 2] > z[-1] - 0.01
     # Observations look like training windows.
     obs = policy.observations[0]
-    assert obs["cam_wide"].shape == (1, 2, 3, 32, 32) and obs["ft"].shape == (1, 8, 6)
+    assert obs["cam_wide"].shape == (1, 2, 3, 32, 32)
+    assert obs["ft"].shape == (1, 8, 6)
     assert len(policy.observations) == 2  # re-planned every 8 frames
     # The first window reaches back before the stream's first sample: its oldest slots are padding.
     first, later = policy.observations[0]["ft_is_pad"][0], policy.observations[1]["ft_is_pad"][0]
-    assert first.dtype == torch.bool and first.tolist() == [True] * 7 + [False]
+    assert first.dtype == torch.bool
+    assert first.tolist() == [True] * 7 + [False]
     assert not later.any()
 
 
 def test_holding_still_keeps_the_gear_and_feels_its_weight(collector):
     result = rollout(ConstantPolicy(HOLD), collector.task, 4, TOOL, RolloutSpec(max_duration_s=0.5), collector=collector)
     assert np.abs(result.log["tcp"][-1] - result.log["tcp"][0]).max() < 0.002
-    assert not result.success and collector.task.grasped
+    assert not result.success
+    assert collector.task.grasped
     assert 0.1 < result.mean_force_n < 1.2  # the gear's 0.3 N (tool-only compensation) plus noise
 
 
@@ -89,12 +92,15 @@ def test_a_random_fmt_policy_runs_and_evaluation_summarizes():
     trials = evaluate_policy(policy, "gear_assembly", [50_000, 50_001], TOOL, RolloutSpec(max_duration_s=0.4),
                              timing=True)
     assert (trials["policy_calls"] == 2).all()  # 12 frames, a chunk every 8
-    assert (trials["wall_s"] > trials["inference_s"]).all() and (trials["inference_s"] > 0).all()
+    assert (trials["wall_s"] > trials["inference_s"]).all()
+    assert (trials["inference_s"] > 0).all()
     assert list(trials.columns[:10]) == ["seed", "success", "lenient_success", "damage", "time_to_success_s",
                                          "mean_force_n", "peak_force_n", "duration_s", "released_s", "event_s"]
-    assert len(trials) == 2 and not trials["success"].any()
+    assert len(trials) == 2
+    assert not trials["success"].any()
     summary = summarize(trials)
-    assert summary["trials"] == 2 and summary["success_rate"] == 0.0
+    assert summary["trials"] == 2
+    assert summary["success_rate"] == 0.0
     assert summary["time_to_success_s"] is None
     assert (summary["ci95_low"], summary["ci95_high"]) == pytest.approx(wilson_interval(0, 2))
 
@@ -126,7 +132,8 @@ def test_the_schedule_executes_the_latest_chunk_or_the_ensemble_of_all():
     for schedule in (latest, ensemble):
         schedule.add(0, chunk(0))
         schedule.add(2, chunk(10))
-    assert latest.action(1)[0] == 1.0 and latest.action(2)[0] == 10.0  # the latest chunk replaces the older
+    assert latest.action(1)[0] == 1.0
+    assert latest.action(2)[0] == 10.0  # the latest chunk replaces the older
     assert ensemble.action(1)[0] == 1.0  # only the first chunk reached frame 1
     weights = np.exp(-0.5 * np.arange(2))  # frame 3: the first chunk's row 3 (older) and the second's row 1
     assert ensemble.action(3)[0] == pytest.approx(weights @ [3.0, 11.0] / weights.sum())
@@ -179,12 +186,15 @@ def test_replaying_a_demonstration_open_loop_repeats_it():
         replay = ReplayPolicy(actions, config=FMTConfig(image_px=32, use_ft=False))
         result = rollout(replay, collector.task, 11, TOOL, RolloutSpec(max_duration_s=12.0),
                          collector=collector)
-    assert result.success and result.time_to_success_s < len(actions) / 30 + 0.5
+    assert result.success
+    assert result.time_to_success_s < len(actions) / 30 + 0.5
     assert result.released_s <= result.time_to_success_s  # placed, then counted
     replay = ReplayPolicy(actions[:3], n_action_steps=2)
     first, second = replay.predict_action({})[0].numpy(), replay.predict_action({})[0].numpy()
-    assert np.array_equal(first[:3], actions[:3]) and np.array_equal(second[0], actions[2])
-    assert np.allclose(second[1:, :9], HOLD[:9]) and np.all(second[1:, 9] == actions[2, 9])
+    assert np.array_equal(first[:3], actions[:3])
+    assert np.array_equal(second[0], actions[2])
+    assert np.allclose(second[1:, :9], HOLD[:9])
+    assert np.all(second[1:, 9] == actions[2, 9])
     with pytest.raises(ValueError):
         ReplayPolicy(np.zeros((0, 10)))
 
@@ -200,7 +210,8 @@ def test_the_target_never_turns_far_from_the_tcp(collector):
     from manipforce_lite.sim.env import _limit_rotation
 
     R = _limit_rotation(np.eye(3), rotation_about_axis(np.array([0.0, 0, 1]), 0.5), 0.1)
-    assert np.isclose(rotation_angle(R), 0.1) and np.allclose(R, rotation_about_axis(np.array([0.0, 0, 1]), 0.1))
+    assert np.isclose(rotation_angle(R), 0.1)
+    assert np.allclose(R, rotation_about_axis(np.array([0.0, 0, 1]), 0.1))
     assert np.array_equal(_limit_rotation(np.eye(3), R, 0.2), R)
 
 
@@ -226,7 +237,8 @@ def test_ft_sources_of_the_force_diagnostics(collector):
         assert not np.allclose(window, measured.observations[k]["ft"][0].numpy(), atol=1e-4)
         # Eight consecutive samples of this very trial, ending at least 1 s before the plan.
         starts = [i for i in range(len(log_w) - 7) if np.allclose(log_w[i:i + 8], window, atol=1e-4)]
-        assert starts and log_t[starts[0] + 7] <= k * 8 / 30 - 1.0 + 1e-6
+        assert starts
+        assert log_t[starts[0] + 7] <= k * 8 / 30 - 1.0 + 1e-6
     donor_t = np.arange(0.0, 3.0, 0.005)
     donor = EpisodeArrays(np.array([0.0, 1.0]), {}, donor_t, np.tile(np.arange(6.0), (len(donor_t), 1)) * donor_t[:, None],
                           np.zeros((1, 10)), "donor")
@@ -250,7 +262,8 @@ def test_a_proprio_policy_sees_the_tracked_tcp(collector):
     policy.config = FMTConfig(image_px=32, use_ft=False, use_proprio=True)
     rollout(policy, collector.task, 10, TOOL, RolloutSpec(max_duration_s=0.1), collector=collector)
     pose = policy.observations[0]["pose"]
-    assert pose.shape == (1, 2, 9) and "ft" not in policy.observations[0]
+    assert pose.shape == (1, 2, 9)
+    assert "ft" not in policy.observations[0]
     truth = pose9_from_transform(np.linalg.inv(collector.camera.T_world_cam) @ collector.device.tcp_pose())
     assert np.abs(pose[0, -1, :3].numpy() - truth[:3]).max() < 0.003  # within the tracker's noise
     assert np.abs(pose[0, -1, 3:].numpy() - truth[3:]).max() < 0.01
@@ -263,7 +276,8 @@ def test_a_trial_ends_once_it_has_failed_for_good(collector):
     release[9] = 0.08
     result = rollout(ConstantPolicy(release), collector.task, 5, TOOL, RolloutSpec(max_duration_s=10.0),
                      collector=collector)
-    assert not result.success and collector.task.decided()
+    assert not result.success
+    assert collector.task.decided()
     assert result.released_s + 1.0 - 0.04 <= result.duration_s < result.released_s + 1.1
 
 
@@ -324,14 +338,16 @@ def test_a_voted_gripper_ignores_a_brief_opening_and_follows_a_sustained_one(col
     policy.reset()
     voted_spec = RolloutSpec(max_duration_s=0.8, **official_executor("gear_assembly"))
     voted = rollout(policy, collector.task, 9, TOOL, voted_spec, collector=collector)
-    assert plain.released_s is not None and voted.released_s is None
+    assert plain.released_s is not None
+    assert voted.released_s is None
     assert voted.log["width"].max() < 0.045
     sustained = np.tile(HOLD, (30, 1))
     sustained[5:, 9] = 0.07
     policy = ReplayPolicy(sustained, config=FMTConfig(image_px=32, use_ft=False))
     voted = rollout(policy, collector.task, 9, TOOL, voted_spec, collector=collector)
     opened = np.flatnonzero(voted.log["width"] > 0.041)[0]
-    assert opened == 8 and voted.released_s is not None  # the 4th opening prediction (frame 8) switches
+    assert opened == 8
+    assert voted.released_s is not None  # the 4th opening prediction (frame 8) switches
     with pytest.raises(ValueError, match="needs gripper_widths_m"):
         ManipForceEnv(collector=collector, observes=False, rollout_spec=voted_spec)
     assert official_executor("open_lid")["gripper_vote"].window == 10
@@ -369,7 +385,8 @@ def test_batched_trials_draw_each_trials_noise_and_follow_its_run_alone():
             torch.manual_seed(seed)
             a = rollout(policy, scenes[0].task, seed, TOOL, spec, collector=scenes[0])
             np.testing.assert_allclose(b.log["target_tcp"], a.log["target_tcp"], atol=1e-7)
-            assert b.policy_calls == a.policy_calls == 1 and b.inference_s > 0
+            assert b.policy_calls == a.policy_calls == 1
+            assert b.inference_s > 0
         assert not np.allclose(batched[0].log["target_tcp"], batched[1].log["target_tcp"])  # noise of its own
         with pytest.raises(ValueError, match="one trial at a time"):
             rollout_batch(ReplayPolicy(np.tile(HOLD, (5, 1))), scenes[:1], seeds[:1], TOOL, spec)
@@ -379,7 +396,9 @@ def test_batched_trials_draw_each_trials_noise_and_follow_its_run_alone():
     finally:
         for scene in scenes:
             scene.close()
-    assert list(trials["seed"]) == seeds and (trials["policy_calls"] == 1).all() and (trials["wall_s"] > 0).all()
+    assert list(trials["seed"]) == seeds
+    assert (trials["policy_calls"] == 1).all()
+    assert (trials["wall_s"] > 0).all()
     with pytest.raises(ValueError, match="noise is"):
         policy.predict_action({"cam_wide": torch.zeros(1, 2, 3, 32, 32), "cam_close": torch.zeros(1, 2, 3, 32, 32),
                                "ft": torch.zeros(1, 8, 6)}, noise=torch.zeros(2, 8, 10))
@@ -397,7 +416,8 @@ def test_padded_calls_make_a_trial_the_same_whatever_trials_share_them():
         for k, seed in enumerate(seeds):
             alone = rollout_batch(policy, scenes[:1], [seed], TOOL, spec, inference_batch=4)[0]
             assert np.array_equal(alone.log["target_tcp"], together[k].log["target_tcp"])
-            assert alone.mean_force_n == together[k].mean_force_n and alone.policy_calls == together[k].policy_calls == 3
+            assert alone.mean_force_n == together[k].mean_force_n
+            assert alone.policy_calls == together[k].policy_calls == 3
         unpadded = rollout_batch(policy, scenes[:1], seeds[:1], TOOL, spec)[0]  # a batch of one rounds otherwise
         assert not np.array_equal(unpadded.log["target_tcp"], together[0].log["target_tcp"])
         rows = [evaluate_policy(policy, "gear_assembly", seeds, TOOL, spec, n_envs=n, inference_batch=4,

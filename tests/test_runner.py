@@ -23,12 +23,15 @@ def test_results_table_reads_notebook_08(tmp_path):
                "diagnostics": {"zeroed": _summary(1, 20, 6.0)}, "diagnostic_contrasts": {"zeroed": {"p_value": 0.001}}}
     (tmp_path / "08_mujoco_evaluation.json").write_text(json.dumps(results))
     lines = results_table(tmp_path).splitlines()
-    assert "profile quick, seed 0" in lines[0] and "900000-900019" in lines[0]
+    assert "profile quick, seed 0" in lines[0]
+    assert "900000-900019" in lines[0]
     fmt = next(line for line in lines if line.startswith("Table I: FMT"))
     assert fmt.split()[3:5] == ["0.75", f"{wilson_interval(15, 20)[0]:.2f}-{wilson_interval(15, 20)[1]:.2f}"]
-    assert fmt.split()[-1] == "0.95" and "20" in fmt.split()
+    assert fmt.split()[-1] == "0.95"
+    assert "20" in fmt.split()
     rgb = next(line for line in lines if line.startswith("Table I: RGB-only")).split()
-    assert rgb[-2:] == ["0.0023", "0.35"] and "0.45" in rgb  # p vs FMT, the paper; the lenient rate 9/20
+    assert rgb[-2:] == ["0.0023", "0.35"]
+    assert "0.45" in rgb  # p vs FMT, the paper; the lenient rate 9/20
     assert any(line.startswith("ablation: F/T 30 Hz") and "0.5000" in line for line in lines)
     assert any(line.startswith("FMT, F/T zeroed") for line in lines)
 
@@ -52,12 +55,14 @@ def test_task_chapters_and_their_stores(tmp_path):
 
     quick = get_profile("quick")
     grid = notebook_grid(quick, None, "lan_plug_insertion")
-    assert grid.root == runs_dir("quick") / "grid" and grid.spec.tasks == ("lan_plug_insertion",)
+    assert grid.root == runs_dir("quick") / "grid"
+    assert grid.spec.tasks == ("lan_plug_insertion",)
     assert grid.spec.ablation_tasks == grid.spec.rate_tasks == ()  # quick runs them on gear only
     assert grid.stores("lan_plug_insertion") == (grid.root / "lan_plug_insertion" / "demos.zarr",
                                                   grid.root / "lan_plug_insertion" / "train.zarr")
     gear = notebook_grid(quick, tmp_path, "gear_assembly")
-    assert gear.root == tmp_path / "grid" and gear.spec.rate_tasks == ("gear_assembly",)
+    assert gear.root == tmp_path / "grid"
+    assert gear.spec.rate_tasks == ("gear_assembly",)
 
 
 def test_reproduce_runs_every_chapter_on_the_first_task_and_the_task_chapters_on_the_rest(monkeypatch, tmp_path):
@@ -74,7 +79,8 @@ def test_reproduce_runs_every_chapter_on_the_first_task_and_the_task_chapters_on
     ran.clear()
     runner.run_all("full", tmp_path)
     others = get_profile("full").tasks[1:]
-    assert set(get_profile("full").tasks) == set(TASKS) and ran[:9] == main
+    assert set(get_profile("full").tasks) == set(TASKS)
+    assert ran[:9] == main
     assert ran[9:] == [(f"{k:02d}", name) for name in others for k in range(3, 9)]
     ran.clear()
     runner.run_all("full", tmp_path, task="open_lid", only="08")
@@ -93,7 +99,8 @@ def test_grid_tables_are_the_own_grid_once_it_has_every_task_else_the_shipped_on
     spec = GridSpec.from_profile(smoke)
     own, shipped = tmp_path / "own", tmp_path / "shipped"
     tables, source = grid_tables(smoke, own, shipped)  # nothing run, nothing shipped: the own empty grid
-    assert source == f"this machine's grid ({own})" and len(tables["table_i"]) == 0
+    assert source == f"this machine's grid ({own})"
+    assert len(tables["table_i"]) == 0
     monkeypatch.setattr(Grid, "_run_cell", _fake_run([]))  # every trial fails
     registered(Grid(spec, tmp_path / "shipped_runs", results_dir=shipped)).run(log=lambda line: None)
     tables, source = grid_tables(smoke, own, shipped)
@@ -107,7 +114,8 @@ def test_grid_tables_are_the_own_grid_once_it_has_every_task_else_the_shipped_on
         pd.DataFrame({"seed": spec.report_seeds(), "success": True, "lenient_success": True, "damage": "",
                       "mean_force_n": 0.0, "peak_force_n": 0.0, "time_to_success_s": None}).to_csv(path, index=False)
     tables, source = grid_tables(smoke, own, shipped)
-    assert source.startswith("this machine's grid") and tables["table_i"]["successes"].tolist() == [spec.n_trials]
+    assert source.startswith("this machine's grid")
+    assert tables["table_i"]["successes"].tolist() == [spec.n_trials]
 
 
 def test_the_chapter_table_counts_goals_and_exercises_and_reads_run_times(tmp_path):
@@ -115,7 +123,9 @@ def test_the_chapter_table_counts_goals_and_exercises_and_reads_run_times(tmp_pa
 
     (tmp_path / "06_training.json").write_text('{"runtime_s": 41.5}')
     table = chapter_table(tmp_path).set_index("chapter")
-    assert len(table) == 8 and table["learning goals"].min() >= 2
+    assert len(table) == 8
+    assert table["learning goals"].min() >= 2
     row = table.loc[next(c for c in table.index if c.startswith("06"))]
-    assert row["exercises"] == 2 and row["last run [s]"] == 41.5
+    assert row["exercises"] == 2
+    assert row["last run [s]"] == 41.5
     assert table["last run [s]"].isna().sum() == 7

@@ -27,7 +27,8 @@ def test_record_is_reproducible_and_noise_has_the_specified_size(device):
     ft = FTSensorSpec(force_noise_std_n=0.1, torque_noise_std_nm=0.004)
     a = record(device, hold, 1.0, ft=ft, seed=7)
     b_log = record(device, hold, 1.0, ft=ft, seed=7)
-    assert len(a.ft_times_s) == 200 and len(a.imu_times_s) == 200
+    assert len(a.ft_times_s) == 200
+    assert len(a.imu_times_s) == 200
     assert np.allclose(np.diff(a.ft_times_s), 0.005)
     noise = a.wrench_raw - a.truth["wrench"] - np.concatenate([ft.force_bias_n, ft.torque_bias_nm])
     assert np.allclose(noise.std(axis=0), [0.1] * 3 + [0.004] * 3, rtol=0.2)
@@ -70,7 +71,8 @@ def test_waypoint_motion_rests_and_moves_smoothly():
     motion = WaypointMotion(tuple(poses), hold_s=1.0, move_s=2.0)
     assert motion.duration_s == 9 * 1.0 + 8 * 2.0
     for (start, end), T in zip(motion.rest_intervals, poses):
-        assert np.allclose(motion(start), T) and np.allclose(motion(end), T)
+        assert np.allclose(motion(start), T)
+        assert np.allclose(motion(end), T)
     mid = motion(1.0 + 1.0)  # halfway through the first move: 45 deg about x
     assert np.isclose(np.degrees(rotation_angle(mid[:3, :3])), 45.0)
     # Minimum jerk: a small step near the end of a move turns the device very little.
@@ -80,7 +82,8 @@ def test_waypoint_motion_rests_and_moves_smoothly():
 
 def test_calibration_poses_start_with_the_three_exciting_ones():
     poses = calibration_poses(np.eye(4), 6, seed=1)
-    assert len(poses) == 6 and np.allclose(poses[0], np.eye(4))
+    assert len(poses) == 6
+    assert np.allclose(poses[0], np.eye(4))
     assert np.isclose(np.degrees(rotation_angle(poses[1][:3, :3])), 90.0)
     with pytest.raises(ValueError, match="at least 3"):
         calibration_poses(np.eye(4), 2, seed=0)
@@ -95,7 +98,8 @@ def test_the_overload_monitor_keeps_peaks_per_axis_and_the_first_overload():
     # Per axis, not the norm: 3 x 150 N is within range although the norm is 260 N.
     assert not monitor.update(0.1, np.array([150.0, 150.0, -150.0, 0, 0, 0]))
     assert monitor.update(0.2, np.array([0, 0, 0, 0, 0, -10.5]))
-    assert monitor.update(0.3, np.zeros(6)) and monitor.overloaded_s == 0.2
+    assert monitor.update(0.3, np.zeros(6))
+    assert monitor.overloaded_s == 0.2
     events = monitor.events({"damage": None, "peak_gear_force_n": 3.0})
     assert events == {"damage": "sensor overloaded", "peak_gear_force_n": 3.0, "peak_sensor_force_n": 150.0,
                       "peak_sensor_torque_nm": 10.5, "sensor_overloaded_s": 0.2}

@@ -44,7 +44,8 @@ def test_the_shipped_tables_are_those_of_the_shipped_summaries(results, tmp_path
 
 def test_the_archive_is_registered_after_the_fact_on_retired_seeds_and_says_so():
     protocol = Protocol.load(ARCHIVE / "protocol.json")
-    assert protocol.registered == "after the fact" and protocol.spec().retired
+    assert protocol.registered == "after the fact"
+    assert protocol.spec().retired
     assert "seen before" in protocol.note
     manifest = json.loads((ARCHIVE / "manifest.json").read_text())
     assert len(manifest["commits"]) > 1  # its cells ran at many commits, and the manifest lists them all
@@ -52,7 +53,8 @@ def test_the_archive_is_registered_after_the_fact_on_retired_seeds_and_says_so()
     starts = set()
     for profile in ("smoke", "quick", "full"):
         registered = Protocol.load(RESULTS / profile / "protocol.json")
-        assert registered.registered == "before" and not registered.spec().retired
+        assert registered.registered == "before"
+        assert not registered.spec().retired
         starts.add(registered.spec().report_start)
     assert len(starts) == 3
 
@@ -129,6 +131,7 @@ def test_an_untouched_copy_prints_the_tables_and_the_commits(tmp_path, capsys):
     copy = tmp_path / "results"
     shutil.copytree(ARCHIVE, copy)
     code, out = _tables(copy, tmp_path, capsys)
-    assert code == 0 and out.startswith((ARCHIVE / "tables.md").read_text())
+    assert code == 0
+    assert out.startswith((ARCHIVE / "tables.md").read_text())
     commits = json.loads((ARCHIVE / "manifest.json").read_text())["commits"]
     assert f"cells ran at {len(commits)} commits: " in out

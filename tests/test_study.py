@@ -46,8 +46,10 @@ def test_executor_options_name_the_issue_executors():
     assert tuple(options) == EXECUTOR_OPTIONS
     assert [options[f"replan_{k}"].n_action_steps for k in (8, 4, 2, 1)] == [8, 4, 2, 1]
     assert (options["ensemble"].n_action_steps, options["ensemble"].ensemble_decay) == (1, 0.01)
-    assert options["official"].position_scale_z == 3.0 and options["official"].gripper_vote == GripperVote(window=10)
-    assert options["vote"].position_scale_z == 1.0 and options["vote"].gripper_vote.window == 10
+    assert options["official"].position_scale_z == 3.0
+    assert options["official"].gripper_vote == GripperVote(window=10)
+    assert options["vote"].position_scale_z == 1.0
+    assert options["vote"].gripper_vote.window == 10
     assert all(spec.max_duration_s == 3.0 for spec in options.values())
     assert executor_options("gear_assembly", 1.0, ["replan_3"])["replan_3"].n_action_steps == 3
     with pytest.raises(ValueError, match="unknown executor"):
@@ -65,18 +67,23 @@ def test_a_study_runs_each_executor_once_and_tabulates_it_against_the_baseline(t
     assert list(trials["seed"]) == SEEDS
     assert (trials["policy_calls"] == 4).all()  # 7 frames (0.2 s of 33-step frames), a chunk every 2
     about = json.loads(files[1].with_suffix(".json").read_text())
-    assert about["spec"]["n_action_steps"] == 2 and about["seeds"] == SEEDS
+    assert about["spec"]["n_action_steps"] == 2
+    assert about["seeds"] == SEEDS
     # A rerun finds everything done; a changed executor reruns that one only.
     run_executor_study(grid, ["gear_assembly"], ["fmt_seed0"], options, SEEDS, out, log=lines.append)
     assert len(lines) == 2
     options["replan_2"] = dataclasses.replace(options["replan_2"], max_duration_s=0.1)
     run_executor_study(grid, ["gear_assembly"], ["fmt_seed0"], options, SEEDS, out, log=lines.append)
-    assert len(lines) == 3 and "replan_2" in lines[-1]
+    assert len(lines) == 3
+    assert "replan_2" in lines[-1]
     table = executor_table(out)
     assert list(table["executor"]) == ["replan_8", "replan_2"]
     base, other = table.iloc[0], table.iloc[1]
-    assert pd.isna(base["p_vs_baseline"]) and other["p_vs_baseline"] == 1.0  # no discordant pairs: nothing succeeds
-    assert other["trials"] == 2 and other["policy_calls_per_trial"] == 2 and other["wall_s_per_trial"] > 0
+    assert pd.isna(base["p_vs_baseline"])
+    assert other["p_vs_baseline"] == 1.0  # no discordant pairs: nothing succeeds
+    assert other["trials"] == 2
+    assert other["policy_calls_per_trial"] == 2
+    assert other["wall_s_per_trial"] > 0
 
 
 def test_a_study_refuses_report_seeds_and_names_an_untrained_policy(trained, tmp_path):
@@ -115,7 +122,8 @@ def test_a_fork_shares_the_demonstrations_and_encoders_its_heads_would_retrain_o
     shared = longer.task_dir("gear_assembly") / "train.zarr" / "index.json"
     assert shared.stat().st_ino == (base.task_dir("gear_assembly") / "train.zarr" / "index.json").stat().st_ino
     # The base's measured run times price the fork's cells (its encoder's rate, not the quick gear constant's).
-    assert longer.priors == (base.root,) and "prior/encoder_window/gear_assembly" in longer.seconds_per_unit()
+    assert longer.priors == (base.root,)
+    assert "prior/encoder_window/gear_assembly" in longer.seconds_per_unit()
     with pytest.raises(ValueError, match="folder of its own"):
         fork_grid(base, tiny, tmp_path / "base")
     more = fork_grid(base, dataclasses.replace(tiny, n_demos=3), tmp_path / "more_demos")
@@ -132,11 +140,13 @@ def test_recipes_change_one_lever_of_the_grid_for_every_task(tmp_path):
     assert recipe_spec(full, "current") == full
     assert recipe_spec(full, "horizon16").head_horizon == 16
     assert recipe_spec(full, "head_steps_4000").head == dataclasses.replace(full.head, steps=4000)
-    assert recipe_spec(full, "dart").demo_noise.active and recipe_spec(full, "demos_100").n_demos == 100
+    assert recipe_spec(full, "dart").demo_noise.active
+    assert recipe_spec(full, "demos_100").n_demos == 100
     assert dict(recipe_spec(full, "ft_window_1s").ft_windows_s) == {task: 1.0 for task in full.tasks}
     assert recipe_spec(full, "fine_tune").fine_tune_tasks == full.tasks
     masked = recipe_spec(full, "ft_pad_mask")
-    assert masked.head_model("open_lid")["mask_ft_padding"] is True and "mask_ft_padding" not in full.head_model("open_lid")
+    assert masked.head_model("open_lid")["mask_ft_padding"] is True
+    assert "mask_ft_padding" not in full.head_model("open_lid")
     # The robust action range reaches the heads' training, not the encoder's, and only where it is set.
     from manipforce_lite.cells import KINDS, Cell
     from manipforce_lite.grid import Grid
@@ -166,7 +176,8 @@ def test_recipes_are_compared_policy_by_policy_on_the_same_seeds(tmp_path):
     trials(tmp_path / "current", [False] * 10)
     trials(tmp_path / "dart", [True] * 8 + [False] * 2)
     table = recipe_table({"current": tmp_path / "current", "dart": tmp_path / "dart"})
-    assert list(table["recipe"]) == ["current", "dart"] and list(table["successes"]) == [0, 8]
+    assert list(table["recipe"]) == ["current", "dart"]
+    assert list(table["successes"]) == [0, 8]
     assert table["difference_vs_baseline"].iloc[1] == pytest.approx(0.8)
     assert table["p_vs_baseline"].iloc[1] == pytest.approx(2 / 2 ** 8)  # 8 discordant pairs, all one way
     lines = markdown_study(table).splitlines()
@@ -180,6 +191,9 @@ def test_the_demonstrator_under_noise_is_counted_per_setting():
     from manipforce_lite.study import demonstrator_under_noise
 
     table = demonstrator_under_noise("box_flipping", {"none": None, "large": TargetNoise(0.01, 0.0, 1.0)}, [3])
-    assert list(table["noise"]) == ["none", "large"] and list(table["trials"]) == [1, 1]
-    assert table["successes"].iloc[0] == 1 and table["failures"].iloc[0] == ""
-    assert table["successes"].iloc[1] == 0 and table["failures"].iloc[1] == "unplaced 1"  # 10 mm of noise all the time: never flipped
+    assert list(table["noise"]) == ["none", "large"]
+    assert list(table["trials"]) == [1, 1]
+    assert table["successes"].iloc[0] == 1
+    assert table["failures"].iloc[0] == ""
+    assert table["successes"].iloc[1] == 0
+    assert table["failures"].iloc[1] == "unplaced 1"  # 10 mm of noise all the time: never flipped

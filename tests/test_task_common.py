@@ -34,7 +34,8 @@ def test_every_registered_task_meets_the_interface():
         assert offset[2] > 0.05  # the TCP lies ahead of the sensor, along the tool axis
         collector.task.reset(0)
         T = collector.task.object_pose()
-        assert T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
+        assert T.shape == (4, 4)
+        assert np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
 
 
 def test_every_tasks_config_draws_its_placement_the_shared_way():
@@ -46,7 +47,8 @@ def test_every_tasks_config_draws_its_placement_the_shared_way():
         assert abs(np.degrees(yaw)) <= config.yaw_range_deg, name
     narrow = TaskConfig(xy_range_m=0.0, yaw_range_deg=0.0)
     xy, yaw = narrow.draw_placement(np.random.default_rng(1))
-    assert np.array_equal(xy, np.asarray(narrow.nominal_xy_m)) and yaw == 0.0
+    assert np.array_equal(xy, np.asarray(narrow.nominal_xy_m))
+    assert yaw == 0.0
 
 
 def test_a_task_name_is_registered_once_and_looked_up_by_name():
@@ -70,17 +72,21 @@ def test_low_pass_follows_a_sustained_load_not_a_spike():
     step = LowPass(0.02, 0.001)
     for _ in range(20):
         step.update(10.0)
-    assert abs(step.value - 10 * (1 - (1 - 0.05) ** 20)) < 1e-9 and 6.0 < step.value < 6.6  # ~63 % after one tau
+    assert abs(step.value - 10 * (1 - (1 - 0.05) ** 20)) < 1e-9
+    assert 6.0 < step.value < 6.6  # ~63 % after one tau
     spike = LowPass(0.02, 0.001)
     spike.update(100.0)  # 1 ms at 100 N
     for _ in range(50):
         spike.update(0.0)
-    assert spike.peak == 5.0 and spike.value < 0.5
+    assert spike.peak == 5.0
+    assert spike.value < 0.5
 
 
 def test_script_phase_spreads_a_move_over_its_frames():
     a = script_phase(1.0, 30.0, 0.04, dz_m=0.012, yaw_rad=np.deg2rad(30))
-    assert a.shape == (30, 10) and np.isclose(a[:, 2].sum(), 0.012) and np.all(a[:, 9] == 0.04)
+    assert a.shape == (30, 10)
+    assert np.isclose(a[:, 2].sum(), 0.012)
+    assert np.all(a[:, 9] == 0.04)
     R = np.eye(3)
     for row in a:
         R = R @ matrix_from_rotation_6d(row[3:9])
@@ -91,7 +97,8 @@ def test_script_phase_spreads_a_move_over_its_frames():
     assert script_phase(0.0, 30.0, 0.04, dz_m=0.001).shape == (1, 10)  # a move: at least one
     assert np.all(script_phase(0.5, 30.0, 0.04, width_m=0.08)[:, 9] == 0.08)
     sideways = script_phase(0.4, 30.0, 0.001, dx_m=-0.003)
-    assert np.isclose(sideways[:, 0].sum(), -0.003) and np.all(sideways[:, 1:3] == 0)
+    assert np.isclose(sideways[:, 0].sum(), -0.003)
+    assert np.all(sideways[:, 1:3] == 0)
 
 
 @pytest.mark.parametrize("name", sorted(TASKS))
@@ -101,7 +108,9 @@ def test_every_task_keeps_the_interface(name):
         task = c.task
         task.reset(3)
         events = task.events()
-        assert {"damage", "event_s"} <= set(events) and events["damage"] is None and events["event_s"] is None
+        assert {"damage", "event_s"} <= set(events)
+        assert events["damage"] is None
+        assert events["event_s"] is None
         assert all(peak in events and limit in events for peak, limit in task.limits.items())
         fields = {f.name for f in dataclasses.fields(task.blind_family)}
         assert set(task.blind_family.SPACE) == fields
@@ -109,12 +118,18 @@ def test_every_task_keeps_the_interface(name):
         widths = task.blind_family().actions()[:, 9]
         if hasattr(task, "grasped"):
             # Holding the part the jaws are below the let-go threshold; the blind scripts open above it.
-            assert task.grasped and task.payload_kg() > 0 and widths[-1] > task.release_width_m
+            assert task.grasped
+            assert task.payload_kg() > 0
+            assert widths[-1] > task.release_width_m
         else:  # non-prehensile, or a tool clamped for good: the jaws never open to let go
-            assert np.all(widths < task.release_width_m) and task.payload_kg() >= 0
-        assert not task.success() and not task.decided()
+            assert np.all(widths < task.release_width_m)
+            assert task.payload_kg() >= 0
+        assert not task.success()
+        assert not task.decided()
         signal = task.event_signal(np.zeros((4, 6)))
-        assert signal.shape == (4,) and np.all(signal == 0) and task.event_signal_label.endswith("]")
+        assert signal.shape == (4,)
+        assert np.all(signal == 0)
+        assert task.event_signal_label.endswith("]")
         # A policy's F/T window holds the event through the demonstrator's whole answer to it.
         answer_s = getattr(type(task.expert(3)), "answer_latency_s", None)
         assert task.ft_window_s is None if answer_s is None else task.ft_window_s >= answer_s
@@ -135,7 +150,8 @@ def test_each_demonstrators_phases_are_its_tables(name):
     visited = [phase for phase, _ in result.phases]
     assert set(visited) <= set(table), f"phases without a handler: {set(visited) - set(table)}"
     assert visited[-1] in ("release", "lift", "hold"), f"ended in {visited[-1]}"
-    assert "give_up" in table and all(callable(handler) for handler in table.values())
+    assert "give_up" in table
+    assert all(callable(handler) for handler in table.values())
 
 
 def test_a_give_is_a_fall_from_a_recent_high():
@@ -143,7 +159,8 @@ def test_a_give_is_a_fall_from_a_recent_high():
     t = np.arange(0, 0.2, 0.005)
     load = np.where(t < 0.1, 20 * t, 0.5)  # rising to 2 N, then a sudden fall
     felt = [give(ti, li, 1.0) for ti, li in zip(t, load)]
-    assert not any(felt[:20]) and felt[20]  # the first sample after the fall
+    assert not any(felt[:20])
+    assert felt[20]  # the first sample after the fall
     assert not any(felt[31:])  # 50 ms later the high has left the window
     slow = GiveDetector()
     assert not any(slow(ti, 2.0 - ti, 1.0) for ti in t)  # a slow decline is no give
@@ -154,8 +171,11 @@ def test_a_give_is_a_fall_from_a_recent_high():
 def test_a_stroke_script_goes_and_comes_back():
     into = stroke_script(0.010, 1.0, 0.5, 0.002, 30.0, 0.008, 0.02)
     away = stroke_script(-0.010, 1.0, 0.5, 0.002, 30.0, 0.008, 0.02)
-    assert len(into) == 30 + 15 + 9 + 15 and np.isclose(into[:, 2].sum(), 0.008) and np.isclose(away[:, 2].sum(), -0.008)
-    assert np.all(into[:-15, 9] == 0.008) and np.all(into[-15:, 9] == 0.02)
+    assert len(into) == 30 + 15 + 9 + 15
+    assert np.isclose(into[:, 2].sum(), 0.008)
+    assert np.isclose(away[:, 2].sum(), -0.008)
+    assert np.all(into[:-15, 9] == 0.008)
+    assert np.all(into[-15:, 9] == 0.02)
 
 
 def test_the_demonstrator_presses_by_the_devices_own_stiffness():
@@ -164,5 +184,6 @@ def test_the_demonstrator_presses_by_the_devices_own_stiffness():
     from manipforce_lite.sim.tasks import get_task
 
     with Collector(get_task("gear_assembly"), None, impedance=ImpedanceSpec(stiffness_n_per_m=500.0)) as soft:
-        assert soft.device.stiffness_n_per_m == 500.0 and soft.device.stiffness_nm_per_rad == 40.0
+        assert soft.device.stiffness_n_per_m == 500.0
+        assert soft.device.stiffness_nm_per_rad == 40.0
         assert soft.task.expert(0).stiffness_n_per_m == 500.0

@@ -46,8 +46,10 @@ def test_joint_pnp_recovers_an_exact_pose_from_perfect_corners():
     ids = _visible(T)
     assert len(ids) >= 2
     obs = tracking.estimate_cube_pose(_synthetic_detections(T, ids), CAL, LAYOUT)
-    assert obs and set(obs.face_ids) == set(ids)
-    assert np.allclose(obs.T_cam_cube, T, atol=1e-6) and obs.reprojection_rms_px < 1e-4
+    assert obs
+    assert set(obs.face_ids) == set(ids)
+    assert np.allclose(obs.T_cam_cube, T, atol=1e-6)
+    assert obs.reprojection_rms_px < 1e-4
 
 
 def test_joint_pnp_beats_averaging_under_noise():
@@ -74,14 +76,17 @@ def test_no_pose_reasons():
     T = make_transform(rotation_about_axis(np.array([0, 1.0, 0]), np.deg2rad(100)), np.array([0, 0, 0.6]))
     face = next(f.marker_id for f in LAYOUT.faces if 75 < tracking._view_angle_deg(T @ f.T_cube_face) < 89)
     miss = tracking.estimate_cube_pose(_synthetic_detections(T, [face]), CAL, LAYOUT)
-    assert not miss and "head-on" in miss.reason
+    assert not miss
+    assert "head-on" in miss.reason
     # Corners that fit no square (a misdetection, or a finger over a corner).
     T = _cube_pose()
     face = min(_visible(T), key=lambda i: tracking._view_angle_deg(T @ LAYOUT.face(i).T_cube_face))
     dets = _synthetic_detections(T, [face])
     dets[face] = dets[face] + [[4.0, 4.0], [0, 0], [0, 0], [0, 0]]
     miss = tracking.estimate_cube_pose(dets, CAL, LAYOUT)
-    assert not miss and miss.reason.startswith("reprojection RMS") and miss.face_ids == (face,)
+    assert not miss
+    assert miss.reason.startswith("reprojection RMS")
+    assert miss.face_ids == (face,)
     with pytest.raises(ValueError, match="method"):
         tracking.estimate_cube_pose({}, CAL, LAYOUT, method="median")
 
@@ -128,19 +133,23 @@ def test_tracking_rendered_frames_meets_the_targets(rig):
             err_t.append(1000 * np.linalg.norm(obs.T_cam_cube[:3, 3] - T[:3, 3]))
             err_r.append(np.degrees(rotation_angle(obs.T_cam_cube[:3, :3].T @ T[:3, :3])))
     assert len(err_t) >= 0.8 * len(times)
-    assert np.median(err_t) < 1.0 and np.percentile(err_t, 95) < 3.0
+    assert np.median(err_t) < 1.0
+    assert np.percentile(err_t, 95) < 3.0
     assert np.median(err_r) < 0.3
     widths = [tracking.jaw_width(d, cal, LAYOUT, HW) for d in frames.detections]
     seen = [(w, w_true) for w, w_true in zip(widths, frames.width_m) if w is not None]
-    assert seen and np.median([abs(w - t) for w, t in seen]) < 0.001
+    assert seen
+    assert np.median([abs(w - t) for w, t in seen]) < 0.001
 
 
 def test_calibration_from_rendered_charuco_views(rig):
     views, _ = rig.charuco_views(10, seed=4)
     cal = calibrate_intrinsics(views, LAYOUT.charuco.board())
     K_true = rig.camera().K
-    assert abs(cal.K[0, 0] / K_true[0, 0] - 1) < 0.005 and abs(cal.K[1, 1] / K_true[1, 1] - 1) < 0.005
-    assert cal.rms_px < 0.5 and len(cal.per_view_rms_px) == len(cal.views_used)
+    assert abs(cal.K[0, 0] / K_true[0, 0] - 1) < 0.005
+    assert abs(cal.K[1, 1] / K_true[1, 1] - 1) < 0.005
+    assert cal.rms_px < 0.5
+    assert len(cal.per_view_rms_px) == len(cal.views_used)
     assert CameraCalibration.from_dict(cal.to_dict()).K.tolist() == cal.K.tolist()
 
 
@@ -178,9 +187,11 @@ def test_refine_trajectory_rejects_fills_and_keeps_truth():
     for k in range(35, 47):                      # 0.4 s gap: left empty
         obs[k] = None
     traj = tracking.refine_trajectory(t, obs, HW, smoothing_window=1)
-    assert traj.rejected[10] and traj.rejected.sum() == 1
+    assert traj.rejected[10]
+    assert traj.rejected.sum() == 1
     assert traj.filled[[10, 20, 21, 22]].all()
-    assert not traj.valid[35:47].any() and np.isnan(traj.positions_m[40]).all()
+    assert not traj.valid[35:47].any()
+    assert np.isnan(traj.positions_m[40]).all()
     truth = np.array([T @ HW.transform("cube", "tcp") for T in poses])
     ok = traj.valid
     assert np.abs(traj.positions_m[ok] - truth[ok, :3, 3]).max() < 2e-3  # filled frames: slerp of a smooth path
@@ -221,5 +232,6 @@ def test_gripper_events():
     w[50:55] = np.nan  # unseen for a moment, while holding
     events = tracking.gripper_events(t, w)
     assert [kind for _, kind in events] == ["close", "open"]
-    assert abs(events[0][0] - 1.0) < 0.05 and abs(events[1][0] - 2.5) < 0.05
+    assert abs(events[0][0] - 1.0) < 0.05
+    assert abs(events[1][0] - 2.5) < 0.05
     assert tracking.gripper_events(t, np.full_like(t, 0.05)) == []

@@ -33,15 +33,18 @@ def _policy(norm):
 
 
 def test_lr_schedule_and_ema():
-    assert lr_factor(0, 10, 100) == 0.1 and lr_factor(9, 10, 100) == 1.0
-    assert np.isclose(lr_factor(55, 10, 100), 0.5) and np.isclose(lr_factor(100, 10, 100), 0.0)
+    assert lr_factor(0, 10, 100) == 0.1
+    assert lr_factor(9, 10, 100) == 1.0
+    assert np.isclose(lr_factor(55, 10, 100), 0.5)
+    assert np.isclose(lr_factor(100, 10, 100), 0.0)
     model = torch.nn.Linear(2, 1)
     ema = EMA(model, power=0.75)
     assert ema.decay() == 0.0  # the first update copies the model
     with torch.no_grad():
         model.weight.fill_(1.0)
     ema.update(model)
-    assert torch.equal(ema.model.weight, model.weight) and 0 < ema.decay() < 1
+    assert torch.equal(ema.model.weight, model.weight)
+    assert 0 < ema.decay() < 1
 
 
 def test_training_reduces_the_loss_and_saves_a_policy(tmp_path):
@@ -49,7 +52,8 @@ def test_training_reduces_the_loss_and_saves_a_policy(tmp_path):
     policy = _policy(norm)
     spec = TrainSpec(steps=60, batch_size=16, lr=1e-3, warmup_steps=5, val_every=20, checkpoint_every=20)
     history = train(policy, dataset, spec, tmp_path / "run", val_set=dataset, progress=False)
-    assert len(history["loss"]) == 60 and len(history["val_loss"]) == 3
+    assert len(history["loss"]) == 60
+    assert len(history["val_loss"]) == 3
     assert np.mean(history["loss"][-10:]) < 0.7 * np.mean(history["loss"][:10])
     assert json.loads((tmp_path / "run" / "history.json").read_text())["step"][-1] == 59
     loaded = load_policy(tmp_path / "run" / "policy")
@@ -107,7 +111,8 @@ def test_a_checkpoint_from_other_settings_is_never_resumed(tmp_path):
         try:
             train(_policy(norm), dataset, other_spec, tmp_path, progress=False, data_id=data_id)
         except ValueError as error:
-            assert "last.pt" in str(error) and "other data or settings" in str(error)
+            assert "last.pt" in str(error)
+            assert "other data or settings" in str(error)
         else:
             raise AssertionError("resumed a run made from other settings")
     again = train(_policy(norm), dataset, spec, tmp_path, progress=False, data_id="store-a")  # finished: nothing to do
@@ -126,7 +131,8 @@ def test_rotation_deltas_are_scaled_to_the_denoising_range():
     normalized = Normalizer.fit([episode]).normalize_action(action)
     varying = np.ptp(action, axis=0) > 1e-9
     assert varying[3:9].sum() >= 2  # a yaw changes sin (and, barely, cos) components
-    assert np.allclose(normalized[:, varying].min(axis=0), -1) and np.allclose(normalized[:, varying].max(axis=0), 1)
+    assert np.allclose(normalized[:, varying].min(axis=0), -1)
+    assert np.allclose(normalized[:, varying].max(axis=0), 1)
     assert np.allclose(Normalizer.fit([episode]).unnormalize_action(normalized), action)
 
 

@@ -10,7 +10,8 @@ from test_cli import _training_store
 
 
 def test_variants_are_the_papers_switches():
-    assert variant_config("fmt").use_ft and variant_config("fmt").ft_rate_hz == 200
+    assert variant_config("fmt").use_ft
+    assert variant_config("fmt").ft_rate_hz == 200
     assert not variant_config("rgb_only").use_ft
     assert not variant_config("no_embeddings").use_embeddings
     assert not variant_config("no_cross_attention").use_cross_attention
@@ -33,7 +34,8 @@ def test_profile_model_matches_the_recorded_images():
     for name in ("smoke", "quick", "full"):
         profile = get_profile(name)
         config = variant_config("fmt", **profile_model(profile))
-        assert config.image_px == profile.demos.wrist_px and config.n_image_tokens == (config.image_px // 16) ** 2
+        assert config.image_px == profile.demos.wrist_px
+        assert config.n_image_tokens == (config.image_px // 16) ** 2
 
 
 def test_profile_model_takes_the_task_s_ft_window():
@@ -42,14 +44,17 @@ def test_profile_model_takes_the_task_s_ft_window():
     from manipforce_lite.sim.tasks.open_lid import OpenLidExpert
 
     quick = get_profile("quick")
-    assert "ft_window_s" not in profile_model(quick) and "ft_window_s" not in profile_model(quick, "gear_assembly")
+    assert "ft_window_s" not in profile_model(quick)
+    assert "ft_window_s" not in profile_model(quick, "gear_assembly")
     lid = variant_config("ft_30hz", **profile_model(quick, "open_lid"))
-    assert lid.ft_window_s == 0.5 >= OpenLidExpert.answer_latency_s and lid.n_ft == 16  # round(30 x 0.5) + 1
+    assert lid.ft_window_s == 0.5 >= OpenLidExpert.answer_latency_s
+    assert lid.n_ft == 16  # round(30 x 0.5) + 1
     assert variant_config("fmt", **profile_model(quick, "open_lid")).n_ft == 101
     with pytest.raises(ValueError, match="unknown task 'lid'"):
         profile_model(quick, "lid")
     # The window reaches the model as data: the model's overrides need no simulated task.
-    assert model_overrides(64, 0.5) == profile_model(quick, "open_lid") and model_overrides(64) == profile_model(quick)
+    assert model_overrides(64, 0.5) == profile_model(quick, "open_lid")
+    assert model_overrides(64) == profile_model(quick)
 
 
 def test_the_model_and_its_training_never_import_the_simulator():
@@ -71,7 +76,8 @@ def test_train_variant_resumes_or_starts_fresh(tmp_path):
     spec = TrainSpec(steps=2, batch_size=4, warmup_steps=1, val_every=100)
     small = dict(d_model=32, n_heads=2, decoder_layers=1, decoder_heads=2, lite_grid=2)
     policy, history = train_variant(store, "rgb_only", tmp_path / "run", spec, progress=False, **small)
-    assert not policy.config.use_ft and len(history["loss"]) == 2
+    assert not policy.config.use_ft
+    assert len(history["loss"]) == 2
     with pytest.raises(ValueError, match="other data or settings"):
         train_variant(store, "rgb_only", tmp_path / "run", spec, actions="tracked", progress=False, **small)
     _, history = train_variant(store, "rgb_only", tmp_path / "run", spec, actions="tracked", fresh_if_changed=True,
@@ -96,7 +102,9 @@ def test_the_extending_guides_variant_trains_and_enters_a_grid(tmp_path, monkeyp
     policy, history = train_variant(store, "ft_60hz_no_embeddings", tmp_path / "run",
                                     TrainSpec(steps=2, batch_size=4, warmup_steps=1, val_every=100), progress=False,
                                     **small)
-    assert policy.config.n_ft == 3 and not policy.config.use_embeddings and len(history["loss"]) == 2
+    assert policy.config.n_ft == 3
+    assert not policy.config.use_embeddings
+    assert len(history["loss"]) == 2
     grid = GridSpec(tasks=("gear_assembly",), ablation_tasks=("gear_assembly",), ablations=("ft_60hz_no_embeddings",))
     assert "ft_60hz_no_embeddings" in grid.variants("gear_assembly")
 

@@ -49,7 +49,8 @@ def test_windows_never_use_future_samples(seed, rate, antialias):
     assert np.all(window[..., 0][ok] <= tau[ok] + 1e-12)
     assert np.all(window[..., 0][ok] > tau[ok] - 1 / rate - 0.006)
     frames, repeated = image_indices(anchors, spec)
-    assert np.all(frames <= anchors[:, None]) and np.all(frames >= 0)
+    assert np.all(frames <= anchors[:, None])
+    assert np.all(frames >= 0)
     assert np.array_equal(repeated, (anchors[:, None] + [-1, 0]) < 0)
 
 
@@ -57,7 +58,8 @@ def test_windows_never_use_future_samples(seed, rate, antialias):
 def test_a_longer_ft_window_reaches_back_before_the_frames(rate):
     arrays = _episode(3)
     paper, long = WindowSpec(ft_rate_hz=rate), WindowSpec(ft_rate_hz=rate, ft_window_s=0.3)
-    assert long.n_ft == int(round(0.3 * rate)) + 1 and long.n_ft_frames == paper.n_ft == paper.n_ft_frames
+    assert long.n_ft == int(round(0.3 * rate)) + 1
+    assert long.n_ft_frames == paper.n_ft == paper.n_ft_frames
     anchors = arrays.image_time_s[[15, 20, 25]]
     window, padded = select_ft(arrays, anchors, long)
     assert not padded.any()
@@ -99,8 +101,10 @@ def test_a_short_spike_survives_only_with_the_native_rate_or_the_filter():
 def test_action_chunks_pad_with_hold_actions():
     actions = np.arange(50, dtype=float).reshape(5, 10)
     chunk, pad = action_chunk(actions, np.array([0, 3]), WindowSpec(horizon=4), last_width=0.02)
-    assert np.array_equal(chunk[0], actions[:4]) and not pad[0].any()
-    assert np.array_equal(chunk[1, :2], actions[3:5]) and pad[1].tolist() == [False, False, True, True]
+    assert np.array_equal(chunk[0], actions[:4])
+    assert not pad[0].any()
+    assert np.array_equal(chunk[1, :2], actions[3:5])
+    assert pad[1].tolist() == [False, False, True, True]
     assert np.allclose(chunk[1, 2], [0, 0, 0, 1, 0, 0, 0, 1, 0, 0.02])
 
 
@@ -112,7 +116,8 @@ def test_ft_across_a_gap_or_past_the_end_is_padded_not_passed_off_as_measured():
     spec = WindowSpec()  # 200 Hz, 8 samples over 35 ms
     inside, after, before = 0.58, 0.6225, 0.45
     window, padded = select_ft(gappy, np.array([before, inside, after]), spec)
-    assert not padded[0].any() and padded[1].all()  # every slot inside the gap is stale
+    assert not padded[0].any()
+    assert padded[1].all()  # every slot inside the gap is stale
     assert padded[2].tolist() == [True] * 4 + [False] * 4  # the window reaching back into it
     ends_early = EpisodeArrays(arrays.image_time_s, {}, t[t < 0.5], ft[t < 0.5], arrays.action, "short")
     assert select_ft(ends_early, np.array([0.8]), spec)[1].all()
@@ -143,15 +148,18 @@ def test_bad_episodes_give_clear_errors():
 def test_normalizer_round_trip_and_split(tmp_path):
     episodes = [_episode(s) for s in range(5)]
     train, val = split_episodes(5, 0.2, seed=0)
-    assert len(val) == 1 and sorted(train + val) == list(range(5))
+    assert len(val) == 1
+    assert sorted(train + val) == list(range(5))
     norm = Normalizer.fit([episodes[i] for i in train])
     a = episodes[0].action
     assert np.allclose(norm.unnormalize_action(norm.normalize_action(a)), a)
     scaled = norm.normalize_action(np.concatenate([episodes[i].action for i in train]))
-    assert scaled[:, [0, 1, 2, 9]].min() >= -1 - 1e-9 and scaled[:, [0, 1, 2, 9]].max() <= 1 + 1e-9
+    assert scaled[:, [0, 1, 2, 9]].min() >= -1 - 1e-9
+    assert scaled[:, [0, 1, 2, 9]].max() <= 1 + 1e-9
     norm.save(tmp_path / "norm.json")
     loaded = Normalizer.load(tmp_path / "norm.json")
-    assert np.array_equal(loaded.ft_std, norm.ft_std) and np.array_equal(loaded.action_scale, norm.action_scale)
+    assert np.array_equal(loaded.ft_std, norm.ft_std)
+    assert np.array_equal(loaded.action_scale, norm.action_scale)
 
 
 def test_a_quantile_range_is_not_set_by_a_few_large_steps(tmp_path):
@@ -163,15 +171,19 @@ def test_a_quantile_range_is_not_set_by_a_few_large_steps(tmp_path):
         e.action[:, 1] = 5e-5 + np.random.default_rng(0).normal(0, 1e-5, len(e.action))
         e.action[len(e.action) // 2, 1] = 5e-3
     extremes, robust = Normalizer.fit(episodes), Normalizer.fit(episodes, action_quantile=0.01)
-    assert extremes.action_quantile == 0 and extremes.action_scale[1] > 2e-3
+    assert extremes.action_quantile == 0
+    assert extremes.action_scale[1] > 2e-3
     press = episodes[0].action[:5]
     assert np.abs(extremes.normalize_action(press)[:, 1] - extremes.normalize_action(press)[:, 1].mean()).max() < 0.02
     assert np.ptp(robust.normalize_action(press)[:, 1]) > 0.2  # the press's variation now spans the range
     big = robust.normalize_action(episodes[0].action)
-    assert big.min() >= -1 and big.max() <= 1 and big[len(big) // 2, 1] == 1.0  # clipped, not extrapolated
+    assert big.min() >= -1
+    assert big.max() <= 1
+    assert big[len(big) // 2, 1] == 1.0  # clipped, not extrapolated
     robust.save(tmp_path / "robust.json")
     loaded = Normalizer.load(tmp_path / "robust.json")
-    assert loaded.action_quantile == 0.01 and np.array_equal(loaded.normalize_action(press), robust.normalize_action(press))
+    assert loaded.action_quantile == 0.01
+    assert np.array_equal(loaded.normalize_action(press), robust.normalize_action(press))
     with pytest.raises(ValueError, match="action_quantile"):
         Normalizer.fit(episodes, action_quantile=0.5)
 
@@ -187,11 +199,13 @@ def test_a_compander_keeps_the_small_steps_resolved_and_the_large_ones_whole(tmp
     assert companded.normalize_action(press)[:, 1].std() > 5 * linear.normalize_action(press)[:, 1].std()
     everything = np.concatenate([e.action for e in episodes])
     z = companded.normalize_action(everything)
-    assert z.min() >= -1 - 1e-9 and z.max() <= 1 + 1e-9  # no clipping needed: the extremes map to the ends
+    assert z.min() >= -1 - 1e-9
+    assert z.max() <= 1 + 1e-9  # no clipping needed: the extremes map to the ends
     np.testing.assert_allclose(companded.unnormalize_action(z), everything, rtol=0, atol=1e-12)  # nothing lost
     companded.save(tmp_path / "companded.json")
     loaded = Normalizer.load(tmp_path / "companded.json")
-    assert loaded.action_mu == 20.0 and np.array_equal(loaded.normalize_action(everything), z)
+    assert loaded.action_mu == 20.0
+    assert np.array_equal(loaded.normalize_action(everything), z)
     with pytest.raises(ValueError, match="action_mu"):
         Normalizer.fit(episodes, action_mu=-1.0)
 
@@ -203,7 +217,8 @@ def test_a_channel_the_demonstrations_never_move_stays_put():
     for e in episodes:
         e.action[:, 5] = 0.0
     norm = Normalizer.fit(episodes)
-    assert norm.action_scale[5] == 0 and np.all(norm.action_scale[[0, 1, 2, 9]] > 0)
+    assert norm.action_scale[5] == 0
+    assert np.all(norm.action_scale[[0, 1, 2, 9]] > 0)
     assert np.all(norm.normalize_action(episodes[0].action)[:, 5] == 0)
     network_output = np.random.default_rng(0).normal(size=(50, 10))
     assert np.all(norm.unnormalize_action(network_output)[:, 5] == 0)
@@ -248,14 +263,18 @@ def test_dataset_items_and_augmentation():
     train = WindowDataset(episodes, spec, norm, image_px=16, train=True)
     evaluation = WindowDataset(episodes, spec, norm, image_px=16, train=False)
     item = evaluation[3]
-    assert item["cam_wide"].shape == (2, 3, 16, 16) and item["cam_wide"].dtype == torch.float32
-    assert item["ft"].shape == (8, 6) and item["action"].shape == (8, 10)
-    assert 0.0 <= item["cam_wide"].min() and item["cam_wide"].max() <= 1.0
+    assert item["cam_wide"].shape == (2, 3, 16, 16)
+    assert item["cam_wide"].dtype == torch.float32
+    assert item["ft"].shape == (8, 6)
+    assert item["action"].shape == (8, 10)
+    assert 0.0 <= item["cam_wide"].min()
+    assert item["cam_wide"].max() <= 1.0
     assert torch.equal(evaluation[3]["cam_wide"], evaluation[3]["cam_wide"])  # no augmentation at evaluation
     shifted = [not torch.equal(train[3]["cam_wide"], item["cam_wide"]) for _ in range(10)]
     assert any(shifted)
     batch = next(iter(torch.utils.data.DataLoader(evaluation, batch_size=4)))
-    assert batch["cam_wide"].shape == (4, 2, 3, 16, 16) and batch["action_is_pad"].shape == (4, 8)
+    assert batch["cam_wide"].shape == (4, 2, 3, 16, 16)
+    assert batch["action_is_pad"].shape == (4, 8)
 
 
 def test_the_tracked_pose_rides_along_the_image_frames():
@@ -268,17 +287,20 @@ def test_the_tracked_pose_rides_along_the_image_frames():
     episodes = [dataclasses.replace(e, pose=rng.normal(0.3, 0.05, (len(e.image_time_s), 9))) for e in episodes]
     norm = Normalizer.fit(episodes)
     allpose = np.concatenate([e.pose for e in episodes])
-    assert np.allclose(norm.pose_mean, allpose.mean(axis=0)) and np.allclose(norm.pose_std, allpose.std(axis=0))
+    assert np.allclose(norm.pose_mean, allpose.mean(axis=0))
+    assert np.allclose(norm.pose_std, allpose.std(axis=0))
     data = WindowDataset(episodes, WindowSpec(), norm, image_px=4, train=False)
     window, item = data.window(5), data[5]
     assert np.array_equal(window["pose"], episodes[data.index[5][0]].pose[window["frames"]])
     assert np.allclose(item["pose"].numpy(), (window["pose"] - norm.pose_mean) / norm.pose_std, atol=1e-6)
     obs = data.observation(5)  # what predict_action takes: physical units, normalized by the policy
-    assert obs["ft"].shape == (1, *item["ft"].shape) and obs["pose"].shape == (1, *item["pose"].shape)
+    assert obs["ft"].shape == (1, *item["ft"].shape)
+    assert obs["pose"].shape == (1, *item["pose"].shape)
     assert np.allclose(norm.normalize_ft(obs["ft"][0].numpy()), item["ft"].numpy(), atol=1e-5)
     assert np.allclose(norm.normalize_pose(obs["pose"][0].numpy()), item["pose"].numpy(), atol=1e-5)
     assert not np.allclose(obs["ft"][0].numpy(), item["ft"].numpy())
-    assert set(obs) == {"cam_wide", "ft", "pose"} and np.array_equal(obs["cam_wide"][0].numpy(), item["cam_wide"].numpy())
+    assert set(obs) == {"cam_wide", "ft", "pose"}
+    assert np.array_equal(obs["cam_wide"][0].numpy(), item["cam_wide"].numpy())
     bad = episodes[0].pose.copy()
     bad[4, 2] = np.nan
     with pytest.raises(ValueError, match="synthetic 0: pose 4 is not finite"):
@@ -287,7 +309,8 @@ def test_the_tracked_pose_rides_along_the_image_frames():
         dataclasses.replace(episodes[0], pose=bad[:3])
     # Without poses nothing changes: no 'pose' in the items, identity statistics.
     plain = Normalizer.fit([_episode(0)])
-    assert np.array_equal(plain.pose_mean, np.zeros(9)) and "pose" not in WindowDataset([_episode(0)], WindowSpec(), plain, image_px=4)[0]
+    assert np.array_equal(plain.pose_mean, np.zeros(9))
+    assert "pose" not in WindowDataset([_episode(0)], WindowSpec(), plain, image_px=4)[0]
 
 
 def test_event_answers_measure_the_reply_against_the_window():
@@ -301,9 +324,13 @@ def test_event_answers_measure_the_reply_against_the_window():
              meta(3, None, [("push", 0.0)]), meta(4, 1.0, [("push", 0.0)]),     # no event / no answer
              meta(5, 1.0, [("ease", 1.1)], success=False), meta(6, 1.0, [("ease", 1.1)], kind="calibration")]
     rows = event_answers(metas)
-    assert [r["seed"] for r in rows] == [1, 2] and [r["in_window"] for r in rows] == [False, True]
-    assert np.isclose(rows[0]["delay_s"], 0.2) and rows[0]["answer_s"] == 2.2 and rows[0]["done_s"] == 2.25
-    assert np.isclose(rows[0]["done_delay_s"], 0.25) and rows[1]["done_s"] == rows[1]["answer_s"] == 2.02
+    assert [r["seed"] for r in rows] == [1, 2]
+    assert [r["in_window"] for r in rows] == [False, True]
+    assert np.isclose(rows[0]["delay_s"], 0.2)
+    assert rows[0]["answer_s"] == 2.2
+    assert rows[0]["done_s"] == 2.25
+    assert np.isclose(rows[0]["done_delay_s"], 0.25)
+    assert rows[1]["done_s"] == rows[1]["answer_s"] == 2.02
     # A window reaching 0.3 s back still holds the event when the answer ends, 250 ms late; one
     # of 0.22 s holds it at the answer's first step and not at its last.
     assert [r["in_window"] for r in event_answers(metas, WindowSpec(ft_window_s=0.3))] == [True, True]
