@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -407,3 +408,14 @@ def test_the_ft_filter_switch_reaches_the_windows_the_model_takes():
     assert FMTConfig.from_json(decimated.to_json()) == decimated
     legacy = {k: v for k, v in json.loads(FMTConfig().to_json()).items() if k != "ft_antialias"}
     assert FMTConfig.from_json(json.dumps(legacy)).ft_antialias  # saved before the switch existed
+
+
+def test_the_extending_guides_switch_check_holds():
+    text = (Path(__file__).parents[1] / "docs" / "extending.md").read_text()
+    section = text.split("## An ablation switch\n", 1)[1].split("\n## ", 1)[0]
+    blocks = [block.split("\n```", 1)[0] for block in section.split("```python\n")[1:]]
+    assert len(blocks) == 1
+    namespace: dict = {}
+    exec(blocks[0], namespace)
+    assert namespace["apart"][True] > 1e-6
+

@@ -1,4 +1,5 @@
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -152,6 +153,26 @@ def test_each_demonstrators_phases_are_its_tables(name):
     assert visited[-1] in ("release", "lift", "hold"), f"ended in {visited[-1]}"
     assert "give_up" in table
     assert all(callable(handler) for handler in table.values())
+
+
+def test_the_extending_guides_task_is_demonstrated_and_meets_the_interface():
+    text = (Path(__file__).parents[1] / "docs" / "extending.md").read_text()
+    section = text.split("## A task\n", 1)[1].split("\n## ", 1)[0]
+    namespace: dict = {}
+    try:
+        for block in section.split("```python\n")[1:]:
+            exec(block.split("\n```", 1)[0], namespace)
+        assert "press_button" in TASKS
+        test_every_task_keeps_the_interface("press_button")
+        with Collector(get_task("press_button"), None) as c:
+            results = [c.run(seed) for seed in range(3)]
+            blind = c.task.blind_family().actions()
+        assert [r.success for r in results] == [True] * 3, [(r.phases, r.events) for r in results]
+        assert all([name for name, _ in r.phases] == ["press", "lift"] for r in results)
+        assert all(r.events["peak_load_n"] < r.events["crush_n"] for r in results)
+        assert blind.shape == (int(round(1.5 * 30)), 10)
+    finally:
+        TASKS.pop("press_button", None)
 
 
 def test_a_give_is_a_fall_from_a_recent_high():
