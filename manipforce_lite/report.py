@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .cells import method_name
+from .cells import KINDS, method_name
 from .evaluate import detectable_effect, mcnemar_power, paired_successes, stratified_mcnemar, summarize
 from .files import write_bytes_atomic
 from .paper import FIG_8_GEAR_SUCCESS_BY_RATE_HZ, TABLE_I
@@ -128,10 +128,12 @@ def check_pooling(grid) -> None:
     for task in grid.spec.tasks:
         seen: dict[str, dict[str, list[str]]] = {}
         for cell in grid.cells():
-            if cell.task != task or cell.kind != "trials" or grid_trials(grid, task, cell.method) is None:
+            if cell.task != task or not KINDS[cell.kind].reports or grid_trials(grid, task, cell.method) is None:
                 continue
-            untrained = cell.method in ("expert", "blind")
-            for name in [cell.name] + ([] if untrained else [f"{task}/train/{cell.method}"]):
+            # The training its policy came from, if any: the cells it needs whose code holds the model's.
+            trained = [need for need in cell.needs if "model" in KINDS[need.split("/")[1]].code_groups]
+            untrained = not trained
+            for name in [cell.name, *trained]:
                 marker = grid.marker(name)
                 if marker is None:  # a trials table without its cell's record (a hand-made grid)
                     continue
