@@ -274,7 +274,7 @@ def _add_grid(commands) -> None:
     gr.add_argument("--tables", action="store_true", help="print Table I, Fig. 7 and Fig. 8 as markdown, the paper's "
                                                          "numbers beside them (as in tables.md), and the commits the "
                                                          "cells ran at, after verifying the results; run nothing")
-    gr.add_argument("--notes", action="store_true", help="print, per task, the facts the README's 'Reading the "
+    gr.add_argument("--notes", action="store_true", help="print, per task, the facts docs/results.md's 'Reading the "
                                                         "tables' rests on (per-seed counts, damage, release times), "
                                                         "after verifying the results; run nothing")
     gr.add_argument("--executor", choices=["local", "ray"], default="local",

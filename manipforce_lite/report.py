@@ -4,7 +4,7 @@ the paper's numbers beside the kit's.
 :func:`grid_tables` (what :meth:`manipforce_lite.grid.Grid.tables` returns) pools each method's
 trials over its training seeds and pairs every contrast with FMT on the same report seeds, after
 :func:`check_pooling` has checked that the pooled cells ran on the same code.
-:func:`markdown_tables` turns those tables into the README's:
+:func:`markdown_tables` turns those tables into the README's markdown:
 Table I one row per task (every method's successes pooled over its training seeds where there
 are several, each seed's count beside, the paired McNemar p-values stratified by training seed,
 the difference each contrast could detect, the paper's real-robot rates), Fig. 7 and Fig. 8 one
@@ -289,7 +289,7 @@ def _median(values) -> str:
 
 
 def reading_notes(grid) -> str:
-    """The facts the README's "Reading the tables" paragraphs rest on, per task of ``grid``
+    """The facts the "Reading the tables" paragraphs of docs/results.md rest on, per task of ``grid``
     (a :class:`~manipforce_lite.grid.Grid` whose trials have run), computed from its trials
     CSVs so that a pooled number cannot be one seed's: for each method of Table I its
     successes per training seed, what broke (pooled counts), the median time it let go and its

@@ -1,5 +1,5 @@
 """The shipped results (``data/results/``) agree with themselves, with their protocols and with
-the README, and a copy edited in any one file says which."""
+the README (and docs/results.md), and a copy edited in any one file says which."""
 
 import json
 import re
@@ -79,9 +79,10 @@ def _block(text: str, markers: tuple[str, str]) -> str:
     return text[begin + len(markers[0]):end].strip()
 
 
-def test_the_readme_shows_the_shipped_full_tables_and_the_facts_it_reads_them_by(tmp_path):
-    text = (repo_root() / "README.md").read_text()
-    assert _block(text, README_BLOCK) == (ARCHIVE / "tables.md").read_text().strip()
+def test_the_readme_shows_the_shipped_full_tables_and_the_results_page_the_facts_it_reads_them_by(tmp_path):
+    readme = (repo_root() / "README.md").read_text()
+    assert _block(readme, README_BLOCK) == (ARCHIVE / "tables.md").read_text().strip()
+    text = (repo_root() / "docs" / "results.md").read_text()
     assert _block(text, NOTES_BLOCK) == reading_notes(_grid(ARCHIVE, tmp_path)).strip()
     # Its reading of them quotes no number of its own: a pooled number cannot be a seed's by accident.
     paragraphs = [p for p in text.split("\n\n") if p.startswith("Reading the tables")]
