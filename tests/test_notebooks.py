@@ -171,6 +171,7 @@ def test_04_dataset_windowing_smoke(tmp_path):
     run_notebook(CHAPTERS[4], "smoke", tmp_path, parameters={"solutions": True})  # standalone: records its own demos
     results = json.loads((tmp_path / "04_dataset_windowing.json").read_text())
     assert results["exercises"]["boxcar_height"].startswith("correct"), results["exercises"]  # the reference answer
+    assert results["exercises"]["window_by_time"].startswith("correct"), results["exercises"]
     assert results["t_ft_per_rate"] == {"30": 2, "60": 3, "120": 5, "200": 8}
     assert results["train_episodes"] >= 1
     assert results["train_windows"] > 50
@@ -242,6 +243,7 @@ def test_07_ablations_smoke(chapters_dir):
     run_notebook(CHAPTERS[7], "smoke", chapters_dir, parameters={"solutions": True})
     results = json.loads((chapters_dir / "07_ablations.json").read_text())
     assert results["exercises"]["n_ft"].startswith("correct"), results["exercises"]  # the reference answer
+    assert results["exercises"]["cross_attention_parameters"].startswith("correct"), results["exercises"]
     assert results["t_ft_per_rate"] == {"30 Hz": 2, "60 Hz": 3, "120 Hz": 5, "200 Hz": 8}
     assert results["in_fig_7"]
     assert results["in_fig_8"]  # smoke runs both on gear, as quick does
