@@ -34,7 +34,8 @@ import torch
 from .files import FILE_MODE, write_json_atomic
 from .model import FMTPolicy, save_policy
 
-__all__ = ["resolve_device", "TrainSpec", "EMA", "lr_factor", "run_key", "checkpoint_key", "read_checkpoint", "train"]
+__all__ = ["resolve_device", "TrainSpec", "EMA", "lr_factor", "epoch_order", "run_key", "checkpoint_key", "read_checkpoint",
+           "train"]
 
 CHECKPOINT, PREVIOUS_CHECKPOINT = "last.pt", "previous.pt"
 
@@ -110,10 +111,16 @@ class EMA:
         self.step += 1
 
 
+def epoch_order(n_windows: int, seed: int, epoch: int) -> torch.Tensor:
+    """(n_windows,) the order :func:`train` takes a dataset's windows in during ``epoch``: a
+    permutation seeded by (seed, epoch), batch b being its entries b*B .. (b+1)*B - 1."""
+    return torch.randperm(n_windows, generator=torch.Generator().manual_seed(seed * 100_003 + epoch))
+
+
 def _batches(dataset, batch_size: int, seed: int, epoch: int, skip: int = 0):
-    """The batches of one epoch: a permutation seeded by (seed, epoch), starting at batch
-    ``skip`` without loading the skipped items (their augmentation draws would shift the RNG)."""
-    order = torch.randperm(len(dataset), generator=torch.Generator().manual_seed(seed * 100_003 + epoch))
+    """The batches of one epoch (:func:`epoch_order`), starting at batch ``skip`` without loading
+    the skipped items (their augmentation draws would shift the RNG)."""
+    order = epoch_order(len(dataset), seed, epoch)
     n_batches = max(1, len(dataset) // batch_size)
     for b in range(skip, n_batches):
         yield dataset.batch(order[b * batch_size:(b + 1) * batch_size])
