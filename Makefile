@@ -37,9 +37,11 @@ markers: $(STAMP)
 	$(PY) -m manipforce_lite.cli markers
 
 # Courses often run as root in a container, where Jupyter refuses to start without --allow-root.
+# LAB_ARGS: more options for the server (the test: --no-browser --port=... --ServerApp.token=).
+LAB_ARGS ?=
 lab: $(STAMP)
-	$(PY) -m pip install --quiet -e ".[lab]"
-	$(VENV)/bin/jupyter lab notebooks/ $$([ "$$(id -u)" = 0 ] && echo --allow-root)
+	$(PY) -c "import jupyterlab, ipywidgets" 2>/dev/null || $(PY) -m pip install --quiet -e ".[lab]"
+	$(VENV)/bin/jupyter lab notebooks/ $(LAB_ARGS) $$([ "$$(id -u)" = 0 ] && echo --allow-root)
 
 clean:
 	rm -rf runs/ .pytest_cache .hypothesis

@@ -1,6 +1,14 @@
 import dataclasses
+import json
+import os
 import re
+import signal
+import socket
+import subprocess
+import time
 import tomllib
+import urllib.request
+from pathlib import Path
 
 import pytest
 import yaml
@@ -77,3 +85,39 @@ def test_seed_ranges_are_disjoint_and_bounded():
         dataclasses.replace(PROFILES["quick"].evaluation, report_start=900_000)
     with pytest.raises(ValueError, match="demonstration seeds hold 50000 seeds"):
         DEMO_SEEDS.seeds(10, offset=49_995)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_make_lab_serves_the_notebooks_with_the_kits_environment_as_kernel():
+    """`make lab`, headless: the server answers at /lab, and its default kernel runs the kit's venv."""
+    port = _free_port()
+    args = f"--no-browser --port={port} --ServerApp.token= --ServerApp.password= --ServerApp.ip=127.0.0.1"
+    server = subprocess.Popen(["make", "--no-print-directory", "lab", f"LAB_ARGS={args}"], cwd=repo_root(),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        deadline, status = time.monotonic() + 90, None
+        while time.monotonic() < deadline and server.poll() is None:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/lab", timeout=2) as response:
+                    status = response.status
+                    break
+            except OSError:
+                time.sleep(0.5)
+        assert status == 200, server.stderr.read().decode()[-2000:] if server.poll() is not None else "no answer"
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/kernelspecs", timeout=5) as response:
+            specs = json.load(response)
+        default = specs["kernelspecs"][specs["default"]]["spec"]
+        # The native kernel ("python": the server's own interpreter), and the server is the venv's.
+        assert default["argv"][0] == "python"
+        assert default["language"] == "python"
+        children = Path(f"/proc/{server.pid}/task/{server.pid}/children").read_text().split()
+        commands = [Path(f"/proc/{c}/cmdline").read_bytes().replace(b"\0", b" ").decode() for c in children]
+        assert any(str(repo_root() / ".venv" / "bin" / "jupyter") in c or ".venv/bin/jupyter" in c for c in commands), commands
+    finally:
+        os.killpg(server.pid, signal.SIGTERM)
+        server.wait(timeout=30)
