@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -8,7 +10,7 @@ from manipforce_lite.geometry import encode_pose_delta, rotation_about_axis, rot
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.model import FMTConfig, FMTPolicy
 from manipforce_lite.sim.collect import Collector, RecorderSpec
-from manipforce_lite.sim.env import next_target
+from manipforce_lite.sim.env import GripperVote, next_target
 from manipforce_lite.sim.rollout import ActionSchedule, RolloutSpec, rollout
 from manipforce_lite.sim.tasks import get_task
 from manipforce_lite.windowing import Normalizer, event_observed
@@ -354,6 +356,27 @@ def test_a_voted_gripper_ignores_a_brief_opening_and_follows_a_sustained_one(col
     assert official_executor("gear_assembly")["position_scale_z"] == 2.0
     with pytest.raises(ValueError, match="no official executor settings"):
         official_executor("peg_in_hole")
+
+
+def test_jaws_that_never_open_past_the_release_width_leave_nothing_to_vote_on(collector):
+    """A clamped tool or nothing grasped: the demonstrated widths are the jaw marker's noise about
+    a closed grip, never above the task's release width; the vote then changes nothing."""
+    from manipforce_lite.sim.rollout import ReplayPolicy, demonstrated_widths
+
+    jittered = np.tile(HOLD, (30, 1))
+    jittered[::2, 9] = 0.045  # 40-45 mm, under gear's 55 mm release width
+    policy = ReplayPolicy(jittered, config=FMTConfig(image_px=32, use_ft=False))
+    spec = RolloutSpec(max_duration_s=1.0)
+    plain = rollout(policy, collector.task, 9, TOOL, spec, collector=collector)
+    voted = rollout(ReplayPolicy(jittered, config=FMTConfig(image_px=32, use_ft=False)), collector.task, 9, TOOL,
+                    dataclasses.replace(spec, gripper_vote=GripperVote()), collector=collector)
+    assert np.array_equal(plain.log["width"], voted.log["width"])
+    # An always-closed grip's tracked widths dip below 0: the policy's range starts at 0.
+    norm = Normalizer(np.r_[np.zeros(9), 0.0008], np.r_[np.ones(9), 0.0023], np.zeros(6), np.ones(6))
+    narrow, wide = demonstrated_widths(FMTPolicy(FMTConfig(image_px=32, lite_grid=2, d_model=32, n_heads=2,
+                                                           decoder_layers=1, decoder_heads=2), norm))
+    assert narrow == 0.0
+    assert wide == pytest.approx(0.0031)
 
 
 def test_a_replay_runs_only_at_the_executors_pace(collector):

@@ -362,9 +362,10 @@ class ManipForceEnv(gym.Env):
         self._success_t = self._released_t = self._decided_t = None
         self._width = device.gripper_width()
         vote, widths = self.rollout_spec.gripper_vote, self.gripper_widths_m
-        # Demonstrations that never move the jaws leave nothing to vote on.
-        self._latch = _GripperLatch(vote, widths, self._width) if vote is not None and widths[1] - widths[0] > 1e-4 \
-            else None
+        # Demonstrations that never open the jaws past the release width (a tool clamped for good, or
+        # nothing grasped: the widths spread by the jaw marker's tracking noise alone) leave nothing to vote on.
+        self._latch = _GripperLatch(vote, widths, self._width) \
+            if vote is not None and widths[1] > self._release_width_m and widths[1] - widths[0] > 1e-4 else None
         self._sensor = OverloadMonitor(self.collector.hardware.ft_sensor)
         self._step = 0
         self._done = False

@@ -132,15 +132,16 @@ class ActionSchedule:
 
 def demonstrated_widths(policy) -> tuple[float, float] | None:
     """(holding, opening) gripper widths (m) a policy was shown: an FMTPolicy's, the range its
-    normalizer maps to [-1, 1] (the narrowest and widest demonstrated commands); a replayed
-    script's, its own narrowest and widest; None for anything else."""
+    normalizer maps to [-1, 1] (the narrowest and widest demonstrated commands, at least 0: jaws
+    that stay closed are tracked with noise of either sign); a replayed script's, its own
+    narrowest and widest; None for anything else."""
     if hasattr(policy, "unnormalize_actions"):
         # In float64, so that without a compander the ends are offset -+ scale exactly as before.
         ends = torch.zeros((2, 10), dtype=torch.float64, device=policy.action_scale.device)
         ends[:, 9] = torch.tensor([-1.0, 1.0])
         with torch.no_grad():
             narrow, wide = policy.unnormalize_actions(ends)[:, 9].tolist()
-        return narrow, wide
+        return max(narrow, 0.0), max(wide, 0.0)
     if isinstance(policy, ReplayPolicy):
         return float(policy.actions[:, 9].min()), float(policy.actions[:, 9].max())
     return None
