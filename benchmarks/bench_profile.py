@@ -1,11 +1,12 @@
 """Where the time goes: a head's training step and a policy's trial, by part; prints JSON.
 
     .venv/bin/python benchmarks/bench_profile.py [--task battery_insertion] [--steps 20] [--trials 2]
-        [--duration 4] [--threads 2] [--out FILE]
+        [--duration 4] [--threads 2] [--ft-patch 1] [--head-only] [--out FILE]
 
 Head step: the grid's head (the lite FMT on a frozen CNN's cached features, without dropout, a
 2-layer diffusion decoder, the task's F/T window: 101 samples for a 0.5 s window) at batch 64 on
-a synthetic store, the seconds of a step spent loading the batch, in each block's forward (the
+a synthetic store (``--ft-patch 4``: F/T tokens of 4 samples each, the ``ft_patch_4`` recipe),
+the seconds of a step spent loading the batch, in each block's forward (the
 F/T encoder, the fusion, the diffusion head), in the backward pass and in the optimizer.
 
 Trial: the same policy (random weights) driving the task, the seconds spent in the physics
@@ -79,7 +80,7 @@ def _grid_policy(task: str) -> FMTPolicy:
     return FMTPolicy(_grid_config(task), normalizer).eval()
 
 
-def head_step(task: str, steps: int) -> dict:
+def head_step(task: str, steps: int, ft_patch: int = 1) -> dict:
     """Seconds per step of the grid's head at batch 64, by part (see the module docstring)."""
     from manipforce_lite.model import FeatureWindowDataset
     from manipforce_lite.variants import load_episodes
@@ -87,7 +88,7 @@ def head_step(task: str, steps: int) -> dict:
 
     from bench_train import _synthetic_store
 
-    config = _grid_config(task, freeze_backbone=True)
+    config = _grid_config(task, freeze_backbone=True, ft_patch=ft_patch)
     with tempfile.TemporaryDirectory() as tmp:
         episodes = load_episodes(_synthetic_store(Path(tmp) / "train.zarr"))
     normalizer = Normalizer.fit(episodes)
@@ -125,7 +126,8 @@ def head_step(task: str, steps: int) -> dict:
     parts = {k: round(v / steps, 4) for k, v in timers.seconds.items() if not k.startswith("_")}
     parts["forward, outside the blocks"] = round(parts["forward"] - sum(parts[f"forward {b}"] for b in
                                                                         ("ft_encoder", "fusion", "head")), 4)
-    return {"ft samples per window": config.n_ft, "seconds per step": round(total / steps, 4),
+    return {"ft samples per window": config.n_ft, "ft tokens per window": config.n_ft_tokens,
+            "seconds per step": round(total / steps, 4),
             "seconds per step, by part": parts}
 
 
@@ -184,15 +186,18 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=2)
     parser.add_argument("--duration", type=float, default=4.0)
     parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--ft-patch", type=int, default=1, help="F/T samples per token of the head")
+    parser.add_argument("--head-only", action="store_true", help="time the head's step alone, no trials")
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     out = {"machine": platform.machine(), "threads": args.threads, "task": args.task,
-           "head step at batch 64": head_step(args.task, args.steps)}
-    out["inference, ms per sample"] = inference(args.task)
-    for k in (8, 1):
-        out[f"trial, a plan every {k} frames"] = trial(args.task, args.trials, args.duration, k)
+           "head step at batch 64": head_step(args.task, args.steps, args.ft_patch)}
+    if not args.head_only:
+        out["inference, ms per sample"] = inference(args.task)
+        for k in (8, 1):
+            out[f"trial, a plan every {k} frames"] = trial(args.task, args.trials, args.duration, k)
     text = json.dumps(out, indent=2)
     print(text)
     if args.out:
