@@ -61,7 +61,19 @@ def test_chapters_03_to_08_run_on_another_task(tmp_path):
     # Run without the reference answers, every exercise's check refuses the empty answer.
     for path in (p for p in NOTEBOOKS if p.name >= "03_"):
         verdicts = json.loads((tmp_path / f"{path.stem}.json").read_text())["exercises"]
-        assert verdicts and set(verdicts.values()) == {"not answered yet"}, (path.name, verdicts)
+        assert len(verdicts) == 2, (path.name, verdicts)
+        assert set(verdicts.values()) == {"not answered yet"}, (path.name, verdicts)
+
+
+@pytest.mark.notebook
+def test_chapters_01_and_02_refuse_the_empty_answers(tmp_path):
+    """The chapters before the task ones, run without the reference answers: each of their
+    exercises' checks says so (their smoke tests run the same checks with the references)."""
+    for number in (1, 2):
+        run_notebook(CHAPTERS[number], "smoke", tmp_path)
+        verdicts = json.loads((tmp_path / f"{CHAPTERS[number].stem}.json").read_text())["exercises"]
+        assert len(verdicts) == 2, (number, verdicts)
+        assert set(verdicts.values()) == {"not answered yet"}, (number, verdicts)
 
 
 @pytest.mark.notebook
