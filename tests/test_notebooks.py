@@ -1,6 +1,7 @@
 """Notebook hygiene, and every notebook run top to bottom by papermill in the smoke profile."""
 
 import json
+import re
 
 import nbformat
 import numpy as np
@@ -105,6 +106,12 @@ def test_00_index_lists_every_chapter_with_its_exercises(tmp_path):
     html = "".join(o.get("data", {}).get("text/html", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
     assert "08 · Robot execution in MuJoCo" in html
     assert "<td>12</td>" in html
+    # The six-week plan assigns every exercise the reference answers hold.
+    plan = next(c.source for c in nb.cells if c.cell_type == "markdown" and c.source.startswith("## A six-week plan"))
+    answers = {name for path in (CHAPTERS[0].parent / "solutions").glob("ch0*.py")
+               for name in re.findall(r"^def (\w+)\(", path.read_text(), re.M)}
+    assert len(answers) == 16
+    assert {name for name in answers if f"`{name}`" not in plan} == set()
 
 
 def test_01_gravity_compensation_smoke(tmp_path):
