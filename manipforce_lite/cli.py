@@ -309,7 +309,7 @@ def _add_study(commands) -> None:
                                                                           "blind for the grid's blind script")
     st.add_argument("--executors", default=",".join(("replan_8", "replan_4", "replan_2", "replan_1", "ensemble",
                                                      "official", "vote")),
-                    help="comma-separated: replan_<k>, ensemble, official, vote; the first is the baseline")
+                    help="comma-separated: replan_<k>, ensemble, official, vote, vote_<k>; the first is the baseline")
     st.add_argument("--seeds", type=_at_least(1), default=40, help="development seeds from 52000")
     st.add_argument("--envs", type=_at_least(1), default=8, help="trials run at once, their inference batched")
     st.add_argument("--inference-batch", type=_at_least(1), default=None,

@@ -127,7 +127,7 @@ class GridSpec:
             archive registered after the fact, a block of :data:`~manipforce_lite.config.RETIRED_SEEDS`).
         max_duration_s: a trial's time limit.
         executor: how every policy's trials are executed, blind scripts' included: a name of
-            :data:`~manipforce_lite.sim.rollout.EXECUTOR_OPTIONS` (``replan_<k>`` for any k).
+            :data:`~manipforce_lite.sim.rollout.EXECUTOR_OPTIONS` (``replan_<k>``, ``vote_<k>`` for any k).
         task_executors: (task, executor) pairs: that task's trials, every method's alike, run
             under that executor instead (a jaw vote that holds a cell may tear a lid's handle).
         trial_envs: a trained policy's trials run this many at once, their inference batched

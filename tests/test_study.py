@@ -50,6 +50,8 @@ def test_executor_options_name_the_issue_executors():
     assert options["official"].gripper_vote == GripperVote(window=10)
     assert options["vote"].position_scale_z == 1.0
     assert options["vote"].gripper_vote.window == 10
+    assert [options[f"vote_{k}"].n_action_steps for k in (4, 2)] == [4, 2]
+    assert options["vote_2"].gripper_vote == options["vote"].gripper_vote
     assert all(spec.max_duration_s == 3.0 for spec in options.values())
     assert executor_options("gear_assembly", 1.0, ["replan_3"])["replan_3"].n_action_steps == 3
     with pytest.raises(ValueError, match="unknown executor"):

@@ -36,9 +36,11 @@ __all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "ActionSchedule", "FT
            "executor_options", "demonstrated_widths", "rollout", "rollout_batch"]
 
 # Executors by name: replanning every k frames with the latest chunk (replan_<k>; replan_8, the kit's
-# first executor), ACT's temporal ensembling (a chunk every frame, weights exp(-0.01 k)), and the
-# official executor's per-task delta scales and gripper vote, together and the vote alone.
-EXECUTOR_OPTIONS = ("replan_8", "replan_4", "replan_2", "replan_1", "ensemble", "official", "vote")
+# first executor), ACT's temporal ensembling (a chunk every frame, weights exp(-0.01 k)), the
+# official executor's per-task delta scales and gripper vote, together and the vote alone (vote:
+# replanning every 8 frames; vote_<k>: every k, the vote seeing k predictions a chunk).
+EXECUTOR_OPTIONS = ("replan_8", "replan_4", "replan_2", "replan_1", "ensemble", "official", "vote", "vote_4",
+                    "vote_2")
 
 
 def executor_options(task: str, max_duration_s: float, names: Sequence[str] = EXECUTOR_OPTIONS) -> dict[str, RolloutSpec]:
@@ -53,10 +55,12 @@ def executor_options(task: str, max_duration_s: float, names: Sequence[str] = EX
     for name in names:
         if name.startswith("replan_") and name[7:].isdigit():
             out[name] = dataclasses.replace(base, n_action_steps=int(name[7:]))
+        elif name.startswith("vote_") and name[5:].isdigit():
+            out[name] = dataclasses.replace(made["vote"], n_action_steps=int(name[5:]))
         elif name in made:
             out[name] = made[name]
         else:
-            raise ValueError(f"unknown executor {name!r}; choose among {EXECUTOR_OPTIONS} (replan_k for any k)")
+            raise ValueError(f"unknown executor {name!r}; choose among {EXECUTOR_OPTIONS} (replan_k, vote_k for any k)")
     return out
 
 
