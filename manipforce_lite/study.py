@@ -34,6 +34,7 @@ from .files import write_bytes_atomic, write_json_atomic
 from .grid import Grid
 from .model import load_policy
 from .protocol import spec_dict
+from .provenance import sha256_file
 from .records import marker_name
 from .sim.collect import Collector, RecorderSpec, TargetNoise
 from .sim.env import RolloutSpec
@@ -166,8 +167,11 @@ def run_executor_study(grid, tasks: Sequence[str], methods: Sequence[str], optio
             policy = None
             for name, spec in specs.items():
                 path = out_dir / task / method / f"{name}.csv"
+                # The policy by where it lies in the grid and by content (its config holds its weights' sha256), so
+                # a study's trials stay current when the grid's folder moves and run again when the policy changes.
                 about = {"task": task, "method": method, "executor": name, "seeds": [int(s) for s in seeds],
-                         "spec": spec_dict(spec), "policy": str(folder)}
+                         "spec": spec_dict(spec), "policy": str(folder.relative_to(grid.root)),
+                         "policy_sha256": sha256_file(folder if blind else folder / "config.json")}
                 # With padding, it decides the results, not the trials at once.
                 about.update({"inference_batch": inference_batch} if inference_batch is not None and not blind
                              else {"n_envs": 1 if blind else n_envs})

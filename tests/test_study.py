@@ -78,6 +78,12 @@ def test_a_study_runs_each_executor_once_and_tabulates_it_against_the_baseline(t
     run_executor_study(grid, ["gear_assembly"], ["fmt_seed0"], options, SEEDS, out, log=lines.append)
     assert len(lines) == 3
     assert "replan_2" in lines[-1]
+    assert about["policy"] == "gear_assembly/fmt_seed0/policy"  # by where it lies in the grid, not the machine's path
+    # A changed policy (its config, which holds its weights' sha256) runs again under every executor.
+    config = grid.task_dir("gear_assembly") / "fmt_seed0" / "policy" / "config.json"
+    config.write_text(config.read_text() + "\n")
+    run_executor_study(grid, ["gear_assembly"], ["fmt_seed0"], options, SEEDS, out, log=lines.append)
+    assert len(lines) == 5
     table = executor_table(out)
     assert list(table["executor"]) == ["replan_8", "replan_2"]
     base, other = table.iloc[0], table.iloc[1]
