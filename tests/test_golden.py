@@ -108,7 +108,10 @@ def golden() -> dict:
 
 
 def _close(measured, stored, where: str) -> None:
-    """Walk both structures; floats within 1e-6 (relative) or 1e-9, everything else equal."""
+    """Walk both structures; names and counts equal, floats close. A refactor that changes the
+    numbers changes them far more than the tolerances, which absorb what another CPU's vector
+    paths do to the last bits (1e-4 relative; the phases' and the episode's times within two
+    control steps at 200 Hz, where such a difference can move a threshold crossing by one)."""
     if isinstance(stored, dict):
         assert sorted(measured) == sorted(stored), f"{where}: keys differ"
         for key in stored:
@@ -118,7 +121,9 @@ def _close(measured, stored, where: str) -> None:
         for i, (m, s) in enumerate(zip(measured, stored)):
             _close(m, s, f"{where}[{i}]")
     elif isinstance(stored, float):
-        assert measured == pytest.approx(stored, rel=1e-6, abs=1e-9), f"{where}: {measured} != {stored}"
+        timing = ".phases" in where or where.endswith(".duration_s")
+        tolerance = {"abs": 0.011} if timing else {"rel": 1e-4, "abs": 1e-6}
+        assert measured == pytest.approx(stored, **tolerance), f"{where}: {measured} != {stored}"
     else:
         assert measured == stored, f"{where}: {measured!r} != {stored!r}"
 
