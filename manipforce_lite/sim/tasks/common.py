@@ -230,6 +230,7 @@ class PressingHand:
             self.done = True
 
     def _give_up(self, t: float, elapsed: float) -> None:
+        """Ends the demonstration where it failed (no task's ranges make a demonstrator get here)."""
         self.done = True
 
     @property
