@@ -538,9 +538,7 @@ class BatteryExpert(PressingHand):
 
     def _ease(self, t: float, elapsed: float) -> None:
         self._step(self._axial, self.ease_n, 0.0)
-        if elapsed > self.ease_s:
-            self.task.release()
-            self._enter("release", t)
+        self._let_go_after(t, elapsed, self.ease_s)
 
     PHASES = {"press": _press, "swing": _swing, "snap": _snap, "ease": _ease,
               "release": PressingHand._hold_still, "give_up": PressingHand._give_up}

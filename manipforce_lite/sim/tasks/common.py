@@ -224,6 +224,12 @@ class PressingHand:
         """The jaws' opening (m) this step, ``phase`` the one it began in."""
         raise NotImplementedError
 
+    def _let_go_after(self, t: float, elapsed: float, duration_s: float) -> None:
+        """Once the phase has lasted ``duration_s``: open the fingers (the task's grasp) and enter "release"."""
+        if elapsed > duration_s:
+            self.task.release()
+            self._enter("release", t)
+
     def _hold_still(self, t: float, elapsed: float) -> None:
         """Holds its target for 0.5 s, then the demonstration ends (after letting go)."""
         if elapsed > 0.5:
@@ -369,9 +375,7 @@ class UntilItGives(PressingHand):
 
     def _ease(self, t: float, elapsed: float) -> None:
         self._target = self._pressed(self._axial, self.direction * self.ease_n)
-        if elapsed > self.ease_s:
-            self.task.release()
-            self._enter("release", t)
+        self._let_go_after(t, elapsed, self.ease_s)
 
 
 def turned(yaw_rad: float) -> np.ndarray:

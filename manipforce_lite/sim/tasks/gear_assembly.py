@@ -506,9 +506,7 @@ class GearExpert(PressingHand):
 
     def _pause(self, t: float, elapsed: float) -> None:
         self._press_on(t)
-        if elapsed > 0.2 + self.pause_s:
-            self.task.release()
-            self._enter("release", t)
+        self._let_go_after(t, elapsed, 0.2 + self.pause_s)
 
     PHASES = {"slide": _slide, "align": _align, "insert": _insert, "pause": _pause,
               "release": PressingHand._hold_still, "give_up": PressingHand._give_up}
