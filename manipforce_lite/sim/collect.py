@@ -202,6 +202,9 @@ class Collector:
         self.device = Device(self.model, self.data)
         task.bind(self.model, self.data, self.device)
         self.hardware = load_hardware()
+        # DART's offset turns and shifts the target about the TCP: the fixed transforms, once.
+        self._T_ft_tcp = self.hardware.transform("ft", "tcp")
+        self._T_tcp_ft = np.linalg.inv(self._T_ft_tcp)
         mujoco.mj_forward(self.model, self.data)
         self.camera = opencv_camera(self.model, self.data, "tracker", tracker.width_px, tracker.height_px)
         self._wrist = self._tracker_renderer = None
@@ -293,8 +296,7 @@ class Collector:
         target, width = expert(t, felt)
         if perturb is not None:
             self._expert_target = target
-            T_ft_tcp = self.hardware.transform("ft", "tcp")
-            target = target @ T_ft_tcp @ perturb.transform(t) @ np.linalg.inv(T_ft_tcp)
+            target = target @ self._T_ft_tcp @ perturb.transform(t) @ self._T_tcp_ft
         self.device.set_target(target)
         self.device.set_gripper_width(width)
 

@@ -33,7 +33,7 @@ from .env import FT_SOURCES, ManipForceEnv, RolloutResult, RolloutSpec, official
 from .tasks import Task
 
 __all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "ActionSchedule", "FT_SOURCES", "EXECUTOR_OPTIONS",
-           "executor_options", "demonstrated_widths", "rollout", "rollout_batch"]
+           "executor_options", "demonstrated_widths", "policy_inputs", "rollout", "rollout_batch"]
 
 # Executors by name: replanning every k frames with the latest chunk (replan_<k>; replan_8, the kit's
 # first executor), ACT's temporal ensembling (a chunk every frame, weights exp(-0.01 k)), the
@@ -255,6 +255,20 @@ def _run_lockstep(policy, envs: list[ManipForceEnv], spec: RolloutSpec, generato
     return results
 
 
+def policy_inputs(observations: list[dict], device: str | torch.device = "cpu") -> dict[str, torch.Tensor]:
+    """Environment observations (:meth:`ManipForceEnv.observation`: numpy, frames (T, S, S, 3)
+    uint8, F/T (T_ft, 6) N and N m) as one batch of a policy's input: frames (B, T, 3, S, S)
+    float in [0, 1], everything else stacked as it is, on ``device``."""
+    tensors = {}
+    for name in observations[0]:
+        values = [obs[name] for obs in observations]
+        if name.startswith("cam_"):
+            tensors[name] = torch.from_numpy(np.stack(values).transpose(0, 1, 4, 2, 3)).float() / 255.0
+        else:
+            tensors[name] = torch.from_numpy(np.stack(values))
+    return {k: v.to(device) for k, v in tensors.items()}
+
+
 def _chunks(policy, observations: list[dict], generators: list | None,
             inference_batch: int | None = None) -> list[np.ndarray]:
     """One policy call on environment observations (numpy, images H x W x 3 uint8) -> a (H, 10)
@@ -263,15 +277,8 @@ def _chunks(policy, observations: list[dict], generators: list | None,
     n = len(observations)
     if inference_batch is not None:
         observations = observations + [observations[0]] * (inference_batch - n)
-    tensors = {}
-    for name in observations[0]:
-        values = [obs[name] for obs in observations]
-        if name.startswith("cam_"):  # (T, S, S, 3) uint8 -> (B, T, 3, S, S) in [0, 1]
-            tensors[name] = torch.from_numpy(np.stack(values).transpose(0, 1, 4, 2, 3)).float() / 255.0
-        else:
-            tensors[name] = torch.from_numpy(np.stack(values))
     device = next(policy.parameters()).device if hasattr(policy, "parameters") else "cpu"
-    tensors = {k: v.to(device) for k, v in tensors.items()}
+    tensors = policy_inputs(observations, device)
     if generators is None:
         if len(observations) != 1:
             raise ValueError("several environments need a generator each")
