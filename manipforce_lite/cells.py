@@ -285,7 +285,10 @@ class Train(_Training):
         return cell.task in spec.fine_tune_tasks
 
     def options(self, spec):
-        options = {"action_quantile": spec.head_action_quantile, "action_mu": spec.head_action_mu}
+        options = {"action_quantile": spec.head_action_quantile, "action_mu": spec.head_action_mu,
+                   "event_repeats": spec.head_event_repeats}
+        if spec.head_event_repeats:  # the lead means nothing without repeats: cells without them keep their settings
+            options["event_lead_s"] = spec.head_event_lead_s
         return {name: value for name, value in options.items() if value}
 
     def rate_group(self, cell):

@@ -117,7 +117,10 @@ class GridSpec:
             window's padded samples zeroed where ``head_mask_ft_padding`` is set
             (FMTConfig.mask_ft_padding; off by default), its action range between the
             ``head_action_quantile`` quantiles of the demonstrated steps (0, their extremes, by
-            default), the steps companded with ``head_action_mu`` first (0: not; windowing.Normalizer).
+            default), the steps companded with ``head_action_mu`` first (0: not; windowing.Normalizer),
+            each window from ``head_event_lead_s`` before a demonstration's decisive event to the
+            end of its answer drawn ``head_event_repeats`` extra times (0: not;
+            windowing.OversampledWindows).
         ft_windows_s: (task, window s) pairs: the F/T window of that task's policies instead of the
             task's own (``Task.ft_window_s``).
         fine_tune_tasks: the tasks whose heads train the image encoder too, end to end from the
@@ -163,6 +166,8 @@ class GridSpec:
     head_mask_ft_padding: bool = False
     head_action_quantile: float = 0.0
     head_action_mu: float = 0.0
+    head_event_repeats: int = 0
+    head_event_lead_s: float = 1.0
     ft_windows_s: tuple[tuple[str, float], ...] = ()
     fine_tune_tasks: tuple[str, ...] = ()
     n_trials: int = 20
@@ -193,7 +198,8 @@ class GridSpec:
                self.head_ft_patch, self.trial_envs) < 1 \
                 or self.n_variant_training_seeds > self.n_training_seeds or self.max_duration_s <= 0 \
                 or (self.trial_inference_batch is not None and self.trial_inference_batch < self.trial_envs) \
-                or not 0.0 <= self.head_action_quantile < 0.5 or self.head_action_mu < 0:
+                or not 0.0 <= self.head_action_quantile < 0.5 or self.head_action_mu < 0 \
+                or self.head_event_repeats < 0 or self.head_event_lead_s < 0:
             raise ValueError(f"invalid grid sizes: {self}")
         if not {t for t, _ in self.task_executors} <= set(self.tasks) \
                 or len({t for t, _ in self.task_executors}) < len(self.task_executors):

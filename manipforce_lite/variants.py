@@ -14,7 +14,7 @@ from .hardware import FT_NATIVE_RATE_HZ
 from .model import FeatureWindowDataset, FMTConfig, FMTPolicy, copy_image_encoder, load_policy
 from .recording import RecordingStore
 from .train import TrainSpec, checkpoint_key, resolve_device, run_key, train
-from .windowing import EpisodeArrays, Normalizer, WindowDataset, split_episodes
+from .windowing import EpisodeArrays, Normalizer, OversampledWindows, WindowDataset, event_spans, split_episodes
 
 __all__ = ["VARIANTS", "RATE_VARIANTS_HZ", "ACTION_SOURCES", "TABLE_I_VARIANTS", "variant_config", "load_episodes",
            "image_size_overrides", "model_overrides", "train_variant"]
@@ -79,7 +79,7 @@ def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec
                   preset: str = "lite", actions: str = "commanded", val_fraction: float = 0.1,
                   fresh_if_changed: bool = False, progress: bool = True, image_encoder_from: str | Path | None = None,
                   fine_tune_encoder: bool = False, n_shifted_copies: int = 3, action_quantile: float = 0.0,
-                  action_mu: float = 0.0,
+                  action_mu: float = 0.0, event_repeats: int = 0, event_lead_s: float = 1.0,
                   **config_overrides) -> tuple[FMTPolicy, dict]:
     """Train ``variant`` on ``store`` into ``out_dir`` (resuming a run there with the same data
     and settings); returns the EMA policy and the history.
@@ -87,7 +87,10 @@ def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec
     The episodes are split into training and validation by ``split_episodes(val_fraction,
     spec.seed)``; the normalizer is fitted on the training episodes (its action range between the
     ``action_quantile`` quantiles, its actions companded with ``action_mu``:
-    :class:`~manipforce_lite.windowing.Normalizer`). ``fresh_if_changed``
+    :class:`~manipforce_lite.windowing.Normalizer`). ``event_repeats``: each training window from
+    ``event_lead_s`` before an episode's decisive event to the end of its answer (the events of
+    ``store.meta``) drawn that many extra times, at the same number of steps
+    (:class:`~manipforce_lite.windowing.OversampledWindows`). ``fresh_if_changed``
     deletes a run in ``out_dir`` trained on other data or settings (otherwise: ValueError).
 
     ``image_encoder_from``: a policy folder (e.g. the task's RGB-only policy) whose image encoder
@@ -124,6 +127,10 @@ def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec
         return FeatureWindowDataset(data, policy.image_encoder, n_shifted_copies=n_shifted_copies, seed=spec.seed)
 
     train_set = windows(train_ids, True)
+    if event_repeats:
+        spans = event_spans([store.meta(i) for i in train_ids], event_lead_s)
+        train_set = OversampledWindows(train_set, spans, event_repeats)
+        data_id += f":event repeats {event_repeats} lead {event_lead_s}"
     if fresh_if_changed and checkpoint_key(out_dir) not in (None, run_key(policy, train_set, spec, data_id)):
         shutil.rmtree(out_dir)
     history = train(policy, train_set, spec, out_dir, val_set=windows(val_ids, False) if val_ids else None,

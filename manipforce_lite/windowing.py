@@ -40,7 +40,7 @@ from .recording import Episode, RecordingStore
 
 __all__ = ["WindowSpec", "EpisodeArrays", "ft_sample_times", "select_ft", "image_indices", "action_chunk",
            "Normalizer", "split_episodes", "window_index", "WindowDataset", "HOLD_ACTION", "event_observed", "event_answers",
-           "shift_frames"]
+           "event_spans", "OversampledWindows", "shift_frames"]
 
 # rotation_6d of the identity (first two columns), the "no rotation" of a hold action.
 HOLD_ACTION = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, np.nan])
@@ -544,13 +544,76 @@ def event_answers(metas, spec: WindowSpec = WindowSpec()) -> list[dict]:
     window_s = max(spec.window_s, 1.0 / spec.image_rate_hz)
     rows = []
     for meta in metas:
-        event_s = (meta.get("events") or {}).get("event_s")
-        if meta.get("kind") != "demonstration" or not meta.get("success") or event_s is None:
-            continue
-        after = [start for _, start in meta["phases"] if start > event_s]
-        if not after:
+        event_s, after = _event_and_answer(meta)
+        if meta.get("kind") != "demonstration" or not meta.get("success") or not after:
             continue
         rows.append({"seed": meta["seed"], "event_s": event_s, "answer_s": after[0], "done_s": after[-1],
                      "delay_s": after[0] - event_s, "done_delay_s": after[-1] - event_s,
                      "in_window": event_observed(event_s, [after[-1]], window_s)})
     return rows
+
+
+def _event_and_answer(meta: dict) -> tuple[float | None, list[float]]:
+    """An episode's decisive event time (s; None without one) and the start times of the phases
+    after it (its answer; empty without an event)."""
+    event_s = (meta.get("events") or {}).get("event_s")
+    if event_s is None:
+        return None, []
+    return event_s, [start for _, start in meta.get("phases", ()) if start > event_s]
+
+
+def event_spans(metas, lead_s: float) -> list[tuple[float, float] | None]:
+    """Per episode (``RecordingStore.meta``), the span of its decisive event (s, episode clock):
+    from ``lead_s`` before the event to the start of the last phase after it (the answer's end,
+    letting go); None where the metadata has no event or no phase after it."""
+    if lead_s < 0:
+        raise ValueError(f"lead_s must be >= 0, got {lead_s}")
+    spans = []
+    for meta in metas:
+        event_s, after = _event_and_answer(meta)
+        spans.append((event_s - lead_s, after[-1]) if after else None)
+    return spans
+
+
+class OversampledWindows:
+    """The windows of ``dataset`` (a WindowDataset or FeatureWindowDataset), those whose anchor
+    frame lies in its episode's span drawn ``1 + repeats`` times an epoch.
+
+    A demonstration spends a second or two of its ten answering the event that decides it (the
+    click of a cell, a tray that gives); at a fixed number of training steps, drawing those
+    windows more often weights the loss toward them without changing what any window holds.
+
+    Args:
+        spans: per episode of the dataset, ``(start_s, end_s)`` on its image clock, or None
+            (:func:`event_spans`).
+        repeats: extra draws of each window in a span (0: the dataset as it is).
+
+    ``len`` counts every draw; :meth:`batch` takes indices into the draws. ValueError where no
+    window lies in any span (nothing to weight: say so rather than train as if weighted).
+    """
+
+    def __init__(self, dataset, spans: list[tuple[float, float] | None], repeats: int):
+        windows = getattr(dataset, "windows", dataset)  # a FeatureWindowDataset wraps its windows
+        if len(spans) != len(windows.episodes):
+            raise ValueError(f"{len(spans)} spans for {len(windows.episodes)} episodes")
+        if repeats < 0:
+            raise ValueError(f"repeats must be >= 0, got {repeats}")
+        in_span = np.zeros(len(windows.index), bool)
+        for w, (e, anchor) in enumerate(windows.index):
+            span = spans[e]
+            if span is not None:
+                in_span[w] = span[0] <= windows.episodes[e].image_time_s[anchor] <= span[1]
+        if repeats and not in_span.any():
+            raise ValueError(f"no window of {len(windows.index)} lies in an event span "
+                             f"({sum(s is not None for s in spans)} of {len(spans)} episodes have one)")
+        self.dataset, self.in_span, self.repeats = dataset, in_span, repeats
+        self.rows = np.concatenate([np.arange(len(in_span)), np.repeat(np.flatnonzero(in_span), repeats)])
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def batch(self, indices) -> dict:
+        return self.dataset.batch(self.rows[np.asarray(indices, dtype=np.int64).reshape(-1)])
+
+    def __getitem__(self, i: int) -> dict:
+        return self.dataset[int(self.rows[i])]

@@ -13,7 +13,7 @@ from manipforce_lite.recording import Episode, RecordingStore, Stream
 TOOL = ToolParams(0.7, np.array([0.01, 0.01, 0.03]), np.array([0.8, -0.6, 1.1]), np.array([0.16, -0.12, 0.04]))
 
 
-def _training_store(path, n_episodes=3, px=96):
+def _training_store(path, n_episodes=3, px=96, meta=None):
     rng = np.random.default_rng(0)
     store = RecordingStore.create(path, TRAINING_SCHEMA, name="training")
     for e in range(n_episodes):
@@ -27,7 +27,7 @@ def _training_store(path, n_episodes=3, px=96):
                    "ft": Stream(t_ft, rng.normal(size=(len(t_ft), 6))),
                    "cam_wide": Stream(t_img, rng.integers(0, 255, (n, px, px, 3), dtype=np.uint8)),
                    "cam_close": Stream(t_img, rng.integers(0, 255, (n, px, px, 3), dtype=np.uint8))}
-        store.append(Episode(streams, {"seed": e, "tool": TOOL.to_dict()}))
+        store.append(Episode(streams, {"seed": e, "tool": TOOL.to_dict(), **(meta or {})}))
     return store
 
 

@@ -164,6 +164,9 @@ def test_recipes_change_one_lever_of_the_grid_for_every_task(tmp_path):
     assert KINDS["train"].settings(robust, head)["action_quantile"] == 0.01
     assert "action_quantile" not in KINDS["encoder"].settings(robust, encoder)
     assert "action_quantile" not in KINDS["train"].settings(Grid(full, tmp_path / "current"), head)
+    weighted = KINDS["train"].settings(Grid(recipe_spec(full, "event_windows"), tmp_path / "events"), head)
+    assert (weighted["event_repeats"], weighted["event_lead_s"]) == (4, 1.0)
+    assert "event_lead_s" not in KINDS["train"].settings(Grid(full, tmp_path / "current"), head)
     changed = {name: {f.name for f in dataclasses.fields(full) if getattr(recipe_spec(full, name), f.name)
                       != getattr(full, f.name)} for name in RECIPES}
     assert all(len(fields) == 1 for name, fields in changed.items() if name != "current")

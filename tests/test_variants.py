@@ -86,6 +86,23 @@ def test_train_variant_resumes_or_starts_fresh(tmp_path):
     assert RecordingStore.open(tmp_path / "train.zarr").fingerprint() == store.fingerprint()
 
 
+def test_event_windows_weight_training_and_key_the_run(tmp_path):
+    from manipforce_lite.train import TrainSpec
+
+    spec = TrainSpec(steps=2, batch_size=4, warmup_steps=1, val_every=100)
+    small = dict(d_model=32, n_heads=2, decoder_layers=1, decoder_heads=2, lite_grid=2, progress=False)
+    events = {"events": {"event_s": 0.4}, "phases": [("press", 0.0), ("ease", 0.5), ("release", 0.6)]}
+    store = _training_store(tmp_path / "train.zarr", meta=events)
+    _, history = train_variant(store, "fmt", tmp_path / "run", spec, event_repeats=3, event_lead_s=0.2, **small)
+    assert len(history["loss"]) == 2
+    # The weighting is part of what a run was trained on: the same folder without it is another run.
+    with pytest.raises(ValueError, match="other data or settings"):
+        train_variant(store, "fmt", tmp_path / "run", spec, **small)
+    no_events = _training_store(tmp_path / "plain.zarr")
+    with pytest.raises(ValueError, match="no window of .* lies in an event span"):
+        train_variant(no_events, "fmt", tmp_path / "plain", spec, event_repeats=3, **small)
+
+
 def test_the_extending_guides_variant_trains_and_enters_a_grid(tmp_path, monkeypatch):
     from pathlib import Path
 

@@ -335,3 +335,43 @@ def test_event_answers_measure_the_reply_against_the_window():
     # of 0.22 s holds it at the answer's first step and not at its last.
     assert [r["in_window"] for r in event_answers(metas, WindowSpec(ft_window_s=0.3))] == [True, True]
     assert [r["in_window"] for r in event_answers(metas, WindowSpec(ft_window_s=0.22))] == [False, True]
+
+
+def test_event_spans_reach_from_before_the_event_to_the_answers_end():
+    from manipforce_lite.windowing import event_spans
+
+    metas = [{"events": {"event_s": 2.0}, "phases": [("push", 0.0), ("ease", 2.2), ("release", 2.5)]},
+             {"events": {"event_s": None}, "phases": [("push", 0.0)]}, {"phases": [("push", 0.0)]},
+             {"events": {"event_s": 3.0}, "phases": [("push", 0.0)]}]  # no answer after the event
+    assert event_spans(metas, 0.5) == [(1.5, 2.5), None, None, None]
+    with pytest.raises(ValueError, match="lead_s"):
+        event_spans(metas, -0.1)
+
+
+def test_oversampled_windows_draw_the_event_span_more_often():
+    import torch
+
+    from manipforce_lite.windowing import OversampledWindows
+
+    episodes = [_episode(s, n_img_px=8) for s in range(2)]
+    data = WindowDataset(episodes, WindowSpec(), Normalizer.fit(episodes), image_px=8, train=False)
+    spans = [(0.2, 0.5), None]
+    weighted = OversampledWindows(data, spans, repeats=3)
+    t_anchor = np.array([episodes[e].image_time_s[a] for e, a in data.index])
+    in_span = (data.index[:, 0] == 0) & (t_anchor >= 0.2) & (t_anchor <= 0.5)
+    assert 5 < in_span.sum() < 12  # about 0.3 s of 30 Hz frames
+    assert np.array_equal(weighted.in_span, in_span)
+    assert len(weighted) == len(data) + 3 * in_span.sum()
+    counts = np.bincount(weighted.rows, minlength=len(data))
+    assert set(counts[in_span]) == {4}
+    assert set(counts[~in_span]) == {1}
+    # A draw is the window it stands for, unchanged.
+    draws = [len(data), len(data) + 1]
+    batch, plain = weighted.batch(draws), data.batch(weighted.rows[draws])
+    assert all(torch.equal(batch[k], plain[k]) for k in plain)
+    assert torch.equal(weighted[len(data)]["action"], data[int(weighted.rows[len(data)])]["action"])
+    assert len(OversampledWindows(data, spans, repeats=0)) == len(data)
+    with pytest.raises(ValueError, match="no window of"):
+        OversampledWindows(data, [None, None], repeats=2)
+    with pytest.raises(ValueError, match="1 spans for 2 episodes"):
+        OversampledWindows(data, spans[:1], repeats=2)
