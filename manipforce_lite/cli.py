@@ -281,6 +281,10 @@ def _add_grid(commands) -> None:
                     help="local: one cell after another in this process; ray: every cell a Ray task on the cluster "
                          "at --address, as soon as the cells it needs are done (needs the 'cluster' extra; --root on "
                          "a filesystem every node shares)")
+    gr.add_argument("--workers", type=_at_least(1), default=1, help="with --executor local: run cells in worker processes "
+                                                          "of this machine, as many at once as their CPUs fit in this "
+                                                          "many cores (two trials cells on 2; default 1: one after "
+                                                          "another in this process)")
     gr.add_argument("--address", default=None, help="with --executor ray: the cluster's address ('auto': the one "
                                                     "this node belongs to; default: a local cluster on this machine)")
     gr.add_argument("--device", default="cpu", help="where trainings and policies' trials run: cpu, cuda, cuda:<n> "
@@ -488,7 +492,8 @@ def _grid_of(args):
         spec = GridSpec.from_profile(get_profile(profile))
     options = {"--profile": args.profile, "--root": args.root, "--results": args.results, "--only": args.only,
                "--hours": args.hours, "--executor": None if args.executor == "local" else args.executor,
-               "--address": args.address, "--device": None if args.device == "cpu" else args.device}
+               "--address": args.address, "--workers": None if args.workers == 1 else args.workers,
+               "--device": None if args.device == "cpu" else args.device}
     command = shlex.join(["manipforce-lite", "grid", *(f"{k}={v}" for k, v in options.items() if v is not None)])
     prior = None if args.prior == "none" else args.prior or _archive(profile)
     grid = Grid(spec, args.root or runs_dir(profile) / "grid", results_dir=results,
@@ -526,9 +531,15 @@ def _run_grid(grid, args) -> None:
     if args.executor == "ray":
         from .cluster import run_on_ray
 
-        if args.hours is not None:
-            raise SystemExit("--hours budgets a local run; on a cluster, stop the driver (rerun to continue)")
+        if args.hours is not None or args.workers != 1:
+            raise SystemExit("--hours and --workers are a local run's; on a cluster, Ray places the cells and the "
+                             "driver is stopped by hand (rerun to continue)")
         run_on_ray(grid, only=args.only, address=args.address)
+    elif args.workers > 1:
+        from .cluster import run_in_processes
+
+        run_in_processes(grid, only=args.only, n_cpus=args.workers,
+                         budget_s=None if args.hours is None else args.hours * 3600)
     else:
         grid.run(only=args.only, budget_s=None if args.hours is None else args.hours * 3600)
     tables = grid.tables()

@@ -36,7 +36,8 @@ again with the same settings and seeds (and keep their stamp, so what was measur
 stays valid). ``Grid.run(budget_s=...)`` stops before a cell that would not finish within the
 budget, so a long grid runs in pieces of a few hours. ``Grid.run`` runs the cells one after
 another in this process; :func:`manipforce_lite.cluster.run_on_ray` runs the same plan on a Ray
-cluster, each cell as soon as what it needs is done.
+cluster, and :func:`~manipforce_lite.cluster.run_in_processes` in worker processes of this
+machine, each cell as soon as what it needs is done and its CPUs are free.
 
 Every method of a task runs on the same report seeds, so each contrast with FMT is paired, and
 stratified by training seed (:func:`manipforce_lite.evaluate.stratified_mcnemar`).
@@ -529,6 +530,7 @@ class Grid:
         detail = self._run_cell(cell)
         seconds = time.perf_counter() - started
         where = provenance(KINDS[cell.kind].code_groups, cell.task)
+        where["torch_threads"] = torch.get_num_threads()  # floating-point reductions depend on it
         device = resolve_device(self.device)
         if device != "cpu" and KINDS[cell.kind].uses_device(cell):
             where["device"] = f"{device} ({torch.cuda.get_device_name(torch.device(device))})"

@@ -138,8 +138,9 @@ def test_grid_refuses_a_device_it_lacks_and_a_budget_on_a_cluster(tmp_path):
     root = ["--profile", "smoke", "--root", str(tmp_path / "runs"), "--results", "none"]
     with pytest.raises(SystemExit, match="device 'cuda:3': torch sees"):
         main(["grid", *root, "--device", "cuda:3"])
-    with pytest.raises(SystemExit, match="--hours budgets a local run"):
-        main(["grid", *root, "--executor", "ray", "--hours", "1"])
+    for extra in (["--hours", "1"], ["--workers", "2"]):
+        with pytest.raises(SystemExit, match="--hours and --workers are a local run's"):
+            main(["grid", *root, "--executor", "ray", *extra])
     assert not (tmp_path / "runs").exists()
 
 

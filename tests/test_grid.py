@@ -8,7 +8,7 @@ import torch
 from manipforce_lite.config import PROFILES, REPORT_SEEDS
 from manipforce_lite import cells
 from manipforce_lite.cluster import CellResources, run_on_ray
-from manipforce_lite.grid import RATE_VARIANTS_HZ, BlindSearchSizes, Grid, GridSpec
+from manipforce_lite.grid import RATE_VARIANTS_HZ, BlindSearchSizes, Cell, Grid, GridSpec
 from manipforce_lite.model import load_policy
 from manipforce_lite.paper import FIG_8_RATES_HZ
 from manipforce_lite.protocol import Protocol, spec_dict
@@ -176,6 +176,82 @@ def test_the_grid_on_a_local_ray_cluster_writes_what_a_local_run_writes(finished
     marker = json.loads((grid.results_dir / "gear_assembly/done/train_fmt_seed0.json").read_text())
     assert marker["provenance"]["machine"]
     assert marker["work"] == {"units": 2 * 4, "unit": "head_window"}
+
+
+@pytest.mark.xdist_group("finished_grid")
+def test_the_grid_in_worker_processes_writes_what_a_local_run_writes(finished, tmp_path):
+    from manipforce_lite.cluster import run_in_processes
+
+    local, _, _ = finished
+    grid = registered(Grid(TINY, tmp_path / "runs", results_dir=tmp_path / "results"))
+    lines = []
+    ones = CellResources(demos=1, blind=1, encoder=1, train=1, trials=1)
+    ran = run_in_processes(grid, log=lines.append, n_cpus=2, resources=ones)
+    assert run_in_processes(grid, log=lines.append, n_cpus=2) == []  # finished: nothing runs again
+    assert sorted(c.name for c in ran) == sorted(c.name for c in grid.cells())
+    for k, cell in enumerate(ran):  # each cell finished after what it needs
+        assert set(cell.needs) <= {c.name for c in ran[:k]}, cell.name
+    # Two one-CPU cells ran at once: a cell was queued while another was still running.
+    queued_while_running = False
+    running = set()
+    for line in lines:
+        name = line.split(":")[0]
+        if ": queued" in line:
+            queued_while_running |= bool(running)
+            running.add(name)
+        elif ": done in" in line:
+            running.discard(name)
+    assert queued_while_running
+    marker = json.loads((grid.results_dir / "gear_assembly/done/trials_fmt_seed0.json").read_text())
+    assert marker["provenance"]["torch_threads"] == 1  # its CPUs' worth of threads
+    assert all(done for _, done in grid.status())
+    assert _summaries(grid) == _summaries(local)
+    for name, table in local.tables().items():
+        assert grid.tables()[name].equals(table), name
+
+
+def test_worker_processes_fit_cells_to_the_cores():
+    from manipforce_lite.cluster import _ProcessPool, run_in_processes
+
+    pool = _ProcessPool(2, CellResources())
+    try:
+        train, trials = Cell("train", "gear_assembly", "fmt_seed0", "fmt"), Cell("trials", "gear_assembly", "expert")
+        assert pool.request(train) == {"num_cpus": 2}
+        assert pool.request(trials) == {"num_cpus": 1}
+        one = {"num_cpus": 1}
+        assert pool.fits(one, [one])
+        assert not pool.fits(one, [one, one])
+        assert not pool.fits({"num_cpus": 2}, [one])
+        assert pool.fits({"num_cpus": 2}, [])
+    finally:
+        pool.executor.shutdown()
+    single = _ProcessPool(1, CellResources())
+    assert single.request(train) == {"num_cpus": 1}  # capped at the machine's cores: it runs alone
+    single.executor.shutdown()
+    with pytest.raises(ValueError, match="n_cpus must be at least 1"):
+        run_in_processes(Grid(TINY, "unused"), n_cpus=0)
+
+
+class _SlowLookingGrid(Grid):
+    """Cells that write their summary files at once but are estimated at an hour each (module
+    level: worker processes unpickle it by name)."""
+
+    def _run_cell(self, cell):
+        return _fake_run([])(self, cell)
+
+    def estimate_s(self, cell, rates=None):
+        return 3600.0
+
+
+def test_worker_processes_start_no_cell_past_the_budget(tmp_path):
+    from manipforce_lite.cluster import run_in_processes
+
+    grid = registered(_SlowLookingGrid(TINY, tmp_path / "runs", results_dir=tmp_path / "results"))
+    lines = []
+    ran = run_in_processes(grid, log=lines.append, n_cpus=2, budget_s=60.0)
+    assert [c.name for c in ran] == ["gear_assembly/demos"]  # the first always starts
+    assert any(line.endswith("would pass the budget of 0.0 h; run again to continue") for line in lines)
+    assert grid.pending()[0].name != "gear_assembly/demos"  # a rerun continues after it
 
 
 def _fake_run(calls):
