@@ -59,7 +59,8 @@ __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "fo
 # in a frame, which the clip cuts to 0.16 mm); and the windows from 1 s before each demonstration's
 # decisive event to the end of its answer drawn 4 extra times an epoch (on battery insertion about
 # 1.4 s of a 10 s demonstration: the press into the click and the ease after it, where FMT, which
-# sees the click in every trial, presses on). DART's noise is one
+# sees the click in every trial, presses on); and those two together (the companded press reaches
+# the click, the weighted windows teach what follows it). DART's noise is one
 # the demonstrator still meets on demonstration seeds 0-9 of the tasks it is most sensitive on (the
 # expert with it, against without: battery insertion 7/10 and 7/10, box flipping 7/10 and 10/10, open
 # lid 10/10 and 10/10; 0.5 deg of rotation broke battery insertion, 3/10): 1 mm, no rotation, 30 % of
@@ -74,6 +75,7 @@ RECIPES = {
     "robust_actions": {"head_action_quantile": 0.01},
     "companded_actions": {"head_action_mu": 20.0},
     "event_windows": {"head_event_repeats": 4},
+    "companded_event_windows": {"head_action_mu": 20.0, "head_event_repeats": 4},
     "head_steps_4000": {"head": {"steps": 4000}},
     "ft_window_1s": {"ft_windows_s": 1.0},
     "fine_tune": {"fine_tune_tasks": True},
