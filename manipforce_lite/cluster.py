@@ -190,6 +190,7 @@ def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> lis
     started_run = time.perf_counter()
     while waiting or running:
         progressed = False
+        rates = grid.seconds_per_unit() if budget_s is not None else None  # once a round: it reads every marker
         for name, (cell, fresh) in list(waiting.items()):
             if error is not None or not all(need not in planned or need in finished for need in cell.needs):
                 continue
@@ -198,7 +199,7 @@ def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> lis
             if not restores and not pool.fits(options, [o for _, _, _, o in running.values()]):
                 continue
             if not restores and budget_s is not None and (ran or running) and \
-                    time.perf_counter() - started_run + grid.estimate_s(cell) > budget_s:
+                    time.perf_counter() - started_run + grid.estimate_s(cell, rates) > budget_s:
                 log(f"{cell.name}: not started, it would pass the budget of {budget_s / 3600:.1f} h; run again to continue")
                 error = error or _BudgetSpent()
                 continue
