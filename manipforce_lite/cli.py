@@ -497,7 +497,8 @@ def _grid_of(args):
     command = shlex.join(["manipforce-lite", "grid", *(f"{k}={v}" for k, v in options.items() if v is not None)])
     prior = None if args.prior == "none" else args.prior or _archive(profile)
     grid = Grid(spec, args.root or runs_dir(profile) / "grid", results_dir=results,
-                about={"profile": profile, "command": command}, device=args.device, prior=prior)
+                about={"profile": profile, "command": command}, device=args.device, prior=prior,
+                workers=args.workers if args.executor == "local" else 1)
     return grid, results
 
 
@@ -535,11 +536,6 @@ def _run_grid(grid, args) -> None:
             raise SystemExit("--hours and --workers are a local run's; on a cluster, Ray places the cells and the "
                              "driver is stopped by hand (rerun to continue)")
         run_on_ray(grid, only=args.only, address=args.address)
-    elif args.workers > 1:
-        from .cluster import run_in_processes
-
-        run_in_processes(grid, only=args.only, n_cpus=args.workers,
-                         budget_s=None if args.hours is None else args.hours * 3600)
     else:
         grid.run(only=args.only, budget_s=None if args.hours is None else args.hours * 3600)
     tables = grid.tables()

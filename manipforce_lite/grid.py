@@ -360,7 +360,9 @@ class Grid:
     trials run under (default ``results_dir/protocol.json``); ``device``: where trainings and the
     policies' trials run (not a cell setting: a marker records it); ``prior``: earlier grids'
     results folders, most relevant first, whose recorded run times estimate this grid's until it
-    has its own (:mod:`~manipforce_lite.costs`). Cell kinds: :mod:`~manipforce_lite.cells`.
+    has its own (:mod:`~manipforce_lite.costs`); ``workers``: cores that :meth:`run` fills with
+    cells in worker processes (:func:`~manipforce_lite.cluster.run_in_processes`; 1: one cell after
+    another in this process). Cell kinds: :mod:`~manipforce_lite.cells`.
 
     >>> grid = Grid(spec, "runs/grid/quick", results_dir="data/results/quick")  # doctest: +SKIP
     >>> grid.run(budget_s=2.5 * 3600)                                             # doctest: +SKIP
@@ -369,8 +371,10 @@ class Grid:
 
     def __init__(self, spec: GridSpec, root: str | Path, results_dir: str | Path | None = None,
                  about: dict | None = None, protocol: str | Path | None = None, device: str = "cpu",
-                 prior: str | Path | Sequence[str | Path] | None = None):
-        self.spec, self.root, self.device = spec, Path(root), device
+                 prior: str | Path | Sequence[str | Path] | None = None, workers: int = 1):
+        if workers < 1:
+            raise ValueError(f"workers must be at least 1, got {workers}")
+        self.spec, self.root, self.device, self.workers = spec, Path(root), device, workers
         priors = [] if prior is None else [prior] if isinstance(prior, (str, Path)) else prior
         self.priors = tuple(Path(p) for p in priors)
         self.results_dir = Path(results_dir) if results_dir is not None else None
@@ -490,12 +494,19 @@ class Grid:
         return [cell for cell, _ in self.plan(only)]
 
     def run(self, only: str | Collection[str] | None = None, log: Callable[[str], None] = print,
-            budget_s: float | None = None, progress: bool = False) -> list[Cell]:
+            budget_s: float | None = None, progress: bool = False, workers: int | None = None) -> list[Cell]:
         """Run the :meth:`pending` cells; returns those that ran. Each finished cell's marker (and
         summary) is written at once, so an interruption loses at most the running cell (not its
         training checkpoints). With ``budget_s``, a cell whose estimate would end past the budget
-        is not started (the first always is). ``progress``: a progress bar inside each cell."""
+        is not started (the first always is). ``progress``: a progress bar inside each cell.
+        With ``workers`` (default: the grid's) above 1, the cells run in worker processes, as many
+        at once as their CPUs fit in that many cores; their progress bars are the workers' own."""
         self.progress = progress
+        workers = self.workers if workers is None else workers
+        if workers > 1:
+            from .cluster import run_in_processes  # cluster imports grid
+
+            return run_in_processes(self, only, log, n_cpus=workers, budget_s=budget_s)
         self.verify()
         todo = self.plan(only)
         if any(KINDS[cell.kind].reports and fresh for cell, fresh in todo):

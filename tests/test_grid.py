@@ -230,6 +230,8 @@ def test_worker_processes_fit_cells_to_the_cores():
     single.executor.shutdown()
     with pytest.raises(ValueError, match="n_cpus must be at least 1"):
         run_in_processes(Grid(TINY, "unused"), n_cpus=0)
+    with pytest.raises(ValueError, match="workers must be at least 1"):
+        Grid(TINY, "unused", workers=0)
 
 
 class _SlowLookingGrid(Grid):
