@@ -48,7 +48,8 @@ __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "fo
 # RGB-only): demonstrations that show recovery (DART) or more of them, a longer action horizon, longer
 # head training, a longer F/T window, the image encoder fine-tuned with the head; and one lever of
 # cost, F/T tokens of 4 samples (a cheaper FMT head where a long window's samples dominate the
-# tokens; RGB-only, which has no F/T tokens, trains as before); and the F/T window's padded samples
+# tokens; RGB-only, which has no F/T tokens, trains as before), and with it 1200 head steps, not 2000
+# (together about a third of a head's time, if it trains as well); and the F/T window's padded samples
 # zeroed (the slots before the stream's first sample, which otherwise repeat it); and the heads'
 # action range from the 1 % and 99 % quantiles of the demonstrated steps, not their extremes (on
 # battery insertion 1-2 frames an episode, the press eased in one frame at the click, move the
@@ -71,6 +72,7 @@ RECIPES = {
     "demos_100": {"n_demos": 100},
     "horizon16": {"head_horizon": 16},
     "ft_patch_4": {"head_ft_patch": 4},
+    "ft_patch_4_steps_1200": {"head_ft_patch": 4, "head": {"steps": 1200}},
     "ft_pad_mask": {"head_mask_ft_padding": True},
     "robust_actions": {"head_action_quantile": 0.01},
     "companded_actions": {"head_action_mu": 20.0},

@@ -169,8 +169,12 @@ def test_recipes_change_one_lever_of_the_grid_for_every_task(tmp_path):
     assert "event_lead_s" not in KINDS["train"].settings(Grid(full, tmp_path / "current"), head)
     changed = {name: {f.name for f in dataclasses.fields(full) if getattr(recipe_spec(full, name), f.name)
                       != getattr(full, f.name)} for name in RECIPES}
-    assert all(len(fields) == 1 for name, fields in changed.items() if name not in ("current", "companded_event_windows"))
-    assert changed["companded_event_windows"] == changed["companded_actions"] | changed["event_windows"]
+    combined = {"companded_event_windows": ("companded_actions", "event_windows"),
+                "ft_patch_4_steps_1200": ("ft_patch_4", "head_steps_4000")}  # two levers, each also alone
+    assert all(len(fields) == 1 for name, fields in changed.items() if name not in ("current", *combined))
+    for name, (first, second) in combined.items():
+        assert changed[name] == changed[first] | changed[second], name
+    assert recipe_spec(full, "ft_patch_4_steps_1200").head.steps == 1200
     with pytest.raises(ValueError, match="unknown recipe"):
         recipe_spec(full, "bigger")
 
