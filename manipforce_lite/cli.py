@@ -339,6 +339,8 @@ def _study(args) -> None:
                         run_executor_study)
 
     def show(table, empty: str) -> None:
+        if args.tasks and len(table):
+            table = table[table["task"].isin(args.tasks.split(","))]
         if not len(table):
             print(empty)
         else:

@@ -228,6 +228,8 @@ def test_study_runs_a_grids_policy_under_each_executor_and_prints_the_table(tmp_
         ["replan_8.csv", "replan_8.json", "vote.csv", "vote.json"]
     assert main(argv + ["--table", "--markdown"]) == 0
     assert capsys.readouterr().out.splitlines()[2].startswith("| gear_assembly | replan_8 | 0/1 |")
+    assert main(argv[:-6] + ["--tasks", "open_lid", "--table"]) == 0  # --tasks keeps a table's rows to those tasks
+    assert "nothing has run" in capsys.readouterr().out
     # The blind script beside the policy on the same seeds: the grid's blind.json, one trial at a time.
     import dataclasses
     import json
