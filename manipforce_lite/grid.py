@@ -299,8 +299,11 @@ class GridSpec:
         """The cells of ``task`` alone, with the same sizes (for a task outside ``tasks``: its
         Table I cells, no ablations or rates); their settings, so their results, are those of
         the whole grid's."""
+        mine = lambda pairs: tuple(pair for pair in pairs if pair[0] == task)  # noqa: E731
         return dataclasses.replace(self, tasks=(task,), ablation_tasks=tuple(t for t in self.ablation_tasks if t == task),
-                                   rate_tasks=tuple(t for t in self.rate_tasks if t == task))
+                                   rate_tasks=tuple(t for t in self.rate_tasks if t == task),
+                                   ft_windows_s=mine(self.ft_windows_s), task_executors=mine(self.task_executors),
+                                   fine_tune_tasks=tuple(t for t in self.fine_tune_tasks if t == task))
 
     def encoder_model(self, task: str) -> dict:
         """The FMTConfig overrides of ``task``'s end-to-end encoder run: its image size and the

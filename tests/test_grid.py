@@ -588,6 +588,15 @@ def test_a_task_executor_replaces_the_grids_for_that_task_alone():
     assert per_task.spec.rollout_spec("gear_assembly").gripper_vote is not None
     assert per_task.spec.rollout_spec("open_lid").gripper_vote is None
     assert GridSpec.from_dict(spec_dict(per_task.spec)) == per_task.spec
+    # One task's cells (the notebooks' grid) keep that task's choices and drop the others'.
+    both = dataclasses.replace(two, task_executors=(("gear_assembly", "vote"), ("open_lid", "replan_4")),
+                               ft_windows_s=(("open_lid", 0.25),), fine_tune_tasks=("open_lid",))
+    gear, lid = both.for_task("gear_assembly"), both.for_task("open_lid")
+    assert (gear.task_executors, gear.ft_windows_s, gear.fine_tune_tasks) == ((("gear_assembly", "vote"),), (), ())
+    assert (lid.task_executors, lid.ft_windows_s, lid.fine_tune_tasks) == \
+        ((("open_lid", "replan_4"),), (("open_lid", 0.25),), ("open_lid",))
+    # The same cells, with the same settings, as the whole grid's.
+    assert all(Grid(lid, "b").settings(c) == Grid(both, "a").settings(c) for c in Grid(lid, "b").cells())
     with pytest.raises(ValueError, match="must name tasks"):
         dataclasses.replace(TINY, task_executors=(("open_lid", "vote"),))
     with pytest.raises(ValueError, match="each once"):
