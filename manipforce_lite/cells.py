@@ -212,15 +212,15 @@ class _Training(CellKind):
     def fine_tunes(self, spec: GridSpec, cell: Cell) -> bool:
         return False
 
-    def options(self, spec: GridSpec) -> dict:
-        """``train_variant``'s options besides the model's (only those set: cells trained before an
-        option existed keep their settings)."""
+    def options(self, spec: GridSpec, task: str) -> dict:
+        """``train_variant``'s options besides the model's for ``task``'s cells (only those set:
+        cells trained before an option existed keep their settings)."""
         return {}
 
     def settings(self, grid, cell):
         train = dataclasses.replace(self.train_spec(grid.spec), seed=cell.training_seed)
         own = {"variant": cell.variant, "train": dataclasses.asdict(train), **self.model_overrides(grid.spec, cell),
-               **self.options(grid.spec)}
+               **self.options(grid.spec, cell.task)}
         if self.fine_tunes(grid.spec, cell):
             own["fine_tune_encoder"] = True
         return own
@@ -237,7 +237,7 @@ class _Training(CellKind):
         _, history = train_variant(grid.store(cell.task), cell.variant, folder, train, fresh_if_changed=True,
                                    progress=grid.progress, image_encoder_from=encoder,
                                    fine_tune_encoder=self.fine_tunes(grid.spec, cell),
-                                   **self.options(grid.spec), **self.model_overrides(grid.spec, cell))
+                                   **self.options(grid.spec, cell.task), **self.model_overrides(grid.spec, cell))
         val = history["val_loss"][-1] if history["val_loss"] else None
         return f"{len(history['loss'])} steps, {history['seconds']:.0f} s" + (f", validation loss {val:.4f}" if val else "")
 
@@ -284,12 +284,8 @@ class Train(_Training):
     def fine_tunes(self, spec, cell):
         return cell.task in spec.fine_tune_tasks
 
-    def options(self, spec):
-        options = {"action_quantile": spec.head_action_quantile, "action_mu": spec.head_action_mu,
-                   "event_repeats": spec.head_event_repeats}
-        if spec.head_event_repeats:  # the lead means nothing without repeats: cells without them keep their settings
-            options["event_lead_s"] = spec.head_event_lead_s
-        return {name: value for name, value in options.items() if value}
+    def options(self, spec, task):
+        return spec.head_options(task)
 
     def rate_group(self, cell):
         return cell.variant  # an RGB-only head costs a fraction of FMT's

@@ -92,6 +92,10 @@ class BlindSearchSizes:
     prefixes: tuple[int, ...] = ()
 
 
+# The head-training options a task may set for itself (GridSpec.task_head_options): the head_<name> fields.
+HEAD_OPTIONS = ("action_quantile", "action_mu", "event_repeats")
+
+
 @dataclass(frozen=True)
 class GridSpec:
     """What the grid measures, and at what scale.
@@ -122,6 +126,9 @@ class GridSpec:
             each window from ``head_event_lead_s`` before a demonstration's decisive event to the
             end of its answer drawn ``head_event_repeats`` extra times (0: not;
             windowing.OversampledWindows).
+        task_head_options: (task, option, value) triples: that task's heads trained with the
+            option (``action_quantile``, ``action_mu`` or ``event_repeats``: the ``head_<option>``
+            fields) at that value instead of the grid's (a recipe chosen per task).
         ft_windows_s: (task, window s) pairs: the F/T window of that task's policies instead of the
             task's own (``Task.ft_window_s``).
         fine_tune_tasks: the tasks whose heads train the image encoder too, end to end from the
@@ -169,6 +176,7 @@ class GridSpec:
     head_action_mu: float = 0.0
     head_event_repeats: int = 0
     head_event_lead_s: float = 1.0
+    task_head_options: tuple[tuple[str, str, float], ...] = ()
     ft_windows_s: tuple[tuple[str, float], ...] = ()
     fine_tune_tasks: tuple[str, ...] = ()
     n_trials: int = 20
@@ -202,6 +210,13 @@ class GridSpec:
                 or not 0.0 <= self.head_action_quantile < 0.5 or self.head_action_mu < 0 \
                 or self.head_event_repeats < 0 or self.head_event_lead_s < 0:
             raise ValueError(f"invalid grid sizes: {self}")
+        for task, option, value in self.task_head_options:
+            if task not in self.tasks or option not in HEAD_OPTIONS or value < 0 \
+                    or (option == "action_quantile" and value >= 0.5) or (option == "event_repeats" and value != int(value)):
+                raise ValueError(f"task_head_options: ({task!r}, {option!r}, {value}) must name a task of {self.tasks}, "
+                                 f"one of {HEAD_OPTIONS} and a valid value for it")
+        if len({(t, o) for t, o, _ in self.task_head_options}) < len(self.task_head_options):
+            raise ValueError(f"task_head_options {self.task_head_options}: each task's option once")
         if not {t for t, _ in self.task_executors} <= set(self.tasks) \
                 or len({t for t, _ in self.task_executors}) < len(self.task_executors):
             raise ValueError(f"task_executors {self.task_executors} must name tasks of {self.tasks}, each once")
@@ -231,6 +246,8 @@ class GridSpec:
             values["task_executors"] = tuple((task, str(name)) for task, name in values["task_executors"])
         if "ft_windows_s" in values:
             values["ft_windows_s"] = tuple((task, float(w)) for task, w in values["ft_windows_s"])
+        if "task_head_options" in values:
+            values["task_head_options"] = tuple((t, str(o), float(v)) for t, o, v in values["task_head_options"])
         for name in ("encoder", "head"):
             if name in values:
                 train = dict(values[name])
@@ -303,6 +320,7 @@ class GridSpec:
         return dataclasses.replace(self, tasks=(task,), ablation_tasks=tuple(t for t in self.ablation_tasks if t == task),
                                    rate_tasks=tuple(t for t in self.rate_tasks if t == task),
                                    ft_windows_s=mine(self.ft_windows_s), task_executors=mine(self.task_executors),
+                                   task_head_options=mine(self.task_head_options),
                                    fine_tune_tasks=tuple(t for t in self.fine_tune_tasks if t == task))
 
     def encoder_model(self, task: str) -> dict:
@@ -325,6 +343,18 @@ class GridSpec:
             model["mask_ft_padding"] = True
         model.update({"ft_window_s": w for t, w in self.ft_windows_s if t == task})
         return model
+
+    def head_options(self, task: str) -> dict:
+        """``train_variant``'s options of ``task``'s heads besides the model's: the action range's
+        quantile and compander, the event-weighted windows (the grid's, or the task's own of
+        ``task_head_options``), only those set, so grids trained before they existed keep their cells."""
+        options = {"action_quantile": self.head_action_quantile, "action_mu": self.head_action_mu,
+                   "event_repeats": self.head_event_repeats}
+        options.update({option: value for t, option, value in self.task_head_options if t == task})
+        options["event_repeats"] = int(options["event_repeats"])
+        if options["event_repeats"]:  # the lead means nothing without repeats
+            options["event_lead_s"] = self.head_event_lead_s
+        return {name: value for name, value in options.items() if value}
 
     def report_seeds(self) -> list[int]:
         """The seeds every trials cell runs on."""

@@ -605,6 +605,31 @@ def test_a_task_executor_replaces_the_grids_for_that_task_alone():
         dataclasses.replace(TINY, task_executors=(("gear_assembly", "replan_12"),))
 
 
+def test_a_task_head_option_trains_that_tasks_heads_alone():
+    two = dataclasses.replace(TINY, tasks=("gear_assembly", "open_lid"))
+    spec = dataclasses.replace(two, task_head_options=(("open_lid", "action_mu", 20.0), ("open_lid", "event_repeats", 4.0)))
+    grid = Grid(spec, "unused")
+    heads = {c.name: grid.settings(c) for c in grid.cells() if c.kind in ("train", "encoder")}
+    lid = heads["open_lid/train/fmt_seed0"]
+    assert (lid["action_mu"], lid["event_repeats"], lid["event_lead_s"]) == (20.0, 4, 1.0)
+    assert isinstance(lid["event_repeats"], int)
+    for name in ("gear_assembly/train/fmt_seed0", "open_lid/encoder"):
+        assert not {"action_mu", "event_repeats", "event_lead_s"} & set(heads[name]), name
+    # The gear's cells are the plain grid's, setting for setting.
+    plain = Grid(two, "other")
+    assert heads["gear_assembly/train/fmt_seed0"] == \
+        plain.settings(next(c for c in plain.cells() if c.name == "gear_assembly/train/fmt_seed0"))
+    assert spec.for_task("gear_assembly").task_head_options == ()
+    assert spec.for_task("open_lid").task_head_options == spec.task_head_options
+    assert GridSpec.from_dict(spec_dict(spec)) == spec
+    for bad in ((("open_lid", "lr", 1.0),), (("box_flipping", "action_mu", 1.0),), (("open_lid", "event_repeats", 2.5),),
+                (("open_lid", "action_quantile", 0.5),), (("open_lid", "action_mu", -1.0),)):
+        with pytest.raises(ValueError, match="must name a task"):
+            dataclasses.replace(two, task_head_options=bad)
+    with pytest.raises(ValueError, match="each task's option once"):
+        dataclasses.replace(two, task_head_options=(("open_lid", "action_mu", 1.0), ("open_lid", "action_mu", 2.0)))
+
+
 def test_the_executor_is_a_setting_of_the_trials_only_where_set():
     plain = Grid(TINY, "unused")
     trials = next(c for c in plain.cells() if c.kind == "trials")
