@@ -13,8 +13,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["GravitySizes", "TrackingSizes", "DemoSizes", "TrainSizes", "EvalSizes", "Profile", "PROFILES", "get_profile", "repo_root", "hardware_dir",
-           "data_dir", "runs_dir", "SeedRange", "DEMO_SEEDS", "DEVELOPMENT_SEEDS", "REPORT_SEEDS", "RETIRED_SEEDS",
+__all__ = ["GravitySizes", "TrackingSizes", "DemoSizes", "TrainSizes", "EvalSizes", "Recipe", "Profile", "PROFILES",
+           "get_profile", "repo_root", "hardware_dir", "data_dir", "runs_dir", "SeedRange", "DEMO_SEEDS", "DEVELOPMENT_SEEDS", "REPORT_SEEDS", "RETIRED_SEEDS",
            "SEED_RANGES"]
 
 
@@ -210,6 +210,39 @@ class EvalSizes:
             raise ValueError(f"invalid evaluation sizes: {self}")
 
 
+@dataclass(frozen=True)
+class Recipe:
+    """How a profile's policies are trained and executed beyond its sizes: the levers of
+    :class:`~manipforce_lite.grid.GridSpec` a recipe chooses on development seeds
+    (``docs/results.md``, "Choosing the recipe"), the same for every method of a task. The defaults
+    are the kit's first recipe; a profile that departs from them says why beside the value.
+
+    Attributes:
+        executor, task_executors: how every method's trials are executed, and per task
+            (``GridSpec.executor``, ``task_executors``).
+        head_horizon, head_ft_patch: actions predicted, F/T samples per token.
+        head_action_quantile, head_action_mu, head_event_repeats: the action range's quantile and
+            compander, the event-weighted windows (``GridSpec.head_<name>``); ``task_head_options``
+            the same per task.
+        ft_windows_s, fine_tune_tasks: per task, the F/T window and end-to-end fine-tuning.
+    """
+
+    executor: str = "replan_8"
+    task_executors: tuple[tuple[str, str], ...] = ()
+    head_horizon: int = 8
+    head_ft_patch: int = 1
+    head_action_quantile: float = 0.0
+    head_action_mu: float = 0.0
+    head_event_repeats: int = 0
+    task_head_options: tuple[tuple[str, str, float], ...] = ()
+    ft_windows_s: tuple[tuple[str, float], ...] = ()
+    fine_tune_tasks: tuple[str, ...] = ()
+
+    def grid_fields(self) -> dict:
+        """These levers as GridSpec fields (their names are the same); validated there."""
+        return dataclasses.asdict(self)
+
+
 MAIN_TASK = "gear_assembly"  # the task `make reproduce` walks through every chapter
 
 
@@ -229,6 +262,7 @@ class Profile:
     # on ``ablation_tasks`` and the F/T rates of Fig. 8 on ``rate_tasks``.
     ablation_tasks: tuple[str, ...] = ()
     rate_tasks: tuple[str, ...] = ()
+    recipe: Recipe = Recipe()
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

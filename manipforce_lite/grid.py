@@ -278,8 +278,8 @@ class GridSpec:
     def from_profile(cls, profile) -> "GridSpec":
         """The grid of a :class:`~manipforce_lite.config.Profile`: its tasks, ablation and rate
         tasks, demonstrations, training sizes (``steps`` / ``batch_size`` for the RGB-only runs,
-        ``head_steps`` / ``head_batch_size`` for the rest), training seeds, report trials and
-        blind search."""
+        ``head_steps`` / ``head_batch_size`` for the rest), training seeds, report trials, blind
+        search and recipe (:class:`~manipforce_lite.config.Recipe`)."""
         t, e = profile.training, profile.evaluation
         every = lambda steps: max(steps // 10, 1)  # noqa: E731  (validation and checkpoints ten times a run)
         return cls(tasks=profile.tasks, ablation_tasks=profile.ablation_tasks, rate_tasks=profile.rate_tasks,
@@ -292,7 +292,8 @@ class GridSpec:
                                   val_every=every(t.head_steps), checkpoint_every=every(t.head_steps)),
                    n_trials=e.n_trials, max_duration_s=e.max_duration_s,
                    blind=BlindSearchSizes(e.n_blind_points, e.n_blind_first_seeds, e.n_blind_keep, e.n_blind_seeds),
-                   seed=profile.seed, n_variant_training_seeds=t.n_variant_training_seeds, report_start=e.report_start)
+                   seed=profile.seed, n_variant_training_seeds=t.n_variant_training_seeds, report_start=e.report_start,
+                   **profile.recipe.grid_fields())
 
     def policies(self, task: str) -> list[tuple[str, int]]:
         """(variant, training seed) of every policy trained on ``task`` (each a head on the task's

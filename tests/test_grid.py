@@ -76,6 +76,18 @@ def test_profiles_give_grids():
     assert full.head_model("open_lid")["ft_window_s"] == 0.5
     assert "ft_window_s" not in full.head_model("gear_assembly")
     assert (full.head_model("gear_assembly")["dropout"], full.head_model("gear_assembly")["decoder_layers"]) == (0.0, 2)
+    # A profile's recipe is its grid's levers, validated there.
+    from manipforce_lite.config import Recipe
+
+    recipe = Recipe(executor="replan_4", task_executors=(("battery_insertion", "vote"),), head_ft_patch=4,
+                    task_head_options=(("battery_insertion", "action_mu", 20.0),))
+    chosen = GridSpec.from_profile(dataclasses.replace(PROFILES["full"], recipe=recipe))
+    assert (chosen.executor, chosen.task_executors, chosen.head_ft_patch) == ("replan_4", (("battery_insertion", "vote"),), 4)
+    assert chosen.head_options("battery_insertion") == {"action_mu": 20.0}
+    assert chosen.head_options("open_lid") == {}
+    assert dataclasses.replace(chosen, executor="replan_8", task_executors=(), head_ft_patch=1, task_head_options=()) == full
+    with pytest.raises(ValueError, match="task_head_options"):
+        GridSpec.from_profile(dataclasses.replace(PROFILES["quick"], recipe=recipe))  # battery insertion is not quick's
 
 
 @pytest.fixture(scope="module")
