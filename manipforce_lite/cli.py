@@ -281,10 +281,10 @@ def _add_grid(commands) -> None:
                     help="local: one cell after another in this process; ray: every cell a Ray task on the cluster "
                          "at --address, as soon as the cells it needs are done (needs the 'cluster' extra; --root on "
                          "a filesystem every node shares)")
-    gr.add_argument("--workers", type=_at_least(1), default=1, help="with --executor local: run cells in worker processes "
-                                                          "of this machine, as many at once as their CPUs fit in this "
-                                                          "many cores (two trials cells on 2; default 1: one after "
-                                                          "another in this process)")
+    gr.add_argument("--workers", type=_at_least(1), default=1,
+                    help="with --executor local: run cells in worker processes of this machine, as many at once as "
+                         "their CPUs fit in this many cores (two trials cells on 2; default 1: one after another in "
+                         "this process)")
     gr.add_argument("--address", default=None, help="with --executor ray: the cluster's address ('auto': the one "
                                                     "this node belongs to; default: a local cluster on this machine)")
     gr.add_argument("--device", default="cpu", help="where trainings and policies' trials run: cpu, cuda, cuda:<n> "

@@ -13,9 +13,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["GravitySizes", "TrackingSizes", "DemoSizes", "TrainSizes", "EvalSizes", "Recipe", "Profile", "PROFILES",
-           "get_profile", "repo_root", "hardware_dir", "data_dir", "runs_dir", "SeedRange", "DEMO_SEEDS", "DEVELOPMENT_SEEDS", "REPORT_SEEDS", "RETIRED_SEEDS",
-           "SEED_RANGES"]
+__all__ = ["GravitySizes", "TrackingSizes", "DemoSizes", "TrainSizes", "EvalSizes", "Recipe", "Profile",
+           "PROFILES", "get_profile", "repo_root", "hardware_dir", "data_dir", "runs_dir", "SeedRange",
+           "DEMO_SEEDS", "DEVELOPMENT_SEEDS", "REPORT_SEEDS", "RETIRED_SEEDS", "SEED_RANGES"]
 
 
 @dataclass(frozen=True)
