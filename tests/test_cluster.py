@@ -7,6 +7,7 @@ import sys
 import pytest
 
 from manipforce_lite.cluster import CellResources, run_on_ray
+from manipforce_lite.files import write_bytes_atomic
 from manipforce_lite.grid import Cell, Grid
 from test_grid import TINY, registered
 
@@ -35,7 +36,7 @@ class _CountingGrid(Grid):
             text = json.dumps({"cell": cell.name}) if name.endswith(".json") else \
                 "seed,success,lenient_success,damage,mean_force_n,peak_force_n,time_to_success_s\n" + "".join(
                     f"{seed},False,False,,0.0,0.0,\n" for seed in self.spec.report_seeds())
-            path.write_text(text)
+            write_bytes_atomic(path, text.encode())  # as the real cells do: the driver reads tables meanwhile
         return "ok"
 
 

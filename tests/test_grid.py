@@ -8,6 +8,7 @@ import torch
 from manipforce_lite.config import PROFILES, REPORT_SEEDS
 from manipforce_lite import cells
 from manipforce_lite.cluster import CellResources, run_on_ray
+from manipforce_lite.files import write_bytes_atomic
 from manipforce_lite.grid import RATE_VARIANTS_HZ, BlindSearchSizes, Cell, Grid, GridSpec
 from manipforce_lite.model import load_policy
 from manipforce_lite.paper import FIG_8_RATES_HZ
@@ -279,7 +280,7 @@ def _fake_run(calls):
             if cell.kind == "trials":
                 text = "seed,success,lenient_success,damage,mean_force_n,peak_force_n,time_to_success_s\n" + "".join(
                     f"{seed},False,False,,0.0,0.0,\n" for seed in self.spec.report_seeds())
-            (self.root / name).write_text(text)
+            write_bytes_atomic(self.root / name, text.encode())  # as the real cells do
         return "ok"
     return run
 
