@@ -199,10 +199,6 @@ class GridSpec:
         bad = [v for v in (*self.ablations, *self.rates) if v not in VARIANTS]
         if bad or not set(self.rates) <= set(RATE_VARIANTS_HZ):
             raise ValueError(f"unknown variants {bad} or rates {self.rates} (rates: {sorted(RATE_VARIANTS_HZ)})")
-        tuned = [t for t, _ in self.ft_windows_s] + list(self.fine_tune_tasks)
-        if not set(tuned) <= set(self.tasks) or any(w <= 0 for _, w in self.ft_windows_s):
-            raise ValueError(f"ft_windows_s {self.ft_windows_s} and fine_tune_tasks {self.fine_tune_tasks} must name "
-                             f"tasks of {self.tasks}, with positive windows")
         if min(self.n_training_seeds, self.n_variant_training_seeds, self.n_demos, self.n_trials, self.head_horizon,
                self.head_ft_patch, self.trial_envs) < 1 \
                 or self.n_variant_training_seeds > self.n_training_seeds or self.max_duration_s <= 0 \
@@ -210,22 +206,7 @@ class GridSpec:
                 or not 0.0 <= self.head_action_quantile < 0.5 or self.head_action_mu < 0 \
                 or self.head_event_repeats < 0 or self.head_event_lead_s < 0:
             raise ValueError(f"invalid grid sizes: {self}")
-        for task, option, value in self.task_head_options:
-            if task not in self.tasks or option not in HEAD_OPTIONS or value < 0 \
-                    or (option == "action_quantile" and value >= 0.5) or (option == "event_repeats" and value != int(value)):
-                raise ValueError(f"task_head_options: ({task!r}, {option!r}, {value}) must name a task of {self.tasks}, "
-                                 f"one of {HEAD_OPTIONS} and a valid value for it")
-        if len({(t, o) for t, o, _ in self.task_head_options}) < len(self.task_head_options):
-            raise ValueError(f"task_head_options {self.task_head_options}: each task's option once")
-        if not {t for t, _ in self.task_executors} <= set(self.tasks) \
-                or len({t for t, _ in self.task_executors}) < len(self.task_executors):
-            raise ValueError(f"task_executors {self.task_executors} must name tasks of {self.tasks}, each once")
-        for task in self.tasks:
-            name = self.executor_of(task)
-            if executor_options(task, self.max_duration_s, [name])[name].n_action_steps > self.head_horizon:
-                # (and an unknown executor is refused there)
-                raise ValueError(f"executor {name} of {task} runs more actions a call than the heads' horizon "
-                                 f"{self.head_horizon}")
+        _check_per_task_choices(self)
         last = self.report_start + self.n_trials - 1
         if not any(self.report_start in block and last in block for block in (REPORT_SEEDS, *RETIRED_SEEDS)):
             raise ValueError(f"report seeds {self.report_start}-{last} must lie in one block of {REPORT_SEEDS} "
@@ -360,6 +341,31 @@ class GridSpec:
     def report_seeds(self) -> list[int]:
         """The seeds every trials cell runs on."""
         return list(range(self.report_start, self.report_start + self.n_trials))
+
+
+def _check_per_task_choices(spec: GridSpec) -> None:
+    """ValueError unless each per-task choice of ``spec`` (F/T window, fine-tuning, head option,
+    executor) names one of its tasks, once, with a valid value."""
+    tuned = [t for t, _ in spec.ft_windows_s] + list(spec.fine_tune_tasks)
+    if not set(tuned) <= set(spec.tasks) or any(w <= 0 for _, w in spec.ft_windows_s):
+        raise ValueError(f"ft_windows_s {spec.ft_windows_s} and fine_tune_tasks {spec.fine_tune_tasks} must name "
+                         f"tasks of {spec.tasks}, with positive windows")
+    for task, option, value in spec.task_head_options:
+        if task not in spec.tasks or option not in HEAD_OPTIONS or value < 0 \
+                or (option == "action_quantile" and value >= 0.5) or (option == "event_repeats" and value != int(value)):
+            raise ValueError(f"task_head_options: ({task!r}, {option!r}, {value}) must name a task of {spec.tasks}, "
+                             f"one of {HEAD_OPTIONS} and a valid value for it")
+    if len({(t, o) for t, o, _ in spec.task_head_options}) < len(spec.task_head_options):
+        raise ValueError(f"task_head_options {spec.task_head_options}: each task's option once")
+    if not {t for t, _ in spec.task_executors} <= set(spec.tasks) \
+            or len({t for t, _ in spec.task_executors}) < len(spec.task_executors):
+        raise ValueError(f"task_executors {spec.task_executors} must name tasks of {spec.tasks}, each once")
+    for task in spec.tasks:
+        name = spec.executor_of(task)
+        if executor_options(task, spec.max_duration_s, [name])[name].n_action_steps > spec.head_horizon:
+            # (and an unknown executor is refused there)
+            raise ValueError(f"executor {name} of {task} runs more actions a call than the heads' horizon "
+                             f"{spec.head_horizon}")
 
 
 def _manifest_header(spec: GridSpec, about: dict) -> dict:
@@ -536,37 +542,15 @@ class Grid:
         With ``workers`` (default: the grid's) above 1, the cells run in worker processes, as many
         at once as their CPUs fit in that many cores; their progress bars are the workers' own."""
         self.progress = progress
-        workers = self.workers if workers is None else workers
-        if workers > 1:
+        if (workers or self.workers) > 1:
             from .cluster import run_in_processes  # cluster imports grid
 
-            return run_in_processes(self, only, log, n_cpus=workers, budget_s=budget_s)
+            return run_in_processes(self, only, log, n_cpus=workers or self.workers, budget_s=budget_s)
         self.verify()
         todo = self.plan(only)
         if any(KINDS[cell.kind].reports and fresh for cell, fresh in todo):
             self.check_protocol()
-        ran = []
-        started_run = time.perf_counter()
-        for k, (cell, fresh) in enumerate(todo):
-            rates = self.seconds_per_unit()
-            cost_s = [0.0 if self.restores(c, f) else self.estimate_s(c, rates) for c, f in todo[k:]]
-            if budget_s is not None and ran and time.perf_counter() - started_run + cost_s[0] > budget_s:
-                log(f"stopping before {cell.name}: about {cost_s[0] / 60:.0f} min would pass the budget of "
-                    f"{budget_s / 3600:.1f} h; run again to continue")
-                break
-            how = "" if fresh else ", rebuilt from its summary's settings"
-            log(f"[{k + 1}/{len(todo)}] {cell.name} (about {cost_s[0] / 60:.0f} min; {sum(cost_s) / 3600:.1f} h "
-                f"left with it{how})")
-            if self.restores(cell, fresh):
-                self.restore(cell)
-                log("    restored from the summary")
-            else:
-                settings = self.settings(cell)
-                detail, seconds, where = self.run_cell(cell)
-                self.finish(cell, fresh, settings, detail, seconds, where)
-                log(f"    done in {seconds:.0f} s: {detail}")
-            ran.append(cell)
-        return ran
+        return _run_in_order(self, todo, log, budget_s)
 
     def run_cell(self, cell: Cell) -> tuple[str, float, dict]:
         """Run one cell's work here (a cluster worker's job), its outputs under ``root``, no marker:
@@ -645,3 +629,30 @@ class Grid:
         """:func:`~manipforce_lite.report.write_grid_tables`: the tables as CSVs and markdown in
         ``out_dir`` (default: ``results_dir``, else the grid's root); their paths."""
         return write_grid_tables(self, out_dir, tables)
+
+
+def _run_in_order(grid: Grid, todo: list[tuple[Cell, bool]], log: Callable[[str], None],
+                  budget_s: float | None) -> list[Cell]:
+    """:meth:`Grid.run`'s loop here, one planned cell after another (see there)."""
+    ran = []
+    started_run = time.perf_counter()
+    for k, (cell, fresh) in enumerate(todo):
+        rates = grid.seconds_per_unit()
+        cost_s = [0.0 if grid.restores(c, f) else grid.estimate_s(c, rates) for c, f in todo[k:]]
+        if budget_s is not None and ran and time.perf_counter() - started_run + cost_s[0] > budget_s:
+            log(f"stopping before {cell.name}: about {cost_s[0] / 60:.0f} min would pass the budget of "
+                f"{budget_s / 3600:.1f} h; run again to continue")
+            break
+        how = "" if fresh else ", rebuilt from its summary's settings"
+        log(f"[{k + 1}/{len(todo)}] {cell.name} (about {cost_s[0] / 60:.0f} min; {sum(cost_s) / 3600:.1f} h "
+            f"left with it{how})")
+        if grid.restores(cell, fresh):
+            grid.restore(cell)
+            log("    restored from the summary")
+        else:
+            settings = grid.settings(cell)
+            detail, seconds, where = grid.run_cell(cell)
+            grid.finish(cell, fresh, settings, detail, seconds, where)
+            log(f"    done in {seconds:.0f} s: {detail}")
+        ran.append(cell)
+    return ran

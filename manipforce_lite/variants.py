@@ -128,8 +128,7 @@ def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec
 
     train_set = windows(train_ids, True)
     if event_repeats:
-        spans = event_spans([store.meta(i) for i in train_ids], event_lead_s)
-        train_set = OversampledWindows(train_set, spans, event_repeats)
+        train_set = OversampledWindows(train_set, event_spans([store.meta(i) for i in train_ids], event_lead_s), event_repeats)
         data_id += f":event repeats {event_repeats} lead {event_lead_s}"
     if fresh_if_changed and checkpoint_key(out_dir) not in (None, run_key(policy, train_set, spec, data_id)):
         shutil.rmtree(out_dir)
