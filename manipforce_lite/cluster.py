@@ -6,8 +6,8 @@
 The driver (the process that calls :func:`run_on_ray` or :func:`run_in_processes`) plans exactly
 what :meth:`Grid.run` would run (:meth:`Grid.plan`), hands each cell whose inputs are ready to the
 pool with its resource request (:class:`CellResources`) and, as each finishes, writes its marker
-and summary itself
-(:meth:`Grid.finish`): one writer for the manifest and the tables, in the order the cells end.
+and summary itself (:meth:`Grid.finish`): one writer for the manifest and the tables, in the
+order the cells end.
 A worker runs the cell's work (:meth:`Grid.run_cell`) on ``root``, which every node must see at
 the same absolute path (a shared filesystem); it never writes a marker, so a worker lost midway
 leaves its cell to run again, as an interrupted local run does. Blind and trials cells that are
@@ -187,12 +187,14 @@ def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> lis
     waiting = {cell.name: (cell, fresh) for cell, fresh in todo}
     planned, finished, running, ran = set(waiting), set(), {}, []
     error: BaseException | None = None
+    budget_spent = False  # then no further cell starts either; a rerun continues
     started_run = time.perf_counter()
     while waiting or running:
         progressed = False
         rates = grid.seconds_per_unit() if budget_s is not None else None  # once a round: it reads every marker
         for name, (cell, fresh) in list(waiting.items()):
-            if error is not None or not all(need not in planned or need in finished for need in cell.needs):
+            if error is not None or budget_spent or not all(need not in planned or need in finished
+                                                              for need in cell.needs):
                 continue
             options = pool.request(cell)
             restores = grid.restores(cell, fresh)
@@ -201,7 +203,7 @@ def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> lis
             if not restores and budget_s is not None and (ran or running) and \
                     time.perf_counter() - started_run + grid.estimate_s(cell, rates) > budget_s:
                 log(f"{cell.name}: not started, it would pass the budget of {budget_s / 3600:.1f} h; run again to continue")
-                error = error or _BudgetSpent()
+                budget_spent = True
                 continue
             del waiting[name]
             progressed = True
@@ -216,9 +218,9 @@ def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> lis
             log(f"{cell.name}: queued ({options['num_cpus']} CPU" + (f", {options['num_gpus']} GPU" if
                                                                        "num_gpus" in options else "") + ")")
         if not running:
-            if progressed and waiting and error is None:  # a cell restored above may have freed others
+            if progressed and waiting and error is None and not budget_spent:  # a restored cell may free others
                 continue
-            if waiting and error is None:
+            if waiting and error is None and not budget_spent:
                 raise RuntimeError(f"cells wait on cells that never run: {sorted(waiting)}")
             break
         handle = pool.next_done(running)
@@ -227,16 +229,12 @@ def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> lis
             detail, seconds, where = pool.result(handle)
         except Exception as failure:  # noqa: BLE001 (a worker's error, re-raised once the others are recorded)
             log(f"{cell.name}: failed ({type(failure).__name__}); no further cell starts")
-            error = failure if error is None or isinstance(error, _BudgetSpent) else error
+            error = error or failure
             continue
         grid.finish(cell, fresh, settings, detail, seconds, where)
         finished.add(cell.name)
         ran.append(cell)
         log(f"{cell.name}: done in {seconds:.0f} s: {detail}")
-    if error is not None and not isinstance(error, _BudgetSpent):
+    if error is not None:
         raise error
     return ran
-
-
-class _BudgetSpent(Exception):
-    """No further cell starts: the budget would pass (not an error: a rerun continues)."""

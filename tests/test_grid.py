@@ -82,6 +82,9 @@ def test_profiles_give_grids():
 
     recipe = Recipe(executor="replan_4", task_executors=(("battery_insertion", "vote"),), head_ft_patch=4,
                     task_head_options=(("battery_insertion", "action_mu", 20.0),))
+    plain = GridSpec(tasks=("gear_assembly",))  # the recipe's defaults are the grid's own, field by field
+    assert {f.name: getattr(Recipe(), f.name) for f in dataclasses.fields(Recipe)} == \
+        {f.name: getattr(plain, f.name) for f in dataclasses.fields(Recipe)}
     chosen = GridSpec.from_profile(dataclasses.replace(PROFILES["full"], recipe=recipe))
     assert (chosen.executor, chosen.task_executors, chosen.head_ft_patch) == ("replan_4", (("battery_insertion", "vote"),), 4)
     assert chosen.head_options("battery_insertion") == {"action_mu": 20.0}
