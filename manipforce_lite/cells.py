@@ -60,6 +60,11 @@ def _executor_setting(spec: GridSpec, task: str) -> dict:
     return {"executor": name} if name != "replan_8" else {}
 
 
+def _approach_setting(spec: GridSpec, task: str) -> dict:
+    scale = spec.approach_scale_of(task)
+    return {"approach_scale": scale} if scale != 1.0 else {}
+
+
 def plan_cells(spec: GridSpec) -> list[Cell]:
     """Every cell of ``spec``, each after the cells it needs (task by task, kind by kind: :data:`KINDS`)."""
     cells = []
@@ -133,20 +138,20 @@ class Demos(CellKind):
         return [Cell("demos", task)]
 
     @staticmethod
-    def sizes(spec: GridSpec) -> dict:
-        """What the demonstrations depend on (the noise only where there is some, so grids recorded
-        before it existed keep their cells)."""
+    def sizes(spec: GridSpec, task: str) -> dict:
+        """What ``task``'s demonstrations depend on (the noise and the demonstrator's pace only where
+        they are set, so grids recorded before they existed keep their cells)."""
         noise = {"demo_noise": dataclasses.asdict(spec.demo_noise)} if spec.demo_noise.active else {}
-        return {"n_demos": spec.n_demos, "wrist_px": spec.wrist_px, **noise}
+        return {"n_demos": spec.n_demos, "wrist_px": spec.wrist_px, **noise, **_approach_setting(spec, task)}
 
     def settings(self, grid, cell):
-        return self.sizes(grid.spec)
+        return self.sizes(grid.spec, cell.task)
 
     def work(self, spec, cell):
         return spec.n_demos
 
     def run(self, grid, cell):
-        folder, sizes = grid.task_dir(cell.task), self.sizes(grid.spec)
+        folder, sizes = grid.task_dir(cell.task), self.sizes(grid.spec, cell.task)
         recording = folder / "demos_sizes.json"
         # An interrupted recording of the same sizes continues (collect skips the seeds it has);
         # one of other sizes starts again. The processed store is always made afresh.
@@ -157,7 +162,7 @@ class Demos(CellKind):
         raw_path, train_path = grid.stores(cell.task)
         raw = collect_demonstrations(cell.task, grid.spec.n_demos, raw_path,
                                      recorder=RecorderSpec(wrist_px=grid.spec.wrist_px), noise=grid.spec.demo_noise,
-                                     progress=grid.progress)
+                                     approach_scale=grid.spec.approach_scale_of(cell.task), progress=grid.progress)
         store = process_store(raw, train_path, load_hardware())
         return f"{len(store)} successful of {grid.spec.n_demos} demonstrations"
 
@@ -319,6 +324,8 @@ class Trials(CellKind):
         s = grid.spec
         own = {"n_trials": s.n_trials, "report_start": s.report_start, "max_duration_s": s.max_duration_s,
                **_executor_setting(s, cell.task)}
+        if cell.method == "expert":  # the demonstrator of the task's demonstrations
+            own.update(_approach_setting(s, cell.task))
         if not self.untrained(cell):
             if s.trial_inference_batch is not None:  # then trial_envs is a speed, not a setting
                 own["trial_inference_batch"] = s.trial_inference_batch
@@ -338,7 +345,7 @@ class Trials(CellKind):
     def run(self, grid, cell):
         s, seeds, spec = grid.spec, grid.spec.report_seeds(), grid.spec.rollout_spec(cell.task)
         if cell.method == "expert":
-            trials = evaluate_expert(cell.task, seeds, progress=grid.progress)
+            trials = evaluate_expert(cell.task, seeds, approach_scale=s.approach_scale_of(cell.task), progress=grid.progress)
         elif cell.method == "blind":
             script = load_blind_script(cell.task, grid.task_dir(cell.task) / "blind.json")
             trials = evaluate_policy(blind_policy(script, spec.n_action_steps), cell.task, seeds, grid.tool(cell.task),

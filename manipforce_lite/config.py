@@ -225,6 +225,7 @@ class Recipe:
             compander, the event-weighted windows (``GridSpec.head_<name>``); ``task_head_options``
             the same per task.
         ft_windows_s, fine_tune_tasks: per task, the F/T window and end-to-end fine-tuning.
+        demo_approach_scales: per task, the demonstrator's pace where the first contact may begin.
     """
 
     executor: str = "replan_8"
@@ -237,6 +238,7 @@ class Recipe:
     task_head_options: tuple[tuple[str, str, float], ...] = ()
     ft_windows_s: tuple[tuple[str, float], ...] = ()
     fine_tune_tasks: tuple[str, ...] = ()
+    demo_approach_scales: tuple[tuple[str, float], ...] = ()
 
     def grid_fields(self) -> dict:
         """These levers as GridSpec fields (their names are the same); validated there."""

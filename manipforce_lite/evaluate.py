@@ -239,9 +239,10 @@ def _run_trials(policy, collectors, seeds, tool, spec, donors, inference_batch, 
                          ft_donors=donors if donors[0] is not None else None)
 
 
-def evaluate_expert(task, seeds, *, progress: bool = False):
+def evaluate_expert(task, seeds, *, approach_scale: float = 1.0, progress: bool = False):
     """The scripted demonstrator of ``task`` (a name or a task object) (privileged: it acts at 200 Hz on the true contact
-    wrench) on ``seeds``: the same columns as :func:`evaluate_policy`; forces are the true
+    wrench) on ``seeds``, approaching the first contact at ``approach_scale`` of its own speed
+    (``Collector.run``): the same columns as :func:`evaluate_policy`; forces are the true
     contact it felt, ``released_s`` when it began letting go."""
     import pandas as pd
     from tqdm.auto import tqdm
@@ -252,7 +253,7 @@ def evaluate_expert(task, seeds, *, progress: bool = False):
     task = _task(task)
     with Collector(task, None) as collector:
         for seed in tqdm(list(seeds), disable=not progress, desc=f"expert on {task.name}", unit="trial", mininterval=1.0):
-            r = collector.run(int(seed))
+            r = collector.run(int(seed), approach_scale=approach_scale)
             released = dict(r.phases).get("release")
             rows.append(_row(seed, r.success, r.lenient_success, r.events, time_to_success_s=r.time_to_success_s,
                              mean_force_n=r.mean_force_n, peak_force_n=r.peak_force_n, duration_s=r.duration_s,

@@ -112,6 +112,9 @@ class GridSpec:
             policy of the same training seed).
         n_demos: demonstrations recorded per task (seeds 0 ..), at ``wrist_px``, the executed target
             perturbed by ``demo_noise`` (DART; none by default).
+        demo_approach_scales: (task, scale) pairs: that task's demonstrator approaches the first
+            contact at this fraction of its own speed (``Collector.run(approach_scale=)``), in its
+            demonstrations and in the expert's trials alike.
         encoder: the task's one end-to-end RGB-only run (seed ``seed``), whose image encoder every
             policy of the task keeps frozen.
         head: every policy (RGB-only included), on the frozen encoder's cached features, with
@@ -163,6 +166,7 @@ class GridSpec:
     n_demos: int = 60
     wrist_px: int = 64
     demo_noise: TargetNoise = TargetNoise()
+    demo_approach_scales: tuple[tuple[str, float], ...] = ()
     encoder: TrainSpec = TrainSpec(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200, val_every=400,
                                    checkpoint_every=400)
     head: TrainSpec = TrainSpec(steps=2000, batch_size=64, lr=3e-4, warmup_steps=200, val_every=200,
@@ -225,8 +229,9 @@ class GridSpec:
                 values[name] = tuple(values[name])
         if "task_executors" in values:
             values["task_executors"] = tuple((task, str(name)) for task, name in values["task_executors"])
-        if "ft_windows_s" in values:
-            values["ft_windows_s"] = tuple((task, float(w)) for task, w in values["ft_windows_s"])
+        for name in ("ft_windows_s", "demo_approach_scales"):
+            if name in values:
+                values[name] = tuple((task, float(v)) for task, v in values[name])
         if "task_head_options" in values:
             values["task_head_options"] = tuple((t, str(o), float(v)) for t, o, v in values["task_head_options"])
         for name in ("encoder", "head"):
@@ -240,6 +245,10 @@ class GridSpec:
         if "demo_noise" in values:
             values["demo_noise"] = TargetNoise(**values["demo_noise"])
         return cls(**values)
+
+    def approach_scale_of(self, task: str) -> float:
+        """The fraction of its own approach speed ``task``'s demonstrator moves at (1: its own)."""
+        return dict(self.demo_approach_scales).get(task, 1.0)
 
     def executor_of(self, task: str) -> str:
         """The executor's name that ``task``'s trials run under (``task_executors``, else ``executor``)."""
@@ -302,6 +311,7 @@ class GridSpec:
         return dataclasses.replace(self, tasks=(task,), ablation_tasks=tuple(t for t in self.ablation_tasks if t == task),
                                    rate_tasks=tuple(t for t in self.rate_tasks if t == task),
                                    ft_windows_s=mine(self.ft_windows_s), task_executors=mine(self.task_executors),
+                                   demo_approach_scales=mine(self.demo_approach_scales),
                                    task_head_options=mine(self.task_head_options),
                                    fine_tune_tasks=tuple(t for t in self.fine_tune_tasks if t == task))
 
@@ -344,8 +354,8 @@ class GridSpec:
 
 
 def _check_per_task_choices(spec: GridSpec) -> None:
-    """ValueError unless each per-task choice of ``spec`` (F/T window, fine-tuning, head option,
-    executor) names one of its tasks, once, with a valid value."""
+    """ValueError unless each per-task choice of ``spec`` (F/T window, fine-tuning, demonstrator's
+    approach, head option, executor) names one of its tasks, once, with a valid value."""
     tuned = [t for t, _ in spec.ft_windows_s] + list(spec.fine_tune_tasks)
     if not set(tuned) <= set(spec.tasks) or any(w <= 0 for _, w in spec.ft_windows_s):
         raise ValueError(f"ft_windows_s {spec.ft_windows_s} and fine_tune_tasks {spec.fine_tune_tasks} must name "
@@ -355,6 +365,11 @@ def _check_per_task_choices(spec: GridSpec) -> None:
                 or (option == "action_quantile" and value >= 0.5) or (option == "event_repeats" and value != int(value)):
             raise ValueError(f"task_head_options: ({task!r}, {option!r}, {value}) must name a task of {spec.tasks}, "
                              f"one of {HEAD_OPTIONS} and a valid value for it")
+    paced = [t for t, _ in spec.demo_approach_scales]
+    if not set(paced) <= set(spec.tasks) or len(set(paced)) < len(paced) \
+            or any(not 0.0 < s <= 1.0 for _, s in spec.demo_approach_scales):
+        raise ValueError(f"demo_approach_scales {spec.demo_approach_scales} must name tasks of {spec.tasks}, each "
+                         f"once, with scales in (0, 1]")
     if len({(t, o) for t, o, _ in spec.task_head_options}) < len(spec.task_head_options):
         raise ValueError(f"task_head_options {spec.task_head_options}: each task's option once")
     if not {t for t, _ in spec.task_executors} <= set(spec.tasks) \

@@ -65,7 +65,11 @@ __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "fo
 # the demonstrator still meets on demonstration seeds 0-9 of the tasks it is most sensitive on (the
 # expert with it, against without: battery insertion 7/10 and 7/10, box flipping 7/10 and 10/10, open
 # lid 10/10 and 10/10; 0.5 deg of rotation broke battery insertion, 3/10): 1 mm, no rotation, 30 % of
-# the time.
+# the time. And battery disassembly's demonstrator paced for a policy that runs each 8-frame chunk
+# (267 ms) open loop: its descent in the gap at 0.4 of its own 8-12 mm/s, so a chunk that starts just
+# above the floor carries the blade 0.9-1.3 mm past it (1.3-1.9 N through the hand's 1500 N/m), not
+# 2.1-3.2 mm (3-5 N), against a floor limit of 2-4 N; on demonstration seeds 0-59 it still succeeds
+# 60/60, its longest demonstration 11.2 s of the 15 s limit (8.1 s at its own pace).
 RECIPES = {
     "current": {},
     "dart": {"demo_noise": {"amplitude_m": 0.001, "amplitude_deg": 0.0, "fraction": 0.3}},
@@ -81,6 +85,7 @@ RECIPES = {
     "head_steps_4000": {"head": {"steps": 4000}},
     "ft_window_1s": {"ft_windows_s": 1.0},
     "fine_tune": {"fine_tune_tasks": True},
+    "slow_approach": {"demo_approach_scales": {"battery_disassembly": 0.4}},
 }
 
 
@@ -99,6 +104,8 @@ def recipe_spec(base, name: str):
             value = tuple((task, float(value)) for task in base.tasks)
         elif field == "fine_tune_tasks":
             value = tuple(base.tasks)
+        elif field == "demo_approach_scales":  # only where the task is the base's
+            value = tuple((task, float(v)) for task, v in value.items() if task in base.tasks)
         changes[field] = value
     return dataclasses.replace(base, **changes)
 

@@ -129,3 +129,31 @@ def test_no_single_blind_insertion_fits_every_episode(collector, run_blind):
     assert pressed.events["damage"] == "tray overloaded"
     fits = max(sum(w[0] <= x <= w[1] for w in windows.values()) for x, _ in windows.values())
     assert fits < 0.25 * len(windows)  # 18 % over 1000 seeds
+
+
+def test_a_slowed_approach_slows_only_the_descent_in_the_gap(collector):
+    """``approach_scale`` paces the demonstrator where the floor may be, and only there: above the
+    tray's top and after the touch it moves as its own seed says."""
+    task = collector.task
+    own, slowed = collector.run(203), collector.run(203, approach_scale=0.4)
+    assert own.success and slowed.success
+    assert slowed.episode.meta["approach_scale"] == 0.4 and "approach_scale" not in own.episode.meta
+    # The floor lies 4-19 mm below the tray's top, so the descent in the gap takes 2.5 times as long.
+    task.reset(203)
+    expert = BatteryDisassemblyExpert(task, 203)
+    gap_m = task.params.thickness_m + task.config.pocket_depth_m
+    touched = lambda result: dict(result.phases)["hook"]  # noqa: E731
+    extra_s = gap_m / (0.4 * expert.approach_m_per_s) - gap_m / expert.approach_m_per_s
+    assert touched(slowed) - touched(own) == pytest.approx(extra_s, rel=0.1)
+    # What follows the touch is the same demonstration, shifted in time.
+    phases = lambda result: [(p, t - touched(result)) for p, t in result.phases if p != "insert"]  # noqa: E731
+    assert [p for p, _ in phases(slowed)] == [p for p, _ in phases(own)]
+    assert np.allclose([t for _, t in phases(slowed)], [t for _, t in phases(own)], atol=0.05)
+    with pytest.raises(ValueError, match=r"\(0, 1\]"):
+        collector.run(203, approach_scale=1.5)
+
+
+def test_only_a_demonstrator_with_a_free_approach_can_slow_it():
+    with Collector(get_task("gear_assembly"), None) as gear:
+        with pytest.raises(ValueError, match="GearExpert has no free approach"):
+            gear.run(0, approach_scale=0.5)

@@ -673,3 +673,24 @@ def test_the_executor_is_a_setting_of_the_trials_only_where_set():
     assert "trial_envs" not in fmt[0]
     with pytest.raises(ValueError, match="invalid grid sizes"):
         dataclasses.replace(TINY, trial_envs=8, trial_inference_batch=4)
+
+
+def test_a_paced_demonstrator_records_that_tasks_demonstrations_and_runs_its_expert_trials():
+    two = dataclasses.replace(TINY, tasks=("gear_assembly", "battery_disassembly"))
+    spec = dataclasses.replace(two, demo_approach_scales=(("battery_disassembly", 0.4),))
+    grid, plain = Grid(spec, "unused"), Grid(two, "other")
+    settings = {c.name: grid.settings(c) for c in grid.cells()}
+    assert settings["battery_disassembly/demos"]["approach_scale"] == 0.4
+    assert settings["battery_disassembly/trials/expert"]["approach_scale"] == 0.4
+    # The blind script and the policies are not the demonstrator; the gear's cells are the plain grid's.
+    for name in ("battery_disassembly/trials/blind", "battery_disassembly/trials/fmt_seed0", "battery_disassembly/blind"):
+        assert "approach_scale" not in settings[name], name
+    assert all(settings[c.name] == plain.settings(c) for c in plain.cells() if c.task == "gear_assembly")
+    assert (spec.approach_scale_of("battery_disassembly"), spec.approach_scale_of("gear_assembly")) == (0.4, 1.0)
+    assert spec.for_task("gear_assembly").demo_approach_scales == ()
+    assert spec.for_task("battery_disassembly").demo_approach_scales == spec.demo_approach_scales
+    assert GridSpec.from_dict(spec_dict(spec)) == spec
+    for bad in ((("open_lid", 0.4),), (("battery_disassembly", 0.0),), (("battery_disassembly", 1.2),),
+                (("battery_disassembly", 0.4), ("battery_disassembly", 0.5))):
+        with pytest.raises(ValueError, match="demo_approach_scales"):
+            dataclasses.replace(two, demo_approach_scales=bad)

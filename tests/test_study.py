@@ -152,6 +152,8 @@ def test_recipes_change_one_lever_of_the_grid_for_every_task(tmp_path):
     assert recipe_spec(full, "demos_100").n_demos == 100
     assert dict(recipe_spec(full, "ft_window_1s").ft_windows_s) == {task: 1.0 for task in full.tasks}
     assert recipe_spec(full, "fine_tune").fine_tune_tasks == full.tasks
+    assert recipe_spec(full, "slow_approach").demo_approach_scales == (("battery_disassembly", 0.4),)
+    assert recipe_spec(full.for_task("open_lid"), "slow_approach") == full.for_task("open_lid")  # no such task there
     masked = recipe_spec(full, "ft_pad_mask")
     assert masked.head_model("open_lid")["mask_ft_padding"] is True
     assert "mask_ft_padding" not in full.head_model("open_lid")

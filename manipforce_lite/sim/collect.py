@@ -233,14 +233,17 @@ class Collector:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def run(self, seed: int, noise: TargetNoise | None = None) -> EpisodeResult:
+    def run(self, seed: int, noise: TargetNoise | None = None, approach_scale: float = 1.0) -> EpisodeResult:
         """Run the task's expert from ``seed`` (and record it). The episode ends when the expert
         is done or at ``task.max_duration_s``. ``noise``: perturb the executed target (DART),
         drawn from ``seed`` apart from everything else, so the same seed without noise records
-        the same episode as before."""
+        the same episode as before. ``approach_scale``: the expert approaches the first contact
+        at this fraction of its own speed (``PressingHand.slow_approach``; 1: its own)."""
         task, device, recorder = self.task, self.device, self.recorder
         task.reset(seed)
         expert = task.expert(seed)
+        if approach_scale != 1.0:
+            expert.slow_approach(approach_scale)
         dt = float(self.model.opt.timestep)
         horizon = task.max_duration_s
         rng = np.random.default_rng(seed + 20_000)
@@ -283,6 +286,8 @@ class Collector:
                 "duration_s": duration, "phases": phases, "events": events}
         if perturb is not None:
             meta["target_noise"] = dataclasses.asdict(noise)
+        if approach_scale != 1.0:
+            meta["approach_scale"] = float(approach_scale)
         outcome = {**self._outcome(sensor, success_t, duration, forces), "events": events}
         if not record:
             return EpisodeResult(Episode({}, meta), success, duration, phases, **outcome)
@@ -430,13 +435,15 @@ def record_calibration(seed: int, *, n_poses: int = 8, hold_s: float = 1.0, move
 
 def collect_demonstrations(task: str | Task, n_episodes: int, out_path, *, first_seed: int = 0,
                            recorder: RecorderSpec = RecorderSpec(), noise: TargetNoise | None = None,
-                           calibration: bool = True, progress: bool = True) -> RecordingStore:
+                           approach_scale: float = 1.0, calibration: bool = True,
+                           progress: bool = True) -> RecordingStore:
     """Record ``n_episodes`` demonstrations (seeds first_seed, first_seed + 1, ...) into the raw
     store at ``out_path`` (created, or appended to), after one calibration episode if the store
     has none. Each episode is committed as soon as it is recorded, so an interrupted run keeps
     what it finished, and a rerun skips the seeds already in the store. ``task``: a name, or a
     task object (e.g. ``GearAssembly(GearAssemblyConfig(clearance_m=0.0002))``); ``noise``: DART's
-    perturbation of the executed target (:class:`TargetNoise`)."""
+    perturbation of the executed target (:class:`TargetNoise`); ``approach_scale``: the
+    demonstrator's pace where the first contact may begin (:meth:`Collector.run`)."""
     from tqdm.auto import tqdm
 
     from .tasks import get_task
@@ -452,5 +459,5 @@ def collect_demonstrations(task: str | Task, n_episodes: int, out_path, *, first
     task = get_task(task) if isinstance(task, str) else task
     with Collector(task, recorder) as collector:
         for seed in tqdm(seeds, desc=f"{task.name} demonstrations", disable=not progress, unit="demo", mininterval=1.0):
-            store.append(collector.run(seed, noise).episode, unless_present=("kind", "seed"))
+            store.append(collector.run(seed, noise, approach_scale).episode, unless_present=("kind", "seed"))
     return store

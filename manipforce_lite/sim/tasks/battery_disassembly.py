@@ -389,7 +389,8 @@ class BatteryDisassemblyExpert(PressingHand):
 
     Phases, each decided from the contact wrench it feels (compensated F/T, as a hand feels it):
 
-    insert   lowers the blade at 8-12 mm/s until it feels the floor push back (0.3 N), then
+    insert   lowers the blade at 8-12 mm/s (in the gap at ``approach_scale`` of that: :meth:`slow_approach`)
+             until it feels the floor push back (0.3 N), then
              presses it with 0.6-1 N (integral force control) until that has held 0.15 s;
     hook     slides its target 2.7 mm toward the cell in 0.4 s (the blade's side meets the
              cell's face after 2.5 mm), still pressing, and waits 0.1 s;
@@ -409,6 +410,7 @@ class BatteryDisassemblyExpert(PressingHand):
     """
 
     give_up_n = 25.0
+    slowable_approach = "the blade's hook below the tray's top, in the gap (the floor lies 4-19 mm below)"
     reaction_range_s = (0.05, 0.3)
     ease_range_s = (0.1, 0.15)
     answer_latency_s = reaction_range_s[1] + ease_range_s[1]
@@ -440,7 +442,10 @@ class BatteryDisassemblyExpert(PressingHand):
         if self._touched:
             self._target[2, 3] = self._pressed_z(-self._pull, self.seat_n)
         else:
-            self._target[2, 3] -= self.approach_m_per_s / self.control_hz
+            speed = self.approach_m_per_s
+            if self.approach_scale != 1.0 and self.task.hook_bottom_m()[2] < self.task.config.tray_top_m:
+                speed *= self.approach_scale
+            self._target[2, 3] -= speed / self.control_hz
         if self._held("seated", self._touched and -self._pull > 0.7 * self.seat_n, t, 0.15):
             self._hook_from = self._target[:3, 3].copy()
             self._enter("hook", t)

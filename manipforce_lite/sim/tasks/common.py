@@ -198,6 +198,21 @@ class PressingHand:
     press_time_constant_s = 0.15
     control_hz = FT_NATIVE_RATE_HZ  # how often the recorder asks the expert (its F/T rate)
     PHASES: ClassVar[dict[str, Callable[..., None]]] = {}
+    # Where the first contact may begin, a demonstrator with a free approach there moves at this
+    # fraction of its own speed (:meth:`slow_approach`); 1: its own.
+    approach_scale = 1.0
+    slowable_approach: ClassVar[str | None] = None  # where :meth:`slow_approach` slows it; None: nowhere
+
+    def slow_approach(self, scale: float) -> None:
+        """Approach the first contact at ``scale`` (0 < scale <= 1) of this demonstrator's own
+        speed where the contact may begin (``slowable_approach``): a demonstration paced for a
+        learner that acts in chunks of frames, which runs on for a chunk past the contact it sees.
+        ValueError for a demonstrator with no such approach, or a scale out of range."""
+        if self.slowable_approach is None:
+            raise ValueError(f"{type(self).__name__} has no free approach to slow (approach_scale {scale})")
+        if not 0.0 < scale <= 1.0:
+            raise ValueError(f"approach_scale must be in (0, 1], got {scale}")
+        self.approach_scale = float(scale)
 
     def __call__(self, t: float, felt_wrench: np.ndarray) -> tuple[np.ndarray, float]:
         """One control step at ``t`` (s) on the felt (6,) wrench (F/T frame, compensated): the
