@@ -60,8 +60,13 @@ def _executor_setting(spec: GridSpec, task: str) -> dict:
     return {"executor": name} if name != "replan_8" else {}
 
 
+def _approach_scale(spec: GridSpec, task: str) -> float:
+    """The fraction of its own approach speed ``task``'s demonstrator moves at (1: its own)."""
+    return dict(spec.demo_approach_scales).get(task, 1.0)
+
+
 def _approach_setting(spec: GridSpec, task: str) -> dict:
-    scale = spec.approach_scale_of(task)
+    scale = _approach_scale(spec, task)
     return {"approach_scale": scale} if scale != 1.0 else {}
 
 
@@ -162,7 +167,7 @@ class Demos(CellKind):
         raw_path, train_path = grid.stores(cell.task)
         raw = collect_demonstrations(cell.task, grid.spec.n_demos, raw_path,
                                      recorder=RecorderSpec(wrist_px=grid.spec.wrist_px), noise=grid.spec.demo_noise,
-                                     approach_scale=grid.spec.approach_scale_of(cell.task), progress=grid.progress)
+                                     approach_scale=_approach_scale(grid.spec, cell.task), progress=grid.progress)
         store = process_store(raw, train_path, load_hardware())
         return f"{len(store)} successful of {grid.spec.n_demos} demonstrations"
 
@@ -345,7 +350,7 @@ class Trials(CellKind):
     def run(self, grid, cell):
         s, seeds, spec = grid.spec, grid.spec.report_seeds(), grid.spec.rollout_spec(cell.task)
         if cell.method == "expert":
-            trials = evaluate_expert(cell.task, seeds, approach_scale=s.approach_scale_of(cell.task), progress=grid.progress)
+            trials = evaluate_expert(cell.task, seeds, approach_scale=_approach_scale(s, cell.task), progress=grid.progress)
         elif cell.method == "blind":
             script = load_blind_script(cell.task, grid.task_dir(cell.task) / "blind.json")
             trials = evaluate_policy(blind_policy(script, spec.n_action_steps), cell.task, seeds, grid.tool(cell.task),

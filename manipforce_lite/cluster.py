@@ -176,6 +176,11 @@ def run_in_processes(grid: Grid, only: str | Collection[str] | None = None, log:
         pool.executor.shutdown(wait=True, cancel_futures=True)
 
 
+def _queued(cell: Cell, options: dict) -> str:
+    gpus = f", {options['num_gpus']} GPU" if "num_gpus" in options else ""
+    return f"{cell.name}: queued ({options['num_cpus']} CPU{gpus})"
+
+
 def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> list[Cell]:
     grid.verify()
     todo = grid.plan(only)
@@ -196,8 +201,7 @@ def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> lis
             if error is not None or budget_spent or not all(need not in planned or need in finished
                                                               for need in cell.needs):
                 continue
-            options = pool.request(cell)
-            restores = grid.restores(cell, fresh)
+            options, restores = pool.request(cell), grid.restores(cell, fresh)
             if not restores and not pool.fits(options, [o for _, _, _, o in running.values()]):
                 continue
             if not restores and budget_s is not None and (ran or running) and \
@@ -215,8 +219,7 @@ def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> lis
                 ran.append(cell)
                 continue
             running[pool.start(remote_grid, cell, options)] = (cell, fresh, settings, options)
-            log(f"{cell.name}: queued ({options['num_cpus']} CPU" + (f", {options['num_gpus']} GPU" if
-                                                                       "num_gpus" in options else "") + ")")
+            log(_queued(cell, options))
         if not running:
             if progressed and waiting and error is None and not budget_spent:  # a restored cell may free others
                 continue

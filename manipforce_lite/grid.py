@@ -227,11 +227,9 @@ class GridSpec:
         for name in ("tasks", "ablation_tasks", "ablations", "rate_tasks", "rates", "fine_tune_tasks"):
             if name in values:
                 values[name] = tuple(values[name])
-        if "task_executors" in values:
-            values["task_executors"] = tuple((task, str(name)) for task, name in values["task_executors"])
-        for name in ("ft_windows_s", "demo_approach_scales"):
+        for name, kind in (("task_executors", str), ("ft_windows_s", float), ("demo_approach_scales", float)):
             if name in values:
-                values[name] = tuple((task, float(v)) for task, v in values[name])
+                values[name] = tuple((task, kind(v)) for task, v in values[name])
         if "task_head_options" in values:
             values["task_head_options"] = tuple((t, str(o), float(v)) for t, o, v in values["task_head_options"])
         for name in ("encoder", "head"):
@@ -245,10 +243,6 @@ class GridSpec:
         if "demo_noise" in values:
             values["demo_noise"] = TargetNoise(**values["demo_noise"])
         return cls(**values)
-
-    def approach_scale_of(self, task: str) -> float:
-        """The fraction of its own approach speed ``task``'s demonstrator moves at (1: its own)."""
-        return dict(self.demo_approach_scales).get(task, 1.0)
 
     def executor_of(self, task: str) -> str:
         """The executor's name that ``task``'s trials run under (``task_executors``, else ``executor``)."""

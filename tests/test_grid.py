@@ -686,7 +686,6 @@ def test_a_paced_demonstrator_records_that_tasks_demonstrations_and_runs_its_exp
     for name in ("battery_disassembly/trials/blind", "battery_disassembly/trials/fmt_seed0", "battery_disassembly/blind"):
         assert "approach_scale" not in settings[name], name
     assert all(settings[c.name] == plain.settings(c) for c in plain.cells() if c.task == "gear_assembly")
-    assert (spec.approach_scale_of("battery_disassembly"), spec.approach_scale_of("gear_assembly")) == (0.4, 1.0)
     assert spec.for_task("gear_assembly").demo_approach_scales == ()
     assert spec.for_task("battery_disassembly").demo_approach_scales == spec.demo_approach_scales
     assert GridSpec.from_dict(spec_dict(spec)) == spec

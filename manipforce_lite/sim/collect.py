@@ -234,11 +234,10 @@ class Collector:
         self.close()
 
     def run(self, seed: int, noise: TargetNoise | None = None, approach_scale: float = 1.0) -> EpisodeResult:
-        """Run the task's expert from ``seed`` (and record it). The episode ends when the expert
-        is done or at ``task.max_duration_s``. ``noise``: perturb the executed target (DART),
-        drawn from ``seed`` apart from everything else, so the same seed without noise records
-        the same episode as before. ``approach_scale``: the expert approaches the first contact
-        at this fraction of its own speed (``PressingHand.slow_approach``; 1: its own)."""
+        """Run the task's expert from ``seed`` (and record it) until it is done or for ``task.max_duration_s``.
+        ``noise``: perturb the executed target (DART), drawn from ``seed`` apart from everything else,
+        so the same seed without noise records the same episode as before. ``approach_scale``: the
+        expert approaches the first contact at this fraction of its own speed (``PressingHand.slow_approach``)."""
         task, device, recorder = self.task, self.device, self.recorder
         task.reset(seed)
         expert = task.expert(seed)
