@@ -94,6 +94,7 @@ class BlindSearchSizes:
 
 # The head-training options a task may set for itself (GridSpec.task_head_options): the head_<name> fields.
 HEAD_OPTIONS = ("action_quantile", "action_mu", "event_repeats")
+ACTIONS = ("commanded", "anchored")  # GridSpec.head_actions
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,8 @@ class GridSpec:
             default), the steps companded with ``head_action_mu`` first (0: not; windowing.Normalizer),
             each window from ``head_event_lead_s`` before a demonstration's decisive event to the
             end of its answer drawn ``head_event_repeats`` extra times (0: not;
-            windowing.OversampledWindows).
+            windowing.OversampledWindows), its actions ``head_actions`` ("commanded" steps, the
+            kit's, or "anchored" targets: ``train_variant``'s ``actions``).
         task_head_options: (task, option, value) triples: that task's heads trained with the
             option (``action_quantile``, ``action_mu`` or ``event_repeats``: the ``head_<option>``
             fields) at that value instead of the grid's (a recipe chosen per task).
@@ -180,6 +182,7 @@ class GridSpec:
     head_action_mu: float = 0.0
     head_event_repeats: int = 0
     head_event_lead_s: float = 1.0
+    head_actions: str = "commanded"
     task_head_options: tuple[tuple[str, str, float], ...] = ()
     ft_windows_s: tuple[tuple[str, float], ...] = ()
     fine_tune_tasks: tuple[str, ...] = ()
@@ -208,7 +211,7 @@ class GridSpec:
                 or self.n_variant_training_seeds > self.n_training_seeds or self.max_duration_s <= 0 \
                 or (self.trial_inference_batch is not None and self.trial_inference_batch < self.trial_envs) \
                 or not 0.0 <= self.head_action_quantile < 0.5 or self.head_action_mu < 0 \
-                or self.head_event_repeats < 0 or self.head_event_lead_s < 0:
+                or self.head_event_repeats < 0 or self.head_event_lead_s < 0 or self.head_actions not in ACTIONS:
             raise ValueError(f"invalid grid sizes: {self}")
         _check_per_task_choices(self)
         last = self.report_start + self.n_trials - 1
@@ -333,14 +336,14 @@ class GridSpec:
     def head_options(self, task: str) -> dict:
         """``train_variant``'s options of ``task``'s heads besides the model's: the action range's
         quantile and compander, the event-weighted windows (the grid's, or the task's own of
-        ``task_head_options``), only those set, so grids trained before they existed keep their cells."""
+        ``task_head_options``), the actions, only those set, so grids trained before they existed keep their cells."""
         options = {"action_quantile": self.head_action_quantile, "action_mu": self.head_action_mu,
-                   "event_repeats": self.head_event_repeats}
+                   "event_repeats": self.head_event_repeats, "actions": self.head_actions}
         options.update({option: value for t, option, value in self.task_head_options if t == task})
         options["event_repeats"] = int(options["event_repeats"])
         if options["event_repeats"]:  # the lead means nothing without repeats
             options["event_lead_s"] = self.head_event_lead_s
-        return {name: value for name, value in options.items() if value}
+        return {name: value for name, value in options.items() if value and value != "commanded"}
 
     def report_seeds(self) -> list[int]:
         """The seeds every trials cell runs on."""

@@ -15,6 +15,8 @@ For each demonstration:
    the hand presses on a surface, commanded ones keep the press. Where noise moved the executed
    target away from the demonstrator's (DART, ``sim.collect.TargetNoise``), ``target_action``
    runs from the executed target at t to the demonstrator's at t+1: the correction it made.
+   ``target_tcp_pose`` is the demonstrator's commanded TCP itself (with DART, its own target, not
+   the executed one): actions anchored on the tracked pose are built from it in windowing.
 4. **Images**: the close camera runs on its own clock; each wide frame gets the close camera's
    latest frame at or before it, never one from the future.
 
@@ -45,6 +47,7 @@ TRAINING_SCHEMA: dict[str, StreamSpec] = {
     "gripper_width": StreamSpec("float64", (), doc="gripper opening at the image times, m"),
     "action": StreamSpec("float64", (10,), doc="[dp (3) m, rotation_6d(dR) (6), next width m], TCP frame"),
     "target_action": StreamSpec("float64", (10,), doc="the same from the commanded target"),
+    "target_tcp_pose": StreamSpec("float64", (7,), doc="the demonstrator's commanded TCP at the image times"),
     "ft": StreamSpec("float64", (6,), doc="gravity-compensated contact wrench [N, Nm], ft frame"),
     "truth_tcp_pose": StreamSpec("float64", (7,), doc="ground truth TCP at the image times, tracker frame"),
 }
@@ -101,8 +104,7 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
     for name in ("cam_wide", "cam_close", "ft_raw", "imu", "tracker", "jaw_width", "target_pose"):
         if name not in raw.streams:
             raise ValueError(f"episode {raw.meta.get('seed', '?')}: stream {name!r} missing, cannot process")
-    T_world_tracker = np.asarray(raw.meta["recorder"]["T_world_tracker"])
-    T_tracker_world = invert_transform(T_world_tracker)
+    T_tracker_world = invert_transform(np.asarray(raw.meta["recorder"]["T_world_tracker"]))
     T_ft_tcp = hardware.transform("ft", "tcp")
 
     # 1. F/T
@@ -129,6 +131,7 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
 
     # 3. actions, tracked and commanded
     t_pos, t_rot = _poses_at(raw["target_pose"], T_tracker_world, T_ft_tcp, t_img)  # the commanded TCP
+    e_pos, e_rot = t_pos, t_rot
     if "expert_target_pose" in raw.streams:  # DART: from the executed target to the demonstrator's next one
         e_pos, e_rot = _poses_at(raw["expert_target_pose"], T_tracker_world, T_ft_tcp, t_img)
         commanded = _corrections(t_pos, t_rot, e_pos, e_rot, widths)
@@ -141,11 +144,11 @@ def process_episode(raw: Episode, tool: ToolParams, hardware: DeviceHardware,
         "gripper_width": Stream(t_img, widths),
         "action": Stream(t_img[:-1], _actions(positions, rotations, widths)),
         "target_action": Stream(t_img[:-1], commanded),
+        "target_tcp_pose": Stream(t_img, pose7_from_transform(make_transform(e_rot, e_pos))),
         "ft": Stream(ft.time_s, contact),
     }
     if "truth_tcp_pose" in raw.streams:
-        p_true, R_true = _poses_at(raw["truth_tcp_pose"], T_tracker_world, np.eye(4), t_img)
-        streams["truth_tcp_pose"] = Stream(t_img, pose7_from_transform(make_transform(R_true, p_true)))
+        streams["truth_tcp_pose"] = Stream(t_img, _pose7_at(raw["truth_tcp_pose"], T_tracker_world, np.eye(4), t_img))
     meta = {k: raw.meta[k] for k in ("task", "seed", "success", "duration_s", "phases", "events") if k in raw.meta}
     meta.update({"frames": int(keep.sum()), "frames_dropped": int(len(keep) - keep.sum()),
                  "tracker_filled": int(trajectory.filled.sum()), "tracker_rejected": int(trajectory.rejected.sum()),
@@ -190,6 +193,12 @@ def _poses_at(stream: Stream, T_left: np.ndarray, T_right: np.ndarray, t: np.nda
     (clipped to the stream's span): (M, 3) positions and (M, 3, 3) rotations."""
     T = T_left @ transform_from_pose7(stream.data) @ T_right
     return interpolate_poses(stream.time_s, T[:, :3, 3], T[:, :3, :3], np.clip(t, stream.time_s[0], stream.time_s[-1]))
+
+
+def _pose7_at(stream: Stream, T_left: np.ndarray, T_right: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """:func:`_poses_at` as (M, 7) stored poses."""
+    p, R = _poses_at(stream, T_left, T_right, t)
+    return pose7_from_transform(make_transform(R, p))
 
 
 def _longest_run(mask: np.ndarray) -> np.ndarray:

@@ -69,7 +69,13 @@ __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "fo
 # (267 ms) open loop: its descent in the gap at 0.4 of its own 8-12 mm/s, so a chunk that starts just
 # above the floor carries the blade 0.9-1.3 mm past it (1.3-1.9 N through the hand's 1500 N/m), not
 # 2.1-3.2 mm (3-5 N), against a floor limit of 2-4 N; on demonstration seeds 0-59 it still succeeds
-# 60/60, its longest demonstration 11.2 s of the 15 s limit (8.1 s at its own pace).
+# 60/60, its longest demonstration 11.2 s of the 15 s limit (8.1 s at its own pace). And each action
+# the commanded target of its frame in the TCP frame tracked when the chunk was planned, not a step
+# of it (the anchored actions of UMI's relative trajectories, on the commanded target): in contact the
+# target leads the tool by the press (a 2 N press through the hand's 1500 N/m: 1.3 mm), which a
+# chunk of steps states only as their sum, and a chunk's steps, accumulated chunk after chunk, never
+# see the lead they add up to; an anchored chunk states the press itself, and FMT, which feels it,
+# can correct it every chunk.
 RECIPES = {
     "current": {},
     "dart": {"demo_noise": {"amplitude_m": 0.001, "amplitude_deg": 0.0, "fraction": 0.3}},
@@ -86,6 +92,7 @@ RECIPES = {
     "ft_window_1s": {"ft_windows_s": 1.0},
     "fine_tune": {"fine_tune_tasks": True},
     "slow_approach": {"demo_approach_scales": {"battery_disassembly": 0.4}},
+    "anchored_actions": {"head_actions": "anchored"},
 }
 
 

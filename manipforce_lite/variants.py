@@ -37,8 +37,10 @@ RATE_VARIANTS_HZ: dict[str, float] = {**{name: switches["ft_rate_hz"] for name, 
                                          if "ft_rate_hz" in switches}, "fmt": FT_NATIVE_RATE_HZ}
 
 # Which stream of a training episode becomes the action: the paper's deltas of the tracked TCP,
-# or the deltas of the target the demonstrator commanded (recorded only in simulation).
-ACTION_SOURCES = {"tracked": "action", "commanded": "target_action"}
+# or the deltas of the target the demonstrator commanded (recorded only in simulation), or that
+# target anchored on the tracked TCP at each chunk's start (windowing.anchored_chunk; its widths
+# are the commanded deltas').
+ACTION_SOURCES = {"tracked": "action", "commanded": "target_action", "anchored": "target_action"}
 
 
 # The trained methods of Table I: FMT, the paper's RGB-only baseline, and the skeptic's check
@@ -54,10 +56,11 @@ def variant_config(variant: str, preset: str = "lite", **overrides) -> FMTConfig
 
 
 def load_episodes(store: RecordingStore, actions: str = "commanded") -> list[EpisodeArrays]:
-    """Every episode of a training store, with actions from ``actions`` ('tracked' or 'commanded')."""
+    """Every episode of a training store, with actions from ``actions`` (a key of ACTION_SOURCES)."""
     if actions not in ACTION_SOURCES:
         raise ValueError(f"actions must be one of {sorted(ACTION_SOURCES)}, got {actions!r}")
-    return [EpisodeArrays.from_store(store, i, actions=ACTION_SOURCES[actions]) for i in range(len(store))]
+    return [EpisodeArrays.from_store(store, i, actions=ACTION_SOURCES[actions], targets=actions == "anchored")
+            for i in range(len(store))]
 
 
 def image_size_overrides(image_px: int, preset: str = "lite") -> dict:
@@ -104,11 +107,11 @@ def train_variant(store: RecordingStore, variant: str, out_dir: str | Path, spec
     if fine_tune_encoder and image_encoder_from is None:
         raise ValueError("fine_tune_encoder needs image_encoder_from, the policy whose encoder it starts from")
     frozen = image_encoder_from is not None and not fine_tune_encoder
-    if frozen:
-        config_overrides = {**config_overrides, "freeze_backbone": True}
+    config_overrides = {**config_overrides, **({"freeze_backbone": True} if frozen else {}),
+                        **({"action_frame": "anchored"} if actions == "anchored" else {})}
     config = variant_config(variant, preset, **config_overrides)
     train_ids, val_ids = split_episodes(len(episodes), val_fraction, spec.seed)
-    normalizer = Normalizer.fit([episodes[i] for i in train_ids], action_quantile, action_mu)
+    normalizer = Normalizer.fit([episodes[i] for i in train_ids], action_quantile, action_mu, config.window_spec())
     torch.manual_seed(spec.seed)
     policy = FMTPolicy(config, normalizer)
     data_id = f"{store.fingerprint()}:{actions}:{sorted(train_ids)}" + \

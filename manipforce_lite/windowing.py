@@ -34,13 +34,18 @@ from pathlib import Path
 import numpy as np
 
 from .files import write_json_atomic
-from .geometry import pose9_from_transform, transform_from_pose7
+from .geometry import decode_pose_delta, encode_pose_delta, invert_transform, make_transform, pose9_from_transform, \
+    transform_from_pose7
 from .hardware import FT_NATIVE_RATE_HZ
 from .recording import Episode, RecordingStore
 
-__all__ = ["WindowSpec", "EpisodeArrays", "ft_sample_times", "select_ft", "image_indices", "action_chunk",
+__all__ = ["ACTION_FRAMES", "WindowSpec", "EpisodeArrays", "ft_sample_times", "select_ft", "image_indices",
+           "action_chunk", "anchored_chunk", "window_actions",
            "Normalizer", "split_episodes", "window_index", "WindowDataset", "HOLD_ACTION", "event_observed", "event_answers",
            "event_spans", "OversampledWindows", "shift_frames"]
+
+# How a chunk's actions are expressed (WindowSpec.action_frame, FMTConfig.action_frame).
+ACTION_FRAMES = ("delta", "anchored")
 
 # rotation_6d of the identity (first two columns), the "no rotation" of a hold action.
 HOLD_ACTION = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, np.nan])
@@ -59,6 +64,9 @@ class WindowSpec:
         horizon: H, actions per chunk.
         ft_window_s: W, the F/T window's span (s); None: the observed frames' span S (the
             paper's). At least S: the window always covers the observed frames.
+        action_frame: "delta", each action the step from one frame's target to the next's (the
+            paper's; :func:`action_chunk`), or "anchored", each the target of its frame in the TCP
+            frame tracked at the chunk's first frame (:func:`anchored_chunk`).
     """
 
     n_obs_frames: int = 2
@@ -69,10 +77,13 @@ class WindowSpec:
     antialias: bool = True
     horizon: int = 8
     ft_window_s: float | None = None
+    action_frame: str = "delta"
 
     def __post_init__(self) -> None:
         if self.n_obs_frames < 1 or self.obs_downsample < 1 or self.horizon < 1:
             raise ValueError(f"n_obs_frames, obs_downsample and horizon must be >= 1: {self}")
+        if self.action_frame not in ACTION_FRAMES:
+            raise ValueError(f"action_frame must be one of {ACTION_FRAMES}, got {self.action_frame!r}")
         if not 0 < self.ft_rate_hz <= self.ft_native_rate_hz:
             raise ValueError(f"ft_rate_hz must be in (0, ft_native_rate_hz = {self.ft_native_rate_hz}], "
                              f"got {self.ft_rate_hz}")
@@ -111,6 +122,8 @@ class EpisodeArrays:
         pose: (N, 9) or None: the tracked TCP pose at the image times, tracker frame, as
             [x, y, z (m), rotation_6d] (``geometry.pose9_from_transform``), the input of the
             ``rgb_proprio`` baseline.
+        target: (N, 9) or None: the demonstrator's commanded TCP at the image times, the same
+            way (the anchored actions' targets: :func:`anchored_chunk`).
     """
 
     image_time_s: np.ndarray
@@ -120,6 +133,7 @@ class EpisodeArrays:
     action: np.ndarray
     name: str = "episode"
     pose: np.ndarray | None = None
+    target: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         _check_clock(self.image_time_s, f"{self.name}: image_time_s")
@@ -138,32 +152,41 @@ class EpisodeArrays:
         for key, images in self.images.items():
             if len(images) != len(self.image_time_s):
                 raise ValueError(f"{self.name}: {len(images)} {key} frames for {len(self.image_time_s)} timestamps")
-        if self.pose is not None:
-            if self.pose.shape != (len(self.image_time_s), 9):
-                raise ValueError(f"{self.name}: pose has shape {self.pose.shape}, expected ({len(self.image_time_s)}, 9)")
-            bad = ~np.isfinite(self.pose).all(axis=1)
+        for label, poses in (("pose", self.pose), ("target", self.target)):
+            if poses is None:
+                continue
+            if poses.shape != (len(self.image_time_s), 9):
+                raise ValueError(f"{self.name}: {label} has shape {poses.shape}, expected ({len(self.image_time_s)}, 9)")
+            bad = ~np.isfinite(poses).all(axis=1)
             if bad.any():
-                raise ValueError(f"{self.name}: pose {int(np.argmax(bad))} is not finite")
+                raise ValueError(f"{self.name}: {label} {int(np.argmax(bad))} is not finite")
         # Prefix sums for the boxcar filter: mean over any time interval in O(log M).
         self._cumsum = np.vstack([np.zeros((1, self.ft.shape[1])), np.cumsum(self.ft, axis=0)])
 
     @classmethod
     def from_episode(cls, episode: Episode, name: str = "episode", images: tuple[str, ...] = ("cam_wide", "cam_close"),
-                     actions: str = "action"):
+                     actions: str = "action", targets: bool = False):
         """From a training episode (processing.TRAINING_SCHEMA). ``actions``: "action" (from the
-        tracked TCP, the paper's) or "target_action" (from the demonstrator's commanded target)."""
+        tracked TCP, the paper's) or "target_action" (from the demonstrator's commanded target);
+        ``targets``: read the commanded TCP (``target_tcp_pose``) too, for anchored actions."""
         if actions not in ("action", "target_action"):
             raise ValueError(f"actions must be 'action' or 'target_action', got {actions!r}")
+        if targets and "target_tcp_pose" not in episode.streams:
+            raise ValueError(f"{name}: no target_tcp_pose stream (processed before the kit recorded the commanded "
+                             f"TCP): process its raw store again for anchored actions")
         tcp = episode["tcp_pose"]
+        pose9 = lambda stream: pose9_from_transform(transform_from_pose7(episode[stream].data))  # noqa: E731
         return cls(tcp.time_s, {k: episode[k].data for k in images if k in episode.streams},
-                   episode["ft"].time_s, episode["ft"].data, episode[actions].data, name,
-                   pose9_from_transform(transform_from_pose7(tcp.data)))
+                   episode["ft"].time_s, episode["ft"].data, episode[actions].data, name, pose9("tcp_pose"),
+                   pose9("target_tcp_pose") if targets else None)
 
     @classmethod
     def from_store(cls, store: RecordingStore, index: int, images: tuple[str, ...] = ("cam_wide", "cam_close"),
-                   actions: str = "action"):
-        streams = ["tcp_pose", "ft", actions, *[k for k in images if k in store.stream_names(index)]]
-        return cls.from_episode(store.episode(index, streams), f"{store.path} episode {index}", images, actions)
+                   actions: str = "action", targets: bool = False):
+        names = store.stream_names(index)
+        streams = ["tcp_pose", "ft", actions, *[k for k in (*images, *(["target_tcp_pose"] if targets else []))
+                                                 if k in names]]
+        return cls.from_episode(store.episode(index, streams), f"{store.path} episode {index}", images, actions, targets)
 
 
 def _check_clock(t: np.ndarray, what: str) -> None:
@@ -240,6 +263,32 @@ def action_chunk(actions: np.ndarray, anchor: np.ndarray, spec: WindowSpec,
     return chunk, pad
 
 
+def anchored_chunk(arrays: EpisodeArrays, anchor: np.ndarray, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(A, H, 10) anchored actions and (A, H) pad flags for (A,) anchor frames t: row k is the
+    commanded TCP of frame t + k + 1 in the TCP frame tracked at t, [p (3) m, rotation_6d (6)],
+    with the gripper width the delta actions command there (their column 9). In contact the
+    target leads the tool by the press, so a row states the press itself, not a step of it that
+    only adds up over the chunks to the press. Past the episode's end the last target holds."""
+    if arrays.target is None or arrays.pose is None:
+        raise ValueError(f"{arrays.name}: anchored actions need the tracked and the commanded TCP (pose, target)")
+    anchor = np.asarray(anchor)
+    n = len(arrays.action)
+    step = np.minimum(anchor[:, None] + np.arange(spec.horizon)[None, :], n - 1)  # the action (and width) of each row
+    pad = anchor[:, None] + np.arange(spec.horizon)[None, :] >= n
+    p0, R0 = decode_pose_delta(arrays.pose[anchor])
+    p, R = decode_pose_delta(arrays.target[step + 1])
+    relative = invert_transform(make_transform(R0, p0))[:, None] @ make_transform(R, p)
+    rows = encode_pose_delta(relative[..., :3, 3], relative[..., :3, :3])
+    return np.concatenate([rows, arrays.action[step, 9:]], axis=-1), pad
+
+
+def window_actions(arrays: EpisodeArrays, anchor: np.ndarray, spec: WindowSpec) -> tuple[np.ndarray, np.ndarray]:
+    """(A, H, 10) actions and (A, H) pad flags of the windows at ``anchor``, in ``spec.action_frame``."""
+    if spec.action_frame == "anchored":
+        return anchored_chunk(arrays, anchor, spec)
+    return action_chunk(arrays.action, anchor, spec, arrays.action[-1, 9])
+
+
 def _compand(a: np.ndarray, center: np.ndarray, half: np.ndarray, mu: float) -> np.ndarray:
     """Normalizer's compander: a component relative to its band, squeezed logarithmically past it."""
     u = np.divide(a - center, half, out=np.zeros(np.shape(a)), where=np.asarray(half) > 0)
@@ -295,14 +344,17 @@ class Normalizer:
     action_mu: float = 0.0
 
     @classmethod
-    def fit(cls, episodes: list[EpisodeArrays], action_quantile: float = 0.0, action_mu: float = 0.0) -> "Normalizer":
+    def fit(cls, episodes: list[EpisodeArrays], action_quantile: float = 0.0, action_mu: float = 0.0,
+            spec: WindowSpec | None = None) -> "Normalizer":
+        """Fitted on ``episodes`` (the training split); with an anchored ``spec``, the actions are
+        those of every chunk its windows hold (:func:`anchored_chunk`), not the per-frame steps."""
         if not episodes:
             raise ValueError("Normalizer.fit needs at least one training episode")
         if not 0.0 <= action_quantile < 0.5:
             raise ValueError(f"action_quantile must lie in [0, 0.5), got {action_quantile}")
         if action_mu < 0:
             raise ValueError(f"action_mu must be at least 0, got {action_mu}")
-        actions = np.concatenate([e.action for e in episodes])
+        actions = np.concatenate([_fitted_actions(e, spec) for e in episodes])
         ft = np.concatenate([e.ft for e in episodes])
         extra = {}
         if action_mu > 0:
@@ -358,6 +410,14 @@ class Normalizer:
     @classmethod
     def load(cls, path: str | Path) -> "Normalizer":
         return cls.from_dict(json.loads(Path(path).read_text()))
+
+
+def _fitted_actions(arrays: EpisodeArrays, spec: WindowSpec | None) -> np.ndarray:
+    """The (M, 10) actions a normalizer spans: the steps, or every anchored chunk's rows but padding."""
+    if spec is None or spec.action_frame == "delta" or not len(arrays.action):
+        return arrays.action
+    chunks, pad = anchored_chunk(arrays, np.arange(len(arrays.action)), spec)
+    return chunks[~pad]
 
 
 def split_episodes(n_episodes: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
@@ -450,8 +510,7 @@ class WindowDataset:
         t_anchor = arrays.image_time_s[anchor]
         ft, ft_pad = select_ft(arrays, np.array([t_anchor]), self.spec)
         frames, image_pad = image_indices(np.array([anchor]), self.spec)
-        width = arrays.action[-1, 9]
-        action, action_pad = action_chunk(arrays.action, np.array([anchor]), self.spec, width)
+        action, action_pad = window_actions(arrays, np.array([anchor]), self.spec)
         out = {"ft": ft[0], "ft_is_pad": ft_pad[0], "action": action[0], "action_is_pad": action_pad[0],
                "image_is_pad": image_pad[0], "anchor_time_s": t_anchor, "frames": frames[0]}
         if arrays.pose is not None:

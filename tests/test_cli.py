@@ -24,6 +24,7 @@ def _training_store(path, n_episodes=3, px=96, meta=None):
                                  np.full((n - 1, 1), 0.04)], axis=1)
         streams = {"tcp_pose": Stream(t_img, np.tile([0, 0, 0, 1.0, 0, 0, 0], (n, 1))),
                    "action": Stream(t_img[:-1], action), "target_action": Stream(t_img[:-1], action * 1.5),
+                   "target_tcp_pose": Stream(t_img, np.tile([0, 0, -0.001, 1.0, 0, 0, 0], (n, 1))),  # 1 mm ahead
                    "ft": Stream(t_ft, rng.normal(size=(len(t_ft), 6))),
                    "cam_wide": Stream(t_img, rng.integers(0, 255, (n, px, px, 3), dtype=np.uint8)),
                    "cam_close": Stream(t_img, rng.integers(0, 255, (n, px, px, 3), dtype=np.uint8))}

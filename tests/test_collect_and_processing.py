@@ -72,8 +72,13 @@ def test_actions_integrate_back_to_the_tracked_trajectory(recorded):
     # Tracked TCP against the truth (the "truth" tracker's noise, smoothed): sub-millimetre.
     T_true = transform_from_pose7(train["truth_tcp_pose"].data)
     assert np.median(np.linalg.norm(T[:, :3, 3] - T_true[:, :3, 3], axis=1)) < 0.001
-    # Commanded-target actions exist and differ from the tracked ones where the hand presses.
+    # Commanded-target actions exist and differ from the tracked ones where the hand presses; they
+    # are the steps of the commanded TCP, which the store holds too (for anchored actions).
     assert train["target_action"].data.shape == actions.shape
+    T_cmd = transform_from_pose7(train["target_tcp_pose"].data)
+    dp, dR = decode_pose_delta(train["target_action"].data[:, :9])
+    p, R = integrate_pose_deltas(T_cmd[0, :3, 3], T_cmd[0, :3, :3], dp, dR)
+    assert np.abs(p - T_cmd[:, :3, 3]).max() < 1e-9 and np.abs(R - T_cmd[:, :3, :3]).max() < 1e-9
 
 
 def test_close_camera_frames_never_come_from_the_future(recorded):
@@ -195,3 +200,6 @@ def test_a_perturbed_demonstration_records_the_demonstrators_correction(recorded
     differs = np.linalg.norm(commanded[:, :3] - naive["target_action"].data[:, :3], axis=1)
     assert differs.max() > 2e-4
     assert np.mean(differs < 1e-9) > 0.2
+    # The commanded TCP the store keeps is the demonstrator's own target, not the executed one.
+    own = np.linalg.norm(train["target_tcp_pose"].data[:, :3] - naive["target_tcp_pose"].data[:, :3], axis=1)
+    assert own.max() > 2e-4 and np.mean(own < 1e-9) > 0.2

@@ -693,3 +693,16 @@ def test_a_paced_demonstrator_records_that_tasks_demonstrations_and_runs_its_exp
                 (("battery_disassembly", 0.4), ("battery_disassembly", 0.5))):
         with pytest.raises(ValueError, match="demo_approach_scales"):
             dataclasses.replace(two, demo_approach_scales=bad)
+
+
+def test_anchored_actions_train_the_heads_on_a_store_that_holds_the_commanded_tcp():
+    spec = dataclasses.replace(TINY, head_actions="anchored")
+    grid, plain = Grid(spec, "unused"), Grid(TINY, "other")
+    settings = {c.name: grid.settings(c) for c in grid.cells()}
+    head, encoder = "gear_assembly/train/fmt_seed0", "gear_assembly/encoder"
+    assert settings[head]["actions"] == "anchored" and "actions" not in settings[encoder]
+    assert settings["gear_assembly/demos"]["target_poses"] is True
+    assert not {"actions", "target_poses"} & {k for c in plain.cells() for k in plain.settings(c)}
+    assert GridSpec.from_dict(spec_dict(spec)) == spec
+    with pytest.raises(ValueError, match="invalid grid sizes"):
+        dataclasses.replace(TINY, head_actions="absolute")

@@ -452,3 +452,33 @@ def test_padded_calls_make_a_trial_the_same_whatever_trials_share_them():
             scene.close()
     pd.testing.assert_frame_equal(rows[0], rows[1])
     assert list(rows[0]["mean_force_n"]) == [r.mean_force_n for r in together]
+
+
+def test_an_anchored_policys_targets_are_set_from_the_tcp_it_planned_at(collector):
+    """An anchored chunk states each frame's target in the TCP frame measured when it was planned:
+    a chunk that holds a target 1 mm down the tool axis keeps it 1 mm ahead of where the tool was
+    at each planning, without adding up over the chunks as a step of 1 mm a frame would."""
+    from manipforce_lite.sim.env import planned_chunk
+
+    ahead = HOLD.copy()
+    ahead[2] = 0.001
+    policy = ConstantPolicy(ahead)
+    policy.config = FMTConfig(image_px=32, action_frame="anchored")
+    result = rollout(policy, collector.task, 3, TOOL, RolloutSpec(max_duration_s=1.0), collector=collector)
+    z = result.log["target_tcp"][:, 2]
+    tcp_z = result.log["tcp"][:, 2]
+    planned_at = np.arange(0, len(z), 8)
+    assert np.allclose(z[planned_at] - tcp_z[planned_at], -0.001, atol=1e-4)  # 1 mm ahead of the tool then
+    assert tcp_z[0] - z[-1] < 0.001 * (len(planned_at) + 1)  # a mm a chunk, not a mm a frame (30 in 1 s)
+    # Within a chunk the target holds: it changes only where a new chunk was planned (every 8 frames).
+    moved = np.flatnonzero(np.abs(np.diff(z)) > 1e-12) + 1
+    assert set(moved) <= set(range(8, len(z), 8))
+    # The rows as the executor takes them: world targets, the measured TCP composed with each action.
+    tcp = collector.device.tcp_pose()
+    rows = planned_chunk(np.tile(ahead, (3, 1)), tcp, "anchored")
+    target = next_target(np.eye(4), tcp, rows[0], RolloutSpec(), "anchored")
+    assert np.allclose(target[:3, 3], tcp[:3, 3] + tcp[:3, 2] * 0.001)
+    assert np.array_equal(planned_chunk(np.tile(ahead, (3, 1)), tcp, "delta"), np.tile(ahead, (3, 1)))
+    with pytest.raises(ValueError, match="anchored actions have none"):
+        rollout(policy, collector.task, 3, TOOL, RolloutSpec(max_duration_s=0.2, position_scale_z=2.0),
+                collector=collector)

@@ -134,3 +134,21 @@ def test_image_size_overrides():
     assert variant_config("fmt", **image_size_overrides(96)).n_image_tokens == 36
 
 
+
+
+def test_anchored_actions_train_a_policy_that_says_so(tmp_path):
+    from manipforce_lite.model import load_policy
+    from manipforce_lite.train import TrainSpec
+
+    store = _training_store(tmp_path / "train.zarr")
+    spec = TrainSpec(steps=2, batch_size=4, warmup_steps=1, val_every=100)
+    small = dict(d_model=32, n_heads=2, decoder_layers=1, decoder_heads=2, lite_grid=2)
+    policy, _ = train_variant(store, "fmt", tmp_path / "run", spec, actions="anchored", progress=False, **small)
+    assert policy.config.action_frame == "anchored"
+    assert load_policy(tmp_path / "run" / "policy").config.action_frame == "anchored"
+    # The test store's commanded TCP holds 1 mm ahead of a tool that stays put: every anchored row is that lead.
+    assert float(policy.action_offset[2]) == pytest.approx(-0.001) and float(policy.action_scale[2]) == 0.0
+    plain, _ = train_variant(store, "fmt", tmp_path / "plain", spec, progress=False, **small)
+    assert plain.config.action_frame == "delta"
+    episodes = load_episodes(store, "anchored")
+    assert episodes[0].target is not None and load_episodes(store)[0].target is None

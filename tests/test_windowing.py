@@ -375,3 +375,68 @@ def test_oversampled_windows_draw_the_event_span_more_often():
         OversampledWindows(data, [None, None], repeats=2)
     with pytest.raises(ValueError, match="1 spans for 2 episodes"):
         OversampledWindows(data, spans[:1], repeats=2)
+
+
+def _anchored_episode(seed: int, n: int = 40):
+    """A synthetic episode with a tracked TCP that wanders and a commanded TCP leading it by a press."""
+    from scipy.spatial.transform import Rotation
+
+    from manipforce_lite.geometry import make_transform, pose9_from_transform
+
+    rng = np.random.default_rng(seed)
+    t_img = np.arange(n) / 30.0
+    t_ft = np.arange(int(n / 30.0 * 200)) / 200.0
+    R = Rotation.from_rotvec(np.cumsum(rng.normal(size=(n, 3)) * 0.01, axis=0)).as_matrix()
+    p = np.cumsum(rng.normal(size=(n, 3)) * 0.0001, axis=0)
+    lead = make_transform(Rotation.from_rotvec(rng.normal(size=(n, 3)) * 0.005).as_matrix(),
+                          np.array([0, 0, -0.002]) + rng.normal(size=(n, 3)) * 1e-4)
+    tcp = make_transform(R, p)
+    action = rng.normal(size=(n - 1, 10))
+    arrays = EpisodeArrays(t_img, {}, t_ft, np.zeros((len(t_ft), 6)), action, f"anchored {seed}",
+                           pose9_from_transform(tcp), pose9_from_transform(tcp @ lead))
+    return arrays, tcp, tcp @ lead
+
+
+def test_anchored_actions_state_each_target_in_the_tcp_frame_of_the_chunks_first_frame():
+    from manipforce_lite.geometry import decode_pose_delta, make_transform
+    from manipforce_lite.windowing import anchored_chunk, window_actions
+
+    arrays, tcp, target = _anchored_episode(0)
+    spec = WindowSpec(horizon=8, action_frame="anchored")
+    anchors = np.array([0, 5, 30, 36])
+    chunk, pad = anchored_chunk(arrays, anchors, spec)
+    assert chunk.shape == (4, 8, 10) and pad.shape == (4, 8)
+    for a, anchor in enumerate(anchors):
+        for k in range(8):
+            frame = min(anchor + k + 1, len(tcp) - 1)  # past the end the last target holds
+            p, R = decode_pose_delta(chunk[a, k, :9])
+            assert np.allclose(tcp[anchor] @ make_transform(R, p), target[frame], atol=1e-9)
+            assert chunk[a, k, 9] == arrays.action[min(anchor + k, len(arrays.action) - 1), 9]
+            assert pad[a, k] == (anchor + k >= len(arrays.action))
+    # The press: the first row of a chunk is the lead of the next frame's target, 2 mm below the tool.
+    assert np.allclose(chunk[:, 0, 2], -0.002, atol=1e-3)
+    assert np.array_equal(window_actions(arrays, anchors, spec)[0], chunk)
+    assert np.array_equal(window_actions(arrays, anchors, WindowSpec(horizon=8))[0],
+                          action_chunk(arrays.action, anchors, WindowSpec(horizon=8), arrays.action[-1, 9])[0])
+    # A normalizer for anchored windows spans their rows, not the per-frame steps.
+    norm = Normalizer.fit([arrays], spec=spec)
+    rows = anchored_chunk(arrays, np.arange(len(arrays.action)), spec)
+    assert np.allclose(norm.action_offset + norm.action_scale, rows[0][~rows[1]].max(axis=0))
+    assert not np.allclose(Normalizer.fit([arrays]).action_scale, norm.action_scale)
+    dataset = WindowDataset([arrays], spec, norm, image_px=4, train=False)
+    item = dataset.window(3)
+    assert np.allclose(item["action"], anchored_chunk(arrays, np.array([dataset.index[3, 1]]), spec)[0][0])
+    with pytest.raises(ValueError, match="action_frame must be one of"):
+        WindowSpec(action_frame="absolute")
+    bare = EpisodeArrays(arrays.image_time_s, {}, arrays.ft_time_s, arrays.ft, arrays.action, "bare", arrays.pose)
+    with pytest.raises(ValueError, match="bare: anchored actions need"):
+        anchored_chunk(bare, anchors, spec)
+
+
+def test_an_episode_reads_the_commanded_tcp_only_when_asked_and_names_a_store_without_it(tmp_path):
+    arrays = _episode(1)
+    store = RecordingStore.create(tmp_path / "train.zarr", TRAINING_SCHEMA, name="training")
+    store.append(_to_training_episode(arrays))
+    assert EpisodeArrays.from_store(store, 0).target is None
+    with pytest.raises(ValueError, match="episode 0: no target_tcp_pose stream .* process its raw store again"):
+        EpisodeArrays.from_store(store, 0, targets=True)

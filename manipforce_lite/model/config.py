@@ -46,6 +46,9 @@ class FMTConfig:
         d_model: token width d. n_heads: attention heads of the fusion. cross_attention_blocks: depth.
         decoder_layers, decoder_heads, dropout: the transformer diffusion head.
         horizon, action_dim: H and 10.
+        action_frame: "delta" (the paper's: each action a step of the commanded target, accumulated
+            onto it) or "anchored" (each the commanded target of its frame in the TCP frame measured
+            when the chunk was planned, the press stated, not summed: ``windowing.anchored_chunk``).
         num_train_timesteps, num_inference_steps: DDIM (100 / 16 in the official code).
         use_ft: False is the RGB-only baseline (same backbone, image tokens only).
         use_proprio: add one token per observed frame from the tracked TCP pose (tracker frame,
@@ -80,6 +83,7 @@ class FMTConfig:
     dropout: float = 0.1
     horizon: int = 8
     action_dim: int = 10
+    action_frame: str = "delta"
     num_train_timesteps: int = 100
     num_inference_steps: int = 16
     use_ft: bool = True
@@ -118,7 +122,7 @@ class FMTConfig:
 
         return WindowSpec(**{"n_obs_frames": self.n_obs_frames, "image_rate_hz": self.image_rate_hz,
                              "ft_rate_hz": self.ft_rate_hz, "horizon": self.horizon, "ft_window_s": self.ft_window_s,
-                             "antialias": self.ft_antialias, **overrides})
+                             "antialias": self.ft_antialias, "action_frame": self.action_frame, **overrides})
 
     @property
     def n_ft(self) -> int:

@@ -41,7 +41,7 @@ from gymnasium import spaces
 from scipy.spatial.transform import Rotation
 
 from ..config import DEVELOPMENT_SEEDS
-from ..geometry import decode_pose_delta, make_transform, pose9_from_transform
+from ..geometry import decode_pose_delta, encode_pose_delta, make_transform, pose9_from_transform
 from ..gravity import GravityFilter, ToolParams, compensate_with_gravity
 from ..model import FMTConfig
 from ..model.policy import CAMERAS
@@ -51,7 +51,7 @@ from .sensors import FTSensorSpec, IMUSpec, OverloadMonitor
 from .tasks import TASKS, Task, get_task
 
 __all__ = ["GripperVote", "official_executor", "RolloutSpec", "RolloutResult", "FT_SOURCES", "ManipForceEnv", "ENV_IDS",
-           "dataset_observation_spaces", "next_target"]
+           "dataset_observation_spaces", "planned_chunk", "next_target"]
 
 FT_SOURCES = ("measured", "zeroed", "shuffled", "other_trial")
 
@@ -304,9 +304,9 @@ class ManipForceEnv(gym.Env):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         spec = rollout_spec
-        _check_executor_inputs(spec, ft_donor, gripper_widths_m)
-        self.gripper_widths_m = gripper_widths_m
         self.config = observation if observation is not None else FMTConfig()
+        _check_executor_inputs(spec, ft_donor, gripper_widths_m, self.config.action_frame)
+        self.gripper_widths_m = gripper_widths_m
         self.rollout_spec, self.observes, self.ft_donor, self.on_frame = spec, observes, ft_donor, on_frame
         self.render_mode = render_mode
         self._own_collector = collector is None
@@ -318,8 +318,7 @@ class ManipForceEnv(gym.Env):
         self._T_ft_tcp = hw.transform("ft", "tcp")
         self._T_tcp_ft = np.linalg.inv(self._T_ft_tcp)
         self._T_tracker_world = np.linalg.inv(collector.camera.T_world_cam)
-        dt = float(collector.model.opt.timestep)
-        self._dt = dt
+        self._dt = dt = float(collector.model.opt.timestep)
         self._frame_every = int(round(1.0 / (self.config.image_rate_hz * dt)))
         self._ft_every = int(round(1.0 / (spec.ft.rate_hz * dt)))
         self._release_width_m = self.task.release_width_m if spec.release_width_m is None else spec.release_width_m
@@ -367,8 +366,7 @@ class ManipForceEnv(gym.Env):
         self._latch = _GripperLatch(vote, widths, self._width) \
             if vote is not None and widths[1] > self._release_width_m and widths[1] - widths[0] > 1e-4 else None
         self._sensor = OverloadMonitor(self.collector.hardware.ft_sensor)
-        self._step = 0
-        self._done = False
+        self._step, self._done = 0, False
         self._sample()
 
     def step(self, action) -> tuple[dict, float, bool, bool, dict]:
@@ -377,7 +375,8 @@ class ManipForceEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         if self._done:
             raise RuntimeError("the episode has ended: call reset()")
-        terminated = self.act(np.asarray(action, dtype=np.float64))
+        action = planned_chunk(np.asarray(action, dtype=np.float64)[None], self.device.tcp_pose(), self.config.action_frame)
+        terminated = self.act(action[0])
         truncated = False
         if not terminated:
             truncated = not self.advance()
@@ -399,12 +398,13 @@ class ManipForceEnv(gym.Env):
 
     # --- the executor, one frame at a time ---
     def act(self, action: np.ndarray) -> bool:
-        """Apply a (10,) action at this frame (:func:`next_target`; the jaws, releasing a grasped
-        part above the release width); True when the episode ends here (success, the sensor
-        overloaded, or decided and settled)."""
+        """Apply a (10,) action at this frame (:func:`next_target`, after :func:`planned_chunk`; the
+        jaws, releasing a grasped part above the release width); True when the episode ends here
+        (success, the sensor overloaded, or decided and settled)."""
         spec, device, task = self.rollout_spec, self.device, self.task
         t = self._step * self._dt
-        self._target_tcp = target = next_target(self._target_tcp, device.tcp_pose(), action, spec)
+        self._target_tcp = target = next_target(self._target_tcp, device.tcp_pose(), action, spec,
+                                                self.config.action_frame)
         width = float(np.clip(action[9], 0.0, _MAX_WIDTH_M))
         if self._latch is not None:
             width = self._latch.command(width)
@@ -557,9 +557,13 @@ def ft_window(now_s: float, wrench: _WrenchRecord, config: FMTConfig, spec: Roll
     return (np.zeros_like(window) if spec.ft_source == "zeroed" else window), padded
 
 
-def _check_executor_inputs(spec: RolloutSpec, ft_donor, gripper_widths_m) -> None:
+def _check_executor_inputs(spec: RolloutSpec, ft_donor, gripper_widths_m, action_frame: str = "delta") -> None:
     """ValueError unless the executor has what its spec needs: a donor's F/T for ``other_trial``,
-    the demonstrations' (holding, opening) widths for a gripper vote."""
+    the demonstrations' (holding, opening) widths for a gripper vote; and delta scales only for
+    delta actions (an anchored target is no step to scale)."""
+    scales = (spec.position_scale_xy, spec.position_scale_z, spec.rotation_scale_xy, spec.rotation_scale_z)
+    if action_frame != "delta" and scales != (1, 1, 1, 1):
+        raise ValueError(f"the delta scales {scales} scale steps: {action_frame} actions have none")
     if spec.ft_source == "other_trial" and ft_donor is None:
         raise ValueError("ft_source 'other_trial' needs an ft_donor (another trial's F/T)")
     if spec.gripper_vote is not None:
@@ -588,17 +592,39 @@ def dataset_observation_spaces(config: FMTConfig, sensor, max_duration_s: float)
             "observation.time_s": spaces.Box(0.0, last_frame_s, (1,), np.float64)}
 
 
-def next_target(target_tcp: np.ndarray, tcp: np.ndarray, action: np.ndarray, spec: RolloutSpec) -> np.ndarray:
+def planned_chunk(chunk: np.ndarray, tcp: np.ndarray, action_frame: str) -> np.ndarray:
+    """A (H, 10) chunk as a policy predicted it, in the form :func:`next_target` executes: delta
+    actions as they are; anchored ones as the world frame's targets [p (3) m, rotation_6d (6),
+    width m], anchored on the measured (4, 4) ``tcp`` (what a robot's kinematics give), so that
+    rows of several chunks average as poses (``ActionSchedule``)."""
+    chunk = np.asarray(chunk, dtype=np.float64)
+    if action_frame == "delta":
+        return chunk
+    p, R = decode_pose_delta(chunk[:, :9])
+    world = tcp @ make_transform(R, p)
+    return np.concatenate([encode_pose_delta(world[:, :3, 3], world[:, :3, :3]), chunk[:, 9:]], axis=1)
+
+
+def next_target(target_tcp: np.ndarray, tcp: np.ndarray, action: np.ndarray, spec: RolloutSpec,
+                action_frame: str = "delta") -> np.ndarray:
     """The controller's next TCP target (4, 4, world frame): the (10,) action's TCP-frame delta,
-    scaled per axis by the spec's delta scales, accumulated onto ``target_tcp``, then held within
+    scaled per axis by the spec's delta scales, accumulated onto ``target_tcp`` (or, for an
+    anchored policy, the world target :func:`planned_chunk` made of it), then held within
     ``spec.max_target_offset_m`` and ``max_target_rotation_rad`` of the measured ``tcp``."""
     dp, dR = decode_pose_delta(action[:9])
+    if action_frame == "anchored":
+        return _within_limits(make_transform(dR, dp), tcp, spec)
     if (spec.position_scale_xy, spec.position_scale_z, spec.rotation_scale_xy, spec.rotation_scale_z) != (1, 1, 1, 1):
         dp = dp * np.array([spec.position_scale_xy, spec.position_scale_xy, spec.position_scale_z])
         rotvec = Rotation.from_matrix(dR).as_rotvec() * np.array(
             [spec.rotation_scale_xy, spec.rotation_scale_xy, spec.rotation_scale_z])
         dR = Rotation.from_rotvec(rotvec).as_matrix()
-    target = target_tcp @ make_transform(dR, dp)
+    return _within_limits(target_tcp @ make_transform(dR, dp), tcp, spec)
+
+
+def _within_limits(target: np.ndarray, tcp: np.ndarray, spec: RolloutSpec) -> np.ndarray:
+    """A (4, 4) TCP target moved toward the measured ``tcp`` until it is within the spec's offset and rotation limits."""
+    target = target.copy()
     offset = target[:3, 3] - tcp[:3, 3]
     distance = np.linalg.norm(offset)
     if distance > spec.max_target_offset_m:

@@ -7,7 +7,9 @@ demonstrations were (IMU filter, the identified tool). The policy returns a chun
 the first ``n_action_steps`` are executed, one per frame, by accumulating each TCP-frame delta
 onto the controller's **target** (as the official evaluation does), not onto the measured pose:
 in contact the target runs ahead of the device, and that offset is what presses (up to safety
-limits on the offset and on the rotation, like a robot's force and torque limits). Then the
+limits on the offset and on the rotation, like a robot's force and torque limits). A policy
+with anchored actions (``FMTConfig.action_frame``) states each frame's target in the TCP frame
+measured when it planned the chunk instead (``env.planned_chunk``). Then the
 policy is asked again (receding horizon). With ``RolloutSpec.ensemble_decay`` the chunks
 overlap instead: the policy is asked every ``n_action_steps`` frames and each frame executes the
 weighted average of every prediction made for it (ACT's temporal ensembling).
@@ -29,7 +31,7 @@ from ..gravity import ToolParams
 from ..model import FMTConfig
 from ..windowing import EpisodeArrays
 from .collect import Collector, RecorderSpec
-from .env import FT_SOURCES, ManipForceEnv, RolloutResult, RolloutSpec, official_executor
+from .env import FT_SOURCES, ManipForceEnv, RolloutResult, RolloutSpec, official_executor, planned_chunk
 from .tasks import Task
 
 __all__ = ["RolloutSpec", "RolloutResult", "ReplayPolicy", "ActionSchedule", "FT_SOURCES", "EXECUTOR_OPTIONS",
@@ -242,7 +244,7 @@ def _run_lockstep(policy, envs: list[ManipForceEnv], spec: RolloutSpec, generato
                              inference_batch)
             share = (time.perf_counter() - started) / len(running)
             for i, chunk in zip(running, chunks):
-                schedules[i].add(frame, chunk)
+                schedules[i].add(frame, planned_chunk(chunk, envs[i].device.tcp_pose(), envs[i].config.action_frame))
                 calls[i], inference_s[i] = calls[i] + 1, inference_s[i] + share
         still = []
         for i in running:
