@@ -155,7 +155,8 @@ def _add_train(commands) -> None:
     tr.add_argument("--preset", choices=["lite", "paper"], default="lite")
     tr.add_argument("--variant", choices=sorted(VARIANTS), default="fmt")
     tr.add_argument("--actions", choices=sorted(ACTION_SOURCES), default="commanded",
-                    help="deltas of the commanded target (default) or of the tracked TCP (the paper's)")
+                    help="deltas of the commanded target (default), of the tracked TCP (the paper's), or the "
+                         "commanded target anchored on the tracked TCP at each chunk's start")
     tr.add_argument("--image-px", type=_at_least(16), default=None,
                     help="model input size (default: the store's wrist images; one token per 16 px)")
     tr.add_argument("--ft-window-s", type=_positive_float, default=None,
