@@ -75,7 +75,8 @@ __all__ = ["EXECUTOR_OPTIONS", "RECIPES", "executor_options", "recipe_spec", "fo
 # target leads the tool by the press (a 2 N press through the hand's 1500 N/m: 1.3 mm), which a
 # chunk of steps states only as their sum, and a chunk's steps, accumulated chunk after chunk, never
 # see the lead they add up to; an anchored chunk states the press itself, and FMT, which feels it,
-# can correct it every chunk.
+# can correct it every chunk. And both together on battery disassembly, whose anchored heads stop
+# short of the floor where the step-wise ones overloaded it.
 RECIPES = {
     "current": {},
     "dart": {"demo_noise": {"amplitude_m": 0.001, "amplitude_deg": 0.0, "fraction": 0.3}},
@@ -93,6 +94,7 @@ RECIPES = {
     "fine_tune": {"fine_tune_tasks": True},
     "slow_approach": {"demo_approach_scales": {"battery_disassembly": 0.4}},
     "anchored_actions": {"head_actions": "anchored"},
+    "anchored_slow_approach": {"head_actions": "anchored", "demo_approach_scales": {"battery_disassembly": 0.4}},
 }
 
 
