@@ -147,7 +147,7 @@ class Demos(CellKind):
         """What ``task``'s demonstrations depend on (the noise and the demonstrator's pace only where
         they are set, so grids recorded before they existed keep their cells)."""
         noise = {"demo_noise": dataclasses.asdict(spec.demo_noise)} if spec.demo_noise.active else {}
-        targets = {"target_poses": True} if spec.head_actions == "anchored" else {}  # processed with the commanded TCP
+        targets = {"target_poses": True} if task in spec.anchored_tasks else {}  # processed with the commanded TCP
         return {"n_demos": spec.n_demos, "wrist_px": spec.wrist_px, **noise, **_approach_setting(spec, task), **targets}
 
     def settings(self, grid, cell):

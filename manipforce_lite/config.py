@@ -224,7 +224,8 @@ class Recipe:
         head_action_quantile, head_action_mu, head_event_repeats: the action range's quantile and
             compander, the event-weighted windows (``GridSpec.head_<name>``); ``task_head_options``
             the same per task.
-        ft_windows_s, fine_tune_tasks: per task, the F/T window and end-to-end fine-tuning.
+        ft_windows_s, fine_tune_tasks, anchored_tasks: per task, the F/T window, end-to-end
+            fine-tuning and anchored actions.
         demo_approach_scales: per task, the demonstrator's pace where the first contact may begin.
     """
 
@@ -238,6 +239,7 @@ class Recipe:
     task_head_options: tuple[tuple[str, str, float], ...] = ()
     ft_windows_s: tuple[tuple[str, float], ...] = ()
     fine_tune_tasks: tuple[str, ...] = ()
+    anchored_tasks: tuple[str, ...] = ()
     demo_approach_scales: tuple[tuple[str, float], ...] = ()
 
     def grid_fields(self) -> dict:

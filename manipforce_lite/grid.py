@@ -94,7 +94,6 @@ class BlindSearchSizes:
 
 # The head-training options a task may set for itself (GridSpec.task_head_options): the head_<name> fields.
 HEAD_OPTIONS = ("action_quantile", "action_mu", "event_repeats")
-ACTIONS = ("commanded", "anchored")  # GridSpec.head_actions
 
 
 @dataclass(frozen=True)
@@ -129,13 +128,13 @@ class GridSpec:
             default), the steps companded with ``head_action_mu`` first (0: not; windowing.Normalizer),
             each window from ``head_event_lead_s`` before a demonstration's decisive event to the
             end of its answer drawn ``head_event_repeats`` extra times (0: not;
-            windowing.OversampledWindows), its actions ``head_actions`` ("commanded" steps, the
-            kit's, or "anchored" targets: ``train_variant``'s ``actions``).
+            windowing.OversampledWindows).
         task_head_options: (task, option, value) triples: that task's heads trained with the
             option (``action_quantile``, ``action_mu`` or ``event_repeats``: the ``head_<option>``
             fields) at that value instead of the grid's (a recipe chosen per task).
         ft_windows_s: (task, window s) pairs: the F/T window of that task's policies instead of the
             task's own (``Task.ft_window_s``).
+        anchored_tasks: the tasks whose heads learn anchored actions, not steps (``train_variant``).
         fine_tune_tasks: the tasks whose heads train the image encoder too, end to end from the
             frozen encoder's weights, at ``head``'s sizes (no cached features: several times slower).
         n_trials: report seeds per method, the same for every method of a task: ``report_start`` ..
@@ -182,10 +181,10 @@ class GridSpec:
     head_action_mu: float = 0.0
     head_event_repeats: int = 0
     head_event_lead_s: float = 1.0
-    head_actions: str = "commanded"
     task_head_options: tuple[tuple[str, str, float], ...] = ()
     ft_windows_s: tuple[tuple[str, float], ...] = ()
     fine_tune_tasks: tuple[str, ...] = ()
+    anchored_tasks: tuple[str, ...] = ()
     n_trials: int = 20
     max_duration_s: float = 15.0
     executor: str = "replan_8"
@@ -211,7 +210,7 @@ class GridSpec:
                 or self.n_variant_training_seeds > self.n_training_seeds or self.max_duration_s <= 0 \
                 or (self.trial_inference_batch is not None and self.trial_inference_batch < self.trial_envs) \
                 or not 0.0 <= self.head_action_quantile < 0.5 or self.head_action_mu < 0 \
-                or self.head_event_repeats < 0 or self.head_event_lead_s < 0 or self.head_actions not in ACTIONS:
+                or self.head_event_repeats < 0 or self.head_event_lead_s < 0:
             raise ValueError(f"invalid grid sizes: {self}")
         _check_per_task_choices(self)
         last = self.report_start + self.n_trials - 1
@@ -227,7 +226,7 @@ class GridSpec:
         if unknown:
             raise ValueError(f"unknown grid spec fields {sorted(unknown)}")
         values = dict(raw)
-        for name in ("tasks", "ablation_tasks", "ablations", "rate_tasks", "rates", "fine_tune_tasks"):
+        for name in ("tasks", "ablation_tasks", "ablations", "rate_tasks", "rates", "fine_tune_tasks", "anchored_tasks"):
             if name in values:
                 values[name] = tuple(values[name])
         for name, kind in (("task_executors", str), ("ft_windows_s", float), ("demo_approach_scales", float)):
@@ -305,12 +304,12 @@ class GridSpec:
         Table I cells, no ablations or rates); their settings, so their results, are those of
         the whole grid's."""
         mine = lambda pairs: tuple(pair for pair in pairs if pair[0] == task)  # noqa: E731
-        return dataclasses.replace(self, tasks=(task,), ablation_tasks=tuple(t for t in self.ablation_tasks if t == task),
-                                   rate_tasks=tuple(t for t in self.rate_tasks if t == task),
-                                   ft_windows_s=mine(self.ft_windows_s), task_executors=mine(self.task_executors),
-                                   demo_approach_scales=mine(self.demo_approach_scales),
-                                   task_head_options=mine(self.task_head_options),
-                                   fine_tune_tasks=tuple(t for t in self.fine_tune_tasks if t == task))
+        only = lambda names: tuple(t for t in names if t == task)  # noqa: E731
+        return dataclasses.replace(
+            self, tasks=(task,), ablation_tasks=only(self.ablation_tasks), rate_tasks=only(self.rate_tasks),
+            fine_tune_tasks=only(self.fine_tune_tasks), anchored_tasks=only(self.anchored_tasks),
+            ft_windows_s=mine(self.ft_windows_s), task_executors=mine(self.task_executors),
+            demo_approach_scales=mine(self.demo_approach_scales), task_head_options=mine(self.task_head_options))
 
     def encoder_model(self, task: str) -> dict:
         """The FMTConfig overrides of ``task``'s end-to-end encoder run: its image size and the
@@ -338,12 +337,12 @@ class GridSpec:
         quantile and compander, the event-weighted windows (the grid's, or the task's own of
         ``task_head_options``), the actions, only those set, so grids trained before they existed keep their cells."""
         options = {"action_quantile": self.head_action_quantile, "action_mu": self.head_action_mu,
-                   "event_repeats": self.head_event_repeats, "actions": self.head_actions}
+                   "event_repeats": self.head_event_repeats, "actions": "anchored" if task in self.anchored_tasks else ""}
         options.update({option: value for t, option, value in self.task_head_options if t == task})
         options["event_repeats"] = int(options["event_repeats"])
         if options["event_repeats"]:  # the lead means nothing without repeats
             options["event_lead_s"] = self.head_event_lead_s
-        return {name: value for name, value in options.items() if value and value != "commanded"}
+        return {name: value for name, value in options.items() if value}
 
     def report_seeds(self) -> list[int]:
         """The seeds every trials cell runs on."""
@@ -351,12 +350,12 @@ class GridSpec:
 
 
 def _check_per_task_choices(spec: GridSpec) -> None:
-    """ValueError unless each per-task choice of ``spec`` (F/T window, fine-tuning, demonstrator's
-    approach, head option, executor) names one of its tasks, once, with a valid value."""
-    tuned = [t for t, _ in spec.ft_windows_s] + list(spec.fine_tune_tasks)
+    """ValueError unless each per-task choice of ``spec`` (F/T window, fine-tuning, anchored actions,
+    demonstrator's approach, head option, executor) names one of its tasks, once, with a valid value."""
+    tuned = [t for t, _ in spec.ft_windows_s] + list(spec.fine_tune_tasks) + list(spec.anchored_tasks)
     if not set(tuned) <= set(spec.tasks) or any(w <= 0 for _, w in spec.ft_windows_s):
-        raise ValueError(f"ft_windows_s {spec.ft_windows_s} and fine_tune_tasks {spec.fine_tune_tasks} must name "
-                         f"tasks of {spec.tasks}, with positive windows")
+        raise ValueError(f"ft_windows_s {spec.ft_windows_s}, fine_tune_tasks {spec.fine_tune_tasks} and anchored_tasks "
+                         f"{spec.anchored_tasks} must name tasks of {spec.tasks}, with positive windows")
     for task, option, value in spec.task_head_options:
         if task not in spec.tasks or option not in HEAD_OPTIONS or value < 0 \
                 or (option == "action_quantile" and value >= 0.5) or (option == "event_repeats" and value != int(value)):

@@ -93,8 +93,8 @@ RECIPES = {
     "ft_window_1s": {"ft_windows_s": 1.0},
     "fine_tune": {"fine_tune_tasks": True},
     "slow_approach": {"demo_approach_scales": {"battery_disassembly": 0.4}},
-    "anchored_actions": {"head_actions": "anchored"},
-    "anchored_slow_approach": {"head_actions": "anchored", "demo_approach_scales": {"battery_disassembly": 0.4}},
+    "anchored_actions": {"anchored_tasks": True},
+    "anchored_slow_approach": {"anchored_tasks": True, "demo_approach_scales": {"battery_disassembly": 0.4}},
 }
 
 
@@ -111,7 +111,7 @@ def recipe_spec(base, name: str):
             value = TargetNoise(**value)
         elif field == "ft_windows_s":
             value = tuple((task, float(value)) for task in base.tasks)
-        elif field == "fine_tune_tasks":
+        elif field in ("fine_tune_tasks", "anchored_tasks"):  # every task of the base
             value = tuple(base.tasks)
         elif field == "demo_approach_scales":  # only where the task is the base's
             value = tuple((task, float(v)) for task, v in value.items() if task in base.tasks)

@@ -696,13 +696,17 @@ def test_a_paced_demonstrator_records_that_tasks_demonstrations_and_runs_its_exp
 
 
 def test_anchored_actions_train_the_heads_on_a_store_that_holds_the_commanded_tcp():
-    spec = dataclasses.replace(TINY, head_actions="anchored")
-    grid, plain = Grid(spec, "unused"), Grid(TINY, "other")
+    two = dataclasses.replace(TINY, tasks=("gear_assembly", "open_lid"))
+    spec = dataclasses.replace(two, anchored_tasks=("gear_assembly",))
+    grid, plain = Grid(spec, "unused"), Grid(two, "other")
     settings = {c.name: grid.settings(c) for c in grid.cells()}
     head, encoder = "gear_assembly/train/fmt_seed0", "gear_assembly/encoder"
     assert settings[head]["actions"] == "anchored" and "actions" not in settings[encoder]
     assert settings["gear_assembly/demos"]["target_poses"] is True
     assert not {"actions", "target_poses"} & {k for c in plain.cells() for k in plain.settings(c)}
+    assert all(settings[c.name] == plain.settings(c) for c in plain.cells() if c.task == "open_lid")
+    assert spec.for_task("open_lid").anchored_tasks == ()
+    assert spec.for_task("gear_assembly").anchored_tasks == ("gear_assembly",)
     assert GridSpec.from_dict(spec_dict(spec)) == spec
-    with pytest.raises(ValueError, match="invalid grid sizes"):
-        dataclasses.replace(TINY, head_actions="absolute")
+    with pytest.raises(ValueError, match="anchored_tasks"):
+        dataclasses.replace(TINY, anchored_tasks=("open_lid",))
