@@ -183,9 +183,8 @@ class EpisodeArrays:
     @classmethod
     def from_store(cls, store: RecordingStore, index: int, images: tuple[str, ...] = ("cam_wide", "cam_close"),
                    actions: str = "action", targets: bool = False):
-        names = store.stream_names(index)
-        streams = ["tcp_pose", "ft", actions, *[k for k in (*images, *(["target_tcp_pose"] if targets else []))
-                                                 if k in names]]
+        wanted = [*images, *(["target_tcp_pose"] if targets else [])]
+        streams = ["tcp_pose", "ft", actions, *[k for k in wanted if k in store.stream_names(index)]]
         return cls.from_episode(store.episode(index, streams), f"{store.path} episode {index}", images, actions, targets)
 
 
@@ -275,7 +274,7 @@ def anchored_chunk(arrays: EpisodeArrays, anchor: np.ndarray, spec: WindowSpec) 
     n = len(arrays.action)
     step = np.minimum(anchor[:, None] + np.arange(spec.horizon)[None, :], n - 1)  # the action (and width) of each row
     pad = anchor[:, None] + np.arange(spec.horizon)[None, :] >= n
-    p0, R0 = decode_pose_delta(arrays.pose[anchor])
+    p0, R0 = decode_pose_delta(arrays.pose[anchor])  # a pose9 is laid out as a delta's pose part
     p, R = decode_pose_delta(arrays.target[step + 1])
     relative = invert_transform(make_transform(R0, p0))[:, None] @ make_transform(R, p)
     rows = encode_pose_delta(relative[..., :3, 3], relative[..., :3, :3])
