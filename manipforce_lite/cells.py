@@ -192,8 +192,8 @@ class Blind(CellKind):
         return own
 
     def work(self, spec, cell):
-        b = spec.blind
-        return b.n_points * b.first_seeds + b.keep * b.n_seeds
+        b = spec.blind  # at most each prefix's own kept points rerun
+        return b.n_points * b.first_seeds + b.keep * (1 + len(b.prefixes)) * (b.n_seeds - b.first_seeds)
 
     def run(self, grid, cell):
         b = grid.spec.blind

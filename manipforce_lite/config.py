@@ -188,6 +188,8 @@ class EvalSizes:
         n_blind_points: open-loop scripts the blind search tries (Sobol points of the family).
         n_blind_first_seeds: development seeds every point runs on.
         n_blind_keep, n_blind_seeds: the best points rerun on this many development seeds.
+        n_blind_prefixes: smaller searches measured inside the search (the first n points each,
+            their ``n_blind_keep`` best rerun too), so the report says how the best found grew.
         report_start: the first report seed (``n_trials`` from it, in :data:`REPORT_SEEDS`); each
             profile has its own, so no profile's results are seen before another's report.
     """
@@ -199,6 +201,7 @@ class EvalSizes:
     n_blind_first_seeds: int = 4
     n_blind_keep: int = 16
     n_blind_seeds: int = 16
+    n_blind_prefixes: tuple[int, ...] = ()
     report_start: int = 901_000
 
     def __post_init__(self) -> None:
@@ -206,7 +209,8 @@ class EvalSizes:
             raise ValueError(f"report seeds {self.report_start}.. ({self.n_trials}) must lie in {REPORT_SEEDS}")
         if min(self.n_trials, self.n_diagnostic_trials, self.n_blind_points,
                self.n_blind_first_seeds, self.n_blind_keep) < 1 or self.max_duration_s <= 0 \
-                or self.n_blind_seeds < self.n_blind_first_seeds:
+                or self.n_blind_seeds < self.n_blind_first_seeds \
+                or any(not self.n_blind_keep <= n < self.n_blind_points for n in self.n_blind_prefixes):
             raise ValueError(f"invalid evaluation sizes: {self}")
 
 
@@ -301,7 +305,10 @@ PROFILES: dict[str, Profile] = {
                     demos=DemoSizes(n_demos=60, n_success_seeds=200, wrist_px=64),
                     training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200,
                                         n_training_seeds=3, n_variant_training_seeds=3),
+                    # The blind script searched at 8 times quick's points, its second stage on twice the
+                    # seeds: a 256-point search already found scripts 2-3 times as good as 128 points did.
                     evaluation=EvalSizes(n_trials=50, n_diagnostic_trials=20, max_duration_s=15.0,
+                                         n_blind_points=1024, n_blind_seeds=32, n_blind_prefixes=(128, 256, 512),
                                          report_start=901_000),
                     tasks=(MAIN_TASK, "lan_plug_insertion", "open_lid", "battery_insertion", "box_flipping",
                            "battery_disassembly"),

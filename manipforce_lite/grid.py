@@ -277,7 +277,8 @@ class GridSpec:
                                   warmup_steps=min(t.warmup_steps, t.head_steps // 4),
                                   val_every=every(t.head_steps), checkpoint_every=every(t.head_steps)),
                    n_trials=e.n_trials, max_duration_s=e.max_duration_s,
-                   blind=BlindSearchSizes(e.n_blind_points, e.n_blind_first_seeds, e.n_blind_keep, e.n_blind_seeds),
+                   blind=BlindSearchSizes(e.n_blind_points, e.n_blind_first_seeds, e.n_blind_keep, e.n_blind_seeds,
+                                          tuple(e.n_blind_prefixes)),
                    seed=profile.seed, n_variant_training_seeds=t.n_variant_training_seeds, report_start=e.report_start,
                    **profile.recipe.grid_fields())
 

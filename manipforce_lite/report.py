@@ -26,7 +26,7 @@ from .paper import FIG_8_GEAR_SUCCESS_BY_RATE_HZ, TABLE_I
 from .variants import RATE_VARIANTS_HZ
 
 __all__ = ["grid_trials", "seed_trials", "grid_tables", "check_pooling", "markdown_tables", "write_grid_tables",
-           "format_p", "reading_notes"]
+           "format_p", "reading_notes", "blind_growth"]
 
 
 def grid_trials(grid, task: str, method: str) -> pd.DataFrame | None:
@@ -314,6 +314,8 @@ def reading_notes(grid) -> str:
                 f"median release {release} s" + (f" (failed trials: {release_failed} s)" if release_failed != "none" else "")
             lines.append(f"- {label}: {counts} succeeded; broke: {broke}; {release}; median mean contact force "
                          f"{_median(trials['mean_force_n'])} N")
+            if variant == "blind" and grid.spec.blind.prefixes:
+                lines[-1] += "; " + _growth_text(blind_growth(grid, task))
             if variant == "fmt":
                 fmt_seeds = each
                 if "event_observed" in trials:
@@ -325,6 +327,27 @@ def reading_notes(grid) -> str:
                          f"{grid.spec.n_trials} (a fresh run on another CPU is judged against it)")
         lines.append("")
     return "\n".join(lines).rstrip() + "\n"
+
+
+def blind_growth(grid, task: str) -> pd.DataFrame | None:
+    """How the best blind script of ``task`` grew with the search's size, on its development seeds
+    (:func:`~manipforce_lite.baselines.search_growth` over the grid's prefixes and the whole
+    search), from the blind cell's ``blind_search.csv``; None before the search has run."""
+    from .baselines import search_growth
+
+    for folder in (grid.results_dir, grid.root):
+        path = None if folder is None else folder / task / "blind_search.csv"
+        if path is not None and path.exists():
+            b = grid.spec.blind
+            return search_growth(pd.read_csv(path), b.keep, sorted({*b.prefixes, b.n_points}))
+    return None
+
+
+def _growth_text(growth: pd.DataFrame | None) -> str:
+    if growth is None:
+        return "its search's growth not found"
+    return "best found on the search's development seeds, by points searched: " + ", ".join(
+        f"{r.n_points}: {r.successes}/{r.trials}" for r in growth.itertuples())
 
 
 def write_grid_tables(grid, out_dir: str | Path | None = None, tables: dict | None = None) -> dict[str, Path]:

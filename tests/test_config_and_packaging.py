@@ -23,6 +23,19 @@ def test_profiles_grow_from_smoke_to_full():
     assert sizes[0].hold_s <= sizes[1].hold_s <= sizes[2].hold_s
 
 
+def test_the_full_blind_search_is_the_issues_size_and_measures_its_growth():
+    from manipforce_lite.config import EvalSizes
+    from manipforce_lite.grid import GridSpec
+
+    blind = GridSpec.from_profile(PROFILES["full"]).blind
+    assert (blind.n_points, blind.n_seeds, blind.prefixes) == (1024, 32, (128, 256, 512))
+    assert GridSpec.from_profile(PROFILES["quick"]).blind.prefixes == ()
+    for prefixes in ((8,), (128,)):  # fewer points than are kept; the whole search itself
+        with pytest.raises(ValueError, match="invalid evaluation sizes"):
+            EvalSizes(n_trials=1, n_diagnostic_trials=1, max_duration_s=1.0, n_blind_points=128,
+                      n_blind_prefixes=prefixes)
+
+
 def test_get_profile_and_seed_override():
     assert get_profile("quick", seed=5).seed == 5
     assert get_profile("quick").seed == PROFILES["quick"].seed

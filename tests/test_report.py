@@ -2,7 +2,7 @@ import pandas as pd
 import pytest
 
 from manipforce_lite.evaluate import wilson_interval
-from manipforce_lite.report import format_p, markdown_tables
+from manipforce_lite.report import blind_growth, format_p, markdown_tables
 
 
 def _row(task, method, k, n, p=None, events=None, seeds=1, per_seed=None, pairs=None, power=None, detects=None, **extra):
@@ -47,3 +47,19 @@ def test_markdown_tables_pool_the_seeds_and_put_the_paper_beside():
     assert "| 30 Hz | 200 Hz | paper |" in text  # the rates rising
     assert "| gear_assembly | 19/20 (p 0.062; detects 0.45) | 14/20 | 0.40 at 30 Hz ... 0.95 at 200 Hz |" in text
     assert "in 0 of 1 contrasts" in text
+
+
+def test_blind_growth_reads_the_best_found_of_each_prefix_from_the_blind_cells_search(tmp_path):
+    from types import SimpleNamespace
+
+    from manipforce_lite.grid import BlindSearchSizes
+
+    grid = SimpleNamespace(results_dir=None, root=tmp_path, spec=SimpleNamespace(
+        blind=BlindSearchSizes(n_points=4, first_seeds=1, keep=1, n_seeds=8, prefixes=(2,))))
+    assert blind_growth(grid, "gear_assembly") is None
+    (tmp_path / "gear_assembly").mkdir()
+    pd.DataFrame({"stage1_successes": [1, 0, 0, 1], "stage1_lenient": [0, 0, 0, 1],
+                  "successes": [3, None, None, 5], "lenient": [3, None, None, 6], "trials": [8, None, None, 8]}
+                 ).to_csv(tmp_path / "gear_assembly" / "blind_search.csv", index=False)
+    growth = blind_growth(grid, "gear_assembly")
+    assert list(growth["n_points"]) == [2, 4] and list(growth["successes"]) == [3, 5]
