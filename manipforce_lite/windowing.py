@@ -183,8 +183,9 @@ class EpisodeArrays:
     @classmethod
     def from_store(cls, store: RecordingStore, index: int, images: tuple[str, ...] = ("cam_wide", "cam_close"),
                    actions: str = "action", targets: bool = False):
-        wanted = [*images, *(["target_tcp_pose"] if targets else [])]
-        streams = ["tcp_pose", "ft", actions, *[k for k in wanted if k in store.stream_names(index)]]
+        names = store.stream_names(index)
+        streams = ["tcp_pose", "ft", actions, *[k for k in (*images, *(["target_tcp_pose"] if targets else []))
+                                                 if k in names]]
         return cls.from_episode(store.episode(index, streams), f"{store.path} episode {index}", images, actions, targets)
 
 
