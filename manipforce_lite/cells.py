@@ -90,8 +90,8 @@ class CellKind:
     CPUs (and torch threads) a cluster task of it asks for; ``reports``: its cells are report
     trials, run only under a committed protocol, each finished one redrawing the tables (and on
     a cluster a share of a GPU is enough for them: inference only); ``shareable``: outputs under
-    the task's folder that a grid forked from this one may hard-link where its cell's settings
-    are the same (:func:`~manipforce_lite.study.fork_grid`)."""
+    the task's folder (``{method}`` filled in) that another grid may hard-link where its cell's
+    settings are the same (:meth:`~manipforce_lite.grid.Grid.adopt`)."""
 
     name: ClassVar[str]
     unit: ClassVar[str]
@@ -279,7 +279,7 @@ class Train(_Training):
     features (:mod:`manipforce_lite.model.feature_cache`): ``<variant>_seed<k>/``."""
 
     name, unit, prior_s = "train", "head_window", 0.11 / 64
-    summary_files = ("{method}/history.json",)
+    summary_files, shareable = ("{method}/history.json",), ("{method}",)
 
     def cells(self, spec, task, planned):
         needs = (planned["demos"][0].name, planned["encoder"][0].name)

@@ -293,6 +293,10 @@ def _add_grid(commands) -> None:
     gr.add_argument("--prior", default=None, help="an earlier grid's results folder whose cells' run times estimate "
                                                   "this one's until it has its own (default: the profile's archive "
                                                   "in data/results/retired/, where there is one; 'none': constants)")
+    gr.add_argument("--adopt", action="append", default=[], metavar="ROOT",
+                    help="first take the finished demonstrations, encoders and trained policies of the grid under "
+                         "ROOT (a study's: runs/study/full_<recipe>) wherever this grid's cells have the same "
+                         "settings and ran on this checkout's code; repeatable")
     gr.add_argument("--register", action="store_true", help="write the profile's protocol.json into the results "
                                                            "folder (commit it before the report trials run); run nothing")
     gr.set_defaults(run=_grid)
@@ -458,6 +462,10 @@ def _grid(args) -> None:
             resolve_device(args.device)
         except ValueError as error:
             raise SystemExit(str(error)) from None
+    for root in args.adopt:
+        grid.verify()
+        taken = grid.adopt(root)
+        print(f"{root}: {len(taken)} cells taken" + (f" ({', '.join(taken)})" if taken else ""))
     if args.register:
         _register(grid.spec, results)
     elif args.notes:

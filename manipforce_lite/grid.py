@@ -54,6 +54,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import shutil
 import time
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
@@ -66,7 +68,7 @@ from .config import DEVELOPMENT_SEEDS, REPORT_SEEDS, RETIRED_SEEDS
 from .costs import CostModel
 from .gravity import ToolParams
 from .protocol import Protocol, ProtocolError, spec_dict
-from .provenance import git_state, machine, provenance
+from .provenance import cell_code, git_state, machine, provenance
 from .records import CellRecords, marker_name
 from .recording import RecordingStore
 from .report import grid_tables, grid_trials, write_grid_tables
@@ -599,6 +601,31 @@ class Grid:
         """The cell's small outputs that its summary keeps (paths under ``root``)."""
         return [f"{cell.task}/{f.format(method=cell.method)}" for f in KINDS[cell.kind].summary_files]
 
+    def adopt(self, base_root: str | Path, kinds: Collection[str] = ("demos", "encoder", "train"),
+              same_code: bool = True) -> list[str]:
+        """Take another grid's finished cells of ``kinds`` (under ``base_root``: a study's grid, say)
+        wherever a cell of this grid that is not done has the same settings (so the same stamps of
+        the cells it needs) and, with ``same_code``, ran on the code of this checkout (each group its
+        kind depends on: what pooling checks). Their outputs (the kind's ``shareable``) are
+        hard-linked (the kit replaces files, never writes into them, so neither grid changes the
+        other's); their markers, provenance included, are copied and summarized in ``results_dir``.
+        Returns the names of the cells taken, in plan order."""
+        base, adopted = CellRecords(Path(base_root), None), []
+        for cell in self.cells():  # in plan order: a cell's settings hold the stamps of those it needs
+            kind, theirs = KINDS[cell.kind], base.local(cell.name)
+            if cell.kind not in kinds or not kind.shareable or theirs is None or self.is_done(cell) \
+                    or theirs["settings"] != self.settings(cell) \
+                    or same_code and theirs.get("provenance", {}).get("code") != cell_code(kind.code_groups, cell.task):
+                continue
+            for name in (pattern.format(method=cell.method) for pattern in kind.shareable):
+                _link(Path(base_root) / cell.task / name, self.task_dir(cell.task) / name)
+            self.records.write_local(cell.name, theirs)
+            self.records.summarize(cell.name, self.summary_files(cell), theirs)
+            adopted.append(cell.name)
+        if adopted and self.results_dir is not None:
+            self._write_manifest()
+        return adopted
+
     @staticmethod
     def restores(cell: Cell, fresh: bool) -> bool:
         """Whether a planned cell is rebuilt by copying its summary back (a done blind or trials
@@ -641,6 +668,17 @@ class Grid:
         """:func:`~manipforce_lite.report.write_grid_tables`: the tables as CSVs and markdown in
         ``out_dir`` (default: ``results_dir``, else the grid's root); their paths."""
         return write_grid_tables(self, out_dir, tables)
+
+
+def _link(source: Path, target: Path) -> None:
+    """``target`` as a hard-linked copy of ``source`` (a file or a folder), replacing what is there."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    if source.is_dir():
+        shutil.rmtree(target, ignore_errors=True)
+        shutil.copytree(source, target, copy_function=os.link)
+    elif source.exists():
+        target.unlink(missing_ok=True)
+        os.link(source, target)
 
 
 def _run_in_order(grid: Grid, todo: list[tuple[Cell, bool]], log: Callable[[str], None],

@@ -19,15 +19,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import pandas as pd
 
 from .baselines import blind_policy, load_blind_script
-from .cells import KINDS
 from .config import DEVELOPMENT_SEEDS
 from .evaluate import evaluate_policy, paired_contrast, summarize
 from .files import write_bytes_atomic, write_json_atomic
@@ -35,7 +32,6 @@ from .grid import Grid
 from .model import load_policy
 from .protocol import spec_dict
 from .provenance import sha256_file
-from .records import marker_name
 from .sim.collect import Collector, RecorderSpec, TargetNoise
 from .sim.env import RolloutSpec
 from .sim.rollout import EXECUTOR_OPTIONS, executor_options
@@ -143,23 +139,7 @@ def fork_grid(base, spec, root: str | Path):
     if Path(root).resolve() == base.root.resolve():
         raise ValueError(f"{root}: a fork needs a folder of its own, not its base's")
     grid = Grid(spec, root, prior=(base.root, *base.priors))
-    for cell in grid.cells():  # in plan order: the encoder's settings hold the demos' stamp
-        theirs = base.records.local(cell.name)
-        if not KINDS[cell.kind].shareable or grid.is_done(cell) or theirs is None \
-                or theirs["settings"] != grid.settings(cell):
-            continue
-        for name in KINDS[cell.kind].shareable:
-            source, target = base.task_dir(cell.task) / name, grid.task_dir(cell.task) / name
-            target.parent.mkdir(parents=True, exist_ok=True)
-            if source.is_dir():
-                shutil.rmtree(target, ignore_errors=True)
-                shutil.copytree(source, target, copy_function=os.link)
-            elif source.exists():
-                target.unlink(missing_ok=True)
-                os.link(source, target)
-        marker = Path(root) / marker_name(cell.name)
-        marker.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(base.root / marker_name(cell.name), marker)
+    grid.adopt(base.root, kinds=("demos", "encoder"), same_code=False)  # a lever's study, not a report
     return grid
 
 

@@ -463,6 +463,31 @@ def test_summaries_carry_a_grid_to_a_fresh_machine(fake, tmp_path):
     assert more.pending() == []
 
 
+def test_a_grid_adopts_anothers_finished_cells_only_where_settings_and_code_are_its_own(fake, tmp_path):
+    study, calls = fake
+    base = study.root
+    stale = base / "gear_assembly" / "done" / "train_rgb_only_seed0.json"
+    marker = json.loads(stale.read_text())
+    marker["provenance"]["code"]["model"] = "0" * 16  # trained on other model code than this checkout's
+    stale.write_text(json.dumps(marker))
+    report = registered(Grid(TINY, tmp_path / "report", results_dir=tmp_path / "report_results"))
+    taken = report.adopt(base)
+    trained = [c.name for c in report.cells() if c.kind == "train"]
+    assert taken == ["gear_assembly/demos", "gear_assembly/encoder", *[n for n in trained if "rgb_only" not in n]]
+    history = Path("gear_assembly") / "fmt_seed0" / "history.json"
+    assert (report.root / history).stat().st_ino == (base / history).stat().st_ino  # linked, not copied
+    assert (report.results_dir / history).exists() and (report.results_dir / "manifest.json").exists()
+    report.verify()  # the summaries it took are its own now
+    assert {c.name for c in report.pending() if c.kind != "trials"} == {"gear_assembly/blind",
+                                                                         "gear_assembly/train/rgb_only_seed0"}
+    report.run(log=lambda line: None)
+    assert "gear_assembly/encoder" not in calls and "gear_assembly/train/rgb_only_seed0" in calls
+    assert report.adopt(base) == []  # done cells are kept
+    # Other head settings: the demonstrations and the encoder are taken, no head.
+    longer = Grid(dataclasses.replace(TINY, head_horizon=16), tmp_path / "horizon16")
+    assert longer.adopt(base) == ["gear_assembly/demos", "gear_assembly/encoder"]
+
+
 def test_an_earlier_grid_estimates_a_new_one_per_task_and_variant(fake, tmp_path):
     done, _ = fake  # its summaries: every cell's recorded seconds and work
     for path in done.results_dir.glob("*/done/*.json"):  # say each cell took 100 s
