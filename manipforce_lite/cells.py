@@ -178,6 +178,7 @@ class Blind(CellKind):
 
     name, unit, prior_s = "blind", "blind_trial", 0.35
     summary_files, restorable, cpus = ("blind.json", "blind_search.csv"), True, 2  # the search's two workers
+    shareable = summary_files
     code_groups = ("task", "sim", "data", "executor", "blind")
 
     def cells(self, spec, task, planned):

@@ -601,9 +601,10 @@ class Grid:
         """The cell's small outputs that its summary keeps (paths under ``root``)."""
         return [f"{cell.task}/{f.format(method=cell.method)}" for f in KINDS[cell.kind].summary_files]
 
-    def adopt(self, base_root: str | Path, kinds: Collection[str] = ("demos", "encoder", "train"),
+    def adopt(self, base_root: str | Path, kinds: Collection[str] = ("demos", "blind", "encoder", "train"),
               same_code: bool = True) -> list[str]:
-        """Take another grid's finished cells of ``kinds`` (under ``base_root``: a study's grid, say)
+        """Take another grid's finished cells of ``kinds`` (under ``base_root``: a study's grid, say;
+        no report trials)
         wherever a cell of this grid that is not done has the same settings (so the same stamps of
         the cells it needs) and, with ``same_code``, ran on the code of this checkout (each group its
         kind depends on: what pooling checks). Their outputs (the kind's ``shareable``) are

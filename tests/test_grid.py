@@ -473,19 +473,19 @@ def test_a_grid_adopts_anothers_finished_cells_only_where_settings_and_code_are_
     report = registered(Grid(TINY, tmp_path / "report", results_dir=tmp_path / "report_results"))
     taken = report.adopt(base)
     trained = [c.name for c in report.cells() if c.kind == "train"]
-    assert taken == ["gear_assembly/demos", "gear_assembly/encoder", *[n for n in trained if "rgb_only" not in n]]
+    assert taken == ["gear_assembly/demos", "gear_assembly/blind", "gear_assembly/encoder",
+                     *[n for n in trained if "rgb_only" not in n]]
     history = Path("gear_assembly") / "fmt_seed0" / "history.json"
     assert (report.root / history).stat().st_ino == (base / history).stat().st_ino  # linked, not copied
     assert (report.results_dir / history).exists() and (report.results_dir / "manifest.json").exists()
     report.verify()  # the summaries it took are its own now
-    assert {c.name for c in report.pending() if c.kind != "trials"} == {"gear_assembly/blind",
-                                                                         "gear_assembly/train/rgb_only_seed0"}
+    assert {c.name for c in report.pending() if c.kind != "trials"} == {"gear_assembly/train/rgb_only_seed0"}
     report.run(log=lambda line: None)
     assert "gear_assembly/encoder" not in calls and "gear_assembly/train/rgb_only_seed0" in calls
     assert report.adopt(base) == []  # done cells are kept
     # Other head settings: the demonstrations and the encoder are taken, no head.
     longer = Grid(dataclasses.replace(TINY, head_horizon=16), tmp_path / "horizon16")
-    assert longer.adopt(base) == ["gear_assembly/demos", "gear_assembly/encoder"]
+    assert longer.adopt(base, kinds=("demos", "encoder", "train")) == ["gear_assembly/demos", "gear_assembly/encoder"]
 
 
 def test_an_earlier_grid_estimates_a_new_one_per_task_and_variant(fake, tmp_path):
