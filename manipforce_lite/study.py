@@ -86,6 +86,7 @@ RECIPES = {
     "event_windows": {"head_event_repeats": 4},
     "companded_event_windows": {"head_action_mu": 20.0, "head_event_repeats": 4},
     "head_steps_4000": {"head": {"steps": 4000}},
+    "companded_steps_4000": {"head_action_mu": 20.0, "head": {"steps": 4000}},
     "ft_window_1s": {"ft_windows_s": 1.0},
     "fine_tune": {"fine_tune_tasks": True},
     "slow_approach": {"demo_approach_scales": {"battery_disassembly": 0.4}},

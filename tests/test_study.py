@@ -173,7 +173,8 @@ def test_recipes_change_one_lever_of_the_grid_for_every_task(tmp_path):
                       != getattr(full, f.name)} for name in RECIPES}
     combined = {"companded_event_windows": ("companded_actions", "event_windows"),
                 "ft_patch_4_steps_1200": ("ft_patch_4", "head_steps_4000"),
-                "anchored_slow_approach": ("anchored_actions", "slow_approach")}  # two levers, each also alone
+                "anchored_slow_approach": ("anchored_actions", "slow_approach"),
+                "companded_steps_4000": ("companded_actions", "head_steps_4000")}  # two levers, each also alone
     assert all(len(fields) == 1 for name, fields in changed.items() if name not in ("current", *combined))
     for name, (first, second) in combined.items():
         assert changed[name] == changed[first] | changed[second], name
