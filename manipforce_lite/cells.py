@@ -214,7 +214,7 @@ class _Training(CellKind):
 
     cpus, code_groups = 2, ("data", "model")
 
-    def train_spec(self, spec: GridSpec) -> TrainSpec:
+    def train_spec(self, spec: GridSpec, task: str) -> TrainSpec:
         raise NotImplementedError
 
     def model_overrides(self, spec: GridSpec, cell: Cell) -> dict:
@@ -230,7 +230,7 @@ class _Training(CellKind):
         return {}
 
     def settings(self, grid, cell):
-        train = dataclasses.replace(self.train_spec(grid.spec), seed=cell.training_seed)
+        train = dataclasses.replace(self.train_spec(grid.spec, cell.task), seed=cell.training_seed)
         own = {"variant": cell.variant, "train": dataclasses.asdict(train), **self.model_overrides(grid.spec, cell),
                **self.options(grid.spec, cell.task)}
         if self.fine_tunes(grid.spec, cell):
@@ -238,14 +238,14 @@ class _Training(CellKind):
         return own
 
     def work(self, spec, cell):
-        train = self.train_spec(spec)
+        train = self.train_spec(spec, cell.task)
         return train.steps * train.batch_size
 
     def uses_device(self, cell):
         return True
 
     def train(self, grid: Grid, cell: Cell, folder: Path, encoder: Path | None) -> str:
-        train = dataclasses.replace(self.train_spec(grid.spec), seed=cell.training_seed, device=grid.device)
+        train = dataclasses.replace(self.train_spec(grid.spec, cell.task), seed=cell.training_seed, device=grid.device)
         _, history = train_variant(grid.store(cell.task), cell.variant, folder, train, fresh_if_changed=True,
                                    progress=grid.progress, image_encoder_from=encoder,
                                    fine_tune_encoder=self.fine_tunes(grid.spec, cell),
@@ -265,7 +265,7 @@ class Encoder(_Training):
     def cells(self, spec, task, planned):
         return [Cell("encoder", task, variant="rgb_only", training_seed=spec.seed, needs=(planned["demos"][0].name,))]
 
-    def train_spec(self, spec):
+    def train_spec(self, spec, task):
         return spec.encoder
 
     def model_overrides(self, spec, cell):
@@ -287,8 +287,8 @@ class Train(_Training):
         return [Cell("train", task, method_name(variant, seed), variant, seed, needs=needs)
                 for variant, seed in spec.policies(task)]
 
-    def train_spec(self, spec):
-        return spec.head
+    def train_spec(self, spec, task):
+        return spec.head_training(task)
 
     def model_overrides(self, spec, cell):
         return spec.head_model(cell.task)

@@ -227,7 +227,7 @@ class Recipe:
         head_horizon, head_ft_patch: actions predicted, F/T samples per token.
         head_action_quantile, head_action_mu, head_event_repeats: the action range's quantile and
             compander, the event-weighted windows (``GridSpec.head_<name>``); ``task_head_options``
-            the same per task.
+            the same per task; ``task_head_steps`` a task's head steps.
         ft_windows_s, fine_tune_tasks, anchored_tasks: per task, the F/T window, end-to-end
             fine-tuning and anchored actions.
         demo_approach_scales: per task, the demonstrator's pace where the first contact may begin.
@@ -241,6 +241,7 @@ class Recipe:
     head_action_mu: float = 0.0
     head_event_repeats: int = 0
     task_head_options: tuple[tuple[str, str, float], ...] = ()
+    task_head_steps: tuple[tuple[str, int], ...] = ()
     ft_windows_s: tuple[tuple[str, float], ...] = ()
     fine_tune_tasks: tuple[str, ...] = ()
     anchored_tasks: tuple[str, ...] = ()

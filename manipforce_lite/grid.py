@@ -134,6 +134,8 @@ class GridSpec:
         task_head_options: (task, option, value) triples: that task's heads trained with the
             option (``action_quantile``, ``action_mu`` or ``event_repeats``: the ``head_<option>``
             fields) at that value instead of the grid's (a recipe chosen per task).
+        task_head_steps: (task, steps) pairs: that task's heads trained for that many steps instead
+            of ``head``'s (the rest of ``head`` as it is: :meth:`head_training`).
         ft_windows_s: (task, window s) pairs: the F/T window of that task's policies instead of the
             task's own (``Task.ft_window_s``).
         anchored_tasks: the tasks whose heads learn anchored actions, not steps (``train_variant``).
@@ -184,6 +186,7 @@ class GridSpec:
     head_event_repeats: int = 0
     head_event_lead_s: float = 1.0
     task_head_options: tuple[tuple[str, str, float], ...] = ()
+    task_head_steps: tuple[tuple[str, int], ...] = ()
     ft_windows_s: tuple[tuple[str, float], ...] = ()
     fine_tune_tasks: tuple[str, ...] = ()
     anchored_tasks: tuple[str, ...] = ()
@@ -231,7 +234,8 @@ class GridSpec:
         for name in ("tasks", "ablation_tasks", "ablations", "rate_tasks", "rates", "fine_tune_tasks", "anchored_tasks"):
             if name in values:
                 values[name] = tuple(values[name])
-        for name, kind in (("task_executors", str), ("ft_windows_s", float), ("demo_approach_scales", float)):
+        for name, kind in (("task_executors", str), ("ft_windows_s", float), ("demo_approach_scales", float),
+                           ("task_head_steps", int)):
             if name in values:
                 values[name] = tuple((task, kind(v)) for task, v in values[name])
         if "task_head_options" in values:
@@ -312,7 +316,13 @@ class GridSpec:
             self, tasks=(task,), ablation_tasks=only(self.ablation_tasks), rate_tasks=only(self.rate_tasks),
             fine_tune_tasks=only(self.fine_tune_tasks), anchored_tasks=only(self.anchored_tasks),
             ft_windows_s=mine(self.ft_windows_s), task_executors=mine(self.task_executors),
-            demo_approach_scales=mine(self.demo_approach_scales), task_head_options=mine(self.task_head_options))
+            demo_approach_scales=mine(self.demo_approach_scales), task_head_options=mine(self.task_head_options),
+            task_head_steps=mine(self.task_head_steps))
+
+    def head_training(self, task: str) -> TrainSpec:
+        """How ``task``'s heads train: ``head``, with that task's own steps of ``task_head_steps``."""
+        steps = dict(self.task_head_steps).get(task)
+        return self.head if steps is None else dataclasses.replace(self.head, steps=steps)
 
     def encoder_model(self, task: str) -> dict:
         """The FMTConfig overrides of ``task``'s end-to-end encoder run: its image size and the
@@ -369,6 +379,11 @@ def _check_per_task_choices(spec: GridSpec) -> None:
             or any(not 0.0 < s <= 1.0 for _, s in spec.demo_approach_scales):
         raise ValueError(f"demo_approach_scales {spec.demo_approach_scales} must name tasks of {spec.tasks}, each "
                          f"once, with scales in (0, 1]")
+    stepped = [t for t, _ in spec.task_head_steps]
+    if not set(stepped) <= set(spec.tasks) or len(set(stepped)) < len(stepped) \
+            or any(steps < 1 for _, steps in spec.task_head_steps):
+        raise ValueError(f"task_head_steps {spec.task_head_steps} must name tasks of {spec.tasks}, each once, "
+                         f"with at least one step")
     if len({(t, o) for t, o, _ in spec.task_head_options}) < len(spec.task_head_options):
         raise ValueError(f"task_head_options {spec.task_head_options}: each task's option once")
     if not {t for t, _ in spec.task_executors} <= set(spec.tasks) \

@@ -671,6 +671,24 @@ def test_a_task_head_option_trains_that_tasks_heads_alone():
         dataclasses.replace(two, task_head_options=(("open_lid", "action_mu", 1.0), ("open_lid", "action_mu", 2.0)))
 
 
+def test_a_tasks_head_steps_train_that_tasks_heads_alone():
+    two = dataclasses.replace(TINY, tasks=("gear_assembly", "open_lid"))
+    spec = dataclasses.replace(two, task_head_steps=(("open_lid", 5),))
+    grid, plain = Grid(spec, "unused"), Grid(two, "other")
+    cells = {c.name: c for c in grid.cells()}
+    lid = grid.settings(cells["open_lid/train/fmt_seed0"])
+    assert lid["train"] == {**plain.settings(cells["open_lid/train/fmt_seed0"])["train"], "steps": 5}
+    head = cells["open_lid/train/fmt_seed0"]
+    assert grid.estimate_s(head) == pytest.approx(2.5 * plain.estimate_s(head))  # 5 steps, against 2
+    for name in ("gear_assembly/train/fmt_seed0", "open_lid/encoder"):
+        assert grid.settings(cells[name]) == plain.settings(cells[name]), name
+    assert spec.for_task("gear_assembly").task_head_steps == ()
+    assert GridSpec.from_dict(spec_dict(spec)) == spec
+    for bad in ((("box_flipping", 5),), (("open_lid", 0),), (("open_lid", 5), ("open_lid", 6))):
+        with pytest.raises(ValueError, match="task_head_steps"):
+            dataclasses.replace(two, task_head_steps=bad)
+
+
 def test_the_executor_is_a_setting_of_the_trials_only_where_set():
     plain = Grid(TINY, "unused")
     trials = next(c for c in plain.cells() if c.kind == "trials")
