@@ -316,7 +316,20 @@ PROFILES: dict[str, Profile] = {
                     # Fig. 7's tasks (gear, box flipping, open lid); Fig. 8's rates on those and the plug, box
                     # flipping its control case (slow forces).
                     ablation_tasks=(MAIN_TASK, "box_flipping", "open_lid"),
-                    rate_tasks=(MAIN_TASK, "box_flipping", "open_lid", "lan_plug_insertion")),
+                    rate_tasks=(MAIN_TASK, "box_flipping", "open_lid", "lan_plug_insertion"),
+                    # Chosen on development seeds 52000-52039, every method alike (docs/results.md, "Choosing
+                    # the recipe"); gear, the LAN plug, open lid and box flipping keep the first recipe: no
+                    # lever measured raised FMT there (open lid: 37/40 with steps, 0/40 anchored; box
+                    # flipping: 4/40 with steps, 0-4/40 with every lever).
+                    recipe=Recipe(
+                        # Battery insertion: the companded action range keeps the press's small steps and
+                        # the eased press at the click; with 4000 head steps FMT seats 10/40 under replan_8,
+                        # against 0/40 with the first recipe and RGB-only's 0/40.
+                        task_head_options=(("battery_insertion", "action_mu", 20.0),),
+                        task_head_steps=(("battery_insertion", 4000),),
+                        # Battery disassembly: each chunk states the press on the floor itself, so FMT stops
+                        # on it: 9/40, against 1/40 with steps (28 trays overloaded) and RGB-only's 0/40.
+                        anchored_tasks=("battery_disassembly",))),
 }
 
 

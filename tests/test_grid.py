@@ -89,7 +89,13 @@ def test_profiles_give_grids():
     assert (chosen.executor, chosen.task_executors, chosen.head_ft_patch) == ("replan_4", (("battery_insertion", "vote"),), 4)
     assert chosen.head_options("battery_insertion") == {"action_mu": 20.0}
     assert chosen.head_options("open_lid") == {}
-    assert dataclasses.replace(chosen, executor="replan_8", task_executors=(), head_ft_patch=1, task_head_options=()) == full
+    first = GridSpec.from_profile(dataclasses.replace(PROFILES["full"], recipe=Recipe()))
+    assert dataclasses.replace(chosen, executor="replan_8", task_executors=(), head_ft_patch=1, task_head_options=()) == first
+    # The full profile's registered recipe: its two levers on battery insertion, anchored actions on disassembly.
+    assert full.head_options("battery_insertion")["action_mu"] == 20.0 and full.head_training("battery_insertion").steps == 4000
+    assert full.head_options("battery_disassembly")["actions"] == "anchored"
+    for task in ("gear_assembly", "lan_plug_insertion", "open_lid", "box_flipping"):
+        assert full.for_task(task) == first.for_task(task), task
     with pytest.raises(ValueError, match="task_head_options"):
         GridSpec.from_profile(dataclasses.replace(PROFILES["quick"], recipe=recipe))  # battery insertion is not quick's
 
