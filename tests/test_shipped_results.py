@@ -34,8 +34,12 @@ def test_the_shipped_tables_are_those_of_the_shipped_summaries(results, tmp_path
     grid.verify()
     for name, cell in manifest["cells"].items():
         assert grid.marker(name)["provenance"]["commit"] == cell["commit"]
-    assert all(done for _, done in grid.status())
+    # Every shipped grid is complete but the registered full one, whose summaries land as it runs.
+    assert all(done for _, done in grid.status()) or results == RESULTS / "full"
     tables = grid.tables()
+    if not (results / "tables.md").exists():  # no report trial has run yet
+        assert not any(len(table) for table in tables.values())
+        return
     assert (results / "tables.md").read_text() == markdown_tables(tables, grid.protocol().min_effect)
     for name, table in tables.items():
         shipped = (results / f"{name}.csv").read_text().splitlines()
