@@ -294,9 +294,9 @@ def _add_grid(commands) -> None:
                                                   "this one's until it has its own (default: the profile's archive "
                                                   "in data/results/retired/, where there is one; 'none': constants)")
     gr.add_argument("--adopt", action="append", default=[], metavar="ROOT",
-                    help="first take the finished demonstrations, blind searches, encoders and trained policies of the grid under "
-                         "ROOT (a study's: runs/study/full_<recipe>) wherever this grid's cells have the same "
-                         "settings and ran on this checkout's code; repeatable")
+                    help="first take the finished demonstrations, blind searches, encoders and trained policies "
+                         "of the grid under ROOT (a study's: runs/study/full_<recipe>) wherever this grid's cells "
+                         "have the same settings and ran on this checkout's code; repeatable")
     gr.add_argument("--register", action="store_true", help="write the profile's protocol.json into the results "
                                                            "folder (commit it before the report trials run); run nothing")
     gr.set_defaults(run=_grid)

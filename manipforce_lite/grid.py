@@ -619,10 +619,9 @@ class Grid:
     def adopt(self, base_root: str | Path, kinds: Collection[str] = ("demos", "blind", "encoder", "train"),
               same_code: bool = True) -> list[str]:
         """Take another grid's finished cells of ``kinds`` (under ``base_root``: a study's grid, say;
-        no report trials)
-        wherever a cell of this grid that is not done has the same settings (so the same stamps of
-        the cells it needs) and, with ``same_code``, ran on the code of this checkout (each group its
-        kind depends on: what pooling checks). Their outputs (the kind's ``shareable``) are
+        never report trials) wherever a cell of this grid that is not done has the same settings
+        (so the same stamps of the cells it needs) and, with ``same_code``, ran on the code of this
+        checkout (each group its kind depends on: what pooling checks). Their outputs (the kind's ``shareable``) are
         hard-linked (the kit replaces files, never writes into them, so neither grid changes the
         other's); their markers, provenance included, are copied and summarized in ``results_dir``.
         Returns the names of the cells taken, in plan order."""
