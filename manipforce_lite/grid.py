@@ -362,6 +362,14 @@ class GridSpec:
         return list(range(self.report_start, self.report_start + self.n_trials))
 
 
+def _check_task_pairs(spec: GridSpec, field: str, valid: Callable[[object], bool], what: str) -> None:
+    """ValueError unless ``spec``'s (task, value) pairs ``field`` name its tasks, each once, with valid values."""
+    pairs = getattr(spec, field)
+    named = [t for t, _ in pairs]
+    if not set(named) <= set(spec.tasks) or len(set(named)) < len(named) or not all(valid(v) for _, v in pairs):
+        raise ValueError(f"{field} {pairs} must name tasks of {spec.tasks}, each once, with {what}")
+
+
 def _check_per_task_choices(spec: GridSpec) -> None:
     """ValueError unless each per-task choice of ``spec`` (F/T window, fine-tuning, anchored actions,
     demonstrator's approach, head option, executor) names one of its tasks, once, with a valid value."""
@@ -374,21 +382,11 @@ def _check_per_task_choices(spec: GridSpec) -> None:
                 or (option == "action_quantile" and value >= 0.5) or (option == "event_repeats" and value != int(value)):
             raise ValueError(f"task_head_options: ({task!r}, {option!r}, {value}) must name a task of {spec.tasks}, "
                              f"one of {HEAD_OPTIONS} and a valid value for it")
-    paced = [t for t, _ in spec.demo_approach_scales]
-    if not set(paced) <= set(spec.tasks) or len(set(paced)) < len(paced) \
-            or any(not 0.0 < s <= 1.0 for _, s in spec.demo_approach_scales):
-        raise ValueError(f"demo_approach_scales {spec.demo_approach_scales} must name tasks of {spec.tasks}, each "
-                         f"once, with scales in (0, 1]")
-    stepped = [t for t, _ in spec.task_head_steps]
-    if not set(stepped) <= set(spec.tasks) or len(set(stepped)) < len(stepped) \
-            or any(steps < 1 for _, steps in spec.task_head_steps):
-        raise ValueError(f"task_head_steps {spec.task_head_steps} must name tasks of {spec.tasks}, each once, "
-                         f"with at least one step")
+    _check_task_pairs(spec, "demo_approach_scales", lambda s: 0.0 < s <= 1.0, "scales in (0, 1]")
+    _check_task_pairs(spec, "task_head_steps", lambda steps: steps >= 1, "at least one step")
+    _check_task_pairs(spec, "task_executors", lambda name: True, "an executor each")
     if len({(t, o) for t, o, _ in spec.task_head_options}) < len(spec.task_head_options):
         raise ValueError(f"task_head_options {spec.task_head_options}: each task's option once")
-    if not {t for t, _ in spec.task_executors} <= set(spec.tasks) \
-            or len({t for t, _ in spec.task_executors}) < len(spec.task_executors):
-        raise ValueError(f"task_executors {spec.task_executors} must name tasks of {spec.tasks}, each once")
     for task in spec.tasks:
         name = spec.executor_of(task)
         if executor_options(task, spec.max_duration_s, [name])[name].n_action_steps > spec.head_horizon:
