@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="manipforce-lite", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     for add in (_add_reproduce, _add_book, _add_markers, _add_collect, _add_process, _add_train,
-                _add_export_lerobot, _add_import, _add_evaluate, _add_search_blind, _add_grid, _add_study):
+                _add_export_lerobot, _add_import, _add_evaluate, _add_search_blind, _add_grid, _add_study, _add_pack):
         add(commands)
     args = parser.parse_args(argv)
 
@@ -302,6 +302,30 @@ def _add_grid(commands) -> None:
     gr.set_defaults(run=_grid)
 
 
+def _add_pack(commands) -> None:
+    pk = commands.add_parser("pack", help="pack one task's trained grid cells (demonstrations' marker, encoder, "
+                                          "heads at half precision) so a class takes them instead of training "
+                                          "(manipforce_lite.pack; the class profile's: data/packs/class/)")
+    pk.add_argument("--profile", default="class", choices=sorted(PROFILES))
+    pk.add_argument("--task", default=MAIN_TASK)
+    pk.add_argument("--root", default=None, help="the grid whose cells are packed (default: runs/<profile>/grid/)")
+    pk.add_argument("--out", default=None, help="default: data/packs/<profile>/")
+    pk.add_argument("--made-by", default=None, help="the command that trained the cells, for pack.json (default: "
+                                                    "manipforce-lite grid --profile <profile> --only <task>/train)")
+    pk.set_defaults(run=_pack)
+
+
+def _pack(args) -> None:
+    from .grid import Grid, GridSpec
+    from .pack import pack_dir, write_pack
+
+    grid = Grid(GridSpec.from_profile(get_profile(args.profile)), args.root or runs_dir(args.profile) / "grid")
+    made_by = args.made_by or f"manipforce-lite grid --profile {args.profile} --only {args.task}/train"
+    out = write_pack(grid, args.task, args.out or pack_dir(args.profile), made_by)
+    size_mb = sum(f.stat().st_size for f in out.rglob("*") if f.is_file()) / 1e6
+    print(f"{out}: {args.task}'s trained cells, {size_mb:.1f} MB")
+
+
 def _add_study(commands) -> None:
     st = commands.add_parser("study", help="run a grid's trained policies under several executors on development "
                                            "seeds (resumable) and print one table: successes, time per trial, "
@@ -466,6 +490,7 @@ def _grid(args) -> None:
         grid.verify()
         taken = grid.adopt(root)
         print(f"{root}: {len(taken)} cells taken" + (f" ({', '.join(taken)})" if taken else ""))
+    _install_pack(grid, args)
     if args.register:
         _register(grid.spec, results)
     elif args.notes:
@@ -486,6 +511,21 @@ def _grid(args) -> None:
               f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
     else:
         _run_grid(grid, args)
+
+
+def _install_pack(grid, args) -> None:
+    """Before a run, the trainings the kit ships for this profile (``data/packs/<profile>/``): its
+    task's demonstrations recorded first, so the pack's cells can be checked against them."""
+    from .pack import install_pack, pack_dir, read_pack
+
+    pack = pack_dir(args.profile or "")
+    if args.profile is None or not (pack / "pack.json").exists() or args.register or args.notes or args.tables \
+            or args.status or args.executor != "local":
+        return
+    task = read_pack(pack)["task"]
+    if task in grid.spec.tasks:
+        grid.run(only=[f"{task}/demos"])
+        print(install_pack(grid, pack).line)
 
 
 def _grid_of(args):

@@ -2,7 +2,8 @@
 
 A profile sets every size that decides how long a chapter runs, so the same notebook proves
 its code paths in seconds (``smoke``, used by ``make test``), shows real trends in minutes
-(``quick``, used by ``make reproduce``) or runs at paper scale (``full``). Each chapter owns
+(``quick``, used by ``make reproduce``), fits each chapter into a lab class on quick's shipped
+trainings (``class``) or runs at paper scale (``full``). Each chapter owns
 one small dataclass of sizes; a :class:`Profile` bundles them with a seed.
 """
 
@@ -296,6 +297,18 @@ PROFILES: dict[str, Profile] = {
                      evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=12.0,
                                           report_start=902_000),
                      ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
+    # Quick's demonstrations and trainings, taken from a pack of quick's trained gear cells that the kit
+    # ships (data/packs/class, manipforce_lite.pack) so that each chapter run alone fits a lab class: a
+    # class records the demonstrations (03) and runs every trial itself, on report seeds of its own. Its
+    # blind search and its F/T diagnostics are half quick's, so chapter 08 alone fits the class too.
+    "class": Profile("class", seed=0,
+                     gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
+                     tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
+                     demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
+                     training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200),
+                     evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=10, max_duration_s=12.0,
+                                          n_blind_points=64, n_blind_keep=8, report_start=904_000),
+                     ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
     # Quick's sizes on every task, every policy from three training seeds and 50 report seeds (150 pairs per
     # contrast: an exact McNemar test then detects a difference of 0.2 in success rates with about 80 %
     # power at the discordance the tasks show); the paper's 100 demonstrations at 256 px and end-to-end
@@ -334,7 +347,7 @@ PROFILES: dict[str, Profile] = {
 
 
 def get_profile(name: str, seed: int | None = None) -> Profile:
-    """The profile called ``name`` ('smoke', 'quick' or 'full'), with ``seed`` if given."""
+    """The profile called ``name`` ('smoke', 'quick', 'class' or 'full'), with ``seed`` if given."""
     try:
         profile = PROFILES[name]
     except KeyError:

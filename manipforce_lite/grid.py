@@ -684,14 +684,22 @@ class Grid:
 
 
 def _link(source: Path, target: Path) -> None:
-    """``target`` as a hard-linked copy of ``source`` (a file or a folder), replacing what is there."""
+    """``target`` as a hard-linked copy of ``source`` (a file or a folder), replacing what is there;
+    copied where the two lie on different filesystems (a shipped pack and a grid elsewhere)."""
     target.parent.mkdir(parents=True, exist_ok=True)
     if source.is_dir():
         shutil.rmtree(target, ignore_errors=True)
-        shutil.copytree(source, target, copy_function=os.link)
+        shutil.copytree(source, target, copy_function=_link_or_copy)
     elif source.exists():
         target.unlink(missing_ok=True)
+        _link_or_copy(source, target)
+
+
+def _link_or_copy(source: str | Path, target: str | Path) -> None:
+    try:
         os.link(source, target)
+    except OSError:  # EXDEV: another filesystem; EPERM: one without hard links
+        shutil.copy2(source, target)
 
 
 def _run_in_order(grid: Grid, todo: list[tuple[Cell, bool]], log: Callable[[str], None],

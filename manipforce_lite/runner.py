@@ -113,12 +113,21 @@ def notebook_grid(profile, output_dir: str | Path | None = None, task: str = MAI
     chapters 03-08 run one part at a time: demonstrations (03), trainings (06, 07), trials (08).
     Under ``runs/<profile>/grid/``, where ``manipforce-lite grid`` runs the whole grid, so each
     reuses what the other did; under ``<output_dir>/grid/`` with ``output_dir``. Its report trials
-    run under the profile's committed protocol (``data/results/<profile>/protocol.json``)."""
+    run under the profile's committed protocol (``data/results/<profile>/protocol.json``). Where the
+    kit ships a pack of the profile's trainings (``data/packs/<profile>/``, the ``class`` profile's),
+    its cells are taken once the demonstrations are recorded (:func:`~manipforce_lite.pack.install_pack`)."""
     from .grid import Grid, GridSpec
+    from .pack import install_pack, pack_dir
 
     root = (Path(output_dir) if output_dir is not None else runs_dir(profile)) / "grid"
-    return Grid(GridSpec.from_profile(profile).for_task(task), root,
+    grid = Grid(GridSpec.from_profile(profile).for_task(task), root,
                 protocol=data_dir() / "results" / profile.name / "protocol.json")
+    pack = pack_dir(profile.name)
+    if (pack / "pack.json").exists():
+        installed = install_pack(grid, pack)
+        if installed.taken or installed.trains_here:
+            print(installed.line)
+    return grid
 
 
 def task_model(wrist_px: int, task: str | None = None) -> dict:

@@ -17,10 +17,23 @@ from manipforce_lite.config import PROFILES, get_profile, repo_root, runs_dir
 
 
 def test_profiles_grow_from_smoke_to_full():
-    assert list(PROFILES) == ["smoke", "quick", "full"]
-    sizes = [PROFILES[name].gravity for name in PROFILES]
+    assert list(PROFILES) == ["smoke", "quick", "class", "full"]
+    sizes = [PROFILES[name].gravity for name in ("smoke", "quick", "full")]
     assert sizes[0].n_calibration_poses <= sizes[1].n_calibration_poses <= sizes[2].n_calibration_poses
     assert sizes[0].hold_s <= sizes[1].hold_s <= sizes[2].hold_s
+
+
+def test_the_class_profile_trains_what_quick_trains_and_reports_on_its_own_seeds():
+    from manipforce_lite.grid import Grid, GridSpec
+
+    quick, lab = (PROFILES[name] for name in ("quick", "class"))
+    assert (lab.gravity, lab.tracking, lab.demos, lab.training, lab.recipe) == \
+        (quick.gravity, quick.tracking, quick.demos, quick.training, quick.recipe)
+    grids = [Grid(GridSpec.from_profile(p), "/nonexistent") for p in (quick, lab)]
+    trained = [[(c.name, g.settings(c)) for c in g.cells() if c.kind in ("demos", "encoder", "train")] for g in grids]
+    assert trained[0] == trained[1] and len(trained[0]) == 10  # the pack of quick's cells is the class's
+    assert lab.evaluation.report_start != quick.evaluation.report_start
+    assert lab.evaluation.n_blind_points < quick.evaluation.n_blind_points  # chapter 08 alone fits a class
 
 
 def test_the_full_blind_search_is_the_issues_size_and_measures_its_growth():
