@@ -639,6 +639,14 @@ class Grid:
             self._write_manifest()
         return adopted
 
+    def take_marker(self, cell: Cell, marker: dict) -> None:
+        """Record another grid's ``marker`` as ``cell``'s, under ``root`` and as its summary where the
+        grid keeps summaries: for a cell whose outputs here are known to be the ones that marker
+        describes (a shipped pack's demonstrations, recorded again: :mod:`manipforce_lite.pack`)."""
+        self.records.write_local(cell.name, marker)
+        if self.records.summarize(cell.name, self.summary_files(cell), marker):
+            self._write_manifest()
+
     @staticmethod
     def restores(cell: Cell, fresh: bool) -> bool:
         """Whether a planned cell is rebuilt by copying its summary back (a done blind or trials

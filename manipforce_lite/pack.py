@@ -3,8 +3,8 @@ training them (the ``class`` profile, ``data/packs/class/``).
 
 A pack is a small grid root: the markers of the task's ``demos``, ``encoder`` and ``train`` cells
 as they ran (settings, stamp, provenance), each trained cell's loss history and policy, and
-``pack.json``: the command and commit that made it, the sha256 of every file, and the digest of
-the demonstrations the policies were trained on. The weights are stored at half precision (each
+``pack.json``: the command that trained the cells and the commits they ran at, the sha256 of
+every file, and the digest of the demonstrations the policies were trained on. The weights are stored at half precision (each
 weight rounded to 11 significant bits: a course's policies, half the size); the small normalizing
 buffers stay at full precision.
 
@@ -128,7 +128,8 @@ def write_pack(grid, task: str, out_dir: str | Path, command: str) -> Path:
         files = sorted(p.relative_to(staging).as_posix() for p in staging.rglob("*") if p.is_file())
         write_json_atomic(staging / "pack.json", {
             "schema": SCHEMA_VERSION, "task": task, "cells": [c.name for c in cells], "command": command,
-            "commit": git_state()["commit"], "weights": "float16 parameters, float32 buffers",
+            "trained_at": sorted({grid.records.local(c.name)["provenance"]["commit"] for c in cells}),
+            "packed_at": git_state()["commit"], "weights": "float16 parameters, float32 buffers",
             "demos_sha256": demos_digest(grid.store(task)),
             "files": {name: sha256_file(staging / name) for name in files}})
         if out_dir.exists():
@@ -161,8 +162,8 @@ def read_pack(pack_root: str | Path) -> dict:
 
 
 def install_pack(grid, pack_root: str | Path) -> Installed:
-    """Take the pack's trained cells into ``grid`` where they are this grid's own. Nothing is taken before the pack's task's
-    demonstrations are recorded under the grid's root with the pack's settings, nor when their
+    """Take the pack's trained cells into ``grid`` where they are this grid's own. Nothing is taken
+    before the pack's task's demonstrations are recorded under the grid's root with the pack's settings, nor when their
     :func:`demos_digest` is not the pack's (the policies were trained on other data), nor for a
     cell whose settings or code differ from this grid's (:meth:`~manipforce_lite.grid.Grid.adopt`).
     Then the demos cell takes the pack's marker (the same recording, its stamp the one the trained
@@ -189,10 +190,11 @@ def install_pack(grid, pack_root: str | Path) -> Installed:
             return Installed([], f"{pack_root}: the demonstrations recorded here (digest {found[:12]}) are not "
                                  f"those its policies were trained on ({pack['demos_sha256'][:12]}): other code or "
                                  f"libraries recorded them; the cells train here", trains_here=True)
-        grid.records.write_local(demos.name, theirs)
+        grid.take_marker(demos, theirs)
     taken = grid.adopt(pack_root, kinds=PACKED_KINDS, same_code=True)
     left = [c.name for c in wanted if not grid.is_done(c)]
-    line = f"{pack_root}: took {len(taken)} trained cells (packed by `{pack['command']}` at {pack['commit'][:10]})"
+    line = (f"{pack_root}: took {len(taken)} trained cells (trained by `{pack['command']}` at "
+            f"{', '.join(c[:10] for c in pack['trained_at'])})")
     if left:
         line += f"; {len(left)} differ from this checkout's and train here: {', '.join(left)}"
     return Installed(taken, line, trains_here=bool(left))
