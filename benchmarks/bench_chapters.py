@@ -3,6 +3,9 @@
     .venv/bin/python benchmarks/bench_chapters.py --profile class [--alone] [--only 06]
         [--out runs/bench_chapters_<profile>[_alone].json]
 
+The executed notebooks and what they wrote stay in ``runs/bench_chapters/<profile>[_alone]/``
+(replaced by the next run).
+
 ``--alone``: every chapter in a folder of its own, empty, so it first makes what it reads (a
 chapter a class starts without the ones before: 06 records 03's demonstrations; in ``class`` it
 then takes the shipped trainings of ``data/packs/class/``). Without it the chapters run in order
@@ -19,7 +22,6 @@ import json
 import os
 import platform
 import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -37,24 +39,22 @@ def main() -> None:
     args = parser.parse_args()
 
     chapters = [p for p in notebook_paths() if not p.name.startswith("00_") and (args.only is None or args.only in p.name)]
-    work = Path(tempfile.mkdtemp(prefix="bench_chapters_"))
+    suffix = "_alone" if args.alone else ""
+    work = repo_root() / "runs" / "bench_chapters" / f"{args.profile}{suffix}"
+    shutil.rmtree(work, ignore_errors=True)
     rows = {}
-    try:
-        for path in chapters:
-            folder = work / (path.stem if args.alone else "in_order")
-            started = time.perf_counter()
-            run_notebook(path, args.profile, folder, task=MAIN_TASK if path.name[:2] >= "03" else None)
-            wall_s = time.perf_counter() - started
-            results = json.loads((folder / f"{path.stem}.json").read_text())
-            rows[path.stem] = {"wall_s": round(wall_s, 1), "notebook_s": round(results["runtime_s"], 1)}
-            print(json.dumps({path.stem: rows[path.stem]}), flush=True)
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
+    for path in chapters:
+        folder = work / (path.stem if args.alone else "in_order")
+        started = time.perf_counter()
+        run_notebook(path, args.profile, folder, task=MAIN_TASK if path.name[:2] >= "03" else None)
+        wall_s = time.perf_counter() - started
+        results = json.loads((folder / f"{path.stem}.json").read_text())
+        rows[path.stem] = {"wall_s": round(wall_s, 1), "notebook_s": round(results["runtime_s"], 1)}
+        print(json.dumps({path.stem: rows[path.stem]}), flush=True)
     report = {"profile": args.profile, "alone": args.alone, "chapters": rows,
               "total_wall_s": round(sum(r["wall_s"] for r in rows.values()), 1),
               "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count()}}
-    out = Path(args.out) if args.out else \
-        repo_root() / "runs" / f"bench_chapters_{args.profile}{'_alone' if args.alone else ''}.json"
+    out = Path(args.out) if args.out else repo_root() / "runs" / f"bench_chapters_{args.profile}{suffix}.json"
     write_json_atomic(out, report)
     print(json.dumps(report, indent=2))
 

@@ -278,6 +278,14 @@ class Profile:
         return dataclasses.asdict(self)
 
 
+_QUICK = Profile("quick", seed=0,
+                 gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
+                 tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
+                 demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
+                 training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200),
+                 evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=12.0, report_start=902_000),
+                 ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,))
+
 PROFILES: dict[str, Profile] = {
     "smoke": Profile("smoke", seed=0,
                      gravity=GravitySizes(n_calibration_poses=4, hold_s=0.6, move_s=0.8),
@@ -289,26 +297,14 @@ PROFILES: dict[str, Profile] = {
                                           n_blind_points=2, n_blind_first_seeds=1, n_blind_keep=1, n_blind_seeds=1,
                                           report_start=903_000),
                      ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
-    "quick": Profile("quick", seed=0,
-                     gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
-                     tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
-                     demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
-                     training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200),
-                     evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=12.0,
-                                          report_start=902_000),
-                     ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
+    "quick": _QUICK,
     # Quick's demonstrations and trainings, taken from a pack of quick's trained gear cells that the kit
     # ships (data/packs/class, manipforce_lite.pack) so that each chapter run alone fits a lab class: a
     # class records the demonstrations (03) and runs every trial itself, on report seeds of its own. Its
     # blind search and its F/T diagnostics are half quick's, so chapter 08 alone fits the class too.
-    "class": Profile("class", seed=0,
-                     gravity=GravitySizes(n_calibration_poses=8, hold_s=1.0, move_s=1.5),
-                     tracking=TrackingSizes(n_calibration_views=30, duration_s=12.0, n_waypoints=8),
-                     demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
-                     training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200),
-                     evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=10, max_duration_s=12.0,
-                                          n_blind_points=64, n_blind_keep=8, report_start=904_000),
-                     ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,)),
+    "class": dataclasses.replace(_QUICK, name="class", evaluation=EvalSizes(
+        n_trials=20, n_diagnostic_trials=10, max_duration_s=12.0, n_blind_points=64, n_blind_keep=8,
+        report_start=904_000)),
     # Quick's sizes on every task, every policy from three training seeds and 50 report seeds (150 pairs per
     # contrast: an exact McNemar test then detects a difference of 0.2 in success rates with about 80 %
     # power at the discordance the tasks show); the paper's 100 demonstrations at 256 px and end-to-end

@@ -3,9 +3,12 @@ import json
 import pytest
 import torch
 
-from manipforce_lite.grid import Grid
+from manipforce_lite.cells import KINDS
+from manipforce_lite.config import get_profile
+from manipforce_lite.grid import Grid, GridSpec
 from manipforce_lite.model import load_policy
-from manipforce_lite.pack import PackError, demos_digest, install_pack, read_pack, write_pack
+from manipforce_lite.pack import PackError, demos_digest, install_pack, pack_dir, read_pack, write_pack
+from manipforce_lite.provenance import cell_code
 from test_grid import TINY
 
 
@@ -22,13 +25,14 @@ def _trained(grid: Grid) -> list[str]:
     return [c.name for c in grid.cells() if c.kind in ("encoder", "train")]
 
 
-def test_a_pack_installs_into_a_grid_that_recorded_the_same_demonstrations(packed, tmp_path, monkeypatch):
+@pytest.mark.parametrize("summaries", [False, True])  # a notebook's grid; the command line's, with a results folder
+def test_a_pack_installs_into_a_grid_that_recorded_the_same_demonstrations(packed, tmp_path, monkeypatch, summaries):
     trained, pack = packed
     description = read_pack(pack)
     assert description["cells"] == ["gear_assembly/demos", *_trained(trained)]
     assert not any(name.endswith(".pt") for name in description["files"])  # no optimizer checkpoints
 
-    fresh = Grid(TINY, tmp_path / "class")
+    fresh = Grid(TINY, tmp_path / "class", results_dir=tmp_path / "results" if summaries else None)
     assert install_pack(fresh, pack).taken == []  # nothing before the demonstrations are recorded here
     fresh.run(only="gear_assembly/demos", log=lambda line: None)
     assert fresh.marker("gear_assembly/demos")["stamp"] != trained.marker("gear_assembly/demos")["stamp"]
@@ -37,9 +41,10 @@ def test_a_pack_installs_into_a_grid_that_recorded_the_same_demonstrations(packe
 
     installed = install_pack(fresh, pack)
     assert installed.taken == _trained(trained) and not installed.trains_here
-    assert f"took {len(installed.taken)} trained cells" in installed.line and "pytest tests/test_pack.py" in installed.line
+    assert f"took {len(installed.taken)} trained cells (trained by `pytest tests/test_pack.py`" in installed.line
     assert fresh.marker("gear_assembly/demos")["stamp"] == trained.marker("gear_assembly/demos")["stamp"]
     assert not [c for c in fresh.pending() if c.kind in ("demos", "encoder", "train")]
+    fresh.verify()  # with summaries: the ones taken are this grid's own
     monkeypatch.setattr(Grid, "_run_cell", lambda self, cell: pytest.fail(f"{cell.name} ran"))
     fresh.run(only="gear_assembly/train", log=lambda line: None)  # nothing trains
     assert install_pack(fresh, pack).taken == []  # and a second install takes nothing
@@ -83,3 +88,19 @@ def test_a_pack_needs_its_cells_trained(tmp_path):
     with pytest.raises(PackError, match="cell gear_assembly/encoder is not done"):
         write_pack(grid, "gear_assembly", tmp_path / "pack", command="none")
     assert not (tmp_path / "pack").exists()
+
+
+def test_the_shipped_class_pack_is_the_class_grids_own():
+    """The pack in data/packs/class/ is intact, holds every trained cell of the class grid's gear
+    column, and was trained on this checkout's code (else the class would train them again: run
+    `manipforce-lite grid --profile class --only gear_assembly/train`, then `manipforce-lite pack`)."""
+    pack = pack_dir("class")
+    description = read_pack(pack)
+    as_grid = Grid(GridSpec.from_profile(get_profile("class")), pack)  # the pack read as a grid root
+    cells = [c for c in as_grid.cells() if c.kind in ("demos", "encoder", "train")]
+    assert description["cells"] == [c.name for c in cells]
+    for cell in cells:
+        assert as_grid.is_done(cell), f"{cell.name}: packed with other settings than the class grid's"
+        code = as_grid.marker(cell.name)["provenance"]["code"]
+        assert code == cell_code(KINDS[cell.kind].code_groups, cell.task), f"{cell.name}: trained on other code"
+    assert sum(f.stat().st_size for f in pack.rglob("*") if f.is_file()) < 25e6
