@@ -516,13 +516,12 @@ def _grid(args) -> None:
 def _install_pack(grid, args) -> None:
     """Before a run, the trainings the kit ships for this profile (``data/packs/<profile>/``): its
     task's demonstrations recorded first, so the pack's cells can be checked against them."""
-    from .pack import install_pack, pack_dir, read_pack
+    from .pack import install_pack, shipped_pack
 
-    pack = pack_dir(args.profile or "")
-    if args.profile is None or not (pack / "pack.json").exists() or args.register or args.notes or args.tables \
-            or args.status or args.executor != "local":
+    pack = shipped_pack(args.profile) if args.profile else None
+    if pack is None or args.register or args.notes or args.tables or args.status or args.executor != "local":
         return
-    task = read_pack(pack)["task"]
+    task = json.loads((pack / "pack.json").read_text())["task"]  # install_pack verifies the whole pack
     if task in grid.spec.tasks:
         grid.run(only=[f"{task}/demos"])
         print(install_pack(grid, pack).line)

@@ -31,8 +31,8 @@ from .files import write_json_atomic
 from .provenance import git_state, sha256_file
 from .records import CellRecords, marker_name
 
-__all__ = ["PackError", "Installed", "pack_dir", "demos_digest", "write_pack", "read_pack", "install_pack",
-           "PACKED_KINDS"]
+__all__ = ["PackError", "Installed", "pack_dir", "shipped_pack", "demos_digest", "write_pack", "read_pack",
+           "install_pack", "PACKED_KINDS"]
 
 PACKED_KINDS = ("encoder", "train")  # what a pack ships trained (the demos cell: its marker alone)
 POLICY_FILES = ("config.json", "normalizer.json", "model.safetensors")
@@ -55,6 +55,12 @@ class Installed(NamedTuple):
 def pack_dir(profile_name: str) -> Path:
     """Where the kit ships the pack of the profile called ``profile_name``: ``data/packs/<name>/``."""
     return data_dir() / "packs" / profile_name
+
+
+def shipped_pack(profile_name: str) -> Path | None:
+    """The pack the kit ships for the profile called ``profile_name`` (:func:`pack_dir`), or None."""
+    pack = pack_dir(profile_name)
+    return pack if (pack / "pack.json").exists() else None
 
 
 def demos_digest(store) -> str:

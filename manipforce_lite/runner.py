@@ -117,13 +117,12 @@ def notebook_grid(profile, output_dir: str | Path | None = None, task: str = MAI
     kit ships a pack of the profile's trainings (``data/packs/<profile>/``, the ``class`` profile's),
     its cells are taken once the demonstrations are recorded (:func:`~manipforce_lite.pack.install_pack`)."""
     from .grid import Grid, GridSpec
-    from .pack import install_pack, pack_dir
+    from .pack import install_pack, shipped_pack
 
     root = (Path(output_dir) if output_dir is not None else runs_dir(profile)) / "grid"
     grid = Grid(GridSpec.from_profile(profile).for_task(task), root,
                 protocol=data_dir() / "results" / profile.name / "protocol.json")
-    pack = pack_dir(profile.name)
-    if (pack / "pack.json").exists():
+    if (pack := shipped_pack(profile.name)) is not None:
         installed = install_pack(grid, pack)
         if installed.taken or installed.trains_here:
             print(installed.line)
