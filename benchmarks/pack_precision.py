@@ -6,7 +6,8 @@ rounded from: both run on the same development seeds, paired; prints JSON.
 
 ``--trained``: a grid root holding the cells the pack was made from (full precision, e.g. the
 `full` grid's gear seed-0 cells); ``--class-root``: a class grid that took the pack (chapter 03 or
-any later chapter in ``class`` makes one). Development seeds 52000 on, the class grid's executor.
+any later chapter in ``class`` makes one). Development seeds 52000 on, the class grid's executor;
+the class grid's blind script on the same seeds beside them (chapter 08 in ``class`` searches it).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 
 import manipforce_lite  # noqa: F401  (first: offscreen GL back end)
 
+from manipforce_lite.baselines import blind_policy, load_blind_script
 from manipforce_lite.config import DEVELOPMENT_SEEDS, get_profile, repo_root
 from manipforce_lite.evaluate import evaluate_policy, paired_contrast
 from manipforce_lite.grid import Grid, GridSpec
@@ -45,6 +47,11 @@ def main() -> None:
                                      "full_successes": int(trials["full"]["success"].sum()),
                                      "paired": paired_contrast(trials["half"], trials["full"])}
         print(json.dumps({method: report["methods"][method]}), flush=True)
+    blind = packed.task_dir(task) / "blind.json"
+    if blind.exists():
+        script = load_blind_script(task, blind)
+        trials = evaluate_policy(blind_policy(script, spec.n_action_steps), task, seeds, tool, spec)
+        report["blind_successes"] = int(trials["success"].sum())
     print(json.dumps(report, indent=2))
 
 
