@@ -501,6 +501,8 @@ def _grid(args) -> None:
     elif args.tables:
         _print_tables(grid, results)
     elif args.status:
+        from .costs import CostModel
+
         grid.verify()
         status = grid.status()
         rates = grid.seconds_per_unit()
@@ -509,6 +511,13 @@ def _grid(args) -> None:
         left = grid.pending(args.only)
         print(f"{sum(done for _, done in status)} of {len(status)} cells done; about "
               f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
+        check = CostModel(grid).prior_check()
+        then, now = check.pop("grid")
+        print(f"the whole grid: estimated at {then / 3600:.1f} h before its first cell ran (the prior's rates), "
+              f"{now / 3600:.1f} h now (what its finished cells recorded, and the rest's estimate)")
+        if check:
+            print("its finished cells, estimated then / recorded: " + "; ".join(
+                f"{kind} {estimated:.0f} s / {recorded:.0f} s" for kind, (estimated, recorded) in check.items()))
     else:
         _run_grid(grid, args)
 

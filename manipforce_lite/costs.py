@@ -53,16 +53,17 @@ class CostModel:
     def __init__(self, grid: Grid):
         self.grid = grid
 
-    def seconds_per_unit(self) -> dict[str, float]:
+    def seconds_per_unit(self, own: bool = True) -> dict[str, float]:
         """Seconds per unit of work of the finished cells: per kind of work (``head_window``), per
         variant of a head or method of a trial (``head_window/fmt``, ``trial/policy``: an RGB-only
         head costs a fraction of FMT's) and per task as well (``head_window/open_lid/fmt``: a long
         F/T window costs more). The same of the ``prior`` grids' markers, under ``prior/``; a kind
         that has run nowhere takes its constant measured on the quick gear grid
-        (``CellKind.prior_s``)."""
+        (``CellKind.prior_s``). ``own=False`` leaves this grid's cells out: the rates the grid was
+        estimated by before any of them ran."""
         grid = self.grid
-        measured = measured_rates({**marker, "cell": cell} if (marker := grid.marker(cell.name)) else None
-                                  for cell in grid.cells())
+        measured = {} if not own else measured_rates(
+            {**marker, "cell": cell} if (marker := grid.marker(cell.name)) else None for cell in grid.cells())
         prior: dict[str, float] = {}
         for folder in grid.priors:  # the first prior that measured a rate gives it
             for key, rate in measured_rates(prior_markers(folder)).items():
@@ -82,3 +83,23 @@ class CostModel:
                 if found in rates:
                     return units * rates[found]
         return units * rates[unit]
+
+    def prior_check(self) -> dict[str, tuple[float, float]]:
+        """How the estimate made before this grid ran (:meth:`seconds_per_unit` with ``own=False``)
+        compares with what its finished cells recorded: ``{kind: (estimated_s, recorded_s)}`` over
+        the finished cells of each kind, and under ``"grid"`` the whole grid's estimate then beside
+        the recorded seconds of its finished cells plus the current estimate of the rest."""
+        rates, now = self.seconds_per_unit(own=False), self.seconds_per_unit()
+        check: dict[str, tuple[float, float]] = {}
+        whole_then = whole_now = 0.0
+        for cell in self.grid.cells():
+            then = self.estimate_s(cell, rates)
+            whole_then += then
+            if not self.grid.is_done(cell):
+                whole_now += self.estimate_s(cell, now)
+                continue
+            marker = self.grid.marker(cell.name)
+            estimated, recorded = check.get(cell.kind, (0.0, 0.0))
+            check[cell.kind] = (estimated + then, recorded + marker["seconds"])
+            whole_now += marker["seconds"]
+        return {**check, "grid": (whole_then, whole_now)}

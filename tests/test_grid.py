@@ -8,6 +8,7 @@ import torch
 from manipforce_lite.config import PROFILES, REPORT_SEEDS
 from manipforce_lite import cells
 from manipforce_lite.cluster import CellResources, run_on_ray
+from manipforce_lite.costs import CostModel
 from manipforce_lite.files import write_bytes_atomic
 from manipforce_lite.grid import RATE_VARIANTS_HZ, BlindSearchSizes, Cell, Grid, GridSpec
 from manipforce_lite.model import load_policy
@@ -492,6 +493,27 @@ def test_a_grid_adopts_anothers_finished_cells_only_where_settings_and_code_are_
     # Other head settings: the demonstrations and the encoder are taken, no head.
     longer = Grid(dataclasses.replace(TINY, head_horizon=16), tmp_path / "horizon16")
     assert longer.adopt(base, kinds=("demos", "encoder", "train")) == ["gear_assembly/demos", "gear_assembly/encoder"]
+
+
+def test_the_estimate_made_before_a_grid_ran_is_set_beside_what_its_cells_recorded(fake, tmp_path):
+    done, _ = fake
+    prior = tmp_path / "prior"  # an earlier grid of the same sizes, each cell 100 s
+    for path in done.results_dir.glob("*/done/*.json"):
+        (prior / path.relative_to(done.results_dir)).parent.mkdir(parents=True, exist_ok=True)
+        (prior / path.relative_to(done.results_dir)).write_text(json.dumps({**json.loads(path.read_text()), "seconds": 100.0}))
+    checked = Grid(TINY, done.root, results_dir=done.results_dir, prior=prior)
+    check = CostModel(checked).prior_check()
+    cells_by_kind = {}
+    for cell in checked.cells():
+        cells_by_kind.setdefault(cell.kind, []).append(checked.marker(cell.name)["seconds"])
+    assert set(check) == {*cells_by_kind, "grid"}
+    for kind, recorded in cells_by_kind.items():
+        assert check[kind] == pytest.approx((100.0 * len(recorded), sum(recorded)))
+    assert check["grid"] == pytest.approx((100.0 * len(checked.cells()), sum(map(sum, cells_by_kind.values()))))
+    # Before any cell has run, the estimate then and now are the same.
+    fresh = CostModel(Grid(TINY, tmp_path / "fresh", prior=prior)).prior_check()
+    assert list(fresh) == ["grid"] and fresh["grid"][0] == pytest.approx(fresh["grid"][1]) == pytest.approx(
+        100.0 * len(checked.cells()))
 
 
 def test_an_earlier_grid_estimates_a_new_one_per_task_and_variant(fake, tmp_path):
