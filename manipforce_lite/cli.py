@@ -2,8 +2,8 @@
 record demonstrations (``collect``), process them into a training store (``process``), train a
 policy (``train``), search a task's blind scripts
 (``search-blind``), evaluate a policy, a blind script or the expert in simulation
-(``evaluate``), export a store as a LeRobot dataset (``export-lerobot``), import a store of the
-official release (``import``), run the paper's
+(``evaluate``), export a store as a LeRobot dataset (``export-lerobot``) or in the official
+release's layout (``export-official``), import a store of the official release (``import``), run the paper's
 experiments (``grid``), compare executors on development seeds (``study``), render the executed
 notebooks as HTML (``book``), print the device's marker sheets (``markers``)."""
 
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="manipforce-lite", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     for add in (_add_reproduce, _add_book, _add_markers, _add_collect, _add_process, _add_train,
-                _add_export_lerobot, _add_import, _add_evaluate, _add_search_blind, _add_grid, _add_study, _add_pack):
+                _add_export_lerobot, _add_export_official, _add_import, _add_evaluate, _add_search_blind, _add_grid, _add_study, _add_pack):
         add(commands)
     args = parser.parse_args(argv)
 
@@ -198,6 +198,19 @@ def _add_export_lerobot(commands) -> None:
                     help="frames between the videos' keyframes (default: 1, every frame, so a random read decodes "
                          "one; LeRobot's own encoding uses 2)")
     ex.set_defaults(run=_export_lerobot)
+
+
+def _add_export_official(commands) -> None:
+    ex = commands.add_parser("export-official", help="write a training store in the official ManipForce release's "
+                                                     "zarr layout, which its training code reads ('import' reads it back)")
+    ex.add_argument("store", help="training store (process's OUT)")
+    ex.add_argument("out", help="zarr store to create (must not exist)")
+    ex.add_argument("--actions", choices=["tracked", "commanded"], default="tracked",
+                    help="the steps written as actions: the tracked TCP's (what the release records) or the "
+                         "demonstrator's commanded target's (the kit's training default)")
+    ex.add_argument("--gripper-open-m", type=_positive_float, default=0.08,
+                    help="the opening written as gripper state 1 (open), m; 0 is closed")
+    ex.set_defaults(run=_export_official)
 
 
 def _add_import(commands) -> None:
@@ -443,6 +456,15 @@ def _export_lerobot(args) -> None:
     out = export_lerobot(args.store, args.out, ft_rate_hz=args.ft_rate_hz, ft_window_s=args.ft_window_s,
                          task_text=args.task_text, keyframe_every=args.keyframe_every or KEYFRAME_EVERY)
     print(f"{out}: LeRobot v3.0 dataset of {args.store}")
+
+
+def _export_official(args) -> None:
+    from .export_official import export_official_store
+    from .recording import RecordingStore
+
+    store = RecordingStore.open(args.store)
+    out = export_official_store(store, args.out, actions=args.actions, gripper_open_m=args.gripper_open_m)
+    print(f"{out}: {len(store)} episodes of {args.store} in the official release's layout")
 
 
 def _markers(args) -> None:

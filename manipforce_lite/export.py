@@ -48,6 +48,8 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +59,8 @@ from .hardware import FT_NATIVE_RATE_HZ
 from .recording import RecordingStore
 from .windowing import EpisodeArrays, WindowSpec, select_ft
 
-__all__ = ["export_lerobot", "feature_stats", "read_observation", "read_video", "CAMERAS", "KEYFRAME_EVERY", "QUANTILES"]
+__all__ = ["export_lerobot", "feature_stats", "read_observation", "read_video", "store_to_export", "built_beside",
+           "CAMERAS", "KEYFRAME_EVERY", "QUANTILES"]
 
 CAMERAS = ("cam_wide", "cam_close")
 # Every frame a keyframe: a random read decodes one frame. 60 random frames of one camera of the quick gear
@@ -72,6 +75,33 @@ _NUMERIC = ("observation.state", "observation.environment_state", "observation.f
             "action.tracked", "observation.time_s", "timestamp", "frame_index", "episode_index", "index", "task_index")
 
 
+def store_to_export(store: RecordingStore | str | Path, out: str | Path) -> tuple[RecordingStore, Path]:
+    """The store (opened where given as a path) and the export's path, checked: FileExistsError
+    where ``out`` exists, ValueError naming the store where it holds no episodes."""
+    store = store if isinstance(store, RecordingStore) else RecordingStore.open(store)
+    out = Path(out)
+    if out.exists():
+        raise FileExistsError(f"{out} exists; export into a new path")
+    if not len(store):
+        raise ValueError(f"{store.path}: no episodes to export")
+    return store, out
+
+
+@contextmanager
+def built_beside(out: Path) -> Iterator[Path]:
+    """A new folder beside ``out`` to write an export into, renamed to ``out`` when the block
+    ends and removed when it raises, so a failure leaves no half export."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
+        os.chmod(tmp, DIR_MODE)  # mkdtemp's 0700 would hide the export from everyone else
+        yield tmp
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
 def _video_key(camera: str) -> str:
     return f"observation.images.{camera}"
 
@@ -83,28 +113,16 @@ def export_lerobot(store: RecordingStore | str | Path, out_dir: str | Path, *, f
     v3.0 dataset in ``out_dir`` (see the module docstring); returns ``out_dir``. The folder is
     built beside ``out_dir`` and renamed into place, so a failure leaves no half dataset;
     ``out_dir`` must not exist yet."""
-    store = store if isinstance(store, RecordingStore) else RecordingStore.open(store)
-    out = Path(out_dir)
-    if out.exists():
-        raise FileExistsError(f"{out} exists; export into a new folder")
-    if not len(store):
-        raise ValueError(f"{store.path}: no episodes to export")
+    store, out = store_to_export(store, out_dir)
     if keyframe_every < 1:
         raise ValueError(f"keyframe_every must be at least 1 frame, got {keyframe_every}")
     spec = WindowSpec(ft_rate_hz=ft_rate_hz, ft_window_s=ft_window_s)
     task_name = store.meta(0).get("task", "manipulation")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
-        os.chmod(tmp, DIR_MODE)  # mkdtemp's 0700 would hide the dataset from everyone else
-        dataset = _Dataset(tmp, spec, fps, task_text or task_name.replace("_", " "), keyframe_every)
+    with built_beside(out) as folder:
+        dataset = _Dataset(folder, spec, fps, task_text or task_name.replace("_", " "), keyframe_every)
         for e in range(len(store)):
             dataset.add(store.episode(e), f"{store.path} episode {e}")
         dataset.finish(task_name)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

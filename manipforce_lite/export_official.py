@@ -1,0 +1,158 @@
+"""Export of a kit training store in the official ManipForce release's zarr layout.
+
+The layout is the one :mod:`manipforce_lite.importers` reads (the release's converter's; see
+that module for each array's meaning), so the release's own training code, whose dataset reads
+``data/handeye_cam_1``, ``handeye_cam_2``, ``action``, ``state``, ``pose_wrt_start``,
+``img_timestamps``, ``ft_data``, ``ft_timestamps`` and ``meta/episode_ends``,
+``episode_img_ends``, ``episode_ft_ends``, trains on the kit's demonstrations, and an export
+imported again gives back the store's episodes (``tests/test_export_official.py``).
+
+What is written, per episode, all episodes concatenated along axis 0 (a zarr v2 directory
+store, as the release's code opens with zarr 2):
+
+    handeye_cam_1, handeye_cam_2   the store's ``cam_wide`` and ``cam_close`` frames, uint8 RGB
+    state, pose_wrt_start          the tracked TCP (``tcp_pose``) relative to the episode's first
+                                   frame: position p_i - p_0 in the tracker's axes (m) and
+                                   rotation R_0^-1 R_i as a quaternion x y z w; float32
+    action                         (N, 8) float32: the step from each frame to the next in the
+                                   frame's own axes (position, m; rotation as a quaternion x y z
+                                   w) and the gripper state at the frame, 1 open and 0 closed
+                                   (the width over ``gripper_open_m``, linearly, as the import
+                                   reads it back); the last frame's step is the identity. The
+                                   step is the tracked TCP's (``actions="tracked"``, what the
+                                   release records) or the demonstrator's commanded target's
+                                   (``"commanded"``, the kit's training default)
+    ft_data                        (M, 6) float32: the gravity-compensated wrench, N and Nm, at
+                                   its own 200 Hz clock, no per-episode mean removed
+    img_timestamps, ft_timestamps  float64 YYYYMMDDHHMMSSmmm digits, the release's stamps: each
+                                   episode's clock placed at ``start`` plus ``episode_gap_s``
+                                   times its index, to the millisecond (as float64 such stamps
+                                   hold multiples of 4 ms, as the release's do: the import
+                                   spreads the samples that share one evenly again)
+
+Every image frame is written, the last one (which has no action in the kit's store) with an
+identity step, so the release's rows are the store's frames one for one.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+
+import numpy as np
+import zarr
+from scipy.spatial.transform import Rotation
+
+from .export import built_beside, store_to_export
+from .geometry import matrix_from_rotation_6d, transform_from_pose7
+from .recording import RecordingStore
+
+__all__ = ["milliseconds_to_digits", "export_official_store", "RELEASE_EPOCH"]
+
+# Where exported episodes' clocks start: any moment works (the release's stamps are wall-clock
+# times); a fixed one makes an export of the same store the same bytes.
+RELEASE_EPOCH = dt.datetime(2026, 1, 1, tzinfo=dt.timezone.utc)
+
+
+def milliseconds_to_digits(ms: np.ndarray) -> np.ndarray:
+    """(N,) int64 milliseconds since the POSIX epoch -> (N,) int64 YYYYMMDDHHMMSSmmm digit
+    numbers (UTC), the inverse of :func:`~manipforce_lite.importers.digits_to_milliseconds`."""
+    out = np.empty(len(ms), np.int64)
+    for i, value in enumerate(np.asarray(ms, dtype=np.int64)):
+        seconds, millis = divmod(int(value), 1000)
+        moment = dt.datetime.fromtimestamp(seconds, tz=dt.timezone.utc)
+        out[i] = int(moment.strftime("%Y%m%d%H%M%S")) * 1000 + millis
+    return out
+
+
+def export_official_store(store: RecordingStore | str | Path, out_path: str | Path, *, actions: str = "tracked",
+                          gripper_open_m: float = 0.08, gripper_closed_m: float = 0.0,
+                          start: dt.datetime = RELEASE_EPOCH, episode_gap_s: float = 3600.0) -> Path:
+    """Write ``store``'s episodes (a training store, processing.TRAINING_SCHEMA) in the release's
+    layout at ``out_path`` (see the module docstring); returns ``out_path``, which must not exist
+    yet. Built beside it and renamed into place, so a failure leaves nothing half written. Bad
+    input (a stream missing, a commanded step that is not a rotation, an episode longer than
+    ``episode_gap_s``) is a ValueError naming the store, the episode, the stream and the row."""
+    if actions not in ("tracked", "commanded"):
+        raise ValueError(f"actions must be 'tracked' or 'commanded', got {actions!r}")
+    if not gripper_open_m > gripper_closed_m:
+        raise ValueError(f"gripper_open_m ({gripper_open_m}) must exceed gripper_closed_m ({gripper_closed_m})")
+    store, out = store_to_export(store, out_path)
+    columns: dict[str, list[np.ndarray]] = {key: [] for key in (
+        "handeye_cam_1", "handeye_cam_2", "action", "state", "ft_data", "img_timestamps", "ft_timestamps")}
+    start_ms = int(round(start.timestamp() * 1000))
+    for e in range(len(store)):
+        episode = _release_episode(store, e, actions, gripper_open_m, gripper_closed_m, episode_gap_s)
+        offset_ms = start_ms + int(round(e * episode_gap_s * 1000))
+        for key, values in episode.items():
+            if key.endswith("_time_s"):
+                key = key.replace("_time_s", "_timestamps")
+                values = milliseconds_to_digits(offset_ms + np.round(values * 1000).astype(np.int64))
+            columns[key].append(values)
+    with built_beside(out) as folder:
+        _write_release(folder, columns)
+    return out
+
+
+def _release_episode(store: RecordingStore, e: int, actions: str, open_m: float, closed_m: float,
+                     gap_s: float) -> dict[str, np.ndarray]:
+    """One episode's rows in the release's form (times still in seconds on its own clock)."""
+    where = f"{store.path}, episode {e}"
+    streams = store.episode(e).streams
+    action_stream = "action" if actions == "tracked" else "target_action"
+    for name in ("cam_wide", "cam_close", "tcp_pose", "gripper_width", "ft", action_stream):
+        if name not in streams:
+            raise ValueError(f"{where}: stream {name!r} missing, cannot export")
+    wide, pose = streams["cam_wide"], streams["tcp_pose"]
+    n = len(wide.time_s)
+    for name in ("cam_close", "tcp_pose", "gripper_width"):
+        if len(streams[name].time_s) != n:
+            raise ValueError(f"{where}, stream {name!r}: {len(streams[name].time_s)} rows, expected {n} (one per "
+                             f"cam_wide frame)")
+    T = transform_from_pose7(pose.data)  # finite: a store refuses NaN samples
+    p, R = T[:, :3, 3], T[:, :3, :3]
+    if actions == "tracked":  # from the trajectory itself, so that state and action agree exactly
+        step_p = np.einsum("nji,nj->ni", R[:-1], p[1:] - p[:-1])
+        step_R = np.einsum("nji,njk->nik", R[:-1], R[1:])
+    else:
+        commanded = streams[action_stream]
+        if len(commanded.time_s) != n - 1:
+            raise ValueError(f"{where}, stream {action_stream!r}: {len(commanded.time_s)} rows, expected {n - 1} "
+                             f"(one per frame but the last)")
+        try:
+            step_p, step_R = commanded.data[:, :3], matrix_from_rotation_6d(commanded.data[:, 3:9])
+        except ValueError as error:  # names the row
+            raise ValueError(f"{where}, stream {action_stream!r}: {error}") from None
+    steps = np.concatenate([step_p, Rotation.from_matrix(step_R).as_quat()], axis=1)  # x y z w
+    steps = np.concatenate([steps, [[0, 0, 0, 0, 0, 0, 1.0]]])  # the last frame's: the identity
+    state_of_jaws = np.clip((streams["gripper_width"].data - closed_m) / (open_m - closed_m), 0.0, 1.0)
+    q_rel = Rotation.from_matrix(np.einsum("ji,njk->nik", R[0], R)).as_quat()  # R_0^-1 R_i
+    ft = streams["ft"]
+    t0 = min(float(wide.time_s[0]), float(ft.time_s[0]))
+    if max(float(wide.time_s[-1]), float(ft.time_s[-1])) - t0 >= gap_s:
+        raise ValueError(f"{where}: longer than episode_gap_s ({gap_s} s); its stamps would run into the next's")
+    return {"handeye_cam_1": np.asarray(wide.data), "handeye_cam_2": np.asarray(streams["cam_close"].data),
+            "action": np.concatenate([steps, state_of_jaws[:, None]], axis=1).astype(np.float32),
+            "state": np.concatenate([p - p[0], q_rel], axis=1).astype(np.float32),
+            "ft_data": np.asarray(ft.data, dtype=np.float32),
+            "img_time_s": wide.time_s - t0, "ft_time_s": ft.time_s - t0}
+
+
+def _write_release(folder: Path, columns: dict[str, list[np.ndarray]]) -> None:
+    """The release's groups and arrays, from each array's per-episode rows."""
+    root = zarr.open_group(str(folder), mode="w", zarr_format=2)
+    data, meta = root.create_group("data"), root.create_group("meta")
+    rows_per_chunk = {"handeye_cam_1": 32, "handeye_cam_2": 32, "ft_data": 1000, "ft_timestamps": 1000}
+    for key, parts in columns.items():
+        values = np.concatenate(parts)
+        if key.endswith("_timestamps"):
+            values = values.astype(np.float64)  # as the release stores its digit stamps
+        data.create_array(key, data=values, chunks=(rows_per_chunk.get(key, 300), *values.shape[1:]))
+        if key == "state":
+            data.create_array("pose_wrt_start", data=values, chunks=(300, *values.shape[1:]))
+    img_ends = np.cumsum([len(v) for v in columns["img_timestamps"]]).astype(np.int64)
+    ft_ends = np.cumsum([len(v) for v in columns["ft_timestamps"]]).astype(np.int64)
+    for key, values in (("episode_ends", img_ends), ("episode_img_ends", img_ends), ("episode_ft_ends", ft_ends)):
+        meta.create_array(key, data=values)
+    meta.attrs.update({"total_img_steps": int(img_ends[-1]), "total_ft_steps": int(ft_ends[-1]),
+                       "episodes": len(img_ends), "source": "manipforce-lite export-official"})
