@@ -4,8 +4,10 @@ The layout is the one :mod:`manipforce_lite.importers` reads (the release's conv
 that module for each array's meaning), so the release's own training code, whose dataset reads
 ``data/handeye_cam_1``, ``handeye_cam_2``, ``action``, ``state``, ``pose_wrt_start``,
 ``img_timestamps``, ``ft_data``, ``ft_timestamps`` and ``meta/episode_ends``,
-``episode_img_ends``, ``episode_ft_ends``, trains on the kit's demonstrations, and an export
-imported again gives back the store's episodes (``tests/test_export_official.py``).
+``episode_img_ends``, ``episode_ft_ends``, can train on the kit's demonstrations (checked here
+against the layout the import reads, not by running that code, which needs an environment of
+its own); an export imported again gives back the store's episodes
+(``tests/test_export_official.py``).
 
 What is written, per episode, all episodes concatenated along axis 0 (a zarr v2 directory
 store, as the release's code opens with zarr 2):
