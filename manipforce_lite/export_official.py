@@ -80,19 +80,20 @@ def export_official_store(store: RecordingStore | str | Path, out_path: str | Pa
     if not gripper_open_m > gripper_closed_m:
         raise ValueError(f"gripper_open_m ({gripper_open_m}) must exceed gripper_closed_m ({gripper_closed_m})")
     store, out = store_to_export(store, out_path)
-    columns: dict[str, list[np.ndarray]] = {key: [] for key in (
-        "handeye_cam_1", "handeye_cam_2", "action", "state", "ft_data", "img_timestamps", "ft_timestamps")}
     start_ms = int(round(start.timestamp() * 1000))
-    for e in range(len(store)):
-        episode = _release_episode(store, e, actions, gripper_open_m, gripper_closed_m, episode_gap_s)
-        offset_ms = start_ms + int(round(e * episode_gap_s * 1000))
-        for key, values in episode.items():
-            if key.endswith("_time_s"):
-                key = key.replace("_time_s", "_timestamps")
-                values = milliseconds_to_digits(offset_ms + np.round(values * 1000).astype(np.int64))
-            columns[key].append(values)
     with built_beside(out) as folder:
-        _write_release(folder, columns)
+        release = _Release(folder)
+        for e in range(len(store)):  # one episode in memory at a time
+            episode = _release_episode(store, e, actions, gripper_open_m, gripper_closed_m, episode_gap_s)
+            offset_ms = start_ms + int(round(e * episode_gap_s * 1000))
+            for clock in ("img", "ft"):
+                seconds = episode.pop(f"{clock}_time_s")
+                # float64, as the release stores its digit stamps
+                episode[f"{clock}_timestamps"] = milliseconds_to_digits(
+                    offset_ms + np.round(seconds * 1000).astype(np.int64)).astype(np.float64)
+            episode["pose_wrt_start"] = episode["state"]  # the state is already relative to the first frame
+            release.append(episode)
+        release.finish()
     return out
 
 
@@ -101,8 +102,8 @@ def _release_episode(store: RecordingStore, e: int, actions: str, open_m: float,
     """One episode's rows in the release's form (times still in seconds on its own clock)."""
     where = f"{store.path}, episode {e}"
     streams = store.episode(e).streams
-    action_stream = "action" if actions == "tracked" else "target_action"
-    for name in ("cam_wide", "cam_close", "tcp_pose", "gripper_width", "ft", action_stream):
+    commanded_needed = ("target_action",) if actions == "commanded" else ()
+    for name in ("cam_wide", "cam_close", "tcp_pose", "gripper_width", "ft", *commanded_needed):
         if name not in streams:
             raise ValueError(f"{where}: stream {name!r} missing, cannot export")
     wide, pose = streams["cam_wide"], streams["tcp_pose"]
@@ -117,14 +118,14 @@ def _release_episode(store: RecordingStore, e: int, actions: str, open_m: float,
         step_p = np.einsum("nji,nj->ni", R[:-1], p[1:] - p[:-1])
         step_R = np.einsum("nji,njk->nik", R[:-1], R[1:])
     else:
-        commanded = streams[action_stream]
+        commanded = streams["target_action"]
         if len(commanded.time_s) != n - 1:
-            raise ValueError(f"{where}, stream {action_stream!r}: {len(commanded.time_s)} rows, expected {n - 1} "
+            raise ValueError(f"{where}, stream 'target_action': {len(commanded.time_s)} rows, expected {n - 1} "
                              f"(one per frame but the last)")
         try:
             step_p, step_R = commanded.data[:, :3], matrix_from_rotation_6d(commanded.data[:, 3:9])
         except ValueError as error:  # names the row
-            raise ValueError(f"{where}, stream {action_stream!r}: {error}") from None
+            raise ValueError(f"{where}, stream 'target_action': {error}") from None
     steps = np.concatenate([step_p, Rotation.from_matrix(step_R).as_quat()], axis=1)  # x y z w
     steps = np.concatenate([steps, [[0, 0, 0, 0, 0, 0, 1.0]]])  # the last frame's: the identity
     state_of_jaws = np.clip((streams["gripper_width"].data - closed_m) / (open_m - closed_m), 0.0, 1.0)
@@ -140,21 +141,29 @@ def _release_episode(store: RecordingStore, e: int, actions: str, open_m: float,
             "img_time_s": wide.time_s - t0, "ft_time_s": ft.time_s - t0}
 
 
-def _write_release(folder: Path, columns: dict[str, list[np.ndarray]]) -> None:
-    """The release's groups and arrays, from each array's per-episode rows."""
-    root = zarr.open_group(str(folder), mode="w", zarr_format=2)
-    data, meta = root.create_group("data"), root.create_group("meta")
-    rows_per_chunk = {"handeye_cam_1": 32, "handeye_cam_2": 32, "ft_data": 1000, "ft_timestamps": 1000}
-    for key, parts in columns.items():
-        values = np.concatenate(parts)
-        if key.endswith("_timestamps"):
-            values = values.astype(np.float64)  # as the release stores its digit stamps
-        data.create_array(key, data=values, chunks=(rows_per_chunk.get(key, 300), *values.shape[1:]))
-        if key == "state":
-            data.create_array("pose_wrt_start", data=values, chunks=(300, *values.shape[1:]))
-    img_ends = np.cumsum([len(v) for v in columns["img_timestamps"]]).astype(np.int64)
-    ft_ends = np.cumsum([len(v) for v in columns["ft_timestamps"]]).astype(np.int64)
-    for key, values in (("episode_ends", img_ends), ("episode_img_ends", img_ends), ("episode_ft_ends", ft_ends)):
-        meta.create_array(key, data=values)
-    meta.attrs.update({"total_img_steps": int(img_ends[-1]), "total_ft_steps": int(ft_ends[-1]),
-                       "episodes": len(img_ends), "source": "manipforce-lite export-official"})
+class _Release:
+    """The release's groups being written into ``folder``, an episode's rows appended at a time."""
+
+    ROWS_PER_CHUNK = {"handeye_cam_1": 32, "handeye_cam_2": 32, "ft_data": 1000, "ft_timestamps": 1000}
+
+    def __init__(self, folder: Path):
+        self.root = zarr.open_group(str(folder), mode="w", zarr_format=2)
+        self.data, self.meta = self.root.create_group("data"), self.root.create_group("meta")
+        self.img_ends: list[int] = []
+        self.ft_ends: list[int] = []
+
+    def append(self, episode: dict[str, np.ndarray]) -> None:
+        for key, values in episode.items():
+            if key in self.data:
+                self.data[key].append(values, axis=0)
+            else:
+                self.data.create_array(key, data=values, chunks=(self.ROWS_PER_CHUNK.get(key, 300), *values.shape[1:]))
+        self.img_ends.append((self.img_ends[-1] if self.img_ends else 0) + len(episode["img_timestamps"]))
+        self.ft_ends.append((self.ft_ends[-1] if self.ft_ends else 0) + len(episode["ft_timestamps"]))
+
+    def finish(self) -> None:
+        img_ends, ft_ends = np.asarray(self.img_ends, np.int64), np.asarray(self.ft_ends, np.int64)
+        for key, values in (("episode_ends", img_ends), ("episode_img_ends", img_ends), ("episode_ft_ends", ft_ends)):
+            self.meta.create_array(key, data=values)
+        self.meta.attrs.update({"total_img_steps": int(img_ends[-1]), "total_ft_steps": int(ft_ends[-1]),
+                                "episodes": len(img_ends), "source": "manipforce-lite export-official"})
