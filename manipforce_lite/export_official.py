@@ -23,7 +23,9 @@ store, as the release's code opens with zarr 2):
                                    reads it back); the last frame's step is the identity. The
                                    step is the tracked TCP's (``actions="tracked"``, what the
                                    release records) or the demonstrator's commanded target's
-                                   (``"commanded"``, the kit's training default)
+                                   (``"commanded"``, the kit's training default; the import
+                                   then places the trajectory a little off, about 1.6 mm on
+                                   gear, as it finds the start's orientation from the steps)
     ft_data                        (M, 6) float32: the gravity-compensated wrench, N and Nm, at
                                    its own 200 Hz clock, no per-episode mean removed
     img_timestamps, ft_timestamps  float64 YYYYMMDDHHMMSSmmm digits, the release's stamps: each
