@@ -531,6 +531,10 @@ def _grid(args) -> None:
         for cell, done in status:
             print(f"{'done' if done else '    '}  {cell.name}")
         left = grid.pending(args.only)
+        by_task: dict[str, list[bool]] = {}
+        for cell, done in status:
+            by_task.setdefault(cell.task, []).append(done)
+        print("by task: " + ", ".join(f"{task} {sum(done)}/{len(done)}" for task, done in by_task.items()))
         print(f"{sum(done for _, done in status)} of {len(status)} cells done; about "
               f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
         check = CostModel(grid).prior_check()

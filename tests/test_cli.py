@@ -112,6 +112,7 @@ def test_grid_status_lists_the_cells_and_runs_nothing(tmp_path, capsys):
     assert "      gear_assembly/demos\n" in out
     assert "      gear_assembly/trials/fmt_seed0\n" in out
     assert "0 of 21 cells done; about" in out
+    assert "by task: gear_assembly 0/21\n" in out
     assert "the whole grid: estimated at" in out and "estimated then / recorded" not in out  # none has run
     assert not any(tmp_path.iterdir())  # nothing recorded, trained or written
 
