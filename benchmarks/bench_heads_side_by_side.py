@@ -8,8 +8,9 @@ and options, on the task's frozen encoder: the grid's ``<task>/encoder/policy`` 
 ``<task>/train.zarr``, so that grid's encoder cell must have run), cut to ``--steps`` steps and
 without validation: (a) one head alone with 2 torch threads, as a grid's training cell runs
 today (``cpus = 2``); (b) two heads started together, each in its own process with 1 thread.
-Each run's wall time covers the whole ``train_variant`` call (loading, the frozen encoder's
-feature cache, the steps) and ``train_s`` the steps alone. ``heads_per_s_ratio`` is (b)'s
+Each run's ``elapsed_s`` is its process's, from start to exit (the interpreter's start and
+imports included), ``wall_s`` the ``train_variant`` call's (loading, the frozen encoder's
+feature cache, the steps) and ``train_s`` the steps alone; the ratios use ``elapsed_s``. ``heads_per_s_ratio`` is (b)'s
 throughput over (a)'s: above 1, two one-thread heads side by side train more heads an hour.
 With ``--ft-patches 1,4`` both are measured for each F/T patch size (``FMTConfig.ft_patch``: 4
 samples a token), and ``seconds_per_head`` sets each way's time per head (alone: its elapsed

@@ -35,8 +35,8 @@ def main() -> None:
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     store = RecordingStore.open(args.store)
-    worst = {"images_equal": True, "image_stamps_s": 0.0, "ft_stamps_s": 0.0, "ft": 0.0, "positions_m": 0.0,
-             "actions": 0.0}
+    worst = {"images_equal": True, "image_stamps_s": 0.0, "ft_stamps_s": 0.0, "ft_n_and_nm": 0.0,
+             "positions_m": 0.0, "actions_m_and_6d": 0.0}
     with tempfile.TemporaryDirectory() as tmp:
         started = time.perf_counter()
         out = export_official_store(store, Path(tmp) / "release.zarr", actions=args.actions)
@@ -48,18 +48,21 @@ def main() -> None:
     reference = "action" if args.actions == "tracked" else "target_action"
     for e, episode in enumerate(back):
         original = store.episode(e)
-        worst["images_equal"] &= all(np.array_equal(episode[c].data, original[c].data) for c in ("cam_wide", "cam_close"))
+        worst["images_equal"] &= all(np.array_equal(episode[camera].data, original[camera].data)
+                                     for camera in ("cam_wide", "cam_close"))
         t0 = min(original["cam_wide"].time_s[0], original["ft"].time_s[0])
         for key, stream in (("image_stamps_s", "cam_wide"), ("ft_stamps_s", "ft")):
             worst[key] = max(worst[key], float(np.abs(episode[stream].time_s - (original[stream].time_s - t0)).max()))
-        worst["ft"] = max(worst["ft"], float(np.abs(episode["ft"].data - original["ft"].data).max()))
+        ft_error = float(np.abs(episode["ft"].data - original["ft"].data).max())
+        worst["ft_n_and_nm"] = max(worst["ft_n_and_nm"], ft_error)
         T = transform_from_pose7(original["tcp_pose"].data)
         relative = np.einsum("ij,njk->nik", np.linalg.inv(T[0]), T)
         back_T = transform_from_pose7(episode["tcp_pose"].data)
         worst["positions_m"] = max(worst["positions_m"], float(np.abs(back_T[:, :3, 3] - relative[:, :3, 3]).max()))
         actions = original[reference].data.copy()
         actions[:, 9] = original["gripper_width"].data[1:]  # the release keeps the jaws' state, not the command
-        worst["actions"] = max(worst["actions"], float(np.abs(episode["action"].data - actions).max()))
+        action_error = float(np.abs(episode["action"].data - actions).max())
+        worst["actions_m_and_6d"] = max(worst["actions_m_and_6d"], action_error)
     result = {"store": str(store.path), "episodes": len(store), "actions": args.actions, "export_s": export_s,
               "import_s": import_s, "export_mb": size_mb, "largest_differences": worst}
     print(json.dumps(result, indent=2))

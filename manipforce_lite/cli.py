@@ -202,14 +202,17 @@ def _add_export_lerobot(commands) -> None:
 
 def _add_export_official(commands) -> None:
     ex = commands.add_parser("export-official", help="write a training store in the official ManipForce release's "
-                                                     "zarr layout, which its training code reads ('import' reads it back)")
+                                                     "zarr layout, which its training code reads ('import' reads "
+                                                     "it back)")
     ex.add_argument("store", help="training store (process's OUT)")
     ex.add_argument("out", help="zarr store to create (must not exist)")
     ex.add_argument("--actions", choices=["tracked", "commanded"], default="tracked",
                     help="the steps written as actions: the tracked TCP's (what the release records) or the "
                          "demonstrator's commanded target's (the kit's training default)")
-    ex.add_argument("--gripper-open-m", type=_positive_float, default=0.08,
-                    help="the opening written as gripper state 1 (open), m; 0 is closed")
+    ex.add_argument("--gripper-open-m", type=_positive_float, default=None,
+                    help="the opening written as gripper state 1 (open), m (default: the store's widest)")
+    ex.add_argument("--gripper-closed-m", type=_at_least(0.0, float), default=None,
+                    help="the opening written as state 0 (closed), m (default: the store's narrowest)")
     ex.set_defaults(run=_export_official)
 
 
@@ -219,10 +222,11 @@ def _add_import(commands) -> None:
                                             "before anything is written")
     im.add_argument("release", help="the release's zarr store")
     im.add_argument("out", help="training store to create (must not exist)")
-    im.add_argument("--gripper-open-m", type=_positive_float, default=0.08,
-                    help="the opening the release's gripper state 1 (open) stands for, m")
-    im.add_argument("--gripper-closed-m", type=_at_least(0.0, float), default=0.0,
-                    help="the opening its state 0 (closed) stands for, m")
+    im.add_argument("--gripper-open-m", type=_positive_float, default=None,
+                    help="the opening the release's gripper state 1 (open) stands for, m (default: what the "
+                         "store records, as an export of the kit's does, else 0.08)")
+    im.add_argument("--gripper-closed-m", type=_at_least(0.0, float), default=None,
+                    help="the opening its state 0 (closed) stands for, m (default: the store's, else 0)")
     im.set_defaults(run=_import)
 
 
@@ -463,8 +467,9 @@ def _export_official(args) -> None:
     from .recording import RecordingStore
 
     store = RecordingStore.open(args.store)
-    out = export_official_store(store, args.out, actions=args.actions, gripper_open_m=args.gripper_open_m)
-    print(f"{out}: {len(store)} episodes of {args.store} in the official release's layout")
+    out = export_official_store(store, args.out, actions=args.actions, gripper_open_m=args.gripper_open_m,
+                                gripper_closed_m=args.gripper_closed_m)
+    print(f"{out}: {len(store)} episode(s) of {args.store} in the official release's layout")
 
 
 def _markers(args) -> None:
@@ -539,7 +544,7 @@ def _grid(args) -> None:
               f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
         check = CostModel(grid).prior_check()
         then, now = check.pop("grid")
-        print(f"the whole grid: estimated at {then / 3600:.1f} h before its first cell ran (the prior's rates), "
+        print(f"the whole grid: {then / 3600:.1f} h at the prior's rates alone (its estimate before any cell ran), "
               f"{now / 3600:.1f} h now (what its finished cells recorded, and the rest's estimate)")
         if check:
             print("its finished cells, estimated then / recorded: " + "; ".join(

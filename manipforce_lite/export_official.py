@@ -15,19 +15,24 @@ store, as the release's code opens with zarr 2):
     handeye_cam_1, handeye_cam_2   the store's ``cam_wide`` and ``cam_close`` frames, uint8 RGB
     state, pose_wrt_start          the tracked TCP (``tcp_pose``) relative to the episode's first
                                    frame: position p_i - p_0 in the tracker's axes (m) and
-                                   rotation R_0^-1 R_i as a quaternion x y z w; float32
+                                   rotation R_0^-1 R_i as a quaternion x y z w, its sign kept
+                                   continuous from frame to frame (the release's sampler
+                                   interpolates these rows); float32
     action                         (N, 8) float32: the step from each frame to the next in the
                                    frame's own axes (position, m; rotation as a quaternion x y z
-                                   w) and the gripper state at the frame, 1 open and 0 closed
-                                   (the width over ``gripper_open_m``, linearly, as the import
-                                   reads it back); the last frame's step is the identity. The
+                                   w) and the gripper state at the frame, 1 open and 0 closed:
+                                   the width between ``gripper_closed_m`` and ``gripper_open_m``
+                                   (by default the store's narrowest and widest), linearly and
+                                   clipped to [0, 1], as the import reads it back; the last
+                                   frame's step is the identity. The
                                    step is the tracked TCP's (``actions="tracked"``, what the
                                    release records) or the demonstrator's commanded target's
                                    (``"commanded"``, the kit's training default; the import
                                    then places the trajectory a little off, about 1.6 mm on
                                    gear, as it finds the start's orientation from the steps)
     ft_data                        (M, 6) float32: the gravity-compensated wrench, N and Nm, at
-                                   its own 200 Hz clock, no per-episode mean removed
+                                   the store's F/T rate on its own clock, no per-episode mean
+                                   removed
     img_timestamps, ft_timestamps  float64 YYYYMMDDHHMMSSmmm digits, the release's stamps: each
                                    episode's clock placed at ``start`` plus ``episode_gap_s``
                                    times its index, to the millisecond (as float64 such stamps
@@ -35,12 +40,15 @@ store, as the release's code opens with zarr 2):
                                    spreads the samples that share one evenly again)
 
 Every image frame is written, the last one (which has no action in the kit's store) with an
-identity step, so the release's rows are the store's frames one for one.
+identity step, so the release's rows are the store's frames one for one. ``meta``'s attributes
+are the release's (``total_img_steps``, ``total_ft_steps``, ``episodes``) and the widths the
+gripper states stand for (``gripper_open_m``, ``gripper_closed_m``), which the import takes.
 """
 
 from __future__ import annotations
 
 import datetime as dt
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -70,24 +78,38 @@ def milliseconds_to_digits(ms: np.ndarray) -> np.ndarray:
 
 
 def export_official_store(store: RecordingStore | str | Path, out_path: str | Path, *, actions: str = "tracked",
-                          gripper_open_m: float = 0.08, gripper_closed_m: float = 0.0,
-                          start: dt.datetime = RELEASE_EPOCH, episode_gap_s: float = 3600.0) -> Path:
-    """Write ``store``'s episodes (a training store, processing.TRAINING_SCHEMA) in the release's
-    layout at ``out_path`` (see the module docstring); returns ``out_path``, which must not exist
-    yet. Built beside it and renamed into place, so a failure leaves nothing half written. Bad
-    input (a stream missing, a commanded step that is not a rotation, an episode longer than
-    ``episode_gap_s``) is a ValueError naming the store, the episode, the stream and the row."""
+                          gripper_open_m: float | None = None, gripper_closed_m: float | None = None,
+                          episodes: Sequence[int] | None = None, start: dt.datetime = RELEASE_EPOCH,
+                          episode_gap_s: float = 3600.0) -> Path:
+    """Write ``store``'s episodes (a training store, processing.TRAINING_SCHEMA; ``episodes``:
+    their indices, default all) in the release's layout at ``out_path`` (see the module
+    docstring); returns ``out_path``, which must not exist yet. Built beside it and renamed into
+    place, so a failure leaves nothing half written. ``start`` (timezone-aware): the first
+    exported episode's clock zero; the k-th's is ``k * episode_gap_s`` later. Bad input (a stream
+    missing, a commanded step that is not a rotation, an episode longer than ``episode_gap_s``)
+    is a ValueError naming the store and the episode, and the stream and row where there is one."""
     if actions not in ("tracked", "commanded"):
         raise ValueError(f"actions must be 'tracked' or 'commanded', got {actions!r}")
+    if start.tzinfo is None:
+        raise ValueError(f"start must be timezone-aware (the release's stamps are UTC digits), got {start}")
+    store, out = store_to_export(store, out_path)
+    indices = list(range(len(store)) if episodes is None else episodes)
+    if not indices or not all(0 <= e < len(store) for e in indices):
+        raise ValueError(f"{store.path}: episodes {indices} not among its {len(store)}")
+    if gripper_open_m is None or gripper_closed_m is None:  # the widths the store's jaws span
+        widths = np.concatenate([store.stream(e, "gripper_width").data for e in indices
+                                 if "gripper_width" in store.stream_names(e)]
+                                or [[0.0, 1.0]])  # none has one: the episode's own check names it below
+        gripper_open_m = float(widths.max()) if gripper_open_m is None else gripper_open_m
+        gripper_closed_m = float(widths.min()) if gripper_closed_m is None else gripper_closed_m
     if not gripper_open_m > gripper_closed_m:
         raise ValueError(f"gripper_open_m ({gripper_open_m}) must exceed gripper_closed_m ({gripper_closed_m})")
-    store, out = store_to_export(store, out_path)
     start_ms = int(round(start.timestamp() * 1000))
     with built_beside(out) as folder:
         release = _Release(folder)
-        for e in range(len(store)):  # one episode in memory at a time
+        for k, e in enumerate(indices):  # one episode in memory at a time
             episode = _release_episode(store, e, actions, gripper_open_m, gripper_closed_m, episode_gap_s)
-            offset_ms = start_ms + int(round(e * episode_gap_s * 1000))
+            offset_ms = start_ms + int(round(k * episode_gap_s * 1000))
             for clock in ("img", "ft"):
                 seconds = episode.pop(f"{clock}_time_s")
                 # float64, as the release stores its digit stamps
@@ -95,7 +117,7 @@ def export_official_store(store: RecordingStore | str | Path, out_path: str | Pa
                     offset_ms + np.round(seconds * 1000).astype(np.int64)).astype(np.float64)
             episode["pose_wrt_start"] = episode["state"]  # the state is already relative to the first frame
             release.append(episode)
-        release.finish()
+        release.finish(gripper_open_m=gripper_open_m, gripper_closed_m=gripper_closed_m)
     return out
 
 
@@ -131,7 +153,7 @@ def _release_episode(store: RecordingStore, e: int, actions: str, open_m: float,
     steps = np.concatenate([step_p, Rotation.from_matrix(step_R).as_quat()], axis=1)  # x y z w
     steps = np.concatenate([steps, [[0, 0, 0, 0, 0, 0, 1.0]]])  # the last frame's: the identity
     state_of_jaws = np.clip((streams["gripper_width"].data - closed_m) / (open_m - closed_m), 0.0, 1.0)
-    q_rel = Rotation.from_matrix(np.einsum("ji,njk->nik", R[0], R)).as_quat()  # R_0^-1 R_i
+    q_rel = _sign_continuous(Rotation.from_matrix(np.einsum("ji,njk->nik", R[0], R)).as_quat())  # R_0^-1 R_i
     ft = streams["ft"]
     t0 = min(float(wide.time_s[0]), float(ft.time_s[0]))
     if max(float(wide.time_s[-1]), float(ft.time_s[-1])) - t0 >= gap_s:
@@ -141,6 +163,16 @@ def _release_episode(store: RecordingStore, e: int, actions: str, open_m: float,
             "state": np.concatenate([p - p[0], q_rel], axis=1).astype(np.float32),
             "ft_data": np.asarray(ft.data, dtype=np.float32),
             "img_time_s": wide.time_s - t0, "ft_time_s": ft.time_s - t0}
+
+
+def _sign_continuous(q: np.ndarray) -> np.ndarray:
+    """(N, 4) unit quaternions, each negated where needed to lie in the previous one's hemisphere
+    (q and -q are the same rotation; interpolating across a flip is not)."""
+    q = q.copy()
+    for i in range(1, len(q)):
+        if np.dot(q[i], q[i - 1]) < 0:
+            q[i] = -q[i]
+    return q
 
 
 class _Release:
@@ -163,9 +195,9 @@ class _Release:
         self.img_ends.append((self.img_ends[-1] if self.img_ends else 0) + len(episode["img_timestamps"]))
         self.ft_ends.append((self.ft_ends[-1] if self.ft_ends else 0) + len(episode["ft_timestamps"]))
 
-    def finish(self) -> None:
+    def finish(self, **attrs: float) -> None:
         img_ends, ft_ends = np.asarray(self.img_ends, np.int64), np.asarray(self.ft_ends, np.int64)
         for key, values in (("episode_ends", img_ends), ("episode_img_ends", img_ends), ("episode_ft_ends", ft_ends)):
             self.meta.create_array(key, data=values)
         self.meta.attrs.update({"total_img_steps": int(img_ends[-1]), "total_ft_steps": int(ft_ends[-1]),
-                                "episodes": len(img_ends), "source": "manipforce-lite export-official"})
+                                "episodes": len(img_ends), "source": "manipforce-lite export-official", **attrs})

@@ -161,22 +161,31 @@ def start_orientation(positions: np.ndarray, rotations_rel: np.ndarray, steps_lo
     return R0_T.T
 
 
-def read_official_store(path: str | Path, *, gripper_open_m: float = 0.08,
-                        gripper_closed_m: float = 0.0) -> list[Episode]:
+# What the release's gripper states 1 (open) and 0 (closed) stand for, in m, where a store does not say.
+GRIPPER_OPEN_M, GRIPPER_CLOSED_M = 0.08, 0.0
+
+
+def read_official_store(path: str | Path, *, gripper_open_m: float | None = None,
+                        gripper_closed_m: float | None = None) -> list[Episode]:
     """The release's episodes as kit training episodes (streams of processing.TRAINING_SCHEMA,
     except truth_tcp_pose, which a real recording has not). ``gripper_open_m`` /
     ``gripper_closed_m``: the opening the release's gripper state 1 (open) and 0 (closed) stand
-    for; states in between (interpolated frames) map linearly."""
+    for; states in between (interpolated frames) map linearly. None: what the store's
+    ``meta`` attributes say (an export of the kit's records them), else 0.08 m and 0."""
     path = Path(path)
     group = _open_release(path)
     data = group["data"]
+    attrs = dict(group["meta"].attrs)
+    gripper_open_m = gripper_open_m if gripper_open_m is not None else attrs.get("gripper_open_m", GRIPPER_OPEN_M)
+    gripper_closed_m = gripper_closed_m if gripper_closed_m is not None else \
+        attrs.get("gripper_closed_m", GRIPPER_CLOSED_M)
     n_img, n_ft = data["handeye_cam_1"].shape[0], data["ft_data"].shape[0]
     img_bounds = _episode_bounds(group["meta/episode_ends"][:], n_img, "meta/episode_ends", path)
     ft_bounds = _episode_bounds(group["meta/episode_ft_ends"][:], n_ft, "meta/episode_ft_ends", path)
     if len(img_bounds) != len(ft_bounds):
         raise ValueError(f"{path}: {len(img_bounds)} episodes in meta/episode_ends, {len(ft_bounds)} in "
                          f"meta/episode_ft_ends")
-    biases = dict(group["meta"].attrs).get("episode_gripping_biases")
+    biases = attrs.get("episode_gripping_biases")
     episodes = []
     for e, ((start, end), (ft_start, ft_end)) in enumerate(zip(img_bounds, ft_bounds)):
         where = f"{path}, episode {e}"

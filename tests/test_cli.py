@@ -1,4 +1,5 @@
 import os
+import re
 
 import numpy as np
 import pandas as pd
@@ -113,7 +114,9 @@ def test_grid_status_lists_the_cells_and_runs_nothing(tmp_path, capsys):
     assert "      gear_assembly/trials/fmt_seed0\n" in out
     assert "0 of 21 cells done; about" in out
     assert "by task: gear_assembly 0/21\n" in out
-    assert "the whole grid: estimated at" in out and "estimated then / recorded" not in out  # none has run
+    assert "estimated then / recorded" not in out  # none has run: then and now are the same estimate
+    then, now = re.search(r"the whole grid: ([\d.]+) h at the prior's rates alone .*, ([\d.]+) h now", out).groups()
+    assert then == now
     assert not any(tmp_path.iterdir())  # nothing recorded, trained or written
 
 

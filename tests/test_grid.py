@@ -510,6 +510,14 @@ def test_the_estimate_made_before_a_grid_ran_is_set_beside_what_its_cells_record
     for kind, recorded in cells_by_kind.items():
         assert check[kind] == pytest.approx((100.0 * len(recorded), sum(recorded)))
     assert check["grid"] == pytest.approx((100.0 * len(checked.cells()), sum(map(sum, cells_by_kind.values()))))
+    # A cell forgotten: the rest's estimate now is at the grid's own rates, not the prior's.
+    trials = next(c for c in checked.cells() if c.kind == "trials" and c.method == "fmt_seed0")
+    checked.forget([trials.name])
+    model = CostModel(checked)
+    partial = model.prior_check()
+    recorded = sum(checked.marker(c.name)["seconds"] for c in checked.cells() if checked.is_done(c))
+    assert partial["grid"][1] == pytest.approx(recorded + model.estimate_s(trials, model.seconds_per_unit()))
+    assert partial["grid"][1] != pytest.approx(recorded + model.estimate_s(trials, model.seconds_per_unit(own=False)))
     # Before any cell has run, the estimate then and now are the same.
     fresh = CostModel(Grid(TINY, tmp_path / "fresh", prior=prior)).prior_check()
     assert list(fresh) == ["grid"] and fresh["grid"][0] == pytest.approx(fresh["grid"][1]) == pytest.approx(
