@@ -140,3 +140,25 @@ def test_an_untouched_copy_prints_the_tables_and_the_commits(tmp_path, capsys):
     assert out.startswith((ARCHIVE / "tables.md").read_text())
     commits = json.loads((ARCHIVE / "manifest.json").read_text())["commits"]
     assert f"cells ran at {len(commits)} commits: " in out
+
+
+def test_the_readmes_registered_grid_counts_are_the_shipped_tables():
+    """Each count the README quotes for a task whose column of the registered ``full`` grid is
+    complete ("<task>'s column is complete") is that table's."""
+    readme = (repo_root() / "README.md").read_text()
+    table = pd.read_csv(RESULTS / "full" / "table_i.csv").set_index(["task", "method"])
+    labels = {"FMT": "fmt", "RGB-only": "rgb_only", "RGB + tracked pose": "rgb_proprio", "the expert": "expert"}
+    checked = 0
+    for task in table.index.get_level_values("task").unique():
+        name = task.replace("_", " ").capitalize()
+        match = re.search(rf"{name}'s column is complete.*?\n\n", readme, re.S)
+        if match is None:
+            continue
+        paragraph = " ".join(match.group(0).split())
+        for label, method in labels.items():
+            row = table.loc[(task, method)]
+            assert f"{label} {row.successes}/{row.trials}" in paragraph, (task, label)
+            checked += 1
+        blind = table.loc[(task, "blind")]
+        assert re.search(rf"the blind script \(.*?\) {blind.successes}/{blind.trials}", paragraph), task
+    assert checked  # gear assembly's column is complete and quoted
