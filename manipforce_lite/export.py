@@ -96,6 +96,8 @@ def built_beside(out: Path) -> Iterator[Path]:
     try:
         os.chmod(tmp, DIR_MODE)  # mkdtemp's 0700 would hide the export from everyone else
         yield tmp
+        if out.exists():  # made while this export was written: a rename would replace an empty folder silently
+            raise FileExistsError(f"{out} appeared while the export was written; it is left as it was")
         tmp.rename(out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -6,6 +6,7 @@ import zarr
 from scipy.spatial.transform import Rotation
 
 from manipforce_lite.cli import main
+from manipforce_lite.export import built_beside
 from manipforce_lite.export_official import export_official_store, milliseconds_to_digits
 from manipforce_lite.geometry import (make_transform, matrix_from_rotation_6d, pose7_from_transform,
                                       rotation_6d_from_matrix, transform_from_pose7)
@@ -142,6 +143,11 @@ def test_bad_input_names_the_episode_and_the_stream_and_writes_nothing(tmp_path)
     export_official_store(store, tmp_path / "out.zarr")
     with pytest.raises(FileExistsError):
         export_official_store(store, tmp_path / "out.zarr")
+    late = tmp_path / "late.zarr"  # made while the export is written: kept, and the export is not renamed onto it
+    with pytest.raises(FileExistsError, match="appeared while"):
+        with built_beside(late):
+            late.mkdir()
+    assert late.is_dir() and not any(late.iterdir()) and not list(tmp_path.glob(".late.zarr.*"))
     with pytest.raises(ValueError, match="timezone-aware"):
         export_official_store(store, tmp_path / "naive.zarr", start=dt.datetime(2026, 1, 1))
     with pytest.raises(ValueError, match=r"episodes \[2\] not among its 2"):
