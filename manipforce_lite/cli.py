@@ -3,9 +3,9 @@ record demonstrations (``collect``), process them into a training store (``proce
 policy (``train``), search a task's blind scripts
 (``search-blind``), evaluate a policy, a blind script or the expert in simulation
 (``evaluate``), export a store as a LeRobot dataset (``export-lerobot``) or in the official
-release's layout (``export-official``), import a store of the official release (``import``), run the paper's
-experiments (``grid``), compare executors on development seeds (``study``), render the executed
-notebooks as HTML (``book``), print the device's marker sheets (``markers``)."""
+release's layout (``export-official``), import a store of the official release (``import``),
+run the paper's experiments (``grid``), compare executors on development seeds (``study``),
+render the executed notebooks as HTML (``book``), print the device's marker sheets (``markers``)."""
 
 from __future__ import annotations
 
@@ -84,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="manipforce-lite", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
     for add in (_add_reproduce, _add_book, _add_markers, _add_collect, _add_process, _add_train,
-                _add_export_lerobot, _add_export_official, _add_import, _add_evaluate, _add_search_blind, _add_grid, _add_study, _add_pack):
+                _add_export_lerobot, _add_export_official, _add_import, _add_evaluate, _add_search_blind,
+                _add_grid, _add_study, _add_pack):
         add(commands)
     args = parser.parse_args(argv)
 
