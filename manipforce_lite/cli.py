@@ -210,11 +210,16 @@ def _add_export_official(commands) -> None:
     ex.add_argument("--actions", choices=["tracked", "commanded"], default="tracked",
                     help="the steps written as actions: the tracked TCP's (what the release records) or the "
                          "demonstrator's commanded target's (the kit's training default)")
-    ex.add_argument("--gripper-open-m", type=_positive_float, default=None,
-                    help="the opening written as gripper state 1 (open), m (default: the store's widest)")
-    ex.add_argument("--gripper-closed-m", type=_at_least(0.0, float), default=None,
-                    help="the opening written as state 0 (closed), m (default: the store's narrowest)")
+    _add_gripper_widths(ex, "the store's widest", "the store's narrowest")
     ex.set_defaults(run=_export_official)
+
+
+def _add_gripper_widths(command, open_default: str, closed_default: str) -> None:
+    """The openings (m) the release's gripper states 1 (open) and 0 (closed) stand for; None: the defaults named."""
+    command.add_argument("--gripper-open-m", type=_positive_float, default=None,
+                         help=f"the opening gripper state 1 (open) stands for, m (default: {open_default})")
+    command.add_argument("--gripper-closed-m", type=_at_least(0.0, float), default=None,
+                         help=f"the opening gripper state 0 (closed) stands for, m (default: {closed_default})")
 
 
 def _add_import(commands) -> None:
@@ -223,11 +228,8 @@ def _add_import(commands) -> None:
                                             "before anything is written")
     im.add_argument("release", help="the release's zarr store")
     im.add_argument("out", help="training store to create (must not exist)")
-    im.add_argument("--gripper-open-m", type=_positive_float, default=None,
-                    help="the opening the release's gripper state 1 (open) stands for, m (default: what the "
-                         "store records, as an export of the kit's does, else 0.08)")
-    im.add_argument("--gripper-closed-m", type=_at_least(0.0, float), default=None,
-                    help="the opening its state 0 (closed) stands for, m (default: the store's, else 0)")
+    _add_gripper_widths(im, "what the store records, as an export of the kit's does, else 0.08",
+                        "what the store records, else 0")
     im.set_defaults(run=_import)
 
 
