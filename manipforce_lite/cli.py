@@ -306,6 +306,10 @@ def _add_grid(commands) -> None:
                     help="with --executor local: run cells in worker processes of this machine, as many at once as "
                          "their CPUs fit in this many cores (two trials cells on 2; default 1: one after another in "
                          "this process)")
+    gr.add_argument("--train-cpus", type=_at_least(1), default=None,
+                    help="the cores a training takes among --workers (default 2: alone on 2 cores; 1 with "
+                         "--workers 2: two heads side by side, 1.35 times the heads an hour on gear), and on Ray "
+                         "the CPUs it asks for")
     gr.add_argument("--address", default=None, help="with --executor ray: the cluster's address ('auto': the one "
                                                     "this node belongs to; default: a local cluster on this machine)")
     gr.add_argument("--device", default="cpu", help="where trainings and policies' trials run: cpu, cuda, cuda:<n> "
@@ -572,6 +576,7 @@ def _install_pack(grid, args) -> None:
 
 def _grid_of(args):
     """The grid the ``grid`` command's arguments name, and its results folder (None: none)."""
+    from .cluster import CellResources
     from .grid import Grid, GridSpec
 
     profile = args.profile or ("quick" if args.results in (None, "none") else None)
@@ -586,12 +591,14 @@ def _grid_of(args):
     options = {"--profile": args.profile, "--root": args.root, "--results": args.results, "--only": args.only,
                "--hours": args.hours, "--executor": None if args.executor == "local" else args.executor,
                "--address": args.address, "--workers": None if args.workers == 1 else args.workers,
+               "--train-cpus": args.train_cpus,
                "--device": None if args.device == "cpu" else args.device}
     command = shlex.join(["manipforce-lite", "grid", *(f"{k}={v}" for k, v in options.items() if v is not None)])
     prior = None if args.prior == "none" else args.prior or _archive(profile)
     grid = Grid(spec, args.root or runs_dir(profile) / "grid", results_dir=results,
                 about={"profile": profile, "command": command}, device=args.device, prior=prior,
-                workers=args.workers if args.executor == "local" else 1)
+                workers=args.workers if args.executor == "local" else 1,
+                resources=None if args.train_cpus is None else CellResources(train=args.train_cpus))
     return grid, results
 
 
@@ -623,12 +630,12 @@ def _run_grid(grid, args) -> None:
     from .viz import plot_grid_tables
 
     if args.executor == "ray":
-        from .cluster import run_on_ray
+        from .cluster import CellResources, run_on_ray
 
         if args.hours is not None or args.workers != 1:
             raise SystemExit("--hours and --workers are a local run's; on a cluster, Ray places the cells and the "
                              "driver is stopped by hand (rerun to continue)")
-        run_on_ray(grid, only=args.only, address=args.address)
+        run_on_ray(grid, only=args.only, address=args.address, resources=grid.resources or CellResources())
     else:
         grid.run(only=args.only, budget_s=None if args.hours is None else args.hours * 3600)
     tables = grid.tables()

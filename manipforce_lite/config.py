@@ -273,6 +273,16 @@ class Profile:
     ablation_tasks: tuple[str, ...] = ()
     rate_tasks: tuple[str, ...] = ()
     recipe: Recipe = Recipe()
+    # How the chapters run the grid's cells (runner.notebook_grid): ``workers`` of them at once, in
+    # worker processes, a training taking ``train_cpus`` of those cores. Neither is a cell setting:
+    # a cell's marker records its torch threads.
+    workers: int = 1
+    train_cpus: int = 2
+
+    def __post_init__(self) -> None:
+        if self.workers < 1 or self.train_cpus < 1:
+            raise ValueError(f"profile {self.name!r}: workers and train_cpus must be at least 1, "
+                             f"got {self.workers} and {self.train_cpus}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -284,7 +294,12 @@ _QUICK = Profile("quick", seed=0,
                  demos=DemoSizes(n_demos=60, n_success_seeds=50, wrist_px=64),
                  training=TrainSizes(steps=4000, batch_size=32, lr=3e-4, warmup_steps=200),
                  evaluation=EvalSizes(n_trials=20, n_diagnostic_trials=20, max_duration_s=12.0, report_start=902_000),
-                 ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,))
+                 ablation_tasks=(MAIN_TASK,), rate_tasks=(MAIN_TASK,),
+                 # Two cells at once on 2 cores, two heads side by side on one thread each: 1.35 times the
+                 # heads an hour on gear (benchmarks/bench_heads_side_by_side.py), two trials cells twice
+                 # the trials (benchmarks/bench_rollout.py); the smoke profile's cells take seconds, less
+                 # than starting a worker does.
+                 workers=2, train_cpus=1)
 
 PROFILES: dict[str, Profile] = {
     "smoke": Profile("smoke", seed=0,
@@ -326,6 +341,8 @@ PROFILES: dict[str, Profile] = {
                     # flipping its control case (slow forces).
                     ablation_tasks=(MAIN_TASK, "box_flipping", "open_lid"),
                     rate_tasks=(MAIN_TASK, "box_flipping", "open_lid", "lan_plug_insertion"),
+                    # As its registered grid runs (`grid --profile full --workers 2`): a training alone on 2 cores.
+                    workers=2,
                     # Chosen on development seeds 52000-52039, every method alike (docs/results.md, "Choosing
                     # the recipe"); gear, the LAN plug, open lid and box flipping keep the first recipe: no
                     # lever measured raised FMT there (open lid: 37/40 with steps, 0/40 anchored; box

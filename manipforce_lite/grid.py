@@ -60,6 +60,7 @@ import time
 from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import torch
 
@@ -78,6 +79,9 @@ from .sim.rollout import executor_options
 from .sim.tasks import TASKS
 from .train import TrainSpec, resolve_device
 from .variants import RATE_VARIANTS_HZ, VARIANTS, model_overrides
+
+if TYPE_CHECKING:
+    from .cluster import CellResources
 
 __all__ = ["BlindSearchSizes", "GridSpec", "Cell", "Grid", "RATE_VARIANTS_HZ"]
 
@@ -429,7 +433,9 @@ class Grid:
     results folders, most relevant first, whose recorded run times estimate this grid's until it
     has its own (:mod:`~manipforce_lite.costs`); ``workers``: cores that :meth:`run` fills with
     cells in worker processes (:func:`~manipforce_lite.cluster.run_in_processes`; 1: one cell after
-    another in this process). Cell kinds: :mod:`~manipforce_lite.cells`.
+    another in this process), each kind of cell taking the cores ``resources`` gives it
+    (:class:`~manipforce_lite.cluster.CellResources`; None: its defaults, a training on 2). Cell
+    kinds: :mod:`~manipforce_lite.cells`.
 
     >>> grid = Grid(spec, "runs/grid/quick", results_dir="data/results/quick")  # doctest: +SKIP
     >>> grid.run(budget_s=2.5 * 3600)                                             # doctest: +SKIP
@@ -438,10 +444,12 @@ class Grid:
 
     def __init__(self, spec: GridSpec, root: str | Path, results_dir: str | Path | None = None,
                  about: dict | None = None, protocol: str | Path | None = None, device: str = "cpu",
-                 prior: str | Path | Sequence[str | Path] | None = None, workers: int = 1):
+                 prior: str | Path | Sequence[str | Path] | None = None, workers: int = 1,
+                 resources: CellResources | None = None):
         if workers < 1:
             raise ValueError(f"workers must be at least 1, got {workers}")
         self.spec, self.root, self.device, self.workers = spec, Path(root), device, workers
+        self.resources = resources
         priors = [] if prior is None else [prior] if isinstance(prior, (str, Path)) else prior
         self.priors = tuple(Path(p) for p in priors)
         self.results_dir = Path(results_dir) if results_dir is not None else None
@@ -570,9 +578,10 @@ class Grid:
         at once as their CPUs fit in that many cores; their progress bars are the workers' own."""
         self.progress = progress
         if (workers or self.workers) > 1:
-            from .cluster import run_in_processes  # cluster imports grid
+            from .cluster import CellResources, run_in_processes  # cluster imports grid
 
-            return run_in_processes(self, only, log, n_cpus=workers or self.workers, budget_s=budget_s)
+            return run_in_processes(self, only, log, n_cpus=workers or self.workers,
+                                    resources=self.resources or CellResources(), budget_s=budget_s)
         self.verify()
         todo = self.plan(only)
         if any(KINDS[cell.kind].reports and fresh for cell, fresh in todo):

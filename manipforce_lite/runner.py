@@ -115,13 +115,16 @@ def notebook_grid(profile, output_dir: str | Path | None = None, task: str = MAI
     reuses what the other did; under ``<output_dir>/grid/`` with ``output_dir``. Its report trials
     run under the profile's committed protocol (``data/results/<profile>/protocol.json``). Where the
     kit ships a pack of the profile's trainings (``data/packs/<profile>/``, the ``class`` profile's),
-    its cells are taken once the demonstrations are recorded (:func:`~manipforce_lite.pack.install_pack`)."""
+    its cells are taken once the demonstrations are recorded (:func:`~manipforce_lite.pack.install_pack`).
+    Its cells run ``profile.workers`` at once, a training on ``profile.train_cpus`` of those cores."""
+    from .cluster import CellResources
     from .grid import Grid, GridSpec
     from .pack import install_pack, shipped_pack
 
     root = (Path(output_dir) if output_dir is not None else runs_dir(profile)) / "grid"
     grid = Grid(GridSpec.from_profile(profile).for_task(task), root,
-                protocol=data_dir() / "results" / profile.name / "protocol.json")
+                protocol=data_dir() / "results" / profile.name / "protocol.json",
+                workers=profile.workers, resources=CellResources(train=profile.train_cpus))
     if (pack := shipped_pack(profile.name)) is not None:
         installed = install_pack(grid, pack)
         if installed.taken or installed.trains_here:

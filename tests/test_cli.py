@@ -150,6 +150,19 @@ def test_grid_refuses_a_device_it_lacks_and_a_budget_on_a_cluster(tmp_path):
     assert not (tmp_path / "runs").exists()
 
 
+def test_grid_train_cpus_sets_what_a_training_takes_among_the_workers(tmp_path, monkeypatch):
+    from manipforce_lite import cli
+
+    grids = []
+    monkeypatch.setattr(cli, "_run_grid", lambda grid, args: grids.append(grid))
+    root = ["--profile", "smoke", "--root", str(tmp_path / "runs"), "--results", "none"]
+    assert main(["grid", *root, "--workers", "2", "--train-cpus", "1"]) == 0
+    assert main(["grid", *root]) == 0
+    assert (grids[0].workers, grids[0].resources.train, grids[0].resources.encoder) == (2, 1, 2)
+    assert "--train-cpus=1" in grids[0].about["command"]
+    assert (grids[1].workers, grids[1].resources) == (1, None)
+
+
 def test_grid_register_writes_the_protocol_once(tmp_path, capsys):
     from manipforce_lite.protocol import Protocol
 

@@ -233,6 +233,18 @@ def test_the_grid_in_worker_processes_writes_what_a_local_run_writes(finished, t
         assert grid.tables()[name].equals(table), name
 
 
+def test_a_grid_with_workers_hands_its_resources_to_the_worker_processes(monkeypatch, tmp_path):
+    from manipforce_lite import cluster
+
+    asked = []
+    monkeypatch.setattr(cluster, "run_in_processes", lambda grid, only, log, **options: asked.append(options) or [])
+    side_by_side = CellResources(train=1)
+    Grid(TINY, tmp_path, workers=2, resources=side_by_side).run()
+    Grid(TINY, tmp_path, workers=2).run()
+    assert [a["resources"] for a in asked] == [side_by_side, CellResources()]
+    assert [a["n_cpus"] for a in asked] == [2, 2]
+
+
 def test_worker_processes_fit_cells_to_the_cores():
     from manipforce_lite.cluster import _ProcessPool, run_in_processes
 

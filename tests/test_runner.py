@@ -63,6 +63,20 @@ def test_task_chapters_and_their_stores(tmp_path):
     gear = notebook_grid(quick, tmp_path, "gear_assembly")
     assert gear.root == tmp_path / "grid"
     assert gear.spec.rate_tasks == ("gear_assembly",)
+    # Quick's chapters run two cells at once, two heads side by side; smoke's one after another.
+    assert (gear.workers, gear.resources.train, gear.resources.encoder) == (2, 1, 2)
+    smoke = notebook_grid(get_profile("smoke"), tmp_path)
+    assert (smoke.workers, smoke.resources.train) == (1, 2)
+
+
+def test_a_profile_refuses_fewer_than_one_core():
+    import dataclasses
+
+    from manipforce_lite.config import get_profile
+
+    for field in ("workers", "train_cpus"):
+        with pytest.raises(ValueError, match="profile 'quick': workers and train_cpus must be at least 1"):
+            dataclasses.replace(get_profile("quick"), **{field: 0})
 
 
 def test_reproduce_runs_every_chapter_on_the_first_task_and_the_task_chapters_on_the_rest(monkeypatch, tmp_path):
