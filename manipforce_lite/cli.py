@@ -295,6 +295,9 @@ def _add_grid(commands) -> None:
     gr.add_argument("--tables", action="store_true", help="print Table I, Fig. 7 and Fig. 8 as markdown, the paper's "
                                                          "numbers beside them (as in tables.md), and the commits the "
                                                          "cells ran at, after verifying the results; run nothing")
+    gr.add_argument("--summarize", action="store_true",
+                    help="write into the results folder the summaries of the cells done under --root that it lacks "
+                         "(the chapters' run of the profile's grid, say), then the tables; run nothing")
     gr.add_argument("--notes", action="store_true", help="print, per task, the facts docs/results.md's 'Reading the "
                                                         "tables' rests on (per-seed counts, damage, release times), "
                                                         "after verifying the results; run nothing")
@@ -566,7 +569,8 @@ def _install_pack(grid, args) -> None:
     from .pack import install_pack, shipped_pack
 
     pack = shipped_pack(args.profile) if args.profile else None
-    if pack is None or args.register or args.notes or args.tables or args.status or args.executor != "local":
+    if pack is None or args.register or args.notes or args.tables or args.status or args.summarize \
+            or args.executor != "local":
         return
     task = json.loads((pack / "pack.json").read_text())["task"]  # install_pack verifies the whole pack
     if task in grid.spec.tasks:
@@ -636,6 +640,11 @@ def _run_grid(grid, args) -> None:
             raise SystemExit("--hours and --workers are a local run's; on a cluster, Ray places the cells and the "
                              "driver is stopped by hand (rerun to continue)")
         run_on_ray(grid, only=args.only, address=args.address, resources=grid.resources or CellResources())
+    elif args.summarize:
+        if grid.results_dir is None:
+            raise SystemExit("--summarize needs a results folder")
+        taken = grid.summarize_local()
+        print(f"{grid.results_dir}: {len(taken)} cells summarized from {grid.root}")
     else:
         grid.run(only=args.only, budget_s=None if args.hours is None else args.hours * 3600)
     tables = grid.tables()

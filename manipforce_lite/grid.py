@@ -648,6 +648,23 @@ class Grid:
             self._write_manifest()
         return adopted
 
+    def summarize_local(self) -> list[str]:
+        """Summarize in ``results_dir`` the cells done under ``root`` with their current settings that
+        it lacks: a run without a results folder, the chapters' (:func:`~manipforce_lite.runner.notebook_grid`)
+        say, shipped with the provenance of every cell. Report trials are taken only under the
+        committed protocol, as they ran. Returns the names taken, in plan order."""
+        if self.results_dir is None:
+            raise ValueError("summarize_local needs a results_dir to write the summaries into")
+        self.verify()
+        cells = [c for c in self.cells() if self.records.summary(c.name) is None and self.is_local(c)]
+        if any(KINDS[c.kind].reports for c in cells):
+            self.check_protocol()
+        for cell in cells:
+            self.records.summarize(cell.name, self.summary_files(cell), self.records.local(cell.name))
+        if cells:
+            self._write_manifest()
+        return [c.name for c in cells]
+
     def take_marker(self, cell: Cell, marker: dict) -> None:
         """Record another grid's ``marker`` as ``cell``'s, under ``root`` and as its summary where the
         grid keeps summaries: for a cell whose outputs here are known to be the ones that marker

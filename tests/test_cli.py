@@ -163,6 +163,12 @@ def test_grid_train_cpus_sets_what_a_training_takes_among_the_workers(tmp_path, 
     assert (grids[1].workers, grids[1].resources) == (1, None)
 
 
+def test_grid_summarize_needs_a_results_folder_and_runs_nothing(tmp_path):
+    with pytest.raises(SystemExit, match="--summarize needs a results folder"):
+        main(["grid", "--profile", "smoke", "--root", str(tmp_path / "runs"), "--results", "none", "--summarize"])
+    assert not (tmp_path / "runs").exists()
+
+
 def test_grid_register_writes_the_protocol_once(tmp_path, capsys):
     from manipforce_lite.protocol import Protocol
 

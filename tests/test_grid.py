@@ -13,7 +13,7 @@ from manipforce_lite.files import write_bytes_atomic
 from manipforce_lite.grid import RATE_VARIANTS_HZ, BlindSearchSizes, Cell, Grid, GridSpec
 from manipforce_lite.model import load_policy
 from manipforce_lite.paper import FIG_8_RATES_HZ
-from manipforce_lite.protocol import Protocol, spec_dict
+from manipforce_lite.protocol import Protocol, ProtocolError, spec_dict
 from manipforce_lite.sim.collect import TargetNoise
 from manipforce_lite.train import TrainSpec
 
@@ -316,6 +316,27 @@ def fake(tmp_path, monkeypatch):
     grid.run(log=lambda line: None)
     calls.clear()
     return grid, calls
+
+
+def test_a_run_without_results_is_summarized_afterwards_as_a_run_with_them(fake, monkeypatch, tmp_path):
+    summarized, _ = fake
+    monkeypatch.setattr(Grid, "_run_cell", _fake_run([]))
+    chapters = Grid(TINY, tmp_path / "chapters", protocol=summarized.protocol_path)  # no results folder
+    chapters.run(log=lambda line: None)
+    later = Grid(TINY, chapters.root, results_dir=tmp_path / "shipped", protocol=summarized.protocol_path)
+    assert all(later.records.summary(c.name) is None for c in later.cells())  # done under root, not summarized
+    taken = later.summarize_local()
+    assert taken == [c.name for c in later.cells()]
+    assert later.summarize_local() == []  # each once
+    assert all(done for _, done in later.status())  # verified: manifest, markers and files agree
+    ours, theirs = ({p.relative_to(g.results_dir): p.read_bytes() for p in (g.results_dir / "gear_assembly").rglob("*.csv")}
+                    for g in (later, summarized))
+    assert ours == theirs and ours  # the same trials files as a run that summarized as it went
+    with pytest.raises(ValueError, match="needs a results_dir"):
+        chapters.summarize_local()
+    elsewhere = Grid(TINY, chapters.root, results_dir=tmp_path / "unregistered", protocol=tmp_path / "none.json")
+    with pytest.raises(ProtocolError):  # report trials are shipped only under the committed protocol
+        elsewhere.summarize_local()
 
 
 def _guide_blocks(heading: str) -> list[str]:
