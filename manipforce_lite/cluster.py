@@ -234,10 +234,10 @@ def _schedule(grid: Grid, only, log, pool, budget_s: float | None = None) -> lis
             log(f"{cell.name}: failed ({type(failure).__name__}); no further cell starts")
             error = error or failure
             continue
-        grid.finish(cell, fresh, settings, detail, seconds, where)
+        note = grid.finish(cell, fresh, settings, detail, seconds, where)
         finished.add(cell.name)
         ran.append(cell)
-        log(f"{cell.name}: done in {seconds:.0f} s: {detail}")
+        log(f"{cell.name}: done in {seconds:.0f} s: {detail}" + (f"; {note}" if note else ""))
     if error is not None:
         raise error
     return ran

@@ -605,19 +605,31 @@ class Grid:
         """The cell's work (its kind's ``run``); a line saying what came out."""
         return KINDS[cell.kind].run(self, cell)
 
-    def finish(self, cell: Cell, fresh: bool, settings: dict, detail: str, seconds: float, where: dict) -> None:
+    def finish(self, cell: Cell, fresh: bool, settings: dict, detail: str, seconds: float, where: dict) -> str:
         """Record a cell that ran with ``settings``: its marker and, if fresh, its summary, the
-        manifest and the tables; a rebuilt cell keeps its summary's stamp (what was measured stays valid)."""
+        manifest and the tables. A rebuilt cell keeps its summary's stamp (what was measured stays
+        valid) and its marker's ``rebuilt`` says which of its summary files came out otherwise
+        (:meth:`~manipforce_lite.records.CellRecords.differs_from_summary`: a training is
+        reproduced step for step only on the same kind of machine). Returns a line saying so
+        ("" for a fresh cell)."""
         kind = KINDS[cell.kind]
         stamp = time.time_ns() if fresh else self.records.summary(cell.name)["stamp"]
         marker = {"settings": settings, "seconds": seconds, "stamp": stamp,
                   "work": {"units": kind.work(self.spec, cell), "unit": kind.unit}, "result": detail,
                   "provenance": where}
+        note = ""
+        if not fresh:
+            files = self.summary_files(cell)
+            differs = self.records.differs_from_summary(files)
+            marker["rebuilt"] = {"differs_from_summary": differs}
+            note = (f"rebuilt, but unlike its summary: {', '.join(differs)}" if differs else
+                    f"rebuilt as its summary records ({', '.join(files)} the same)" if files else "")
         self.records.write_local(cell.name, marker)
         if fresh and self.records.summarize(cell.name, self.summary_files(cell), marker):
             self._write_manifest()
             if KINDS[cell.kind].reports:  # the three tables, as far as the grid has got
                 self.write_tables()
+        return note
 
     def summary_files(self, cell: Cell) -> list[str]:
         """The cell's small outputs that its summary keeps (paths under ``root``)."""
@@ -757,7 +769,9 @@ def _run_in_order(grid: Grid, todo: list[tuple[Cell, bool]], log: Callable[[str]
         else:
             settings = grid.settings(cell)
             detail, seconds, where = grid.run_cell(cell)
-            grid.finish(cell, fresh, settings, detail, seconds, where)
+            note = grid.finish(cell, fresh, settings, detail, seconds, where)
             log(f"    done in {seconds:.0f} s: {detail}")
+            if note:
+                log(f"    {note}")
         ran.append(cell)
     return ran

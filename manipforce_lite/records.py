@@ -78,6 +78,18 @@ class CellRecords:
             write_bytes_atomic(self.root / name, (self.results_dir / name).read_bytes())
         self.write_local(cell_name, self.summary(cell_name))
 
+    def differs_from_summary(self, files: Iterable[str]) -> list[str]:
+        """Those of ``files`` (paths under ``root``, written by a cell rebuilt from its summary's
+        settings and seeds) whose content is not the summary's: what was measured on the cell was
+        measured on other outputs. A history is compared without its wall-clock ``seconds``; a file
+        missing on either side differs."""
+        differs = []
+        for name in files:
+            here, there = self.root / name, self.results_dir / name
+            if not (here.exists() and there.exists()) or _comparable(here) != _comparable(there):
+                differs.append(name)
+        return differs
+
     def drop(self, cell_name: str, files: Iterable[str]) -> None:
         """Delete a cell's markers (root and summary) and its summary ``files``."""
         (self.root / marker_name(cell_name)).unlink(missing_ok=True)
@@ -101,3 +113,12 @@ class CellRecords:
                                "commit": commit, "marker_sha256": digest(path.read_bytes())}
         write_json_atomic(self.results_dir / "manifest.json", {**header, "commits": commits, "spec": spec,
                                                                "cells": cells})
+
+
+def _comparable(path: Path) -> object:
+    """A summary file's content as two runs of the same cell should agree on it."""
+    if path.name == "history.json":
+        history = json.loads(path.read_text())
+        history.pop("seconds", None)  # wall time differs from run to run
+        return history
+    return path.read_bytes()

@@ -1,5 +1,6 @@
 import dataclasses
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -497,10 +498,42 @@ def test_summaries_carry_a_grid_to_a_fresh_machine(fake, tmp_path):
     assert [c.name for c in ran] == [c.name for c in grid.cells()]
     assert json.loads((tmp_path / "fresh" / "gear_assembly" / "blind.json").read_text()) == {"cell": "gear_assembly/blind"}
     assert any("rebuilt from its summary" in line for line in lines)
+    assert any("rebuilt as its summary records (gear_assembly/encoder/history.json the same)" in line for line in lines)
+    local = json.loads((tmp_path / "fresh" / "gear_assembly" / "done" / "encoder.json").read_text())
+    assert local["rebuilt"] == {"differs_from_summary": []}
     before = json.loads((summary / "done" / "encoder.json").read_text())
     assert before["settings"] == more.settings(next(c for c in more.cells() if c.kind == "encoder"))
     assert all(done for _, done in more.status())
     assert more.pending() == []
+
+
+def test_a_rebuilt_training_says_when_its_history_is_not_its_summarys(fake, monkeypatch, tmp_path):
+    grid, _ = fake
+    losses = iter([[0.5, 0.25], [0.5, 0.25], [0.5, 0.3]])  # the summarized run, then two rebuilds
+
+    def train(self, cell):
+        detail = _fake_run([])(self, cell)
+        if cell.kind == "train":
+            history = {"step": [0, 1], "loss": next(losses), "seconds": [time.perf_counter()] * 2}
+            write_bytes_atomic(self.root / self.summary_files(cell)[0], json.dumps(history).encode())
+        return detail
+
+    monkeypatch.setattr(Grid, "_run_cell", train)
+    head = "gear_assembly/train/fmt_seed0"
+    grid.forget([head])
+    grid.run(log=lambda line: None)
+    for run in ("same", "other"):  # a fresh machine redoes the head for its trials
+        fresh = Grid(TINY, tmp_path / run, results_dir=grid.results_dir)
+        fresh.forget(["gear_assembly/trials/fmt_seed0"])
+        lines = []
+        fresh.run(log=lines.append)
+        rebuilt = json.loads((fresh.root / "gear_assembly" / "done" / "train_fmt_seed0.json").read_text())["rebuilt"]
+        history = "gear_assembly/fmt_seed0/history.json"
+        if run == "same":  # only the wall-clock seconds differ
+            assert rebuilt == {"differs_from_summary": []}
+        else:
+            assert rebuilt == {"differs_from_summary": [history]}
+            assert f"    rebuilt, but unlike its summary: {history}" in lines
 
 
 def test_a_grid_adopts_anothers_finished_cells_only_where_settings_and_code_are_its_own(fake, tmp_path):
