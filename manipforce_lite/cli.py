@@ -545,13 +545,19 @@ def _grid(args) -> None:
         rates = grid.seconds_per_unit()
         for cell, done in status:
             print(f"{'done' if done else '    '}  {cell.name}")
-        left = grid.pending(args.only)
+        # A done cell is planned again (not fresh) where a cell still to run reads outputs this
+        # root lacks (a fresh machine): blind scripts and trials are copied back, the rest rebuilt.
+        plan = [(cell, fresh) for cell, fresh in grid.plan(args.only) if not grid.restores(cell, fresh)]
+        cost_s = [(grid.estimate_s(cell, rates), fresh) for cell, fresh in plan]
         by_task: dict[str, list[bool]] = {}
         for cell, done in status:
             by_task.setdefault(cell.task, []).append(done)
         print("by task: " + ", ".join(f"{task} {sum(done)}/{len(done)}" for task, done in by_task.items()))
+        rebuilt = [seconds for seconds, fresh in cost_s if not fresh]
         print(f"{sum(done for _, done in status)} of {len(status)} cells done; about "
-              f"{sum(grid.estimate_s(c, rates) for c in left) / 3600:.1f} h of work left")
+              f"{sum(seconds for seconds, _ in cost_s) / 3600:.1f} h of work left"
+              + (f", of which {sum(rebuilt) / 3600:.1f} h rebuild {len(rebuilt)} done cells' demonstrations or "
+                 f"policies that cells still to run read and this root lacks" if rebuilt else ""))
         check = CostModel(grid).prior_check()
         then, now = check.pop("grid")
         print(f"the whole grid: {then / 3600:.1f} h at the prior's rates alone (its estimate before any cell ran), "

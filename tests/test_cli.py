@@ -120,6 +120,25 @@ def test_grid_status_lists_the_cells_and_runs_nothing(tmp_path, capsys):
     assert not any(tmp_path.iterdir())  # nothing recorded, trained or written
 
 
+def test_grid_status_on_a_fresh_root_counts_what_it_rebuilds(tmp_path, capsys, monkeypatch):
+    from test_grid import TINY, _fake_run, registered
+
+    from manipforce_lite.grid import Grid
+
+    monkeypatch.setattr(Grid, "_run_cell", _fake_run([]))
+    grid = registered(Grid(TINY, tmp_path / "runs", results_dir=tmp_path / "results"))
+    grid.run(log=lambda line: None)
+    fresh = ["--root", str(tmp_path / "fresh"), "--results", str(grid.results_dir), "--status"]
+    assert main(["grid", *fresh]) == 0
+    out = capsys.readouterr().out
+    assert "about 0.0 h of work left\n" in out  # every cell done: nothing to rebuild for
+    Grid(TINY, tmp_path / "fresh", results_dir=grid.results_dir).forget(["gear_assembly/trials/fmt_seed0"])
+    assert main(["grid", *fresh]) == 0
+    out = capsys.readouterr().out
+    # FMT's trials read its policy, which reads the encoder and the demonstrations: three rebuilt.
+    assert re.search(r"h of work left, of which [\d.]+ h rebuild 3 done cells' demonstrations or policies", out)
+
+
 def test_grid_tables_prints_the_shipped_summaries_as_markdown(tmp_path, capsys, monkeypatch):
     from test_grid import TINY, _fake_run, registered
 
