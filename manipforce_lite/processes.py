@@ -13,7 +13,7 @@ import multiprocessing
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 
-__all__ = ["map_in_processes", "seed_chunks"]
+__all__ = ["map_in_processes", "seed_chunks", "spread_trials"]
 
 
 def seed_chunks(seeds: Sequence[int], parts: int, ft_donors: Sequence | None = None) -> list[dict]:
@@ -46,6 +46,24 @@ def map_in_processes(function: Callable, calls: Sequence[dict], workers: int) ->
     with ProcessPoolExecutor(min(workers, len(calls)), mp_context=multiprocessing.get_context("spawn"),
                              initializer=_one_thread) as pool:
         return list(pool.map(_call, [function] * len(calls), calls))
+
+
+def spread_trials(evaluate: Callable, calls: Sequence[dict], workers: int) -> list:
+    """``evaluate(**call)`` (:func:`~manipforce_lite.evaluate.evaluate_policy` or
+    :func:`~manipforce_lite.evaluate.evaluate_expert`: a DataFrame a trial a row) for each of
+    ``calls``, every call's ``seeds`` cut into ``workers`` chunks (:func:`seed_chunks`, its
+    ``ft_donors`` turned with them) and all the chunks run in one pool
+    (:func:`map_in_processes`): one DataFrame per call, its rows in seed order."""
+    import pandas as pd
+
+    owners, chunks = [], []
+    for k, call in enumerate(calls):
+        for chunk in seed_chunks(call["seeds"], workers, call.get("ft_donors")):
+            owners.append(k)
+            chunks.append({**call, **chunk})
+    frames = map_in_processes(evaluate, chunks, workers)
+    return [pd.concat([f for owner, f in zip(owners, frames) if owner == k], ignore_index=True)
+            for k in range(len(calls))]
 
 
 def _one_thread() -> None:

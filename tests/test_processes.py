@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from manipforce_lite.evaluate import evaluate_policy
 from manipforce_lite.gravity import ToolParams
 from manipforce_lite.model import FMTConfig, FMTPolicy
-from manipforce_lite.processes import map_in_processes, seed_chunks
+from manipforce_lite.processes import map_in_processes, seed_chunks, spread_trials
 from manipforce_lite.sim.rollout import RolloutSpec
 from manipforce_lite.windowing import EpisodeArrays, Normalizer
 
@@ -63,3 +63,9 @@ def test_trials_spread_over_processes_are_the_blocks_trials(monkeypatch):
     spread = pd.concat(map_in_processes(evaluate_policy, calls, workers=2), ignore_index=True)
     pd.testing.assert_frame_equal(spread, alone)
     assert list(spread["seed"]) == seeds
+    # The same, the chunking done for each of several calls in one pool.
+    zeroed = RolloutSpec(max_duration_s=0.4, ft_source="zeroed")
+    both = spread_trials(evaluate_policy, [{"policy": policy, "task": "gear_assembly", "seeds": seeds, "tool": TOOL,
+                                            "spec": s, "ft_donors": donors} for s in (spec, zeroed)], workers=2)
+    pd.testing.assert_frame_equal(both[0], alone)
+    assert list(both[1]["seed"]) == seeds and not both[1].equals(both[0])
